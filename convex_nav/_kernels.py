@@ -1,0 +1,969 @@
+"""Compiled (numba) minimum-distance kernels for all pair classes.
+
+Everything here works on the packed rows of :mod:`convex_nav._layout`. Public entry point:
+:func:`batch_distance`. The Python API and the maths are documented in :mod:`convex_nav.distance`.
+
+Method, by pair class (paper Sec. III, IV, VI):
+
+* polygon-polygon: separating-axis test over all edge normals (exact overlap and penetration depth),
+  then the exact minimum over vertex-edge point-segment distances; the support faces facing each other
+  give the optimal set Z* (a segment when edges are parallel: two extreme witness pairs) and the unique
+  dual solution lambda* of (26) from the stationarity condition (28a) on the active rows (29).
+* pairs with a strictly convex shape: in 2-D the separation along a unit direction u(psi) is
+  ``f(psi) = min_{b in B} u.b - max_{a in A} u.a``; ``max_psi f = distance`` when the sets are apart
+  and ``f`` is strictly concave where it is positive (``f'' = -(rho_A + rho_B) - f`` with rho the
+  radii of curvature), so the optimum is the unique root of ``f'(psi) = t.(sigma_B(-u) - sigma_A(u))``
+  on that arc. It is found by a bracketed, safeguarded Newton iteration on ``f'`` (bisection wherever
+  the curvature vanishes -- superellipse tips and flat sides -- or a polygon edge makes a kink; a
+  polygon edge kink is then resolved exactly by taking the edge normal). A positive starting direction
+  comes from the warm start, the centre line, or a GJK iteration on the support maps, which also
+  decides intersection.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from convex_nav._layout import (
+    DI_C,
+    DI_CORNER,
+    DI_NCORNER,
+    DI_OWNER,
+    DI_R,
+    KIND_DISCS,
+    KIND_POLYGON,
+    MAX_R,
+    POLY_C,
+    POLY_N,
+    POLY_V,
+    RADIUS,
+    SE_A,
+    SE_B,
+    SE_P,
+)
+
+# output columns of the float result matrix
+O_DIST, O_H, O_PEN, O_INT = 0, 1, 2, 3
+O_PA, O_PB, O_U = 4, 6, 8
+O_NWIT = 10
+O_W0A, O_W0B, O_W1A, O_W1B = 11, 13, 15, 17
+O_STATUS, O_ITERS, O_PSI = 19, 20, 21
+O_GRAD = 22  # 2 witness pairs x (grad_a(3), grad_b(3)) = 12 columns
+NOUT = O_GRAD + 12
+
+STATUS_OK = 0
+STATUS_MAXITER = 1
+
+_INF = np.inf
+_NSAMPLE = 32
+
+
+# --------------------------------------------------------------------------------------------------
+# support maps
+# --------------------------------------------------------------------------------------------------
+@njit(cache=True)
+def _support_body(kind, cnt, row, bx, by):
+    """Body-frame support point for direction (bx, by): returns (vx, vy, feature, rho).
+
+    feature: polygon vertex index; 0 for superellipses; disc index k (on arc k) or 100 + corner index.
+    rho: radius of curvature of the boundary at the point (0 at corners / vertices, inf where flat).
+    """
+    if kind == KIND_POLYGON:
+        best = -_INF
+        bi = 0
+        for i in range(cnt):
+            val = row[POLY_V + 2 * i] * bx + row[POLY_V + 2 * i + 1] * by
+            if val > best:
+                best = val
+                bi = i
+        return row[POLY_V + 2 * bi], row[POLY_V + 2 * bi + 1], bi, 0.0
+    elif kind == KIND_DISCS:
+        nrm = np.sqrt(bx * bx + by * by)
+        ux = bx / nrm
+        uy = by / nrm
+        best = -_INF
+        vx = 0.0
+        vy = 0.0
+        feat = -1
+        rho = 0.0
+        rmax = 0.0
+        for k in range(cnt):
+            if row[DI_R + k] > rmax:
+                rmax = row[DI_R + k]
+        tol = 1e-12 * rmax
+        for k in range(cnt):
+            r = row[DI_R + k]
+            px = row[DI_C + 2 * k] + r * ux
+            py = row[DI_C + 2 * k + 1] + r * uy
+            ok = True
+            for j in range(cnt):
+                if j == k:
+                    continue
+                dx = px - row[DI_C + 2 * j]
+                dy = py - row[DI_C + 2 * j + 1]
+                rj = row[DI_R + j]
+                if np.sqrt(dx * dx + dy * dy) > rj + tol:
+                    ok = False
+                    break
+            if ok:
+                val = px * ux + py * uy
+                if val > best:
+                    best = val
+                    vx = px
+                    vy = py
+                    feat = k
+                    rho = r
+        nc = int(row[DI_NCORNER])
+        for m in range(nc):
+            px = row[DI_CORNER + 2 * m]
+            py = row[DI_CORNER + 2 * m + 1]
+            val = px * ux + py * uy
+            if val > best:
+                best = val
+                vx = px
+                vy = py
+                feat = 100 + m
+                rho = 0.0
+        return vx, vy, feat, rho
+    else:
+        a = row[SE_A]
+        b = row[SE_B]
+        p = row[SE_P]
+        ux = a * bx
+        uy = b * by
+        if p == 2.0:
+            nq = np.sqrt(ux * ux + uy * uy)
+            vx = a * ux / nq
+            vy = b * uy / nq
+        else:
+            ax = abs(ux)
+            ay = abs(uy)
+            m = max(ax, ay)
+            ax /= m
+            ay /= m
+            q = p / (p - 1.0)
+            e = 1.0 / (p - 1.0)
+            nq = (ax**q + ay**q) ** (1.0 / q)
+            vx = a * (ax / nq) ** e
+            vy = b * (ay / nq) ** e
+            if ux < 0:
+                vx = -vx
+            if uy < 0:
+                vy = -vy
+        # radius of curvature of phi = (x/a)^p + (y/b)^p - 1 = 0 at (vx, vy)
+        gx = p * (vx / a) ** (p - 1.0) / a
+        gy = p * (vy / b) ** (p - 1.0) / b
+        hxx = p * (p - 1.0) * (vx / a) ** (p - 2.0) / (a * a)
+        hyy = p * (p - 1.0) * (vy / b) ** (p - 2.0) / (b * b)
+        den = hxx * gy * gy + hyy * gx * gx
+        g2 = gx * gx + gy * gy
+        if den <= 0.0:
+            rho = _INF
+        else:
+            rho = g2 * np.sqrt(g2) / den
+        return vx, vy, 0, rho
+
+
+@njit(cache=True)
+def _support(kind, cnt, row, px, py, c, s, dx, dy):
+    """World support point of a shape at pose (px, py, angle with cos c, sin s) for direction d."""
+    bx = c * dx + s * dy
+    by = -s * dx + c * dy
+    vx, vy, feat, rho = _support_body(kind, cnt, row, bx, by)
+    return px + c * vx - s * vy, py + s * vx + c * vy, feat, rho
+
+
+@njit(cache=True)
+def _eval(psi, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb):
+    """f(psi), f'(psi), curvature term, witness points and features (see module docstring)."""
+    ux = np.cos(psi)
+    uy = np.sin(psi)
+    ax, ay, fa, rhoa = _support(ka, na, ra, pa[0], pa[1], ca, sa, ux, uy)
+    bx, by, fb, rhob = _support(kb, nb, rb, pb[0], pb[1], cb, sb, -ux, -uy)
+    dx = bx - ax
+    dy = by - ay
+    f = ux * dx + uy * dy
+    g = -uy * dx + ux * dy
+    return f, g, rhoa + rhob, ax, ay, bx, by, fa, fb
+
+
+# --------------------------------------------------------------------------------------------------
+# 1-D optimisation over the direction angle
+# --------------------------------------------------------------------------------------------------
+@njit(cache=True)
+def _refine(psi0, step0, scale, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb):
+    """Root of f'(psi) (a local maximum of f) near psi0 by bracketing + safeguarded Newton.
+
+    Returns (psi_lo, psi_hi, psi_best, iterations, converged). At a kink of f (polygon edge) the
+    bracket collapses on it with f' changing sign.
+    """
+    f0, g0, rho0, _, _, _, _, _, _ = _eval(psi0, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
+    gtol = 1e-15 * scale
+    iters = 0
+    if abs(g0) <= gtol:
+        return psi0, psi0, psi0, iters, True
+    sgn = 1.0 if g0 > 0 else -1.0
+    # first try a Newton step to size the bracket search
+    step = step0
+    den = rho0 + f0
+    if den > 0 and den < _INF:
+        nstep = abs(g0) / den
+        if nstep < step:
+            step = max(nstep * 1.5, 1e-14)
+    x0 = psi0
+    x1 = psi0
+    g1 = g0
+    for _ in range(80):
+        iters += 1
+        x1 = x0 + sgn * step
+        _, g1, _, _, _, _, _, _, _ = _eval(x1, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
+        if g1 == 0.0 or (g1 > 0) != (g0 > 0):
+            break
+        x0 = x1
+        step = min(2.0 * step, 0.5)
+    if g1 == 0.0:
+        return x1, x1, x1, iters, True
+    if sgn > 0:
+        lo, hi = x0, x1
+    else:
+        lo, hi = x1, x0
+    # now g(lo) > 0 > g(hi)
+    best = x0
+    gbest = abs(g0) if x0 == psi0 else _INF
+    x = 0.5 * (lo + hi)
+    converged = False
+    for _ in range(200):
+        iters += 1
+        f, g, rho, _, _, _, _, _, _ = _eval(x, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
+        if abs(g) < gbest:
+            gbest = abs(g)
+            best = x
+        if abs(g) <= gtol:
+            converged = True
+            break
+        if g > 0:
+            lo = x
+        else:
+            hi = x
+        width = hi - lo
+        if width <= 4e-16 * (1.0 + abs(lo)):
+            converged = True
+            break
+        den = rho + f
+        xn = 0.5 * (lo + hi)
+        if den > 0 and den < _INF:
+            cand = x + g / den
+            if cand > lo and cand < hi:
+                xn = cand
+        if xn == x:
+            xn = 0.5 * (lo + hi)
+        x = xn
+    return lo, hi, best, iters, converged
+
+
+@njit(cache=True)
+def _golden_max(lo, hi, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb):
+    """Maximum of f on [lo, hi] by golden-section search (used for penetration depth)."""
+    gr = 0.6180339887498949
+    m1 = hi - gr * (hi - lo)
+    m2 = lo + gr * (hi - lo)
+    f1, _, _, _, _, _, _, _, _ = _eval(m1, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
+    f2, _, _, _, _, _, _, _, _ = _eval(m2, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
+    for _ in range(90):
+        if f1 > f2:
+            hi = m2
+            m2 = m1
+            f2 = f1
+            m1 = hi - gr * (hi - lo)
+            f1, _, _, _, _, _, _, _, _ = _eval(m1, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
+        else:
+            lo = m1
+            m1 = m2
+            f1 = f2
+            m2 = lo + gr * (hi - lo)
+            f2, _, _, _, _, _, _, _, _ = _eval(m2, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
+        if hi - lo < 1e-15:
+            break
+    return 0.5 * (lo + hi)
+
+
+# --------------------------------------------------------------------------------------------------
+# GJK on the support maps of K = A - B (intersection test and a separating start direction)
+# --------------------------------------------------------------------------------------------------
+@njit(cache=True)
+def _gjk(d0x, d0y, scale, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb):
+    """Returns (status, vx, vy, zax, zay, zbx, zby): status 1 separated (direction -v has f > 0),
+    2 intersecting/touching (z_a = z_b is a common point), 0 undecided."""
+    W = np.zeros((3, 2))
+    WA = np.zeros((3, 2))
+    WB = np.zeros((3, 2))
+    lam = np.zeros(3)
+    ax, ay, _, _ = _support(ka, na, ra, pa[0], pa[1], ca, sa, d0x, d0y)
+    bx, by, _, _ = _support(kb, nb, rb, pb[0], pb[1], cb, sb, -d0x, -d0y)
+    W[0, 0] = ax - bx
+    W[0, 1] = ay - by
+    WA[0, 0], WA[0, 1], WB[0, 0], WB[0, 1] = ax, ay, bx, by
+    lam[0] = 1.0
+    n = 1
+    vx, vy = W[0, 0], W[0, 1]
+    abstol = 1e-13 * scale
+    for _ in range(128):
+        vv = vx * vx + vy * vy
+        if vv <= abstol * abstol:
+            break
+        ax, ay, _, _ = _support(ka, na, ra, pa[0], pa[1], ca, sa, -vx, -vy)
+        bx, by, _, _ = _support(kb, nb, rb, pb[0], pb[1], cb, sb, vx, vy)
+        wx = ax - bx
+        wy = ay - by
+        vw = vx * wx + vy * wy
+        if vw > 0.0:
+            return 1, vx, vy, 0.0, 0.0, 0.0, 0.0
+        if vv - vw <= 1e-14 * vv:
+            break
+        W[n, 0], W[n, 1] = wx, wy
+        WA[n, 0], WA[n, 1], WB[n, 0], WB[n, 1] = ax, ay, bx, by
+        n += 1
+        # closest point of conv(W[:n]) to the origin, reduce the simplex (Johnson, 2-D)
+        if n == 2:
+            ex = W[1, 0] - W[0, 0]
+            ey = W[1, 1] - W[0, 1]
+            ee = ex * ex + ey * ey
+            t = 0.0 if ee == 0 else -(W[0, 0] * ex + W[0, 1] * ey) / ee
+            if t <= 0.0:
+                W[0], WA[0], WB[0] = W[0].copy(), WA[0].copy(), WB[0].copy()
+                n = 1
+                lam[0] = 1.0
+            elif t >= 1.0:
+                W[0], WA[0], WB[0] = W[1].copy(), WA[1].copy(), WB[1].copy()
+                n = 1
+                lam[0] = 1.0
+            else:
+                lam[0] = 1.0 - t
+                lam[1] = t
+        else:
+            # triangle: origin inside?
+            c0 = (W[1, 0] - W[0, 0]) * (-W[0, 1]) - (W[1, 1] - W[0, 1]) * (-W[0, 0])
+            c1 = (W[2, 0] - W[1, 0]) * (-W[1, 1]) - (W[2, 1] - W[1, 1]) * (-W[1, 0])
+            c2 = (W[0, 0] - W[2, 0]) * (-W[2, 1]) - (W[0, 1] - W[2, 1]) * (-W[2, 0])
+            if (c0 >= 0 and c1 >= 0 and c2 >= 0) or (c0 <= 0 and c1 <= 0 and c2 <= 0):
+                # barycentric coordinates of the origin
+                area = (W[1, 0] - W[0, 0]) * (W[2, 1] - W[0, 1]) - (W[1, 1] - W[0, 1]) * (W[2, 0] - W[0, 0])
+                if area == 0.0:
+                    l0, l1, l2 = 1.0 / 3.0, 1.0 / 3.0, 1.0 / 3.0
+                else:
+                    l0 = c1 / area
+                    l1 = c2 / area
+                    l2 = c0 / area
+                zax = l0 * WA[0, 0] + l1 * WA[1, 0] + l2 * WA[2, 0]
+                zay = l0 * WA[0, 1] + l1 * WA[1, 1] + l2 * WA[2, 1]
+                return 2, 0.0, 0.0, zax, zay, zax, zay
+            bestd = _INF
+            bi = 0
+            bj = 1
+            bt = 0.0
+            for e in range(3):
+                i = e
+                j = (e + 1) % 3
+                ex = W[j, 0] - W[i, 0]
+                ey = W[j, 1] - W[i, 1]
+                ee = ex * ex + ey * ey
+                t = 0.0 if ee == 0 else -(W[i, 0] * ex + W[i, 1] * ey) / ee
+                t = min(max(t, 0.0), 1.0)
+                qx = W[i, 0] + t * ex
+                qy = W[i, 1] + t * ey
+                dq = qx * qx + qy * qy
+                if dq < bestd:
+                    bestd = dq
+                    bi, bj, bt = i, j, t
+            Wi, WAi, WBi = W[bi].copy(), WA[bi].copy(), WB[bi].copy()
+            Wj, WAj, WBj = W[bj].copy(), WA[bj].copy(), WB[bj].copy()
+            W[0], WA[0], WB[0] = Wi, WAi, WBi
+            W[1], WA[1], WB[1] = Wj, WAj, WBj
+            n = 2
+            lam[0] = 1.0 - bt
+            lam[1] = bt
+        vx = 0.0
+        vy = 0.0
+        for i in range(n):
+            vx += lam[i] * W[i, 0]
+            vy += lam[i] * W[i, 1]
+    zax = 0.0
+    zay = 0.0
+    zbx = 0.0
+    zby = 0.0
+    for i in range(n):
+        zax += lam[i] * WA[i, 0]
+        zay += lam[i] * WA[i, 1]
+        zbx += lam[i] * WB[i, 0]
+        zby += lam[i] * WB[i, 1]
+    if vx * vx + vy * vy <= (1e-11 * scale) ** 2:
+        return 2, vx, vy, zax, zay, zbx, zby
+    return 0, vx, vy, zax, zay, zbx, zby
+
+
+# --------------------------------------------------------------------------------------------------
+# multipliers (stationarity (14a) / (28a) on the active rows)
+# --------------------------------------------------------------------------------------------------
+@njit(cache=True)
+def _solve2(a11, a12, a21, a22, r1, r2):
+    det = a11 * a22 - a12 * a21
+    return (r1 * a22 - a12 * r2) / det, (a11 * r2 - a21 * r1) / det
+
+
+@njit(cache=True)
+def _world_grad(kind, cnt, row, c, s, bx, by, k):
+    """World gradient nabla_z A_k = R grad phi_k(b)."""
+    if kind == KIND_POLYGON:
+        gx = row[POLY_N + 2 * k]
+        gy = row[POLY_N + 2 * k + 1]
+    elif kind == KIND_DISCS:
+        gx = 2.0 * (bx - row[DI_C + 2 * k])
+        gy = 2.0 * (by - row[DI_C + 2 * k + 1])
+    else:
+        a = row[SE_A]
+        b = row[SE_B]
+        p = row[SE_P]
+        gx = p * (bx / a) ** (p - 1.0) / a
+        gy = p * (by / b) ** (p - 1.0) / b
+    return c * gx - s * gy, s * gx + c * gy
+
+
+@njit(cache=True)
+def _constraints(kind, cnt, row, px, py, c, s, zx, zy, out):
+    """A_k(x, z) for every row k."""
+    dx = zx - px
+    dy = zy - py
+    bx = c * dx + s * dy
+    by = -s * dx + c * dy
+    if kind == KIND_POLYGON:
+        for k in range(cnt):
+            out[k] = row[POLY_N + 2 * k] * bx + row[POLY_N + 2 * k + 1] * by - row[POLY_C + k]
+    elif kind == KIND_DISCS:
+        for k in range(cnt):
+            ex = bx - row[DI_C + 2 * k]
+            ey = by - row[DI_C + 2 * k + 1]
+            out[k] = ex * ex + ey * ey - row[DI_R + k] ** 2
+    else:
+        out[0] = (bx / row[SE_A]) ** row[SE_P] + (by / row[SE_B]) ** row[SE_P] - 1.0
+    return bx, by
+
+
+@njit(cache=True)
+def _multipliers(kind, cnt, row, c, s, bx, by, feat, edge, tx, ty, out):
+    """Multipliers with sum_k lambda_k nabla_z A_k = (tx, ty) on the active rows.
+
+    Polygons: ``edge >= 0`` -> that edge alone; else vertex ``feat`` (edges feat-1 and feat).
+    Discs: feat < 100 -> arc of disc feat; else corner feat - 100 (two discs). Superellipse: row 0.
+    """
+    for k in range(cnt):
+        out[k] = 0.0
+    if kind == KIND_POLYGON:
+        if edge >= 0:
+            gx, gy = _world_grad(kind, cnt, row, c, s, bx, by, edge)
+            out[edge] = max((gx * tx + gy * ty) / (gx * gx + gy * gy), 0.0)
+        else:
+            k1 = (feat - 1) % cnt
+            k2 = feat
+            g1x, g1y = _world_grad(kind, cnt, row, c, s, bx, by, k1)
+            g2x, g2y = _world_grad(kind, cnt, row, c, s, bx, by, k2)
+            l1, l2 = _solve2(g1x, g2x, g1y, g2y, tx, ty)
+            out[k1] = max(l1, 0.0)
+            out[k2] = max(l2, 0.0)
+    elif kind == KIND_DISCS:
+        if feat < 100:
+            gx, gy = _world_grad(kind, cnt, row, c, s, bx, by, feat)
+            out[feat] = max((gx * tx + gy * ty) / (gx * gx + gy * gy), 0.0)
+        else:
+            m = feat - 100
+            k1 = int(row[DI_OWNER + 2 * m])
+            k2 = int(row[DI_OWNER + 2 * m + 1])
+            g1x, g1y = _world_grad(kind, cnt, row, c, s, bx, by, k1)
+            g2x, g2y = _world_grad(kind, cnt, row, c, s, bx, by, k2)
+            l1, l2 = _solve2(g1x, g2x, g1y, g2y, tx, ty)
+            out[k1] = max(l1, 0.0)
+            out[k2] = max(l2, 0.0)
+    else:
+        gx, gy = _world_grad(kind, cnt, row, c, s, bx, by, 0)
+        out[0] = max((gx * tx + gy * ty) / (gx * gx + gy * gy), 0.0)
+
+
+# --------------------------------------------------------------------------------------------------
+# polygon - polygon
+# --------------------------------------------------------------------------------------------------
+@njit(cache=True)
+def _world_poly(cnt, row, px, py, c, s, V, N, off):
+    for i in range(cnt):
+        vx = row[POLY_V + 2 * i]
+        vy = row[POLY_V + 2 * i + 1]
+        V[i, 0] = px + c * vx - s * vy
+        V[i, 1] = py + s * vx + c * vy
+        nx = row[POLY_N + 2 * i]
+        ny = row[POLY_N + 2 * i + 1]
+        N[i, 0] = c * nx - s * ny
+        N[i, 1] = s * nx + c * ny
+    for i in range(cnt):
+        off[i] = N[i, 0] * V[i, 0] + N[i, 1] * V[i, 1]
+
+
+@njit(cache=True)
+def _point_segment(qx, qy, ax, ay, bx, by):
+    ex = bx - ax
+    ey = by - ay
+    ee = ex * ex + ey * ey
+    t = ((qx - ax) * ex + (qy - ay) * ey) / ee
+    if t < 0.0:
+        t = 0.0
+    elif t > 1.0:
+        t = 1.0
+    cx = ax + t * ex
+    cy = ay + t * ey
+    return (qx - cx) ** 2 + (qy - cy) ** 2, cx, cy
+
+
+@njit(cache=True)
+def _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, o, la, lb):
+    VA = np.empty((na, 2))
+    NA = np.empty((na, 2))
+    OA = np.empty(na)
+    VB = np.empty((nb, 2))
+    NB = np.empty((nb, 2))
+    OB = np.empty(nb)
+    _world_poly(na, ra, pa[0], pa[1], ca, sa, VA, NA, OA)
+    _world_poly(nb, rb, pb[0], pb[1], cb, sb, VB, NB, OB)
+    # separating axis test: sep(u) = min_B u.b - max_A u.a, u from A to B
+    best = -_INF
+    bux = 1.0
+    buy = 0.0
+    for k in range(na):
+        m = _INF
+        for j in range(nb):
+            v = NA[k, 0] * VB[j, 0] + NA[k, 1] * VB[j, 1]
+            if v < m:
+                m = v
+        sep = m - OA[k]
+        if sep > best:
+            best = sep
+            bux, buy = NA[k, 0], NA[k, 1]
+    for k in range(nb):
+        m = _INF
+        for i in range(na):
+            v = NB[k, 0] * VA[i, 0] + NB[k, 1] * VA[i, 1]
+            if v < m:
+                m = v
+        sep = m - OB[k]
+        if sep > best:
+            best = sep
+            bux, buy = -NB[k, 0], -NB[k, 1]
+    for k in range(MAX_R):
+        la[k] = 0.0
+        lb[k] = 0.0
+    tol = 1e-10 * scale
+    if best <= 0.0:
+        # intersecting (touching included): a common point
+        o[O_INT] = 1.0
+        o[O_PEN] = -best
+        o[O_U], o[O_U + 1] = bux, buy
+        found = False
+        zx = 0.0
+        zy = 0.0
+        for i in range(na):
+            inside = True
+            for k in range(nb):
+                if NB[k, 0] * VA[i, 0] + NB[k, 1] * VA[i, 1] - OB[k] > tol:
+                    inside = False
+                    break
+            if inside:
+                zx, zy = VA[i, 0], VA[i, 1]
+                found = True
+                break
+        if not found:
+            for j in range(nb):
+                inside = True
+                for k in range(na):
+                    if NA[k, 0] * VB[j, 0] + NA[k, 1] * VB[j, 1] - OA[k] > tol:
+                        inside = False
+                        break
+                if inside:
+                    zx, zy = VB[j, 0], VB[j, 1]
+                    found = True
+                    break
+        if not found:
+            # an edge-edge crossing
+            for i in range(na):
+                i2 = (i + 1) % na
+                for j in range(nb):
+                    j2 = (j + 1) % nb
+                    rx = VA[i2, 0] - VA[i, 0]
+                    ry = VA[i2, 1] - VA[i, 1]
+                    qx = VB[j2, 0] - VB[j, 0]
+                    qy = VB[j2, 1] - VB[j, 1]
+                    den = rx * qy - ry * qx
+                    if den == 0.0:
+                        continue
+                    wx = VB[j, 0] - VA[i, 0]
+                    wy = VB[j, 1] - VA[i, 1]
+                    t = (wx * qy - wy * qx) / den
+                    sp = (wx * ry - wy * rx) / den
+                    if t >= -1e-12 and t <= 1 + 1e-12 and sp >= -1e-12 and sp <= 1 + 1e-12:
+                        zx = VA[i, 0] + t * rx
+                        zy = VA[i, 1] + t * ry
+                        found = True
+                        break
+                if found:
+                    break
+        o[O_PA], o[O_PA + 1], o[O_PB], o[O_PB + 1] = zx, zy, zx, zy
+        o[O_NWIT] = 1.0
+        o[O_W0A], o[O_W0A + 1], o[O_W0B], o[O_W0B + 1] = zx, zy, zx, zy
+        return
+    # separated: exact distance over vertex-edge pairs
+    d2 = _INF
+    zax = 0.0
+    zay = 0.0
+    zbx = 0.0
+    zby = 0.0
+    for i in range(na):
+        for j in range(nb):
+            j2 = (j + 1) % nb
+            q, cx, cy = _point_segment(VA[i, 0], VA[i, 1], VB[j, 0], VB[j, 1], VB[j2, 0], VB[j2, 1])
+            if q < d2:
+                d2 = q
+                zax, zay, zbx, zby = VA[i, 0], VA[i, 1], cx, cy
+    for j in range(nb):
+        for i in range(na):
+            i2 = (i + 1) % na
+            q, cx, cy = _point_segment(VB[j, 0], VB[j, 1], VA[i, 0], VA[i, 1], VA[i2, 0], VA[i2, 1])
+            if q < d2:
+                d2 = q
+                zax, zay, zbx, zby = cx, cy, VB[j, 0], VB[j, 1]
+    d = np.sqrt(d2)
+    ux = (zbx - zax) / d
+    uy = (zby - zay) / d
+    tx = -uy
+    ty = ux
+    # support faces: A's vertices maximising u.a, B's minimising u.b
+    amax = -_INF
+    for i in range(na):
+        v = ux * VA[i, 0] + uy * VA[i, 1]
+        if v > amax:
+            amax = v
+    bmin = _INF
+    for j in range(nb):
+        v = ux * VB[j, 0] + uy * VB[j, 1]
+        if v < bmin:
+            bmin = v
+    fa = np.empty(2, np.int64)
+    nfa = 0
+    for i in range(na):
+        if ux * VA[i, 0] + uy * VA[i, 1] >= amax - tol and nfa < 2:
+            fa[nfa] = i
+            nfa += 1
+    fb = np.empty(2, np.int64)
+    nfb = 0
+    for j in range(nb):
+        if ux * VB[j, 0] + uy * VB[j, 1] <= bmin + tol and nfb < 2:
+            fb[nfb] = j
+            nfb += 1
+    # tangent intervals of the two faces; their overlap is the optimal set Z* (projected)
+    alo = _INF
+    ahi = -_INF
+    for q in range(nfa):
+        v = tx * VA[fa[q], 0] + ty * VA[fa[q], 1]
+        alo = min(alo, v)
+        ahi = max(ahi, v)
+    blo = _INF
+    bhi = -_INF
+    for q in range(nfb):
+        v = tx * VB[fb[q], 0] + ty * VB[fb[q], 1]
+        blo = min(blo, v)
+        bhi = max(bhi, v)
+    lo = max(alo, blo)
+    hi = min(ahi, bhi)
+    o[O_DIST] = d
+    o[O_H] = d2
+    o[O_U], o[O_U + 1] = ux, uy
+    edge_a = -1
+    edge_b = -1
+    if nfa == 2 and nfb == 2 and hi - lo > tol:
+        # parallel edges face to face: a segment of optimal pairs
+        o[O_NWIT] = 2.0
+        for w in range(2):
+            tau = lo if w == 0 else hi
+            wax = amax * ux + tau * tx
+            way = amax * uy + tau * ty
+            base = O_W0A if w == 0 else O_W1A
+            o[base], o[base + 1] = wax, way
+            o[base + 2], o[base + 3] = wax + d * ux, way + d * uy
+        # the edges' indices (edge k joins vertex k and k+1)
+        i0, i1 = fa[0], fa[1]
+        edge_a = i0 if (i0 + 1) % na == i1 else i1
+        j0, j1 = fb[0], fb[1]
+        edge_b = j0 if (j0 + 1) % nb == j1 else j1
+        zax, zay = o[O_W0A], o[O_W0A + 1]
+        zbx, zby = o[O_W0B], o[O_W0B + 1]
+    else:
+        o[O_NWIT] = 1.0
+        o[O_W0A], o[O_W0A + 1], o[O_W0B], o[O_W0B + 1] = zax, zay, zbx, zby
+    o[O_PA], o[O_PA + 1], o[O_PB], o[O_PB + 1] = zax, zay, zbx, zby
+    # active rows at the unique optimal point (or the common edge when Z* is a segment)
+    _poly_lambda(na, VA, NA, OA, zax, zay, edge_a, tol, 2.0 * d * ux, 2.0 * d * uy, la)
+    _poly_lambda(nb, VB, NB, OB, zbx, zby, edge_b, tol, -2.0 * d * ux, -2.0 * d * uy, lb)
+
+
+@njit(cache=True)
+def _poly_lambda(n, V, N, OFF, zx, zy, edge, tol, tx, ty, out):
+    """sum_k lambda_k n_k = (tx, ty) over the rows active at z (an edge, or the two at a vertex)."""
+    if edge < 0:
+        act0 = -1
+        act1 = -1
+        for k in range(n):
+            if abs(N[k, 0] * zx + N[k, 1] * zy - OFF[k]) <= tol:
+                if act0 < 0:
+                    act0 = k
+                elif act1 < 0:
+                    act1 = k
+        if act1 < 0:
+            edge = act0
+        else:
+            l1, l2 = _solve2(N[act0, 0], N[act1, 0], N[act0, 1], N[act1, 1], tx, ty)
+            out[act0] = max(l1, 0.0)
+            out[act1] = max(l2, 0.0)
+            return
+    if edge >= 0:
+        out[edge] = max(N[edge, 0] * tx + N[edge, 1] * ty, 0.0)
+
+
+# --------------------------------------------------------------------------------------------------
+# pairs with a strictly convex shape
+# --------------------------------------------------------------------------------------------------
+@njit(cache=True)
+def _kink_edge(kind, cnt, row, c, s, f_lo, f_hi):
+    """Index of the polygon edge between support vertices f_lo and f_hi (adjacent), else -1."""
+    if kind != KIND_POLYGON or f_lo == f_hi:
+        return -1
+    if (f_lo + 1) % cnt == f_hi:
+        return f_lo
+    if (f_hi + 1) % cnt == f_lo:
+        return f_hi
+    return -1
+
+
+@njit(cache=True)
+def _convex_pair(ka, na, ra, pa, kb, nb, rb, pb, scale, warm, o, la, lb, ca_, cb_):
+    ca = np.cos(pa[2])
+    sa = np.sin(pa[2])
+    cb = np.cos(pb[2])
+    sb = np.sin(pb[2])
+    for k in range(MAX_R):
+        la[k] = 0.0
+        lb[k] = 0.0
+    # starting direction: warm start, else the centre line
+    psi0 = 0.0
+    have = False
+    if np.isfinite(warm[0]) and np.isfinite(warm[1]) and (warm[0] != 0.0 or warm[1] != 0.0):
+        psi0 = np.arctan2(warm[1], warm[0])
+        f0, _, _, _, _, _, _, _, _ = _eval(psi0, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
+        have = f0 > 0
+    step0 = 1e-3
+    if not have:
+        dx = pb[0] - pa[0]
+        dy = pb[1] - pa[1]
+        if dx != 0.0 or dy != 0.0:
+            psi0 = np.arctan2(dy, dx)
+            f0, _, _, _, _, _, _, _, _ = _eval(psi0, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
+            have = f0 > 0
+        step0 = 0.05
+    iters = 0
+    status = 0
+    if not have:
+        d0x = pb[0] - pa[0]
+        d0y = pb[1] - pa[1]
+        if d0x == 0.0 and d0y == 0.0:
+            d0x = 1.0
+        status, vx, vy, zax, zay, zbx, zby = _gjk(d0x, d0y, scale, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
+        if status == 1:
+            psi0 = np.arctan2(-vy, -vx)
+            have = True
+            step0 = 0.02
+        elif status == 2:
+            _intersecting(ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb, zax, zay, zbx, zby, o)
+            return
+        else:
+            # undecided (extremely close): refine from -v and decide by the sign of the maximum
+            psi0 = np.arctan2(-vy, -vx)
+            step0 = 1e-6
+    lo, hi, best, it, conv = _refine(psi0, step0, scale, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
+    iters += it
+    f, g, rho, ax, ay, bx, by, fa, fb = _eval(best, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
+    edge_a = -1
+    edge_b = -1
+    # a polygon edge kink: the optimum direction is that edge's normal, exactly
+    if lo != hi and abs(g) > 1e-15 * scale:
+        _, _, _, _, _, _, _, fa_lo, fb_lo = _eval(lo, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
+        _, _, _, _, _, _, _, fa_hi, fb_hi = _eval(hi, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
+        edge_a = _kink_edge(ka, na, ra, ca, sa, fa_lo, fa_hi)
+        edge_b = _kink_edge(kb, nb, rb, cb, sb, fb_lo, fb_hi)
+        if edge_a >= 0:
+            nx = ra[POLY_N + 2 * edge_a]
+            ny = ra[POLY_N + 2 * edge_a + 1]
+            ux = ca * nx - sa * ny
+            uy = sa * nx + ca * ny
+            bx, by, fb, _ = _support(kb, nb, rb, pb[0], pb[1], cb, sb, -ux, -uy)
+            vx = ra[POLY_V + 2 * edge_a]
+            vy = ra[POLY_V + 2 * edge_a + 1]
+            wx = pa[0] + ca * vx - sa * vy
+            wy = pa[1] + sa * vx + ca * vy
+            f = ux * (bx - wx) + uy * (by - wy)
+            ax = bx - f * ux
+            ay = by - f * uy
+            best = np.arctan2(uy, ux)
+            g = 0.0
+        elif edge_b >= 0:
+            nx = rb[POLY_N + 2 * edge_b]
+            ny = rb[POLY_N + 2 * edge_b + 1]
+            ux = -(cb * nx - sb * ny)
+            uy = -(sb * nx + cb * ny)
+            ax, ay, fa, _ = _support(ka, na, ra, pa[0], pa[1], ca, sa, ux, uy)
+            vx = rb[POLY_V + 2 * edge_b]
+            vy = rb[POLY_V + 2 * edge_b + 1]
+            wx = pb[0] + cb * vx - sb * vy
+            wy = pb[1] + sb * vx + cb * vy
+            f = ux * (wx - ax) + uy * (wy - ay)
+            bx = ax + f * ux
+            by = ay + f * uy
+            best = np.arctan2(uy, ux)
+            g = 0.0
+    if f <= 1e-13 * scale:
+        # the maximum separation is not positive: touching or overlapping
+        if status != 0 or f <= 0.0:
+            st, vx, vy, zax, zay, zbx, zby = _gjk(np.cos(best), np.sin(best), scale, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
+            if st != 1:
+                _intersecting(ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb, zax, zay, zbx, zby, o)
+                return
+        if f <= 0.0:
+            _intersecting(ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb, ax, ay, ax, ay, o)
+            return
+    ux = np.cos(best)
+    uy = np.sin(best)
+    if edge_a >= 0 or edge_b >= 0:
+        ux = (bx - ax) / f
+        uy = (by - ay) / f
+        nrm = np.sqrt(ux * ux + uy * uy)
+        ux /= nrm
+        uy /= nrm
+    d = f
+    o[O_DIST] = d
+    o[O_H] = d * d
+    o[O_PEN] = 0.0
+    o[O_INT] = 0.0
+    o[O_PA], o[O_PA + 1], o[O_PB], o[O_PB + 1] = ax, ay, bx, by
+    o[O_U], o[O_U + 1] = ux, uy
+    o[O_NWIT] = 1.0
+    o[O_W0A], o[O_W0A + 1], o[O_W0B], o[O_W0B + 1] = ax, ay, bx, by
+    o[O_ITERS] = iters
+    o[O_PSI] = best
+    o[O_STATUS] = STATUS_OK if conv else STATUS_MAXITER
+    # the separating vector s = z_a - z_b: stationarity 2 s + sum lambda grad A = 0 for A, etc.
+    sx = ax - bx
+    sy = ay - by
+    bax, bay = _constraints(ka, na, ra, pa[0], pa[1], ca, sa, ax, ay, ca_)
+    bbx, bby = _constraints(kb, nb, rb, pb[0], pb[1], cb, sb, bx, by, cb_)
+    _multipliers(ka, na, ra, ca, sa, bax, bay, fa, edge_a, -2.0 * sx, -2.0 * sy, la)
+    _multipliers(kb, nb, rb, cb, sb, bbx, bby, fb, edge_b, 2.0 * sx, 2.0 * sy, lb)
+
+
+@njit(cache=True)
+def _intersecting(ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb, zax, zay, zbx, zby, o):
+    """Overlap (touching included): h = 0, a common point, and the penetration depth
+    min_u (h_A(u) + h_B(-u)) from the best of 32 sampled directions polished by golden section."""
+    bestf = -_INF
+    bi = 0
+    for i in range(_NSAMPLE):
+        psi = 2.0 * np.pi * i / _NSAMPLE
+        f, _, _, _, _, _, _, _, _ = _eval(psi, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
+        if f > bestf:
+            bestf = f
+            bi = i
+    h = 2.0 * np.pi / _NSAMPLE
+    psi = _golden_max(bi * h - h, bi * h + h, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
+    f, _, _, _, _, _, _, _, _ = _eval(psi, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
+    if f < bestf:
+        f = bestf
+        psi = bi * h
+    o[O_DIST] = 0.0
+    o[O_H] = 0.0
+    o[O_INT] = 1.0
+    o[O_PEN] = max(-f, 0.0)
+    o[O_U], o[O_U + 1] = np.cos(psi), np.sin(psi)
+    mx = 0.5 * (zax + zbx)
+    my = 0.5 * (zay + zby)
+    o[O_PA], o[O_PA + 1], o[O_PB], o[O_PB + 1] = mx, my, mx, my
+    o[O_NWIT] = 1.0
+    o[O_W0A], o[O_W0A + 1], o[O_W0B], o[O_W0B + 1] = mx, my, mx, my
+
+
+# --------------------------------------------------------------------------------------------------
+# batch driver
+# --------------------------------------------------------------------------------------------------
+@njit(cache=True)
+def _grad_rows(o, pa, pb):
+    """Envelope gradients of h (Danskin): grad_{x_a} h = sum_k lambda_k grad_x A_k(x_a, z_a*)
+    = (-2 d u, 2 d cross(u, z_a - p_a)) and likewise for b, per witness pair."""
+    d = o[O_DIST]
+    ux = o[O_U]
+    uy = o[O_U + 1]
+    nw = int(o[O_NWIT])
+    for w in range(2):
+        base = O_GRAD + 6 * w
+        if w >= nw or o[O_INT] > 0.5:
+            for k in range(6):
+                o[base + k] = 0.0
+            continue
+        wa = O_W0A if w == 0 else O_W1A
+        rax = o[wa] - pa[0]
+        ray = o[wa + 1] - pa[1]
+        rbx = o[wa + 2] - pb[0]
+        rby = o[wa + 3] - pb[1]
+        o[base + 0] = -2.0 * d * ux
+        o[base + 1] = -2.0 * d * uy
+        o[base + 2] = 2.0 * d * (ux * ray - uy * rax)
+        o[base + 3] = 2.0 * d * ux
+        o[base + 4] = 2.0 * d * uy
+        o[base + 5] = -2.0 * d * (ux * rby - uy * rbx)
+
+
+@njit(cache=True)
+def batch_distance(kinds, counts, rows, poses, pairs, warm, out, lam_a, lam_b, con_a, con_b):
+    """Minimum distance for every pair (i, j) of ``pairs`` among the packed shapes.
+
+    out (P, NOUT) float, lam_*/con_* (P, MAX_R): multipliers and constraint values at z*.
+    """
+    for q in range(pairs.shape[0]):
+        i = pairs[q, 0]
+        j = pairs[q, 1]
+        o = out[q]
+        for k in range(NOUT):
+            o[k] = 0.0
+        ka = kinds[i]
+        kb = kinds[j]
+        pa = poses[i]
+        pb = poses[j]
+        scale = rows[i, RADIUS] + rows[j, RADIUS]
+        for k in range(MAX_R):
+            con_a[q, k] = 0.0
+            con_b[q, k] = 0.0
+        if ka == KIND_POLYGON and kb == KIND_POLYGON:
+            _poly_poly(counts[i], rows[i], pa, np.cos(pa[2]), np.sin(pa[2]),
+                       counts[j], rows[j], pb, np.cos(pb[2]), np.sin(pb[2]), scale, o, lam_a[q], lam_b[q])
+            _constraints(ka, counts[i], rows[i], pa[0], pa[1], np.cos(pa[2]), np.sin(pa[2]), o[O_PA], o[O_PA + 1], con_a[q])
+            _constraints(kb, counts[j], rows[j], pb[0], pb[1], np.cos(pb[2]), np.sin(pb[2]), o[O_PB], o[O_PB + 1], con_b[q])
+        else:
+            _convex_pair(ka, counts[i], rows[i], pa, kb, counts[j], rows[j], pb, scale, warm[q], o,
+                         lam_a[q], lam_b[q], con_a[q], con_b[q])
+            if o[O_INT] > 0.5:
+                for k in range(MAX_R):
+                    lam_a[q, k] = 0.0
+                    lam_b[q, k] = 0.0
+                _constraints(ka, counts[i], rows[i], pa[0], pa[1], np.cos(pa[2]), np.sin(pa[2]), o[O_PA], o[O_PA + 1], con_a[q])
+                _constraints(kb, counts[j], rows[j], pb[0], pb[1], np.cos(pb[2]), np.sin(pb[2]), o[O_PB], o[O_PB + 1], con_b[q])
+        _grad_rows(o, pa, pb)

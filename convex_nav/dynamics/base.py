@@ -1,0 +1,140 @@
+"""Control-affine dynamics ``x_dot = f(x) + g(x) u`` on the pose ``x = (px, py, theta)``.
+
+A model is a small frozen dataclass exposing pure ``f(x)``, ``g(x)`` and box input bounds
+``u_low <= u <= u_high`` (paper Sec. VIII-A). :meth:`Dynamics.step` integrates one zero-order-hold
+period ``dt``; the base class uses RK4 with ``substeps`` sub-steps, and models with a closed form for
+constant inputs override :meth:`Dynamics.step_batch` with it. Angles are wrapped to ``[-pi, pi)``.
+
+Every method is pure: it neither reads nor writes any state but its arguments.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+Array = NDArray[np.float64]
+
+__all__ = ["Dynamics", "wrap_angle"]
+
+
+def wrap_angle(theta: ArrayLike) -> Array:
+    """Wrap angles to ``[-pi, pi)``."""
+    return (np.asarray(theta, dtype=np.float64) + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def _positive(value: float, name: str) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: must be a positive finite number, got {value!r}") from None
+    if not np.isfinite(v) or v <= 0.0:
+        raise ValueError(f"{name}: must be a positive finite number, got {value!r}")
+    return v
+
+
+@dataclass(frozen=True)
+class Dynamics(ABC):
+    """Base class of control-affine models ``x_dot = f(x) + g(x) u`` with box input bounds.
+
+    Subclasses set ``input_dim`` and implement ``f``, ``g`` (and, for speed, the batched forms
+    ``f_batch``/``g_batch``) and the bounds. Equal models (same type, same fields) compare equal, so
+    an environment integrates all agents sharing a model in one :meth:`step_batch` call.
+    """
+
+    state_dim: ClassVar[int] = 3
+    input_dim: ClassVar[int]
+
+    # --- the model ------------------------------------------------------------------------------
+    @abstractmethod
+    def f_batch(self, x: Array) -> Array:
+        """Drift ``f(x)`` for a batch of poses, (k, 3) -> (k, 3)."""
+
+    @abstractmethod
+    def g_batch(self, x: Array) -> Array:
+        """Input matrix ``g(x)`` for a batch of poses, (k, 3) -> (k, 3, m)."""
+
+    @property
+    @abstractmethod
+    def u_low(self) -> Array:
+        """Lower input bounds, shape (m,)."""
+
+    @property
+    @abstractmethod
+    def u_high(self) -> Array:
+        """Upper input bounds, shape (m,)."""
+
+    def f(self, x: ArrayLike) -> Array:
+        """Drift ``f(x)``, shape (3,)."""
+        return self.f_batch(self._pose(x)[None])[0]
+
+    def g(self, x: ArrayLike) -> Array:
+        """Input matrix ``g(x)``, shape (3, m)."""
+        return self.g_batch(self._pose(x)[None])[0]
+
+    def xdot(self, x: ArrayLike, u: ArrayLike) -> Array:
+        """``f(x) + g(x) u``, shape (3,)."""
+        xx = self._pose(x)
+        uu = self._input(u)
+        return self.f(xx) + self.g(xx) @ uu
+
+    def clip(self, u: ArrayLike) -> Array:
+        """``u`` clipped to the input bounds."""
+        return np.clip(self._input(u), self.u_low, self.u_high)
+
+    # --- integration ------------------------------------------------------------------------------
+    def step(self, x: ArrayLike, u: ArrayLike, dt: float, substeps: int = 1) -> Array:
+        """Pose after holding ``u`` constant for ``dt`` seconds (angle wrapped), shape (3,).
+
+        ``u`` is used as given (call :meth:`clip` first to respect the bounds).
+        """
+        xx = self._pose(x)
+        uu = self._input(u)
+        return self.step_batch(xx[None], uu[None], _positive(dt, "dt"), substeps)[0]
+
+    def step_batch(self, x: Array, u: Array, dt: float, substeps: int = 1) -> Array:
+        """:meth:`step` for a batch: poses (k, 3), inputs (k, m) -> poses (k, 3). No validation.
+
+        Default: classical RK4 with ``substeps`` equal sub-steps. Models with a closed form for
+        constant inputs override this (and then ignore ``substeps``).
+        """
+        h = dt / substeps
+        y = np.array(x, dtype=np.float64)
+        for _ in range(substeps):
+            k1 = self._rhs(y, u)
+            k2 = self._rhs(y + 0.5 * h * k1, u)
+            k3 = self._rhs(y + 0.5 * h * k2, u)
+            k4 = self._rhs(y + h * k3, u)
+            y = y + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        y[:, 2] = wrap_angle(y[:, 2])
+        return y
+
+    def step_rk4(self, x: ArrayLike, u: ArrayLike, dt: float, substeps: int = 1) -> Array:
+        """RK4 integration even for models with a closed form (the tests compare the two)."""
+        xx = self._pose(x)
+        uu = self._input(u)
+        return Dynamics.step_batch(self, xx[None], uu[None], _positive(dt, "dt"), substeps)[0]
+
+    def _rhs(self, x: Array, u: Array) -> Array:
+        return self.f_batch(x) + np.einsum("kij,kj->ki", self.g_batch(x), u)
+
+    # --- validation -------------------------------------------------------------------------------
+    def _pose(self, x: ArrayLike) -> Array:
+        xx = np.asarray(x, dtype=np.float64)
+        if xx.shape != (3,):
+            raise ValueError(f"x: expected a pose of shape (3,), got {xx.shape}")
+        if not np.all(np.isfinite(xx)):
+            raise ValueError("x: contains NaN or inf")
+        return xx
+
+    def _input(self, u: ArrayLike) -> Array:
+        uu = np.asarray(u, dtype=np.float64)
+        if uu.shape != (self.input_dim,):
+            raise ValueError(f"u: expected an input of shape ({self.input_dim},), got {uu.shape}")
+        if not np.all(np.isfinite(uu)):
+            raise ValueError("u: contains NaN or inf")
+        return uu

@@ -1,0 +1,60 @@
+"""Single integrator on SE(2), paper eq. (36): ``x1_dot = v1, x2_dot = v2, x3_dot = omega``."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+from typing import ClassVar
+
+import numpy as np
+
+from convex_nav.dynamics.base import Array, Dynamics, _positive, wrap_angle
+
+__all__ = ["Integrator"]
+
+
+@dataclass(frozen=True)
+class Integrator(Dynamics):
+    """Eq. (36): ``f(x) = 0``, ``g(x) = I_3``, input ``u = (v1, v2, omega)`` (world-frame velocity).
+
+    Bounds: ``|v1|, |v2| <= v_max`` (m/s) and ``|omega| <= omega_max`` (rad/s).
+    """
+
+    v_max: float = 2.0
+    """Largest speed along each world axis (m/s)."""
+    omega_max: float = 1.0
+    """Largest angular speed (rad/s)."""
+
+    input_dim: ClassVar[int] = 3
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "v_max", _positive(self.v_max, "v_max"))
+        object.__setattr__(self, "omega_max", _positive(self.omega_max, "omega_max"))
+
+    @cached_property
+    def _bounds(self) -> tuple[Array, Array]:
+        hi = np.array([self.v_max, self.v_max, self.omega_max])
+        lo = -hi
+        lo.setflags(write=False)
+        hi.setflags(write=False)
+        return lo, hi
+
+    @property
+    def u_low(self) -> Array:
+        return self._bounds[0]
+
+    @property
+    def u_high(self) -> Array:
+        return self._bounds[1]
+
+    def f_batch(self, x: Array) -> Array:
+        return np.zeros((x.shape[0], 3))
+
+    def g_batch(self, x: Array) -> Array:
+        return np.broadcast_to(np.eye(3), (x.shape[0], 3, 3)).copy()
+
+    def step_batch(self, x: Array, u: Array, dt: float, substeps: int = 1) -> Array:
+        """Closed form for constant input: ``x + dt u`` (exact; ``substeps`` is ignored)."""
+        y = x + dt * u
+        y[:, 2] = wrap_angle(y[:, 2])
+        return y
