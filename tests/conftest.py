@@ -1,0 +1,150 @@
+"""Shared hypothesis strategies for random convex shapes and poses.
+
+Generic on purpose (other test modules import from here): every strategy returns real
+``convex_nav.geometry`` shapes or pose arrays, never anything specific to one test.
+
+* ``poses(spread)``                      -- (3,) arrays (px, py, theta)
+* ``convex_polygons(...)``               -- random strictly convex polygons (vertices in convex
+                                            position on a stretched, rotated, shifted circle)
+* ``ellipses()``, ``superellipses()``    -- axis lengths in [lo, hi] * scale, p in {4, 6, 8}
+* ``disc_intersections(...)``            -- 1..4 discs whose intersection is a proper, non-redundant
+                                            lens / Reuleaux-like region (constructions are cached: the
+                                            geometry constructor runs an optimiser)
+* ``strictly_convex_shapes()``, ``any_shapes()``
+* ``scales``                             -- the length scales 1e-3 .. 1e3 used by the scale tests
+* ``paper_robots()``                     -- the five strictly convex robots of the paper's Sec. VIII
+
+Parameters are drawn from integer grids where a construction is expensive, so hypothesis' repeats
+and shrinks hit the cache.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+from hypothesis import assume
+from hypothesis import strategies as st
+
+from convex_nav.geometry import ConvexPolygon, DiscIntersection, Ellipse, Superellipse
+
+SCALES = (1e-3, 1e-2, 1e-1, 1.0, 1e1, 1e2, 1e3)
+scales = st.sampled_from(SCALES)
+
+_angle = st.floats(-np.pi, np.pi, allow_nan=False, allow_infinity=False)
+
+
+@st.composite
+def poses(draw, spread: float = 3.0, theta: bool = True) -> np.ndarray:
+    """A pose (px, py, theta) with |p_i| <= spread."""
+    coord = st.floats(-spread, spread, allow_nan=False, allow_infinity=False)
+    t = draw(_angle) if theta else 0.0
+    return np.array([draw(coord), draw(coord), t])
+
+
+@st.composite
+def unit_vectors(draw) -> np.ndarray:
+    t = draw(_angle)
+    return np.array([np.cos(t), np.sin(t)])
+
+
+def polygon_vertices(
+    n: int, gaps: np.ndarray, radius: float, aspect: float, rot: float, offset: np.ndarray
+) -> np.ndarray:
+    """n points on a circle (angular gaps ``gaps``), stretched by ``aspect`` along x, rotated, shifted."""
+    t = np.cumsum(gaps) - gaps[0]
+    pts = radius * np.stack([aspect * np.cos(t), np.sin(t)], axis=1)
+    c, s = np.cos(rot), np.sin(rot)
+    return pts @ np.array([[c, -s], [s, c]]).T + offset
+
+
+@st.composite
+def convex_polygons(
+    draw,
+    min_n: int = 3,
+    max_n: int = 8,
+    scale: float | None = 1.0,
+    max_aspect: float = 6.0,
+    offset: bool = True,
+) -> ConvexPolygon:
+    """Random strictly convex polygon, circumradius ~ scale (scale=None draws one from SCALES)."""
+    s = draw(scales) if scale is None else scale
+    n = draw(st.integers(min_n, max_n))
+    # angular gaps >= 0.25 * (2 pi / n): vertices well separated, no collinear triples
+    w = np.array(draw(st.lists(st.floats(0.25, 1.0), min_size=n, max_size=n)))
+    gaps = 2 * np.pi * w / w.sum()
+    radius = s * draw(st.floats(0.5, 2.0))
+    aspect = draw(st.floats(1.0 / max_aspect, max_aspect))
+    rot = draw(_angle)
+    off = np.array(draw(st.tuples(st.floats(-0.3, 0.3), st.floats(-0.3, 0.3)))) * s if offset else np.zeros(2)
+    return ConvexPolygon(polygon_vertices(n, gaps, radius, aspect, rot, off))
+
+
+@st.composite
+def ellipses(draw, lo: float = 0.3, hi: float = 2.0, scale: float = 1.0) -> Ellipse:
+    return Ellipse(scale * draw(st.floats(lo, hi)), scale * draw(st.floats(lo, hi)))
+
+
+@st.composite
+def superellipses(draw, lo: float = 0.3, hi: float = 2.0, scale: float = 1.0, ps=(4, 6, 8)) -> Superellipse:
+    return Superellipse(scale * draw(st.floats(lo, hi)), scale * draw(st.floats(lo, hi)), draw(st.sampled_from(ps)))
+
+
+@functools.lru_cache(maxsize=4096)
+def _disc_intersection(key: tuple) -> DiscIntersection | None:
+    k, base, jit, R, d, c1, scale = key
+    if k == 1:
+        centers = np.array([c1], dtype=float) / 10.0
+        radii = np.array(R[:1], dtype=float) / 10.0
+    else:
+        ang = base * np.pi / 18 + 2 * np.pi * np.arange(k) / k + np.array(jit) * 0.1 * np.pi / k
+        u = np.stack([np.cos(ang), np.sin(ang)], axis=1)
+        radii = np.array(R, dtype=float) / 10.0
+        depth = np.array(d, dtype=float) / 10.0
+        centers = -u * (radii - depth)[:, None]
+    try:
+        return DiscIntersection(centers * scale, radii * scale)
+    except ValueError:
+        return None
+
+
+@st.composite
+def disc_intersections(draw, min_k: int = 1, max_k: int = 4, scale: float = 1.0) -> DiscIntersection:
+    """Intersection of k discs: disc k's boundary passes at depth d_k from the body origin in direction
+    u_k (directions spread around the circle), so every disc owns an arc of the boundary."""
+    k = draw(st.integers(min_k, max_k))
+    ints = lambda lo, hi: tuple(draw(st.lists(st.integers(lo, hi), min_size=k, max_size=k)))  # noqa: E731
+    key = (
+        k,
+        draw(st.integers(0, 35)),
+        ints(-3, 3),
+        ints(8, 30),
+        ints(3, 10),
+        tuple(draw(st.lists(st.integers(-5, 5), min_size=2, max_size=2))),
+        float(scale),
+    )
+    shape = _disc_intersection(key)
+    assume(shape is not None)
+    return shape
+
+
+def strictly_convex_shapes(scale: float = 1.0) -> st.SearchStrategy:
+    return st.one_of(
+        ellipses(scale=scale),
+        superellipses(scale=scale),
+        disc_intersections(scale=scale),
+    )
+
+
+def any_shapes(scale: float = 1.0) -> st.SearchStrategy:
+    return st.one_of(convex_polygons(scale=scale), strictly_convex_shapes(scale=scale))
+
+
+@functools.lru_cache(maxsize=1)
+def paper_robots() -> tuple:
+    """Robots 1..5 of the paper's Sec. VIII: superellipse p=4 (1.5, 1), intersection of three discs,
+    intersection of two discs, an ellipse, superellipse p=6 (2, 1)."""
+    ang = np.pi / 2 + 2 * np.pi * np.arange(3) / 3
+    three = DiscIntersection(-0.6 * np.stack([np.cos(ang), np.sin(ang)], axis=1), np.full(3, 1.3))
+    two = DiscIntersection(np.array([[0.0, 0.55], [0.0, -0.55]]), np.array([1.0, 1.0]))
+    return (Superellipse(1.5, 1.0, 4), three, two, Ellipse(1.2, 0.7), Superellipse(2.0, 1.0, 6))
