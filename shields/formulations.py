@@ -1,0 +1,144 @@
+"""How a pair's NCBF condition ``h_dot >= -alpha(h - margin)`` becomes QP rows.
+
+A :class:`Formulation` maps the pairs of one step to linear constraints on the stacked inputs ``u`` and
+(optionally) auxiliary variables of its own, returned as :class:`Blocks`.
+
+``envelope`` (default) -- the value-function gradient. For a pair with unique multipliers lambda* and a
+unique minimiser z* (one strictly convex set, Lem. 2 and 6; LICQ, Assumption 3.c / 4.b), the
+sensitivity theorem for optimal values of convex programs (Danskin / envelope theorem, e.g. Bonnans &
+Shapiro, Thm. 4.24) gives ``grad_x h = grad_x L(x, z*, lambda*) = sum_k lambda*_k grad_x A_k(x, z*)``;
+strict complementarity is not needed (rows with lambda*_k = 0 drop out). Proof sketch in 2-D: h(x) is
+the minimum over z of ``||z_a - z_b||^2`` with z_a, z_b ranging over sets that move rigidly with the
+poses; writing z = T_x(w) for body-frame points w, h(x) = min_w phi(x, w) with phi smooth in x and the
+feasible set of w fixed, so Danskin's theorem gives the directional derivative
+``h'(x; d) = min_{w in W*} grad_x phi(x, w) . d`` -- the minimum over the optimal set. With z* unique
+this is a gradient and equals the multiplier form above (stationarity (14a) turns
+``sum_k lambda_k grad_x A_k`` into the rigid-motion velocity of the witness points). For polygon pairs
+W* may be a segment; phi is linear along it in the witness (the cost is quadratic and the segment is
+parallel to the separating hyperplane), so the minimum over W* is attained at one of its two extreme
+witness pairs: one row per extreme pair, and requiring both rows is exactly ``min >= bound``.
+Hence every row is linear in u and the constraint is ``h'(x; f + g u) >= -alpha(h - margin)`` itself,
+not a bound on it. Across switches of the active set (lambda*_k reaching 0, Z* becoming a segment) the
+right-derivative argument of Lem. 1 applies to the Dini derivative, which is what the rows bound.
+
+``paper`` -- the paper's formulations, eq. (35) for polygon pairs and (16)/(19) or (23) for pairs with a
+strictly convex shape; see :mod:`shields.paper`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from convex_nav.distance import BatchResult
+
+if TYPE_CHECKING:
+    from shields.ncbf import NCBFFilter
+
+Array = NDArray[np.float64]
+
+
+@dataclass
+class PairContext:
+    """What a formulation sees at one step."""
+
+    filt: NCBFFilter
+    X: Array  # agent poses (n, 3)
+    F: Array  # drift f (n, 3)
+    G: Array  # input matrices g (n, 3, m_max), zero padded
+    pairs: NDArray[np.int64]  # (P, 2) indices into agents + obstacles
+    res: BatchResult
+    keep: NDArray[np.int64]  # pairs entering the QP (not intersecting)
+
+
+@dataclass
+class Blocks:
+    """Rows ``lo <= C [u; aux] <= hi`` and bounds on the auxiliary variables."""
+
+    C: Array
+    lo: Array
+    hi: Array
+    n_aux: int = 0
+    aux_lo: Array = field(default_factory=lambda: np.zeros(0))
+    aux_hi: Array = field(default_factory=lambda: np.zeros(0))
+    aux_weight: float = 1e-6
+    predicted_hdot: Callable[[Array], Array] | None = None
+    """Per kept pair, the h_dot lower bound the rows enforce, at a solution vector [u; aux]."""
+
+
+class Formulation:
+    name = "base"
+
+    def __init__(self, filt: NCBFFilter):
+        self.filt = filt
+
+    def build(self, ctx: PairContext) -> Blocks:
+        raise NotImplementedError
+
+
+class EnvelopeFormulation(Formulation):
+    """One row per pair and extreme witness pair: ``grad_x h . (f + g u) >= -alpha(h - margin)``."""
+
+    name = "envelope"
+
+    def build(self, ctx: PairContext) -> Blocks:
+        f = self.filt
+        n, n_u = f.n, f.n_u
+        keep = ctx.keep
+        res = ctx.res
+        nw = res.n_witness[keep]
+        # one row per (kept pair, witness)
+        q_idx = np.repeat(keep, nw)
+        w_idx = np.concatenate([np.arange(k) for k in nw]) if len(nw) else np.zeros(0, np.int64)
+        i = ctx.pairs[q_idx, 0]
+        j = ctx.pairs[q_idx, 1]
+        ga = res.grad_a[q_idx, w_idx]  # (R, 3)
+        gb = res.grad_b[q_idx, w_idx]
+        R = len(q_idx)
+        C = np.zeros((R, n_u))
+        drift = np.einsum("rk,rk->r", ga, ctx.F[i])
+        rows_a = np.einsum("rk,rkm->rm", ga, ctx.G[i])  # (R, m_max)
+        is_agent_b = j < n
+        jb = np.where(is_agent_b, j, 0)
+        rows_b = np.einsum("rk,rkm->rm", gb, ctx.G[jb]) * is_agent_b[:, None]
+        drift = drift + np.einsum("rk,rk->r", gb, ctx.F[jb]) * is_agent_b
+        for r in range(R):
+            oa = f.u_offsets[i[r]]
+            ma = f.m_dims[i[r]]
+            C[r, oa : oa + ma] = rows_a[r, :ma]
+            if is_agent_b[r]:
+                ob = f.u_offsets[j[r]]
+                mb = f.m_dims[j[r]]
+                C[r, ob : ob + mb] += rows_b[r, :mb]
+        h = res.h[q_idx]
+        lo = -f.alpha(h - f.config.margin) - drift
+        hi = np.full(R, np.inf)
+        starts = np.concatenate([[0], np.cumsum(nw)]).astype(np.int64)
+
+        def predicted(v: Array, C: Array = C, drift: Array = drift, starts: Array = starts) -> Array:
+            val = C @ v[:n_u] + drift
+            return np.array([val[starts[k] : starts[k + 1]].min() for k in range(len(starts) - 1)])
+
+        return Blocks(C=C, lo=lo, hi=hi, predicted_hdot=predicted)
+
+
+def _paper(filt: NCBFFilter) -> Formulation:
+    from shields.paper import PaperFormulation
+
+    return PaperFormulation(filt)
+
+
+FORMULATIONS: dict[str, Callable[[Any], Formulation]] = {
+    "envelope": EnvelopeFormulation,
+    "paper": _paper,
+}
+
+
+def make_formulation(name: str, filt: NCBFFilter) -> Formulation:
+    if name not in FORMULATIONS:
+        raise ValueError(f"formulation: unknown {name!r}; valid: {sorted(FORMULATIONS)}")
+    return FORMULATIONS[name](filt)
