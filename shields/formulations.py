@@ -35,6 +35,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from convex_nav.distance import BatchResult
+from shields._assembly import envelope_rows
 
 if TYPE_CHECKING:
     from shields.ncbf import NCBFFilter
@@ -87,41 +88,19 @@ class EnvelopeFormulation(Formulation):
 
     def build(self, ctx: PairContext) -> Blocks:
         f = self.filt
-        n, n_u = f.n, f.n_u
-        keep = ctx.keep
         res = ctx.res
-        nw = res.n_witness[keep]
-        # one row per (kept pair, witness)
-        q_idx = np.repeat(keep, nw)
-        w_idx = np.concatenate([np.arange(k) for k in nw]) if len(nw) else np.zeros(0, np.int64)
-        i = ctx.pairs[q_idx, 0]
-        j = ctx.pairs[q_idx, 1]
-        ga = res.grad_a[q_idx, w_idx]  # (R, 3)
-        gb = res.grad_b[q_idx, w_idx]
-        R = len(q_idx)
-        C = np.zeros((R, n_u))
-        drift = np.einsum("rk,rk->r", ga, ctx.F[i])
-        rows_a = np.einsum("rk,rkm->rm", ga, ctx.G[i])  # (R, m_max)
-        is_agent_b = j < n
-        jb = np.where(is_agent_b, j, 0)
-        rows_b = np.einsum("rk,rkm->rm", gb, ctx.G[jb]) * is_agent_b[:, None]
-        drift = drift + np.einsum("rk,rk->r", gb, ctx.F[jb]) * is_agent_b
-        for r in range(R):
-            oa = f.u_offsets[i[r]]
-            ma = f.m_dims[i[r]]
-            C[r, oa : oa + ma] = rows_a[r, :ma]
-            if is_agent_b[r]:
-                ob = f.u_offsets[j[r]]
-                mb = f.m_dims[j[r]]
-                C[r, ob : ob + mb] += rows_b[r, :mb]
-        h = res.h[q_idx]
+        C, drift, owner = envelope_rows(ctx.pairs, np.ascontiguousarray(ctx.keep), res.n_witness,
+                                        np.ascontiguousarray(res.grad_a), np.ascontiguousarray(res.grad_b),
+                                        ctx.F, ctx.G, f.u_offsets, f.m_dims, f.n, f.n_u)
+        h = res.h[ctx.keep][owner]
         lo = -f.alpha(h - f.config.margin) - drift
-        hi = np.full(R, np.inf)
-        starts = np.concatenate([[0], np.cumsum(nw)]).astype(np.int64)
+        hi = np.full(C.shape[0], np.inf)
+        n_u, nk = f.n_u, len(ctx.keep)
 
-        def predicted(v: Array, C: Array = C, drift: Array = drift, starts: Array = starts) -> Array:
-            val = C @ v[:n_u] + drift
-            return np.array([val[starts[k] : starts[k + 1]].min() for k in range(len(starts) - 1)])
+        def predicted(v: Array, C: Array = C, drift: Array = drift, owner: Array = owner) -> Array:
+            out = np.full(nk, np.inf)
+            np.minimum.at(out, owner, C @ v[:n_u] + drift)
+            return out
 
         return Blocks(C=C, lo=lo, hi=hi, predicted_hdot=predicted)
 

@@ -149,9 +149,11 @@ class NCBFFilter:
         for i, d in enumerate(self.dynamics):
             groups.setdefault(d, []).append(i)
         self._groups = [(d, np.array(ix, dtype=np.int64)) for d, ix in groups.items()]
-        self._warm: dict[tuple[int, int], Array] = {}
+        self._warm = np.zeros((n + m, n + m, 2))
+        self._mask = np.arange(self.m_max)[None, :] < self.m_dims[:, None]
         self.fallback_count = 0
         self.steps = 0
+        self._fixed_cache: dict[tuple[int, float], tuple[Array, Array]] = {}
         iu, ju = np.triu_indices(n, 1)
         self._aa_pairs = np.stack([iu, ju], axis=1).astype(np.int64)
         ia, ko = np.meshgrid(np.arange(n), np.arange(m), indexing="ij")
@@ -210,19 +212,27 @@ class NCBFFilter:
             U = np.asarray(u_nominal, dtype=np.float64)
             if U.shape != (self.n, self.m_max):
                 raise ValueError(f"u_nominal: expected shape ({self.n}, {self.m_max}) (padded), got {U.shape}")
-        for i in range(self.n):
-            if not np.all(np.isfinite(U[i, : self.m_dims[i]])):
-                raise ValueError(f"u_nominal: non-finite input for agent {self.names[i]!r}")
+        bad = ~np.all(np.isfinite(U) | ~self._mask, axis=1)
+        if bad.any():
+            raise ValueError(f"u_nominal: non-finite input for agent {self.names[int(np.argmax(bad))]!r}")
         return X, U
 
     def _stack(self, U: Array) -> Array:
-        return np.concatenate([U[i, : self.m_dims[i]] for i in range(self.n)])
+        return U[self._mask]
 
     def _unstack(self, u: Array) -> Array:
         out = np.zeros((self.n, self.m_max))
-        for i in range(self.n):
-            out[i, : self.m_dims[i]] = u[self.u_offsets[i] : self.u_offsets[i + 1]]
+        out[self._mask] = u
         return out
+
+    def _fixed(self, n_aux: int, aux_weight: float) -> tuple[Array, Array]:
+        key = (n_aux, aux_weight)
+        got = self._fixed_cache.get(key)
+        if got is None:
+            n_var = self.n_u + n_aux
+            H = np.diag(np.concatenate([np.full(self.n_u, 2.0), np.full(n_aux, 2.0 * aux_weight)]))
+            got = self._fixed_cache[key] = (H, np.eye(n_var))
+        return got
 
     def candidate_pairs(self, X: Array) -> NDArray[np.int64]:
         """Pairs (agent-agent, agent-obstacle) whose bounding discs are within ``radius``."""
@@ -237,11 +247,7 @@ class NCBFFilter:
     def distances(self, X: Array, pairs: NDArray[np.int64]) -> BatchResult:
         P = self._all_poses
         P[: self.n] = X
-        warm = np.zeros((pairs.shape[0], 2))
-        for q, (i, j) in enumerate(pairs):
-            w = self._warm.get((int(i), int(j)))
-            if w is not None:
-                warm[q] = w
+        warm = self._warm[pairs[:, 0], pairs[:, 1]]
         res = self._batch.compute(P, pairs, warm_start=warm, validate=False)
         return res
 
@@ -267,18 +273,17 @@ class NCBFFilter:
         h_min = np.full(self.n, np.inf)
         if pairs.shape[0] == 0:
             u = np.clip(u_nom, self.u_low, self.u_high)
-            return self._finish(U, u, "unconstrained", False, False, h_min, pairs, np.zeros(0), np.zeros(0), 0, t0, {})
+            zero = {"distance_s": 0.0, "assembly_s": 0.0, "qp_s": 0.0}
+            return self._finish(U, u, "unconstrained", False, False, h_min, pairs, np.zeros(0), np.zeros(0), 0, t0, zero)
         res = self.distances(X, pairs)
         t1 = time.perf_counter() if cfg.timings else 0.0
         h = res.h.copy()
         inter = res.intersecting.copy()
-        for q in range(pairs.shape[0]):
-            i, j = int(pairs[q, 0]), int(pairs[q, 1])
-            h_min[i] = min(h_min[i], h[q])
-            if j < self.n:
-                h_min[j] = min(h_min[j], h[q])
-            if not inter[q]:
-                self._warm[(i, j)] = res.direction[q].copy()
+        np.minimum.at(h_min, pairs[:, 0], h)
+        ag = pairs[:, 1] < self.n
+        np.minimum.at(h_min, pairs[ag, 1], h[ag])
+        ok = ~inter
+        self._warm[pairs[ok, 0], pairs[ok, 1]] = res.direction[ok]
         colliding = bool(inter.any())
         keep = np.flatnonzero(~inter)
         F, G = self.drift_and_input(X)
@@ -286,11 +291,10 @@ class NCBFFilter:
         blocks = self._formulation.build(ctx)
         t2 = time.perf_counter() if cfg.timings else 0.0
         n_var = self.n_u + blocks.n_aux
-        Hd = np.concatenate([np.full(self.n_u, 2.0), np.full(blocks.n_aux, 2.0 * blocks.aux_weight)])
-        H = np.diag(Hd)
+        H, eye = self._fixed(blocks.n_aux, blocks.aux_weight)
         c = np.concatenate([-2.0 * u_nom, np.zeros(blocks.n_aux)])
         # simple bounds first (u in U, aux bounds), then the rows
-        Cfull = np.vstack([np.eye(n_var), blocks.C]) if blocks.C.shape[0] else np.eye(n_var)
+        Cfull = np.vstack([eye, blocks.C]) if blocks.C.shape[0] else eye
         lo = np.concatenate([self.u_low, blocks.aux_lo, blocks.lo])
         hi = np.concatenate([self.u_high, blocks.aux_hi, blocks.hi])
         sol = self.backend.solve(H, c, Cfull, lo, hi)
@@ -321,7 +325,7 @@ class NCBFFilter:
                 pairs: NDArray[np.int64], h: Array, pred: Array, rows: int, t0: float,
                 timings: dict[str, float]) -> tuple[Array, ShieldReport]:
         u_safe = self._unstack(u)
-        corr = np.linalg.norm(u_safe - U * (np.arange(self.m_max)[None, :] < self.m_dims[:, None]), axis=1)
+        corr = np.linalg.norm(u_safe - U * self._mask, axis=1)
         if self.config.timings:
             timings = dict(timings)
             timings["total_s"] = time.perf_counter() - t0
