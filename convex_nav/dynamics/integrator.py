@@ -8,7 +8,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from convex_nav.dynamics.base import Array, Dynamics, _positive, wrap_angle
+from convex_nav.dynamics.base import Array, Dynamics, _positive
 
 __all__ = ["Integrator"]
 
@@ -56,5 +56,8 @@ class Integrator(Dynamics):
     def step_batch(self, x: Array, u: Array, dt: float, substeps: int = 1) -> Array:
         """Closed form for constant input: ``x + dt u`` (exact; ``substeps`` is ignored)."""
         y = x + dt * u
-        y[:, 2] = wrap_angle(y[:, 2])
+        th = y[:, 2]
+        th += np.pi
+        np.mod(th, 2.0 * np.pi, out=th)
+        th -= np.pi
         return y

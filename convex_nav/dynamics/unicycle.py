@@ -7,14 +7,14 @@ from functools import cached_property
 from typing import ClassVar
 
 import numpy as np
+from numba import njit
 
-from convex_nav.dynamics.base import Array, Dynamics, _positive, wrap_angle
+from convex_nav.dynamics.base import Array, Dynamics, _positive
 
 __all__ = ["Unicycle"]
 
-# below this |omega dt| the arc formulas use their Taylor series (error ~ (omega dt)^6 / 5040)
-_SERIES_BELOW = 1e-3
-
+# below this |omega dt| the arc formulas use their Taylor series
+_SERIES_BELOW = 1e-2
 
 @dataclass(frozen=True)
 class Unicycle(Dynamics):
@@ -75,21 +75,29 @@ class Unicycle(Dynamics):
     def step_batch(self, x: Array, u: Array, dt: float, substeps: int = 1) -> Array:
         """Closed form for constant ``(v, omega)``: an arc of a circle (exact; ``substeps`` ignored).
 
-        With ``d = omega dt``: ``p' = p + v dt [A cos th - B sin th, A sin th + B cos th]`` where
-        ``A = sin(d)/d`` and ``B = (1 - cos d)/d`` (series for small ``|d|``), ``th' = th + d``.
+        With ``d = omega dt``: ``p' = p + v dt [A cos th - B sin th, A sin th + B cos th]``,
+        ``th' = th + d``, where ``A = sin(d)/d`` and ``B = (1 - cos d)/d``; for ``|d| < 1e-2`` their
+        series ``A = 1 - d^2/6 + d^4/120``, ``B = d/2 - d^3/24 + d^5/720`` (truncation below 1e-16, no cancellation).
         """
-        th = x[:, 2]
-        v = u[:, 0]
-        d = u[:, 1] * dt
-        small = np.abs(d) < _SERIES_BELOW
-        d_safe = np.where(small, 1.0, d)
-        d2 = d * d
-        A = np.where(small, 1.0 - d2 / 6.0 + d2 * d2 / 120.0, np.sin(d_safe) / d_safe)
-        B = np.where(small, d * (0.5 - d2 / 24.0 + d2 * d2 / 720.0), (1.0 - np.cos(d_safe)) / d_safe)
+        out = np.empty((x.shape[0], 3))
+        _arc_step(np.ascontiguousarray(x, dtype=np.float64), np.ascontiguousarray(u, dtype=np.float64), float(dt), out)
+        return out
+
+
+@njit(cache=True)
+def _arc_step(x, u, dt, out):  # type: ignore[no-untyped-def]
+    for k in range(x.shape[0]):
+        th = x[k, 2]
+        vdt = u[k, 0] * dt
+        d = u[k, 1] * dt
+        if abs(d) < _SERIES_BELOW:
+            d2 = d * d
+            A = 1.0 - d2 / 6.0 + d2 * d2 / 120.0
+            B = d * (0.5 - d2 / 24.0 + d2 * d2 / 720.0)
+        else:
+            A = np.sin(d) / d
+            B = (1.0 - np.cos(d)) / d
         c, s = np.cos(th), np.sin(th)
-        vdt = v * dt
-        y = np.empty_like(x)
-        y[:, 0] = x[:, 0] + vdt * (A * c - B * s)
-        y[:, 1] = x[:, 1] + vdt * (A * s + B * c)
-        y[:, 2] = wrap_angle(th + d)
-        return y
+        out[k, 0] = x[k, 0] + vdt * (A * c - B * s)
+        out[k, 1] = x[k, 1] + vdt * (A * s + B * c)
+        out[k, 2] = (th + d + np.pi) % (2.0 * np.pi) - np.pi
