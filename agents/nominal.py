@@ -96,3 +96,44 @@ def nominal_inputs(world: Any, controller: Proportional) -> Array:
         else:
             raise ValueError(f"world.dynamics[{i}]: no nominal controller for {type(dyn).__name__}")
     return U
+
+
+class ViaPoints:
+    """Steer each agent through its via points (e.g. a doorway) before its goal, with ``base``.
+
+    ``via[i]`` is a list of (x, y) points for agent i; an agent moves on to its next point once within
+    ``tol`` of the current one. Stateful: call :meth:`reset` at the start of every episode.
+    """
+
+    def __init__(self, via: dict[int, list[tuple[float, float]]], base: Proportional | None = None,
+                 tol: float = 0.3):
+        self.via = {int(k): [np.asarray(p, dtype=np.float64) for p in v] for k, v in via.items()}
+        self.base = base or Proportional()
+        self.tol = float(tol)
+        self.reset()
+
+    def reset(self) -> None:
+        self._next = {k: 0 for k in self.via}
+
+    def __call__(self, world: Any) -> Array:
+        goals = np.array(world.goals, dtype=np.float64, copy=True)
+        for i, pts in self.via.items():
+            if i >= len(goals):
+                continue
+            k = self._next[i]
+            while k < len(pts) and np.linalg.norm(world.poses[i, :2] - pts[k]) <= self.tol:
+                k += 1
+            self._next[i] = k
+            if k < len(pts):
+                goals[i] = pts[k]
+        view = _GoalView(world, goals)
+        return nominal_inputs(view, self.base)
+
+
+class _GoalView:
+    def __init__(self, world: Any, goals: Array):
+        self._w = world
+        self.goals = goals
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._w, name)

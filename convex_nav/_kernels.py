@@ -50,7 +50,11 @@ O_NWIT = 10
 O_W0A, O_W0B, O_W1A, O_W1B = 11, 13, 15, 17
 O_STATUS, O_ITERS, O_PSI = 19, 20, 21
 O_GRAD = 22  # 2 witness pairs x (grad_a(3), grad_b(3)) = 12 columns
-NOUT = O_GRAD + 12
+O_NPIECE = O_GRAD + 12
+MAX_PIECES = 12
+O_PIECE = O_NPIECE + 1  # per piece: h_k, grad_a(3), grad_b(3)
+PIECE_W = 7
+NOUT = O_PIECE + PIECE_W * MAX_PIECES
 
 STATUS_OK = 0
 STATUS_MAXITER = 1
@@ -522,7 +526,7 @@ def _point_segment(qx, qy, ax, ay, bx, by):
 
 
 @njit(cache=True)
-def _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, o, la, lb):
+def _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, lb):
     VA = np.empty((na, 2))
     NA = np.empty((na, 2))
     OA = np.empty(na)
@@ -637,6 +641,36 @@ def _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, o, la, lb):
                 d2 = q
                 zax, zay, zbx, zby = cx, cy, VB[j, 0], VB[j, 1]
     d = np.sqrt(d2)
+    # almost-active pieces: h = min over vertex-segment pairs of their squared distance, each C^1 in the
+    # poses; those within d + lookahead are returned with their own value and envelope gradient
+    lim = (d + lookahead + tol) ** 2
+    npc = 0
+    for side in range(2):
+        nv = na if side == 0 else nb
+        ne = nb if side == 0 else na
+        for i in range(nv):
+            for j in range(ne):
+                j2 = (j + 1) % ne
+                if side == 0:
+                    q, cx, cy = _point_segment(VA[i, 0], VA[i, 1], VB[j, 0], VB[j, 1], VB[j2, 0], VB[j2, 1])
+                    wax, way, wbx, wby = VA[i, 0], VA[i, 1], cx, cy
+                else:
+                    q, cx, cy = _point_segment(VB[i, 0], VB[i, 1], VA[j, 0], VA[j, 1], VA[j2, 0], VA[j2, 1])
+                    wax, way, wbx, wby = cx, cy, VB[i, 0], VB[i, 1]
+                if q <= lim and npc < MAX_PIECES and q > 0.0:
+                    dk = np.sqrt(q)
+                    kx = (wbx - wax) / dk
+                    ky = (wby - way) / dk
+                    base = O_PIECE + PIECE_W * npc
+                    o[base] = q
+                    o[base + 1] = -2.0 * dk * kx
+                    o[base + 2] = -2.0 * dk * ky
+                    o[base + 3] = 2.0 * dk * (kx * (way - pa[1]) - ky * (wax - pa[0]))
+                    o[base + 4] = 2.0 * dk * kx
+                    o[base + 5] = 2.0 * dk * ky
+                    o[base + 6] = -2.0 * dk * (kx * (wby - pb[1]) - ky * (wbx - pb[0]))
+                    npc += 1
+    o[O_NPIECE] = npc
     ux = (zbx - zax) / d
     uy = (zby - zay) / d
     tx = -uy
@@ -933,7 +967,7 @@ def _grad_rows(o, pa, pb):
 
 
 @njit(cache=True)
-def batch_distance(kinds, counts, rows, poses, pairs, warm, out, lam_a, lam_b, con_a, con_b):
+def batch_distance(kinds, counts, rows, poses, pairs, warm, lookahead, out, lam_a, lam_b, con_a, con_b):
     """Minimum distance for every pair (i, j) of ``pairs`` among the packed shapes.
 
     out (P, NOUT) float, lam_*/con_* (P, MAX_R): multipliers and constraint values at z*.
@@ -954,7 +988,7 @@ def batch_distance(kinds, counts, rows, poses, pairs, warm, out, lam_a, lam_b, c
             con_b[q, k] = 0.0
         if ka == KIND_POLYGON and kb == KIND_POLYGON:
             _poly_poly(counts[i], rows[i], pa, np.cos(pa[2]), np.sin(pa[2]),
-                       counts[j], rows[j], pb, np.cos(pb[2]), np.sin(pb[2]), scale, o, lam_a[q], lam_b[q])
+                       counts[j], rows[j], pb, np.cos(pb[2]), np.sin(pb[2]), scale, lookahead, o, lam_a[q], lam_b[q])
             _constraints(ka, counts[i], rows[i], pa[0], pa[1], np.cos(pa[2]), np.sin(pa[2]), o[O_PA], o[O_PA + 1], con_a[q])
             _constraints(kb, counts[j], rows[j], pb[0], pb[1], np.cos(pb[2]), np.sin(pb[2]), o[O_PB], o[O_PB + 1], con_b[q])
         else:

@@ -161,6 +161,17 @@ class BatchResult:
         return g[:, :, 3:]
 
     @property
+    def n_pieces(self) -> NDArray[np.int64]:
+        """Polygon pairs: number of almost-active vertex-edge pieces (0 for other pairs)."""
+        return self.raw[:, K.O_NPIECE].astype(np.int64)
+
+    @property
+    def pieces(self) -> Array:
+        """(P, MAX_PIECES, 7): per piece h_k, grad_{x_a} h_k (3), grad_{x_b} h_k (3). ``h`` is the minimum
+        of the pieces' h_k over all vertex-edge pairs (exact for separated polygons)."""
+        return self.raw[:, K.O_PIECE : K.O_PIECE + K.PIECE_W * K.MAX_PIECES].reshape(-1, K.MAX_PIECES, K.PIECE_W)
+
+    @property
     def converged(self) -> NDArray[np.bool_]:
         return self.raw[:, K.O_STATUS] == K.STATUS_OK
 
@@ -228,11 +239,13 @@ class DistanceBatch:
         return b
 
     def compute(self, poses: ArrayLike, pairs: ArrayLike, warm_start: ArrayLike | None = None,
-                copy: bool = False, validate: bool = True) -> BatchResult:
+                copy: bool = False, validate: bool = True, lookahead: float = 0.0) -> BatchResult:
         """Distances for ``pairs`` (P, 2) of shape indices at ``poses`` (N, 3).
 
         ``warm_start``: (P, 2) previous ``direction`` per pair (rows of NaN or zeros are ignored).
         ``validate=False`` skips the argument checks (hot loops that built the arrays themselves).
+        ``lookahead`` (m): polygon pairs also return every vertex-edge piece whose distance is within
+        ``distance + lookahead`` (``BatchResult.pieces``), for shields working in discrete time.
         """
         n = len(self.shapes)
         if validate:
@@ -261,7 +274,7 @@ class DistanceBatch:
             if W.shape != (p, 2):
                 raise ValueError(f"warm_start: expected shape ({p}, 2), got {W.shape}")
         out, la, lb, cna, cnb = self._buffers(p)
-        K.batch_distance(self.kinds, self.counts, self.rows, X, P, W, out, la, lb, cna, cnb)
+        K.batch_distance(self.kinds, self.counts, self.rows, X, P, W, float(lookahead), out, la, lb, cna, cnb)
         if copy:
             out, la, lb, cna, cnb = out.copy(), la.copy(), lb.copy(), cna.copy(), cnb.copy()
         return BatchResult(P, out, la, lb, cna, cnb, self.counts, X)

@@ -21,6 +21,13 @@ Hence every row is linear in u and the constraint is ``h'(x; f + g u) >= -alpha(
 not a bound on it. Across switches of the active set (lambda*_k reaching 0, Z* becoming a segment) the
 right-derivative argument of Lem. 1 applies to the Dini derivative, which is what the rows bound.
 
+Discrete time (polygon pairs): a sampled controller sees only the currently active vertex-edge
+features, and a corner that is not yet active can close the gap within one period. Separated polygons
+have ``h = min_k h_k`` over vertex-segment pairs k, each h_k C^1 in the poses with the same envelope
+gradient; every piece within ``distance + lookahead`` of the minimum gets its own row
+``h_k' >= -alpha(h_k - margin)`` (the almost-active features, cf. (35d)). Requiring it of more pieces
+only shrinks the feasible set, and u = 0 stays feasible whenever h >= margin (driftless models).
+
 ``paper`` -- the paper's formulations, eq. (35) for polygon pairs and (16)/(19) or (23) for pairs with a
 strictly convex shape; see :mod:`shields.paper`.
 """
@@ -89,10 +96,10 @@ class EnvelopeFormulation(Formulation):
     def build(self, ctx: PairContext) -> Blocks:
         f = self.filt
         res = ctx.res
-        C, drift, owner = envelope_rows(ctx.pairs, np.ascontiguousarray(ctx.keep), res.n_witness,
-                                        np.ascontiguousarray(res.grad_a), np.ascontiguousarray(res.grad_b),
-                                        ctx.F, ctx.G, f.u_offsets, f.m_dims, f.n, f.n_u)
-        h = res.h[ctx.keep][owner]
+        C, drift, h, owner = envelope_rows(ctx.pairs, np.ascontiguousarray(ctx.keep), res.h, res.n_witness,
+                                           np.ascontiguousarray(res.grad_a), np.ascontiguousarray(res.grad_b),
+                                           res.n_pieces, np.ascontiguousarray(res.pieces), ctx.F, ctx.G,
+                                           f.u_offsets, f.m_dims, f.n, f.n_u)
         lo = -f.alpha(h - f.config.margin) - drift
         hi = np.full(C.shape[0], np.inf)
         n_u, nk = f.n_u, len(ctx.keep)

@@ -64,6 +64,9 @@ class ShieldConfig:
     """M of (23h) / (35e)."""
     check_tol: float = 1e-7
     """Tolerance of the post-solve check of every constraint."""
+    lookahead: float = 0.5
+    """Polygon pairs: vertex-edge pieces within distance + lookahead (m) get rows of their own; set it to at
+    least the closing distance of a pair within one control period (the wrappers use that bound)."""
     timings: bool = False
     """Record wall-clock timings in the report (off by default: reports stay deterministic)."""
 
@@ -72,6 +75,8 @@ class ShieldConfig:
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or not np.isfinite(v) or v <= 0:
                 raise ValueError(f"{name}: must be a positive finite number, got {v!r}")
+        if not isinstance(self.lookahead, (int, float)) or not np.isfinite(self.lookahead) or self.lookahead < 0:
+            raise ValueError(f"lookahead: must be a finite number >= 0, got {self.lookahead!r}")
         if not isinstance(self.margin, (int, float)) or not np.isfinite(self.margin) or self.margin < 0:
             raise ValueError(f"margin: must be a finite number >= 0, got {self.margin!r}")
         if self.formulation not in FORMULATIONS:
@@ -248,7 +253,7 @@ class NCBFFilter:
         P = self._all_poses
         P[: self.n] = X
         warm = self._warm[pairs[:, 0], pairs[:, 1]]
-        res = self._batch.compute(P, pairs, warm_start=warm, validate=False)
+        res = self._batch.compute(P, pairs, warm_start=warm, validate=False, lookahead=self.config.lookahead)
         return res
 
     def drift_and_input(self, X: Array) -> tuple[Array, Array]:

@@ -99,7 +99,7 @@ class OsqpBackend(QPBackend):
                 self.rebuilds += 1
             else:
                 self._solver.update(q=c, l=lo_, u=hi_, Px=Px, Ax=Ax)
-            res = self._solver.solve()
+            res = self._solver.solve(raise_error=False)
         status = str(res.info.status)
         if "solved" not in status or "inaccurate" in status:
             return QPSolution(None, f"osqp {status}")

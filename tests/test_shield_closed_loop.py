@@ -1,0 +1,73 @@
+"""Closed-loop proof by test: seeded episodes with nominal controllers aimed through one another.
+
+With the NCBF shield: zero collisions and h > 0 at every integration sub-step (4 checks per step, exact
+distances). Without it the same episodes collide, so these tests can fail. Also the paper's Fig. 5 and
+the doorway (the NCBF shield is not conservative; the bounding-disc baseline is).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from agents.nominal import Proportional, StraightLine, ViaPoints
+from convex_nav.scenarios import make_scenario
+from shields.simulate import simulate
+
+EPISODES = 200
+
+CASES = {
+    "paper_convex": dict(start_jitter=0.3),
+    "paper_polytope": dict(start_jitter=0.3),
+    "circle_swap": dict(n_agents=8, random_rotation=True),
+    "random": dict(),
+}
+
+
+def _opts(name: str) -> dict:
+    from convex_nav.scenarios import scenario_options
+
+    return {k: v for k, v in CASES[name].items() if k in scenario_options(name)}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_no_collision_with_shield_and_collisions_without(name):
+    sc = make_scenario(name, **_opts(name))
+    steps = 220
+    worst = np.inf
+    events = 0
+    fallbacks = 0
+    for seed in range(EPISODES):
+        r = simulate(sc, seed, "ncbf", StraightLine(), steps=steps)
+        worst = min(worst, float(r.min_h.min()))
+        events += r.collision_events
+        fallbacks += r.fallbacks
+        assert r.collision_events == 0 and r.steps_in_contact == 0, f"seed {seed}: collision with the shield"
+        assert np.all(np.isfinite(r.poses))
+    assert worst > 0.0
+    unshielded = sum(simulate(sc, seed, "none", StraightLine(), steps=steps).collision_events for seed in range(20))
+    assert unshielded > 0, "the adversarial nominal should collide without a shield"
+    print(f"{name}: min h over {EPISODES} episodes {worst:.4g}, fallbacks {fallbacks}, "
+          f"collisions without shield (20 episodes) {unshielded}")
+
+
+def test_paper_fig5_every_pair_above_margin_and_every_robot_arrives():
+    sc = make_scenario("paper_convex")
+    r = simulate(sc, 0, "ncbf", Proportional(), steps=900)
+    assert r.collision_events == 0
+    assert r.pair_h.min() > 0.1  # epsilon_1^2 = 0.1 m^2 at every step start, all 10 pairs
+    assert r.min_h.min() > 0.0  # and positive at every sub-step in between
+    assert r.reached.all()
+
+
+def test_doorway_ncbf_passes_where_bounding_discs_cannot():
+    sc = make_scenario("narrow_gap", n_agents=1, gap=2.0)
+    shape = sc.agents[0].shape
+    assert 2 * shape.bounding_radius > 2.0 > 2 * 0.4 + 2 * np.sqrt(0.1)  # disc blocked, true width fits
+    via = {0: [(-4.0, 0.0), (4.0, 0.0)]}
+    ours = simulate(sc, 0, "ncbf", ViaPoints(via), steps=1000)
+    disc = simulate(sc, 0, "circle", ViaPoints(via), steps=1000)
+    assert ours.reached.all() and ours.collision_events == 0 and ours.min_h.min() > 0
+    assert not disc.reached.any() and disc.collision_events == 0
+    assert disc.poses[-1, 0, 0] < 0.0  # still on the start side of the wall
