@@ -158,7 +158,6 @@ class NCBFFilter:
         self._mask = np.arange(self.m_max)[None, :] < self.m_dims[:, None]
         self.fallback_count = 0
         self.steps = 0
-        self._fixed_cache: dict[tuple[int, float], tuple[Array, Array]] = {}
         iu, ju = np.triu_indices(n, 1)
         self._aa_pairs = np.stack([iu, ju], axis=1).astype(np.int64)
         ia, ko = np.meshgrid(np.arange(n), np.arange(m), indexing="ij")
@@ -230,14 +229,34 @@ class NCBFFilter:
         out[self._mask] = u
         return out
 
-    def _fixed(self, n_aux: int, aux_weight: float) -> tuple[Array, Array]:
-        key = (n_aux, aux_weight)
-        got = self._fixed_cache.get(key)
-        if got is None:
-            n_var = self.n_u + n_aux
-            H = np.diag(np.concatenate([np.full(self.n_u, 2.0), np.full(n_aux, 2.0 * aux_weight)]))
-            got = self._fixed_cache[key] = (H, np.eye(n_var))
-        return got
+    def _solve_components(self, Hd: Array, c: Array, C: Array, lo: Array, hi: Array, vlo: Array,
+                          vhi: Array) -> tuple[Array | None, str]:
+        """Solve the (diagonal-cost) QP block by block: variables coupled by no row form independent
+        sub-problems with the same optimum (the cost is separable), so the work grows with the size
+        of the interacting groups, not with n. Variables in no row are clipped to their bounds."""
+        n_var = Hd.shape[0]
+        v = np.clip(-c / Hd, vlo, vhi)
+        if C.shape[0] == 0:
+            return v, "solved"
+        nz = C != 0.0
+        empty = ~nz.any(axis=1)
+        if np.any(empty & ((lo > self.config.check_tol) | (hi < -self.config.check_tol))):
+            return None, "infeasible (a constraint row with no input in it)"
+        from scipy.sparse.csgraph import connected_components
+
+        adj = (nz.T.astype(np.int32) @ nz.astype(np.int32)) > 0
+        ncomp, labels = connected_components(adj, directed=False)
+        row_label = np.where(empty, -1, labels[np.argmax(nz, axis=1)])
+        involved = nz.any(axis=0)
+        for lab in np.unique(labels[involved]):
+            vi = np.flatnonzero(labels == lab)
+            ri = np.flatnonzero(row_label == lab)
+            sol = self.backend.solve(np.diag(Hd[vi]), c[vi], np.ascontiguousarray(C[np.ix_(ri, vi)]),
+                                     lo[ri], hi[ri], vlo[vi], vhi[vi])
+            if sol.x is None:
+                return None, sol.status
+            v[vi] = sol.x
+        return v, "solved"
 
     def candidate_pairs(self, X: Array) -> NDArray[np.int64]:
         """Pairs (agent-agent, agent-obstacle) whose bounding discs are within ``radius``."""
@@ -296,32 +315,28 @@ class NCBFFilter:
         blocks = self._formulation.build(ctx)
         t2 = time.perf_counter() if cfg.timings else 0.0
         n_var = self.n_u + blocks.n_aux
-        H, eye = self._fixed(blocks.n_aux, blocks.aux_weight)
         c = np.concatenate([-2.0 * u_nom, np.zeros(blocks.n_aux)])
-        # simple bounds first (u in U, aux bounds), then the rows
-        Cfull = np.vstack([eye, blocks.C]) if blocks.C.shape[0] else eye
-        lo = np.concatenate([self.u_low, blocks.aux_lo, blocks.lo])
-        hi = np.concatenate([self.u_high, blocks.aux_hi, blocks.hi])
-        sol = self.backend.solve(H, c, Cfull, lo, hi)
+        Hd = np.concatenate([np.full(self.n_u, 2.0), np.full(blocks.n_aux, 2.0 * blocks.aux_weight)])
+        vlo = np.concatenate([self.u_low, blocks.aux_lo])
+        vhi = np.concatenate([self.u_high, blocks.aux_hi])
+        C, lo, hi = blocks.C, blocks.lo, blocks.hi
+        v, status = self._solve_components(Hd, c, C, lo, hi, vlo, vhi)
         t3 = time.perf_counter() if cfg.timings else 0.0
-        status = sol.status
         fallback = False
-        if sol.x is not None:
-            v = sol.x
-            val = Cfull @ v
+        if v is not None:
+            val = C @ v
             scale = 1.0 + np.abs(lo[np.isfinite(lo)]).max(initial=0.0)
-            viol = max(float(np.max(lo - val, initial=0.0)), float(np.max(val - hi, initial=0.0)))
+            viol = max(float(np.max(lo - val, initial=0.0)), float(np.max(val - hi, initial=0.0)),
+                       float(np.max(vlo - v, initial=0.0)), float(np.max(v - vhi, initial=0.0)))
             if viol > cfg.check_tol * scale:
                 status, fallback = f"fallback: constraint check failed by {viol:.2e}", True
         else:
             status, fallback = f"fallback: {status}", True
-        if fallback:
+        if fallback or v is None:
             self.fallback_count += 1
             v = np.zeros(n_var)
-            u = np.clip(np.zeros(self.n_u), self.u_low, self.u_high)
-            v[: self.n_u] = u
-        else:
-            u = v[: self.n_u].copy()
+            v[: self.n_u] = np.clip(np.zeros(self.n_u), self.u_low, self.u_high)
+        u = v[: self.n_u].copy()
         pred = blocks.predicted_hdot(v) if blocks.predicted_hdot is not None else np.zeros(len(keep))
         timings = {"distance_s": t1 - t0, "assembly_s": t2 - t1, "qp_s": t3 - t2} if cfg.timings else {}
         return self._finish(U, u, status, fallback, colliding, h_min, pairs, h, pred, blocks.C.shape[0], t0, timings)

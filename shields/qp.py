@@ -1,8 +1,9 @@
-"""Small dense QP back-ends behind one interface: ``min 1/2 v'Hv + c'v  s.t.  lo <= C v <= hi``.
+"""Small dense QP back-ends behind one interface:
+``min 1/2 v'Hv + c'v  s.t.  vlo <= v <= vhi, lo <= C v <= hi``.
 
 ``DaqpBackend`` (default; dual active set, exact multipliers, no set-up cost) and ``OsqpBackend``
-(built once per sparsity pattern, then ``update()``; rebuilt -- and counted -- only when the problem's
-shape changes; tight tolerances and polishing since its default tolerance left inputs ~1e-3 off).
+(one solver per problem shape, set up once and then ``update()``-d; a set-up -- counted in
+``rebuilds`` -- happens only for a shape not seen before; tight tolerances and polishing since its default tolerance left inputs ~1e-3 off).
 Both are created lazily and hold no unpicklable state until the first solve, and drop it on pickling.
 """
 
@@ -30,7 +31,8 @@ class QPBackend:
     name = "base"
     rebuilds: int = 0
 
-    def solve(self, H: Array, c: Array, C: Array, lo: Array, hi: Array) -> QPSolution:
+    def solve(self, H: Array, c: Array, C: Array, lo: Array, hi: Array, vlo: Array, vhi: Array) -> QPSolution:
+        """min 1/2 v'Hv + c'v  s.t.  vlo <= v <= vhi,  lo <= C v <= hi."""
         raise NotImplementedError
 
 
@@ -42,12 +44,13 @@ class DaqpBackend(QPBackend):
     name: str = "daqp"
     rebuilds: int = 0
 
-    def solve(self, H: Array, c: Array, C: Array, lo: Array, hi: Array) -> QPSolution:
+    def solve(self, H: Array, c: Array, C: Array, lo: Array, hi: Array, vlo: Array, vhi: Array) -> QPSolution:
         import daqp
 
+        # daqp reads the first len(v) bounds as simple bounds on v
         x, _fval, flag, _info = daqp.solve(
             np.ascontiguousarray(H), np.ascontiguousarray(c), np.ascontiguousarray(C),
-            np.ascontiguousarray(hi), np.ascontiguousarray(lo), primal_tol=self.primal_tol,
+            np.concatenate([vhi, hi]), np.concatenate([vlo, lo]), primal_tol=self.primal_tol,
         )
         if flag not in (1, 2):  # 1 optimal, 2 soft-optimal
             return QPSolution(None, f"daqp exit flag {flag}")
@@ -64,18 +67,20 @@ class OsqpBackend(QPBackend):
     eps: float = 1e-9
     name: str = "osqp"
     rebuilds: int = 0
-    _solver: Any = field(default=None, repr=False)
-    _shape: tuple[int, int] | None = field(default=None, repr=False)
+    _solvers: dict[tuple[int, int], Any] = field(default_factory=dict, repr=False)
 
     def __getstate__(self) -> dict[str, Any]:
         d = dict(self.__dict__)
-        d["_solver"], d["_shape"] = None, None
+        d["_solvers"] = {}
         return d
 
-    def solve(self, H: Array, c: Array, C: Array, lo: Array, hi: Array) -> QPSolution:
+    def solve(self, H: Array, c: Array, C: Array, lo: Array, hi: Array, vlo: Array, vhi: Array) -> QPSolution:
         import osqp
         import scipy.sparse as sp
 
+        C = np.vstack([np.eye(H.shape[0]), C])
+        lo = np.concatenate([vlo, lo])
+        hi = np.concatenate([vhi, hi])
         n, m = H.shape[0], C.shape[0]
         # dense patterns (every entry stored) so that the sparsity never changes for a given shape
         Pd = sp.csc_matrix(np.triu(np.ones((n, n))))
@@ -87,19 +92,20 @@ class OsqpBackend(QPBackend):
         hi_ = np.minimum(hi, 1e20)
         sink = io.StringIO()
         with contextlib.redirect_stdout(sink), _quiet_fd():
-            if self._solver is None or self._shape != (n, m):
-                self._solver = osqp.OSQP()
+            solver = self._solvers.get((n, m))
+            if solver is None:
+                solver = osqp.OSQP()
                 P0 = Pd.copy()
                 P0.data = Px.copy()
                 A0 = Ad.copy()
                 A0.data = Ax.copy()
-                self._solver.setup(P0, c, A0, lo_, hi_, verbose=False, eps_abs=self.eps, eps_rel=self.eps,
-                                   polishing=True, max_iter=20000)
-                self._shape = (n, m)
+                solver.setup(P0, c, A0, lo_, hi_, verbose=False, eps_abs=self.eps, eps_rel=self.eps,
+                             polishing=True, max_iter=20000)
+                self._solvers[(n, m)] = solver
                 self.rebuilds += 1
             else:
-                self._solver.update(q=c, l=lo_, u=hi_, Px=Px, Ax=Ax)
-            res = self._solver.solve(raise_error=False)
+                solver.update(q=c, l=lo_, u=hi_, Px=Px, Ax=Ax)
+            res = solver.solve(raise_error=False)
         status = str(res.info.status)
         if "solved" not in status or "inaccurate" in status:
             return QPSolution(None, f"osqp {status}")

@@ -1,0 +1,208 @@
+"""Shield step timing, like the paper's Table II, with a straightforward reference in the same run.
+
+``python -m benchmarks.shield --json`` prints one JSON object:
+
+* ``<scenario>_step_us`` / ``_step_p99_us`` -- median / p99 of one whole ``certify`` call (broad phase,
+  all distances, assembly, QP, checks) along a closed-loop run of the paper's swap with the nominal
+  controllers; ``_distance_us`` and ``_qp_us`` split it as Table II does (QP includes assembly);
+* ``reference_<scenario>_step_us`` -- the same step done plainly: SciPy SLSQP (strictly convex / mixed
+  pairs) or a freshly set-up OSQP (polygon pairs) per pair for the distances, then OSQP set up fresh
+  for the control QP; ``speedup_<scenario>`` the ratio of medians; ``max_u_error`` the largest
+  difference between the two safe inputs over the compared states;
+* ``scaling``: ``{n, step_us, pairs}`` for n = 10, 20, 50, 100 robots at constant density with the
+  enforcement radius (median over a closed-loop run).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import io
+import json
+import os
+import sys
+import time
+
+import numpy as np
+
+from agents.nominal import Proportional, StraightLine
+from benchmarks import _reference as ref
+from convex_nav.dynamics import Integrator, Unicycle
+from convex_nav.geometry import ConvexPolygon, DiscIntersection, Ellipse, Superellipse
+from convex_nav.scenarios import make_scenario
+from shields.ncbf import NCBFFilter, ShieldConfig
+from shields.simulate import simulate
+
+PAPER_MS = {"distance": 4.80, "qp": 1.00, "total": 88.5}
+
+
+@contextlib.contextmanager
+def _quiet():
+    fd = os.dup(1)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 1)
+            yield
+    finally:
+        os.dup2(fd, 1)
+        os.close(fd)
+
+
+def reference_step(filt: NCBFFilter, X: np.ndarray, U: np.ndarray) -> np.ndarray:
+    """One shield step the straightforward way (no compiled kernels, solvers set up fresh)."""
+    import osqp
+    import scipy.sparse as sp
+
+    pairs = filt.candidate_pairs(X)
+    rows, lo = [], []
+    F, G = filt.drift_and_input(X)
+    for i, j in pairs:
+        sa, xa = filt.shapes[i], X[i]
+        if j < filt.n:
+            sb, xb = filt.shapes[j], X[j]
+        else:
+            sb, xb = filt.obstacles[j - filt.n], filt.obstacle_poses[j - filt.n]
+        if isinstance(sa, ConvexPolygon) and isinstance(sb, ConvexPolygon):
+            with _quiet():
+                r = ref.osqp_polygon(sa, xa, sb, xb)
+        else:
+            r = ref.slsqp_convex(sa, xa, sb, xb)
+        d = r.distance
+        u = (r.point_b - r.point_a) / max(d, 1e-300)
+        ga = np.array([-2 * d * u[0], -2 * d * u[1], 2 * d * (u[0] * (r.point_a[1] - xa[1]) - u[1] * (r.point_a[0] - xa[0]))])
+        gb = np.array([2 * d * u[0], 2 * d * u[1], -2 * d * (u[0] * (r.point_b[1] - xb[1]) - u[1] * (r.point_b[0] - xb[0]))])
+        row = np.zeros(filt.n_u)
+        oa = filt.u_offsets[i]
+        row[oa : oa + filt.m_dims[i]] = ga @ G[i, :, : filt.m_dims[i]]
+        drift = ga @ F[i]
+        if j < filt.n:
+            ob = filt.u_offsets[j]
+            row[ob : ob + filt.m_dims[j]] += gb @ G[j, :, : filt.m_dims[j]]
+            drift += gb @ F[j]
+        rows.append(row)
+        lo.append(-filt.config.alpha * (d * d - filt.config.margin) - drift)
+    n_u = filt.n_u
+    u_nom = U[filt._mask]
+    A = sp.csc_matrix(np.vstack([np.eye(n_u)] + ([np.array(rows)] if rows else [])))
+    low = np.concatenate([filt.u_low, np.array(lo)])
+    upp = np.concatenate([filt.u_high, np.full(len(lo), np.inf)])
+    with _quiet():
+        s = osqp.OSQP()
+        s.setup(sp.csc_matrix(2.0 * np.eye(n_u)), -2.0 * u_nom, A, low, upp, verbose=False,
+                eps_abs=1e-9, eps_rel=1e-9, polishing=True)
+        res = s.solve(raise_error=False)
+    return np.asarray(res.x)
+
+
+def _scenario_run(name: str, steps: int, ref_states: int) -> dict:
+    sc = make_scenario(name)
+    run = simulate(sc, 0, "ncbf", Proportional(), steps=steps, timings=True)
+    split = np.array(run.split_us)
+    active = split[:, 0] > 0  # steps with at least one pair in range
+    tot = np.array(run.step_us)[active]
+    out = {
+        f"{name}_step_us": float(np.median(tot)),
+        f"{name}_step_p99_us": float(np.percentile(tot, 99)),
+        f"{name}_distance_us": float(np.median(split[active, 0])),
+        f"{name}_qp_us": float(np.median(split[active, 1])),
+        f"{name}_steps_timed": int(active.sum()),
+    }
+    # the reference on a subset of the same states, and the agreement of the safe inputs
+    shapes = [a.shape for a in sc.agents]
+    dyn = [a.dynamics for a in sc.agents]
+    filt = NCBFFilter(shapes, dyn, config=ShieldConfig(lookahead=0.0))
+    ctrl = Proportional()
+    idx = np.flatnonzero(active)
+    pick = idx[np.linspace(0, len(idx) - 1, min(ref_states, len(idx))).astype(int)]
+    ref_t, ours_t, err = [], [], 0.0
+    layout = sc.sample(np.random.default_rng(0))
+    for k in pick:
+        X = run.poses[k]
+        world = type("W", (), {})()
+        world.agents, world.dynamics, world.poses, world.goals = [f"a{i}" for i in range(len(shapes))], dyn, X, layout.goals
+        world.goal_headings = layout.goal_headings
+        U = ctrl(world)
+        t0 = time.perf_counter()
+        uo, _ = filt.certify(X, U)
+        ours_t.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        ur = reference_step(filt, X, U)
+        ref_t.append(time.perf_counter() - t0)
+        err = max(err, float(np.max(np.abs(uo[filt._mask] - ur))))
+    out[f"reference_{name}_step_us"] = 1e6 * float(np.median(ref_t))
+    out[f"speedup_{name}"] = out[f"reference_{name}_step_us"] / out[f"{name}_step_us"]
+    out[f"{name}_max_u_error"] = err
+    return out
+
+
+_PALETTE = [Superellipse(1.0, 0.6, 4), Ellipse(1.0, 0.5), DiscIntersection([[0, -0.4], [0, 0.4]], [0.9, 0.9]),
+            ConvexPolygon.rectangle(1.6, 0.8), ConvexPolygon.regular(5, 0.8), Superellipse(1.0, 0.7, 6)]
+
+
+def scaling(ns: tuple[int, ...], steps: int, spacing: float = 5.0) -> list[dict]:
+    """Robots on a jittered grid (constant density), each aiming at another's start, through the crowd."""
+    out = []
+    for n in ns:
+        rng = np.random.default_rng(n)
+        side = int(np.ceil(np.sqrt(n)))
+        grid = np.array([(i % side, i // side) for i in range(n)], dtype=float) * spacing
+        X = np.column_stack([grid + rng.uniform(-0.5, 0.5, (n, 2)), rng.uniform(-np.pi, np.pi, n)])
+        goals = grid[rng.permutation(n)]
+        shapes = [_PALETTE[i % len(_PALETTE)] for i in range(n)]
+        dyn = [Integrator() if i % 3 else Unicycle() for i in range(n)]
+        filt = NCBFFilter(shapes, dyn, config=ShieldConfig(radius=4.0))
+        world = type("W", (), {})()
+        world.agents, world.dynamics, world.goals, world.goal_headings = [f"a{i}" for i in range(n)], dyn, goals, None
+        ctrl = StraightLine()
+        ts, npairs = [], []
+        for _ in range(steps):
+            world.poses = X
+            U = ctrl(world)
+            t0 = time.perf_counter()
+            Us, rep = filt.certify(X, U)
+            ts.append(time.perf_counter() - t0)
+            npairs.append(rep.num_pairs)
+            Xn = X.copy()
+            for i, d in enumerate(dyn):
+                Xn[i] = d.step_batch(X[i : i + 1], Us[i : i + 1, : d.input_dim], 0.05)[0]
+            X = Xn
+        out.append({"n": n, "step_us": 1e6 * float(np.median(ts)), "pairs": float(np.median(npairs)),
+                    "fallbacks": int(filt.fallback_count)})
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("--steps", type=int, default=600, help="closed-loop steps per paper scenario")
+    ap.add_argument("--ref-states", type=int, default=40, help="states at which the reference is timed")
+    ap.add_argument("--scaling-steps", type=int, default=60)
+    ap.add_argument("--quick", action="store_true", help="small run (CI smoke)")
+    a = ap.parse_args(argv)
+    if a.quick:
+        a.steps, a.ref_states, a.scaling_steps = 200, 5, 5
+    t0 = time.perf_counter()
+    simulate(make_scenario("paper_convex"), 0, "ncbf", Proportional(), steps=2)  # JIT warm-up / cache load
+    out: dict = {"jit_warmup_s": time.perf_counter() - t0}
+    for name in ("paper_convex", "paper_polytope"):
+        out.update(_scenario_run(name, a.steps, a.ref_states))
+    out["max_u_error"] = max(out["paper_convex_max_u_error"], out["paper_polytope_max_u_error"])
+    out["scaling"] = scaling((10, 20, 50, 100), a.scaling_steps)
+    out["paper_table_ms"] = PAPER_MS
+    if a.json:
+        print(json.dumps(out, indent=1))
+    else:
+        print(f"{'':22s}{'distance':>12s}{'QP':>12s}{'total':>12s}{'p99':>12s}{'reference':>12s}")
+        for name in ("paper_convex", "paper_polytope"):
+            print(f"{name:22s}{out[name + '_distance_us']:10.1f}us{out[name + '_qp_us']:10.1f}us"
+                  f"{out[name + '_step_us']:10.1f}us{out[name + '_step_p99_us']:10.1f}us"
+                  f"{out['reference_' + name + '_step_us']:10.0f}us")
+        print(f"{'paper (MATLAB)':22s}{PAPER_MS['distance'] * 1e3:10.0f}us{PAPER_MS['qp'] * 1e3:10.0f}us"
+              f"{PAPER_MS['total'] * 1e3:10.0f}us")
+        for s in out["scaling"]:
+            print(f"n={s['n']:4d}: {s['step_us']:9.1f} us/step, {s['pairs']:.0f} pairs")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
