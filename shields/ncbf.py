@@ -244,7 +244,8 @@ class NCBFFilter:
             return None, "infeasible (a constraint row with no input in it)"
         from scipy.sparse.csgraph import connected_components
 
-        adj = (nz.T.astype(np.int32) @ nz.astype(np.int32)) > 0
+        nzf = nz.astype(np.float64)
+        adj = (nzf.T @ nzf) > 0.0
         ncomp, labels = connected_components(adj, directed=False)
         row_label = np.where(empty, -1, labels[np.argmax(nz, axis=1)])
         involved = nz.any(axis=0)
