@@ -17,7 +17,7 @@ demo: $(VENV)/.installed
 	$(PY) -m train.demo
 
 test: $(VENV)/.installed
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n 2
 
 bench: $(VENV)/.installed
 	$(PY) -m benchmarks.distance --json
