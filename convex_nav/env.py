@@ -1,0 +1,801 @@
+"""PettingZoo ``ParallelEnv`` of convex robots navigating to goals, with exact collision geometry.
+
+``ConvexNavEnv(scenario="paper_convex", render_mode=None, **options)``: ``options`` are the fields of
+:class:`EnvConfig` and the options of the scenario (see :func:`convex_nav.scenarios.make_scenario`);
+an unknown option raises ``ValueError`` listing the valid ones.
+
+Actions
+    Every agent has the same ``Box(-1, 1, (M,), float32)`` where ``M`` is the largest input dimension
+    among the scenario's dynamics. Entry ``k`` maps affinely onto ``[u_low[k], u_high[k]]`` of the
+    agent's dynamics; an agent with ``m < M`` inputs ignores the trailing ``M - m`` entries (padding).
+    Finite out-of-range entries are clipped to ``[-1, 1]``; NaN/inf, a wrong shape or a non-numeric
+    dtype, and missing or unknown agent ids raise ``ValueError`` naming the agent, before any state
+    changes. :meth:`ConvexNavEnv.action_to_input` / :meth:`ConvexNavEnv.input_to_action` convert
+    between actions and physical inputs (a shield works in input space).
+
+Observations
+    One ``Box(float32)`` of the same size for every agent (parameter sharing), all entries bounded:
+
+    ======================  =====================================================================
+    ``[0:2]``               heading ``(cos theta, sin theta)``
+    ``[2:4]``               goal position in the body frame, divided by ``2 * extent``, clipped
+    ``[4]``                 1.0 when at the goal, else 0.0
+    ``[5:5+M]``             the last applied (clipped, normalised) action, zeros in the padding
+    then ``n_neighbours`` agent slots and ``n_obstacles_observed`` obstacle slots, nearest first by
+    exact minimum distance, 9 entries each (``OBS_SLOT_FEATURES``):
+    slot ``[0:2]``          other body's centre in the body frame, divided by
+                            ``obs_range + 2 * max agent bounding radius``, clipped to [-1, 1]
+    slot ``[2:4]``          relative heading ``(cos, sin)`` of the other body
+    slot ``[4:6]``          unit direction to the other body's nearest point (witness), body frame
+    slot ``[6]``            exact minimum distance / ``obs_range`` (0 when in contact), in [0, 1]
+    slot ``[7]``            bounding radius / ``size_scale``, clipped to [0, 1]
+    slot ``[8]``            1.0 for a body within ``obs_range``, 0.0 for an empty slot (then the
+                            slot is all zeros except distance 1.0)
+    ======================  =====================================================================
+
+Geometry and collisions
+    All distances of one step come from one batched call of the distance core
+    (:class:`convex_nav.distance.DistanceBatch`), restricted by a broad phase to the pairs that may be
+    within ``obs_range``: agent pairs whose bounding discs are that close, agent-obstacle pairs whose
+    agent bounding disc is that close to the obstacle polygon. A collision *event* is a pair (agent-agent or
+    agent-obstacle) going from separated to intersecting (touching counts); ``infos[a]["cost"]`` is 1.0
+    on every step agent ``a`` is in contact (Safety-Gymnasium convention) and
+    ``infos[a]["collisions"]`` counts its events in the episode. Bodies pass through each other: there
+    is no physical contact response (set ``terminate_on_collision`` to end the episode instead).
+    Contact is checked at the end of each step (no continuous collision detection).
+
+Reward (per agent and step)
+    ``progress_weight * (previous - current goal distance) + goal_bonus`` (first arrival only)
+    ``- collision_penalty`` (each step in contact) ``- effort_weight * |action|^2`` (active entries).
+
+Episodes
+    End for everyone together: terminated when every agent is at its goal at once (or on a collision
+    with ``terminate_on_collision``), truncated after ``max_cycles`` steps with
+    ``infos[a]["TimeLimit.truncated"] = True``. Agents are never removed mid-episode; ``agents`` is
+    emptied on the final step.
+
+Seeding only through ``reset(seed=...)`` (an ``np.random.Generator``); infos are deterministic
+(timings only with ``record_timings``). ``reset(options=...)`` is accepted and ignored.
+
+The shield and external checks read the world through :attr:`ConvexNavEnv.world`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import gymnasium
+import numpy as np
+from gymnasium import spaces
+from gymnasium.utils import seeding
+from numba import njit
+from numpy.typing import ArrayLike, NDArray
+from pettingzoo import ParallelEnv
+
+from convex_nav.dynamics import Dynamics, wrap_angle
+from convex_nav.geometry import ConvexPolygon, Shape
+from convex_nav.scenarios import Scenario, check_layout, make_scenario, scenario_options
+
+Array = NDArray[np.float64]
+
+__all__ = ["OBS_SLOT_FEATURES", "ConvexNavEnv", "EnvConfig", "World", "parallel_env"]
+
+OBS_SLOT_FEATURES = 9
+"""Entries per neighbour / obstacle slot of the observation."""
+_OBS_HEAD = 5  # heading (2), goal (2), at-goal (1); then the last action (M)
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Environment settings (field docstrings are the CLI help)."""
+
+    dt: float = 0.1
+    """Control period (s): an action is held constant over it (zero-order hold)."""
+    substeps: int = 1
+    """Integration sub-steps per period for models without a closed form (closed forms are exact)."""
+    max_cycles: int = 500
+    """Steps before the episode is truncated."""
+    obs_range: float = 5.0
+    """Bodies whose exact distance exceeds this (m) are not observed (and get no exact distance)."""
+    n_neighbours: int = 4
+    """Agent slots in the observation (the nearest other agents)."""
+    n_obstacles_observed: int = 4
+    """Obstacle slots in the observation (the nearest obstacles)."""
+    size_scale: float = 3.0
+    """Bounding radius (m) that maps to 1.0 in the observation."""
+    goal_tolerance: float = 0.5
+    """An agent is at its goal within this distance (m) of it."""
+    heading_tolerance: float = 0.3
+    """... and, for scenarios with goal headings, within this angle (rad) of the goal heading."""
+    progress_weight: float = 1.0
+    """Reward per metre of progress toward the goal."""
+    goal_bonus: float = 10.0
+    """Reward on an agent's first arrival at its goal."""
+    collision_penalty: float = 5.0
+    """Penalty per step an agent is in contact."""
+    effort_weight: float = 0.01
+    """Penalty per unit squared norm of the (normalised) action."""
+    terminate_on_collision: bool = False
+    """End the episode (terminated) on the first collision event."""
+    record_timings: bool = False
+    """Add wall-clock timings to ``infos[a]["timings"]`` (breaks info determinism)."""
+
+    def __post_init__(self) -> None:
+        for name in ("dt", "obs_range", "size_scale", "goal_tolerance", "heading_tolerance"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)) or not np.isfinite(v) or v <= 0:
+                raise ValueError(f"{name}: must be a positive finite number, got {v!r}")
+            object.__setattr__(self, name, float(v))
+        for name in ("progress_weight", "goal_bonus", "collision_penalty", "effort_weight"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)) or not np.isfinite(v) or v < 0:
+                raise ValueError(f"{name}: must be a finite number >= 0, got {v!r}")
+            object.__setattr__(self, name, float(v))
+        for name, low in (("substeps", 1), ("max_cycles", 1), ("n_neighbours", 0), ("n_obstacles_observed", 0)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
+                raise ValueError(f"{name}: must be an integer >= {low}, got {v!r}")
+            object.__setattr__(self, name, int(v))
+        for name in ("terminate_on_collision", "record_timings"):
+            object.__setattr__(self, name, bool(getattr(self, name)))
+
+
+_CONFIG_FIELDS = tuple(f.name for f in dataclasses.fields(EnvConfig))
+
+
+@dataclass(frozen=True, eq=False)
+class World:
+    """A snapshot of the world, the one interface the shield and external checks read.
+
+    Per agent (in ``agents`` order): ``shapes``, ``poses`` (n, 3) ``(px, py, theta)``, ``dynamics``
+    (``f``, ``g``, ``u_low``, ``u_high``), ``goals`` (n, 2) and ``goal_headings`` (n,) or ``None``.
+    Static ``obstacles`` (polygons) at ``obstacle_poses`` (m, 3). ``dt`` is the control period and
+    ``substeps`` the integration sub-steps. Arrays are copies.
+    """
+
+    agents: tuple[str, ...]
+    shapes: tuple[Shape, ...]
+    poses: Array
+    dynamics: tuple[Dynamics, ...]
+    obstacles: tuple[ConvexPolygon, ...]
+    obstacle_poses: Array
+    dt: float
+    substeps: int
+    goals: Array
+    goal_headings: Array | None
+
+
+def _split_options(scenario: str, options: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+    scen_fields = scenario_options(scenario)
+    cfg = {k: v for k, v in options.items() if k in _CONFIG_FIELDS}
+    scen = {k: v for k, v in options.items() if k in scen_fields}
+    unknown = sorted(set(options) - set(cfg) - set(scen))
+    if unknown:
+        raise ValueError(
+            f"unknown option(s) {', '.join(unknown)} for scenario {scenario!r}; valid options: "
+            f"environment: {', '.join(_CONFIG_FIELDS)}; scenario: {', '.join(scen_fields) or '(none)'}"
+        )
+    return cfg, scen
+
+
+class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
+    """Multi-robot navigation among convex shapes (see the module docstring for the full contract)."""
+
+    metadata: ClassVar[dict[str, Any]] = {
+        "render_modes": ["human", "rgb_array"],
+        "name": "convex_nav_v0",
+        "render_fps": 10,
+        "is_parallelizable": True,
+    }
+
+    def __init__(
+        self,
+        scenario: str | Scenario = "paper_convex",
+        render_mode: str | None = None,
+        config: EnvConfig | None = None,
+        **options: Any,
+    ) -> None:
+        if isinstance(scenario, Scenario):
+            cfg_opts = options
+            unknown = sorted(set(options) - set(_CONFIG_FIELDS))
+            if unknown:
+                raise ValueError(
+                    f"unknown option(s) {', '.join(unknown)}; valid options: {', '.join(_CONFIG_FIELDS)} "
+                    "(scenario options go to the Scenario instance)"
+                )
+            self.scenario = scenario
+        else:
+            cfg_opts, scen_opts = _split_options(scenario, options)
+            self.scenario = make_scenario(scenario, **scen_opts)
+        self.config = dataclasses.replace(config or EnvConfig(), **cfg_opts)
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode: must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+        self.render_mode = render_mode
+
+        specs = self.scenario.agents
+        n = len(specs)
+        self.possible_agents = [f"agent_{i}" for i in range(n)]
+        self.agents: list[str] = []
+        self._index = {a: i for i, a in enumerate(self.possible_agents)}
+        self._shapes = tuple(s.shape for s in specs)
+        self._dynamics = tuple(s.dynamics for s in specs)
+        self._radii = np.array([s.bounding_radius for s in self._shapes])
+        self._input_dims = np.array([d.input_dim for d in self._dynamics])
+        M = int(self._input_dims.max())
+        self.action_dim = M
+        lo, hi = np.zeros((n, M)), np.zeros((n, M))
+        for i, d in enumerate(self._dynamics):
+            lo[i, : d.input_dim], hi[i, : d.input_dim] = d.u_low, d.u_high
+        self._u_low, self._u_high = lo, hi
+        self._u_mid, self._u_half = 0.5 * (hi + lo), 0.5 * (hi - lo)
+        self._active = (np.arange(M)[None, :] < self._input_dims[:, None]).astype(np.float64)
+        groups: dict[Dynamics, list[int]] = {}
+        for i, d in enumerate(self._dynamics):
+            groups.setdefault(d, []).append(i)
+        self._groups = [(d, np.array(ix), d.input_dim) for d, ix in groups.items()]
+
+        c = self.config
+        self._k_agents, self._k_obstacles = c.n_neighbours, c.n_obstacles_observed
+        self._rel_scale = c.obs_range + 2.0 * float(self._radii.max())
+        self._goal_scale = 2.0 * float(self.scenario.extent)
+        self._obs_dim = _OBS_HEAD + M + OBS_SLOT_FEATURES * (self._k_agents + self._k_obstacles)
+        olo = np.full(self._obs_dim, -1.0, dtype=np.float32)
+        olo[4] = 0.0
+        slot_lo = np.array([-1, -1, -1, -1, -1, -1, 0, 0, 0], dtype=np.float32)
+        olo[_OBS_HEAD + M :] = np.tile(slot_lo, self._k_agents + self._k_obstacles)
+        ohi = np.ones(self._obs_dim, dtype=np.float32)
+        self.observation_spaces = {a: spaces.Box(olo, ohi, dtype=np.float32) for a in self.possible_agents}
+        self.action_spaces = {a: spaces.Box(-1.0, 1.0, (M,), dtype=np.float32) for a in self.possible_agents}
+        self._state_per_agent = 7 + M
+        slo = np.tile(np.r_[-2.0, -2.0, -1.0, -1.0, -2.0, -2.0, np.full(M, -1.0), 0.0], n).astype(np.float32)
+        shi = np.tile(np.r_[2.0, 2.0, 1.0, 1.0, 2.0, 2.0, np.full(M, 1.0), 1.0], n).astype(np.float32)
+        self.state_space = spaces.Box(slo, shi, dtype=np.float32)
+
+        self.np_random: np.random.Generator | None = None
+        self.np_random_seed: int | None = None
+        self._batch: Any = None
+        self._batch_obstacles: tuple[ConvexPolygon, ...] | None = None
+        self._renderer: Any = None
+        self._layout: Any = None
+
+    # --- spaces ----------------------------------------------------------------------------------
+    def observation_space(self, agent: str) -> spaces.Box:
+        return self.observation_spaces[self._agent_id(agent)]
+
+    def action_space(self, agent: str) -> spaces.Box:
+        return self.action_spaces[self._agent_id(agent)]
+
+    def _agent_id(self, agent: str) -> str:
+        if agent not in self._index:
+            raise ValueError(f"agent: unknown agent {agent!r}; agents are {', '.join(self.possible_agents)}")
+        return agent
+
+    @property
+    def max_cycles(self) -> int:
+        """Steps before truncation (``config.max_cycles``; assignable, as PettingZoo's tests do)."""
+        return self.config.max_cycles
+
+    @max_cycles.setter
+    def max_cycles(self, value: int) -> None:
+        self.config = dataclasses.replace(self.config, max_cycles=value)
+
+    @property
+    def cycles(self) -> int:
+        """Steps taken in the current episode."""
+        return getattr(self, "_cycles", 0)
+
+    # --- the world accessor ----------------------------------------------------------------------
+    @property
+    def world(self) -> World:
+        """Shapes, poses, dynamics, goals and obstacles as they are now (see :class:`World`)."""
+        self._require_reset()
+        lay = self._layout
+        return World(
+            agents=tuple(self.possible_agents),
+            shapes=self._shapes,
+            poses=self._poses.copy(),
+            dynamics=self._dynamics,
+            obstacles=lay.obstacles,
+            obstacle_poses=lay.obstacle_poses.copy(),
+            dt=self.config.dt,
+            substeps=self.config.substeps,
+            goals=self._goals.copy(),
+            goal_headings=None if lay.goal_headings is None else lay.goal_headings.copy(),
+        )
+
+    def action_to_input(self, agent: str, action: ArrayLike) -> Array:
+        """Physical input ``u`` (m,) of ``agent`` for a normalised ``action`` (M,) (clipped first)."""
+        i = self._index[self._agent_id(agent)]
+        a = self._check_action(agent, action)
+        m = int(self._input_dims[i])
+        u = self._u_mid[i] + np.clip(a, -1.0, 1.0) * self._u_half[i]
+        return u[:m].copy()
+
+    def input_to_action(self, agent: str, u: ArrayLike) -> NDArray[np.float32]:
+        """Normalised action (M,) for a physical input ``u`` (m,) of ``agent``: the inverse scaling,
+        clipped to [-1, 1], zeros in the padding."""
+        i = self._index[self._agent_id(agent)]
+        m = int(self._input_dims[i])
+        uu = np.asarray(u)
+        if uu.shape != (m,) or uu.dtype.kind not in "fiu":
+            raise ValueError(f"u[{agent!r}]: expected a numeric input of shape ({m},), got {uu.dtype} {uu.shape}")
+        if not np.all(np.isfinite(uu)):
+            raise ValueError(f"u[{agent!r}]: contains NaN or inf")
+        a = np.zeros(self.action_dim, dtype=np.float32)
+        a[:m] = np.clip((uu - self._u_mid[i, :m]) / self._u_half[i, :m], -1.0, 1.0)
+        return a
+
+    def _check_action(self, agent: str, action: Any) -> NDArray[Any]:
+        arr = action if type(action) is np.ndarray else np.asarray(action)
+        if arr.shape != (self.action_dim,):
+            raise ValueError(f"actions[{agent!r}]: expected shape ({self.action_dim},), got {arr.shape}")
+        if arr.dtype.kind not in "fiu":
+            raise ValueError(f"actions[{agent!r}]: expected a float array, got dtype {arr.dtype}")
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"actions[{agent!r}]: contains NaN or inf")
+        return arr
+
+    # --- reset -----------------------------------------------------------------------------------
+    def reset(
+        self, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, NDArray[np.float32]], dict[str, dict[str, Any]]]:
+        if seed is not None or self.np_random is None:
+            self.np_random, self.np_random_seed = seeding.np_random(seed)
+        layout = self.scenario.sample(self.np_random)
+        check_layout(self.scenario, layout, self.possible_agents)
+        n = len(self.possible_agents)
+        m = len(layout.obstacles)
+        self._layout = layout
+        self._n, self._m, self._N = n, m, n + m
+        if self._batch is None or self._batch_obstacles is not layout.obstacles:
+            self._build_batch(layout.obstacles)
+        self._poses = layout.starts.copy()
+        self._goals = layout.goals.copy()
+        self._goal_headings = None if layout.goal_headings is None else layout.goal_headings.copy()
+        self._goal_headings_or_nan = np.full(n, np.nan) if layout.goal_headings is None else layout.goal_headings.copy()
+        self._all_poses = np.zeros((self._N, 3))
+        self._all_poses[n:] = layout.obstacle_poses
+        self._all_poses[:n] = self._poses
+        self._setup_pairs(layout)
+        self._last_action = np.zeros((n, self.action_dim))
+        self._cycles = 0
+        self._collisions = np.zeros(n, dtype=np.int64)
+        self._reached = np.zeros(n, dtype=bool)
+        self.agents = list(self.possible_agents)
+        self._geometry()
+        self._contact_prev = self._intersecting.copy()
+        self._goal_dist = np.hypot(*(self._goals - self._poses[:, :2]).T)
+        self._at_goal = self._goal_check(self._goal_dist)
+        obs = self._observe()
+        if self._renderer is not None:
+            self._renderer.reset()
+        infos: dict[str, dict[str, Any]] = {a: {} for a in self.agents}
+        if self.render_mode == "human":
+            self.render()
+        return dict(zip(self.agents, obs)), infos
+
+    def _build_batch(self, obstacles: tuple[ConvexPolygon, ...]) -> None:
+        from convex_nav.distance import DistanceBatch
+
+        self._batch = DistanceBatch(list(self._shapes) + list(obstacles))
+        self._batch_obstacles = obstacles
+
+    def _setup_pairs(self, layout: Any) -> None:
+        n, m, N = self._n, self._m, self._N
+        ii, jj = np.triu_indices(n, 1)
+        oi, oj = np.repeat(np.arange(n), m), np.tile(np.arange(n, N), n)
+        pi = np.concatenate([ii, oi]).astype(np.int64)
+        pj = np.concatenate([jj, oj]).astype(np.int64)
+        self._pairs = np.ascontiguousarray(np.stack([pi, pj], axis=1))
+        self._pi, self._pj = pi, pj
+        radii_all = np.concatenate([self._radii, [o.bounding_radius for o in layout.obstacles]])
+        self._radii_all = radii_all
+        self._rsum = radii_all[pi] + radii_all[pj]
+        self._D = np.full((n, N), np.inf)
+        self._DX = np.zeros((n, N))
+        self._DY = np.zeros((n, N))
+        self._dist = np.zeros(pi.size)
+        self._dir = np.zeros((pi.size, 2))
+        self._warm = np.zeros((pi.size, 2))  # previous exact direction per pair (zeros: none yet)
+        self._near = np.zeros(pi.size, dtype=np.int64)
+        nv = np.array([o.num_constraints for o in layout.obstacles], dtype=np.int64)
+        verts = np.zeros((m, int(nv.max()) if m else 1, 2))
+        for k, (ob, pose) in enumerate(zip(layout.obstacles, layout.obstacle_poses)):
+            c, s = np.cos(pose[2]), np.sin(pose[2])
+            verts[k, : nv[k]] = ob.vertices @ np.array([[c, s], [-s, c]]) + pose[:2]
+        self._obs_vertices, self._obs_nv = verts, nv
+        self._ka = min(self._k_agents, n - 1)
+        self._ko = min(self._k_obstacles, m)
+
+    # --- step ------------------------------------------------------------------------------------
+    def step(
+        self, actions: dict[str, Any]
+    ) -> tuple[
+        dict[str, NDArray[np.float32]],
+        dict[str, float],
+        dict[str, bool],
+        dict[str, bool],
+        dict[str, dict[str, Any]],
+    ]:
+        t0 = time.perf_counter() if self.config.record_timings else 0.0
+        if not self.agents:
+            raise RuntimeError("step: the episode is over (or never started); call reset()")
+        A = self._read_actions(actions)
+        cfg = self.config
+        # --- dynamics (the input is validated, so nothing below can fail) --------------------------
+        a = np.clip(A, -1.0, 1.0, out=A)
+        a *= self._active
+        u = self._u_mid + a * self._u_half
+        new = np.empty_like(self._poses)
+        for dyn, ix, m in self._groups:
+            new[ix] = dyn.step_batch(self._poses[ix], u[ix, :m], cfg.dt, cfg.substeps)
+        if not np.isfinite(new).all():  # unreachable for bounded inputs; never let NaN in
+            raise FloatingPointError("step: integration produced a non-finite pose; state left unchanged")
+        self._poses = new
+        self._all_poses[: self._n] = new
+        self._last_action = a
+        self._cycles += 1
+        # --- geometry, collisions, reward ---------------------------------------------------------
+        t1 = time.perf_counter() if cfg.record_timings else 0.0
+        self._geometry()
+        t2 = time.perf_counter() if cfg.record_timings else 0.0
+        n = self._n
+        reward = np.empty(n)
+        cost = np.empty(n)
+        at_goal = np.empty(n, dtype=bool)
+        any_event = _outcome_kernel(
+            self._pi, self._pj, n, self._intersecting, self._contact_prev, self._collisions,
+            new, self._goals, self._goal_headings_or_nan, self._goal_dist, self._reached, a,
+            cfg.goal_tolerance, cfg.heading_tolerance, cfg.progress_weight, cfg.goal_bonus,
+            cfg.collision_penalty, cfg.effort_weight, reward, cost, at_goal,
+        )
+        self._contact_prev = self._intersecting
+        self._at_goal = at_goal
+        terminated = bool(at_goal.all()) or (cfg.terminate_on_collision and any_event)
+        truncated = (not terminated) and self._cycles >= cfg.max_cycles
+        obs = self._observe()
+
+        agents = self.agents
+        cost_list = cost.tolist()
+        infos: dict[str, dict[str, Any]] = {
+            ag: {"cost": c, "collisions": k, "at_goal": g}
+            for ag, c, k, g in zip(agents, cost_list, self._collisions.tolist(), at_goal.tolist())
+        }
+        if truncated:
+            for info in infos.values():
+                info["TimeLimit.truncated"] = True
+        if cfg.record_timings:
+            t3 = time.perf_counter()
+            timings = {"dynamics_s": t1 - t0, "geometry_s": t2 - t1, "step_s": t3 - t0}
+            for info in infos.values():
+                info["timings"] = timings
+        result = (
+            dict(zip(agents, obs)),
+            dict(zip(agents, reward.tolist())),
+            dict.fromkeys(agents, terminated),
+            dict.fromkeys(agents, truncated),
+            infos,
+        )
+        if terminated or truncated:
+            self.agents = []
+        if self.render_mode == "human":
+            self.render()
+        return result
+
+    def _read_actions(self, actions: Any) -> Array:
+        if not isinstance(actions, dict):
+            raise ValueError(f"actions: expected a dict agent -> action, got {type(actions).__name__}")  # noqa: TRY004 (bad input is a ValueError)
+        index = self._index
+        if len(actions) != self._n or any(k not in index for k in actions):
+            unknown = [k for k in actions if k not in index]
+            missing = [a for a in self.agents if a not in actions]
+            parts = []
+            if unknown:
+                parts.append(f"unknown agent(s) {', '.join(map(repr, unknown))}")
+            if missing:
+                parts.append(f"missing agent(s) {', '.join(map(repr, missing))}")
+            raise ValueError(f"actions: {'; '.join(parts)} (agents are {', '.join(self.agents)})")
+        A = np.empty((self._n, self.action_dim))
+        shape = (self.action_dim,)
+        for agent, act in actions.items():
+            arr = act if type(act) is np.ndarray else np.asarray(act)
+            if arr.shape != shape or arr.dtype.kind not in "fiu":
+                self._check_action(agent, arr)  # raises with the precise reason
+            A[index[agent]] = arr
+        if not np.isfinite(A).all():
+            bad = [self.possible_agents[i] for i in np.flatnonzero(~np.isfinite(A).all(axis=1))]
+            raise ValueError(f"actions[{bad[0]!r}]: contains NaN or inf")
+        return A
+
+    def _goal_check(self, gd: Array) -> NDArray[np.bool_]:
+        ok = gd <= self.config.goal_tolerance
+        if self._goal_headings is not None:
+            ok &= np.abs(wrap_angle(self._poses[:, 2] - self._goal_headings)) <= self.config.heading_tolerance
+        return ok
+
+    # --- geometry, observations -------------------------------------------------------------------
+    def _geometry(self) -> None:
+        """All pair distances of this step: broad phase by bounding discs, then ONE batched call of
+        the distance core for the pairs within ``obs_range``; far pairs keep the lower bound
+        ``|p_i - p_j| - r_i - r_j`` (> obs_range) and the centre-line direction."""
+        P = self._all_poses
+        k = _broad_phase(
+            P, self._pi, self._pj, self._n, self._rsum, self._radii, self._obs_vertices, self._obs_nv,
+            self.config.obs_range, self._dist, self._dir, self._near,
+        )
+        self._intersecting = np.zeros(self._pi.size, dtype=bool)
+        if k:
+            near = self._near[:k]
+            out = self._batch.compute(P, self._pairs[near], warm_start=self._warm[near], validate=False)
+            _scatter_exact(near, out.distance, out.intersecting, out.direction, self._dist, self._dir, self._intersecting, self._warm)
+        _pair_matrices(self._pi, self._pj, self._n, self._dist, self._dir, self._D, self._DX, self._DY)
+
+    def _observe(self) -> NDArray[np.float32]:
+        obs = np.empty((self._n, self._obs_dim), dtype=np.float32)
+        c = self.config
+        _observe_kernel(
+            self._all_poses, self._n, self._goals, 1.0 / self._goal_scale, self._at_goal, self._last_action,
+            self._D, self._DX, self._DY, self._radii_all, self._ka, self._ko, self._k_agents,
+            c.obs_range, 1.0 / self._rel_scale, 1.0 / c.size_scale, obs,
+        )
+        return obs
+
+    # --- global state ----------------------------------------------------------------------------
+    def state(self) -> NDArray[np.float32]:
+        """Global state: per agent ``(x, y) / extent`` (clipped to +-2), ``cos, sin`` of the heading,
+        goal ``/ extent`` (clipped), the last action (M) and the at-goal flag; see ``state_space``."""
+        self._require_reset()
+        n, M = self._n, self.action_dim
+        L = 1.0 / float(self.scenario.extent)
+        st = np.empty((n, self._state_per_agent), dtype=np.float32)
+        st[:, 0:2] = np.clip(self._poses[:, :2] * L, -2.0, 2.0)
+        st[:, 2] = np.cos(self._poses[:, 2])
+        st[:, 3] = np.sin(self._poses[:, 2])
+        st[:, 4:6] = np.clip(self._goals * L, -2.0, 2.0)
+        st[:, 6 : 6 + M] = self._last_action
+        st[:, 6 + M] = self._at_goal
+        return st.ravel()
+
+    def _require_reset(self) -> None:
+        if self._layout is None:
+            raise RuntimeError("the environment has not been reset: call reset() first")
+
+    # --- rendering -------------------------------------------------------------------------------
+    def render(self) -> NDArray[np.uint8] | None:
+        """``rgb_array``: an (H, W, 3) uint8 frame; ``human``: draws into a window and returns None."""
+        if self.render_mode is None:
+            gymnasium.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
+            return None
+        self._require_reset()
+        if self._renderer is None:
+            from convex_nav.render import Renderer
+
+            self._renderer = Renderer(self, mode=self.render_mode)
+        return self._renderer.draw(self)
+
+    @property
+    def renderer(self) -> Any:
+        """The :class:`convex_nav.render.Renderer` once ``render()`` was called, else None."""
+        return self._renderer
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    # --- pickling (SB3 / SuperSuit copy environments) ---------------------------------------------
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.__dict__.copy()
+        state["_batch"] = None  # compiled-kernel buffers: rebuilt lazily
+        state["_batch_obstacles"] = None
+        state["_renderer"] = None
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        if self._layout is not None:
+            self._build_batch(self._layout.obstacles)
+
+    @property
+    def unwrapped(self) -> ConvexNavEnv:
+        return self
+
+
+def parallel_env(scenario: str | Scenario = "paper_convex", render_mode: str | None = None, **options: Any) -> ConvexNavEnv:
+    """The raw ``ParallelEnv`` (see :class:`ConvexNavEnv`)."""
+    return ConvexNavEnv(scenario, render_mode=render_mode, **options)
+
+
+# ================================================================================================
+# compiled step kernels (pure functions of their arguments; they write only into the out arrays)
+# ================================================================================================
+
+
+@njit(cache=True)
+def _broad_phase(P, pi, pj, n, rsum, radii, obs_vertices, obs_nv, obs_range, dist, direction, near):  # type: ignore[no-untyped-def]
+    """A lower bound of the distance and a direction for every candidate pair; indices of pairs
+    within ``obs_range`` written to ``near``; returns their count.
+
+    Agent pairs: ``|p_i - p_j| - r_i - r_j`` along the centre line. Agent-obstacle pairs (obstacles
+    are static polygons, ``obs_vertices`` in the world frame): the distance from the agent's centre
+    to the polygon minus ``r_i``, toward the nearest point -- much tighter than a bounding disc for a
+    long wall.
+    """
+    k = 0
+    for q in range(pi.size):
+        i, j = pi[q], pj[q]
+        if j < n:
+            dx = P[j, 0] - P[i, 0]
+            dy = P[j, 1] - P[i, 1]
+            cd = np.sqrt(dx * dx + dy * dy)
+            d = cd - rsum[q]
+        else:
+            o = j - n
+            px, py = P[i, 0], P[i, 1]
+            best, bx, by = np.inf, 0.0, 0.0
+            inside = True
+            m = obs_nv[o]
+            for v in range(m):
+                ax, ay = obs_vertices[o, v, 0], obs_vertices[o, v, 1]
+                w = v + 1 if v + 1 < m else 0
+                ex, ey = obs_vertices[o, w, 0] - ax, obs_vertices[o, w, 1] - ay
+                if ex * (py - ay) - ey * (px - ax) < 0.0:  # right of a ccw edge: outside
+                    inside = False
+                t = ((px - ax) * ex + (py - ay) * ey) / (ex * ex + ey * ey)
+                t = 0.0 if t < 0.0 else (min(t, 1.0))
+                cx, cy = ax + t * ex - px, ay + t * ey - py
+                dd = cx * cx + cy * cy
+                if dd < best:
+                    best, bx, by = dd, cx, cy
+            cd = np.sqrt(best)
+            dx, dy = bx, by
+            d = (0.0 if inside else cd) - radii[i]
+        if cd > 1e-12:
+            direction[q, 0] = dx / cd
+            direction[q, 1] = dy / cd
+        else:
+            direction[q, 0] = 1.0
+            direction[q, 1] = 0.0
+        dist[q] = max(0.0, d)
+        if d <= obs_range:
+            near[k] = q
+            k += 1
+    return k
+
+
+@njit(cache=True)
+def _scatter_exact(near, d_ex, int_ex, dir_ex, dist, direction, intersecting, warm):  # type: ignore[no-untyped-def]
+    for t in range(near.size):
+        q = near[t]
+        dist[q] = max(0.0, d_ex[t])
+        intersecting[q] = int_ex[t]
+        ux, uy = dir_ex[t, 0], dir_ex[t, 1]
+        if np.isfinite(ux) and np.isfinite(uy) and (ux != 0.0 or uy != 0.0):
+            direction[q, 0] = ux
+            direction[q, 1] = uy
+            warm[q, 0] = ux
+            warm[q, 1] = uy
+
+
+@njit(cache=True)
+def _pair_matrices(pi, pj, n, dist, direction, D, DX, DY):  # type: ignore[no-untyped-def]
+    """(n, N) views: agent i's distance to / unit direction toward body j (agents, then obstacles)."""
+    for q in range(pi.size):
+        i, j = pi[q], pj[q]
+        D[i, j] = dist[q]
+        DX[i, j] = direction[q, 0]
+        DY[i, j] = direction[q, 1]
+        if j < n:
+            D[j, i] = dist[q]
+            DX[j, i] = -direction[q, 0]
+            DY[j, i] = -direction[q, 1]
+
+
+@njit(cache=True)
+def _clip1(x):  # type: ignore[no-untyped-def]
+    return -1.0 if x < -1.0 else (min(x, 1.0))
+
+
+@njit(cache=True)
+def _observe_kernel(P, n, goals, goal_inv, at_goal, last_action, D, DX, DY, radii, ka, ko, k_agent_slots,
+                    obs_range, rel_inv, size_inv, obs):  # type: ignore[no-untyped-def]
+    """Write the observation rows (layout in the module docstring) into ``obs`` (n, obs_dim)."""
+    N = D.shape[1]
+    M = last_action.shape[1]
+    S = 9
+    base = 5 + M
+    n_slots = (obs.shape[1] - base) // S
+    chosen = np.zeros(N, dtype=np.bool_)
+    for i in range(n):
+        th = P[i, 2]
+        c, s = np.cos(th), np.sin(th)
+        row = obs[i]
+        row[0] = c
+        row[1] = s
+        gx = goals[i, 0] - P[i, 0]
+        gy = goals[i, 1] - P[i, 1]
+        row[2] = _clip1((c * gx + s * gy) * goal_inv)
+        row[3] = _clip1((c * gy - s * gx) * goal_inv)
+        row[4] = 1.0 if at_goal[i] else 0.0
+        for k in range(M):
+            row[5 + k] = last_action[i, k]
+        for t in range(n_slots):  # empty slots
+            o = base + t * S
+            for f in range(S):
+                row[o + f] = 0.0
+            row[o + 6] = 1.0
+        # nearest first, ties by index: agents in slots [0, ka), obstacles in [k_agent_slots, +ko)
+        for group in range(2):
+            lo, hi = (0, n) if group == 0 else (n, N)
+            count = ka if group == 0 else ko
+            first_slot = 0 if group == 0 else k_agent_slots
+            for j in range(lo, hi):
+                chosen[j] = j == i
+            for t in range(count):
+                best, bd = -1, np.inf
+                for j in range(lo, hi):
+                    if not chosen[j] and D[i, j] < bd:
+                        best, bd = j, D[i, j]
+                if best < 0 or bd > obs_range:
+                    break
+                chosen[best] = True
+                o = base + (first_slot + t) * S
+                rx = P[best, 0] - P[i, 0]
+                ry = P[best, 1] - P[i, 1]
+                dth = P[best, 2] - th
+                wx, wy = DX[i, best], DY[i, best]
+                row[o + 0] = _clip1((c * rx + s * ry) * rel_inv)
+                row[o + 1] = _clip1((c * ry - s * rx) * rel_inv)
+                row[o + 2] = np.cos(dth)
+                row[o + 3] = np.sin(dth)
+                row[o + 4] = _clip1(c * wx + s * wy)
+                row[o + 5] = _clip1(c * wy - s * wx)
+                row[o + 6] = bd / obs_range
+                row[o + 7] = min(radii[best] * size_inv, 1.0)
+                row[o + 8] = 1.0
+
+
+@njit(cache=True)
+def _outcome_kernel(pi, pj, n, contact, contact_prev, collisions, poses, goals, goal_headings, goal_dist,
+                    reached, action, goal_tol, heading_tol, w_progress, goal_bonus, w_collision, w_effort,
+                    reward, cost, at_goal):  # type: ignore[no-untyped-def]
+    """Contacts, collision events (separated -> intersecting), goal arrival and the reward of one
+    step. Updates ``collisions``, ``goal_dist``, ``reached`` in place; returns whether any event
+    happened. A NaN goal heading means any heading will do."""
+    for i in range(n):
+        cost[i] = 0.0
+    any_event = False
+    for q in range(pi.size):
+        if contact[q]:
+            i, j = pi[q], pj[q]
+            cost[i] = 1.0
+            if j < n:
+                cost[j] = 1.0
+            if not contact_prev[q]:
+                any_event = True
+                collisions[i] += 1
+                if j < n:
+                    collisions[j] += 1
+    for i in range(n):
+        gx = goals[i, 0] - poses[i, 0]
+        gy = goals[i, 1] - poses[i, 1]
+        gd = np.sqrt(gx * gx + gy * gy)
+        ok = gd <= goal_tol
+        gh = goal_headings[i]
+        if ok and not np.isnan(gh):
+            e = (poses[i, 2] - gh + np.pi) % (2.0 * np.pi) - np.pi
+            ok = abs(e) <= heading_tol
+        at_goal[i] = ok
+        effort = 0.0
+        for k in range(action.shape[1]):
+            effort += action[i, k] * action[i, k]
+        r = w_progress * (goal_dist[i] - gd) - w_collision * cost[i] - w_effort * effort
+        if ok and not reached[i]:
+            r += goal_bonus
+            reached[i] = True
+        reward[i] = r
+        goal_dist[i] = gd
+    return any_event

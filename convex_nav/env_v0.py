@@ -1,0 +1,55 @@
+"""PettingZoo-style module for the environment (as ``pettingzoo.mpe.simple_spread_v3`` is).
+
+* :func:`parallel_env` -- the native ``ParallelEnv`` (:class:`convex_nav.env.ConvexNavEnv`);
+* :func:`raw_env` -- the AEC form, ``parallel_to_aec(parallel_env(...))``;
+* :func:`env` -- the AEC form as PettingZoo hands it out (``parallel_to_aec`` already enforces the
+  call order; actions are clipped by the environment itself, so no out-of-bounds wrapper).
+
+:func:`register_envs` registers ``convex_nav/ConvexNav-v0`` (any scenario, chosen with
+``scenario=...``) and one id per registered scenario, e.g. ``convex_nav/paper_convex-v0``, in
+PettingZoo's parallel and AEC registries: ``pettingzoo.make("parallel", "convex_nav/paper_convex-v0")``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from pettingzoo import AECEnv
+from pettingzoo.utils.conversions import parallel_to_aec
+
+from convex_nav.env import ConvexNavEnv
+from convex_nav.scenarios import SCENARIOS
+
+__all__ = ["ENV_IDS", "env", "parallel_env", "raw_env", "register_envs"]
+
+NAMESPACE = "convex_nav"
+ENV_IDS: tuple[str, ...] = (f"{NAMESPACE}/ConvexNav-v0",) + tuple(f"{NAMESPACE}/{name}-v0" for name in SCENARIOS)
+"""Ids :func:`register_envs` registers (parallel and AEC)."""
+
+
+def parallel_env(scenario: Any = "paper_convex", render_mode: str | None = None, **options: Any) -> ConvexNavEnv:
+    """The ``ParallelEnv`` (see :class:`convex_nav.env.ConvexNavEnv` for ``options``)."""
+    return ConvexNavEnv(scenario, render_mode=render_mode, **options)
+
+
+def raw_env(scenario: Any = "paper_convex", render_mode: str | None = None, **options: Any) -> AECEnv:
+    """The AEC form of :func:`parallel_env`."""
+    return parallel_to_aec(parallel_env(scenario, render_mode=render_mode, **options))
+
+
+def env(scenario: Any = "paper_convex", render_mode: str | None = None, **options: Any) -> AECEnv:
+    """The AEC environment (order-enforcing, as ``parallel_to_aec`` returns it)."""
+    return raw_env(scenario, render_mode=render_mode, **options)
+
+
+def register_envs() -> None:
+    """Register :data:`ENV_IDS` in PettingZoo's registries (idempotent)."""
+    from pettingzoo import aec_registry, parallel_registry, register
+
+    for env_id in ENV_IDS:
+        name = env_id.split("/", 1)[1].rsplit("-v", 1)[0]
+        kwargs = {} if name == "ConvexNav" else {"scenario": name}
+        if env_id not in parallel_registry:
+            register("parallel", env_id, entry_point=f"{__name__}:parallel_env", kwargs=kwargs)
+        if env_id not in aec_registry:
+            register("aec", env_id, entry_point=f"{__name__}:env", kwargs=kwargs)

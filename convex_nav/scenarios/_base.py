@@ -1,0 +1,227 @@
+"""Declarative scenario specs: the agents (shape + dynamics), the obstacles, start/goal sampling.
+
+A scenario is a frozen dataclass whose fields are its options (validated in ``__post_init__``, a bad
+value raises ``ValueError`` naming the option). It describes:
+
+* :attr:`Scenario.agents` -- one :class:`AgentSpec` per robot, fixed for the scenario's lifetime (the
+  environment's spaces and the shield's shape set depend on it);
+* :meth:`Scenario.sample` -- one episode's :class:`Layout` (starts, goals, obstacles) drawn from the
+  ``np.random.Generator`` the environment was reset with;
+* :attr:`Scenario.extent` -- the half-width (m) of the square where things happen, used to normalise
+  observations and to frame renderings.
+
+Overlap of starts or goals is checked exactly by :func:`check_layout` (the environment calls it at
+every reset).
+"""
+
+from __future__ import annotations
+
+import argparse
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from functools import cached_property
+from typing import ClassVar
+
+import numpy as np
+from numpy.typing import NDArray
+
+from convex_nav.dynamics import Dynamics
+from convex_nav.geometry import ConvexPolygon, Shape
+
+Array = NDArray[np.float64]
+
+__all__ = [
+    "AgentSpec",
+    "Layout",
+    "Scenario",
+    "check_layout",
+    "ellipse_swap",
+    "heading_towards",
+    "main",
+    "option_count",
+    "option_nonnegative",
+    "option_positive",
+]
+
+
+@dataclass(frozen=True)
+class AgentSpec:
+    """One robot: its body-frame shape and its dynamics."""
+
+    shape: Shape
+    dynamics: Dynamics
+
+
+@dataclass(frozen=True)
+class Layout:
+    """One episode's draw of a scenario.
+
+    ``starts`` (n, 3) poses; ``goals`` (n, 2) positions; ``goal_headings`` (n,) or ``None`` when any
+    final heading will do; ``obstacles`` static polygons at ``obstacle_poses`` (m, 3).
+    """
+
+    starts: Array
+    goals: Array
+    goal_headings: Array | None = None
+    obstacles: tuple[ConvexPolygon, ...] = ()
+    obstacle_poses: Array = field(default_factory=lambda: np.zeros((0, 3)))
+
+    def __post_init__(self) -> None:
+        n = len(self.starts)
+        m = len(self.obstacles)
+        want: dict[str, tuple[int, ...]] = {"starts": (n, 3), "goals": (n, 2), "obstacle_poses": (m, 3)}
+        if self.goal_headings is not None:
+            want["goal_headings"] = (n,)
+        arrays: dict[str, Array] = {}
+        for name, shape in want.items():
+            try:
+                arr = np.array(getattr(self, name), dtype=np.float64)
+            except (TypeError, ValueError):
+                raise ValueError(f"{name}: cannot be read as a float array") from None
+            if m == 0 and name == "obstacle_poses" and arr.size == 0:
+                arr = arr.reshape(0, 3)
+            if arr.shape != shape:
+                raise ValueError(f"{name}: expected shape {shape}, got {arr.shape}")
+            arrays[name] = arr
+        for name, arr in arrays.items():
+            if not np.all(np.isfinite(arr)):
+                raise ValueError(f"{name}: contains NaN or inf")
+            arr.setflags(write=False)
+            object.__setattr__(self, name, arr)
+        object.__setattr__(self, "obstacles", tuple(self.obstacles))
+        for k, ob in enumerate(self.obstacles):
+            if not isinstance(ob, ConvexPolygon):
+                raise ValueError(f"obstacles[{k}]: static obstacles are ConvexPolygon, got {type(ob).__name__}")  # noqa: TRY004
+
+
+@dataclass(frozen=True)
+class Scenario(ABC):
+    """Base of the scenario specs (one per file in this package, registered in ``__init__``)."""
+
+    name: ClassVar[str]
+    """Registry key; equals the module's file name."""
+
+    @cached_property
+    def agents(self) -> tuple[AgentSpec, ...]:
+        """The robots, in agent order."""
+        return tuple(self._agents())
+
+    @abstractmethod
+    def _agents(self) -> list[AgentSpec]:
+        """Build the robots (called once)."""
+
+    @abstractmethod
+    def sample(self, rng: np.random.Generator) -> Layout:
+        """One episode's starts, goals and obstacles."""
+
+    @property
+    @abstractmethod
+    def extent(self) -> float:
+        """Half-width (m) of the square region the scenario lives in."""
+
+    @property
+    def num_agents(self) -> int:
+        return len(self.agents)
+
+
+def option_positive(value: object, name: str) -> float:
+    """A positive finite float option, or ``ValueError`` naming it."""
+    try:
+        v = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: must be a positive finite number, got {value!r}") from None
+    if not np.isfinite(v) or v <= 0.0:
+        raise ValueError(f"{name}: must be a positive finite number, got {value!r}")
+    return v
+
+
+def option_nonnegative(value: object, name: str) -> float:
+    """A finite float option ``>= 0``, or ``ValueError`` naming it."""
+    try:
+        v = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: must be a finite number >= 0, got {value!r}") from None
+    if not np.isfinite(v) or v < 0.0:
+        raise ValueError(f"{name}: must be a finite number >= 0, got {value!r}")
+    return v
+
+
+def option_count(value: object, name: str, low: int, high: int) -> int:
+    """An integer option in ``[low, high]``, or ``ValueError`` naming it."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not low <= value <= high:
+        raise ValueError(f"{name}: must be an integer in [{low}, {high}], got {value!r}")
+    return int(value)
+
+
+def ellipse_swap(n: int, semi_major: float, semi_minor: float, phase: Array | float = 0.0) -> tuple[Array, Array]:
+    """Starts on an ellipse at angles ``2 pi k / n + phase`` (counter-clockwise from the +x axis),
+    facing their goals, which are diametrically opposite (paper Sec. VIII-A)."""
+    t = 2.0 * np.pi * np.arange(n) / n + phase
+    xy = np.stack([semi_major * np.cos(t), semi_minor * np.sin(t)], axis=1)
+    goals = -xy
+    starts = np.column_stack([xy, heading_towards(xy, goals)])
+    return starts, goals
+
+
+def heading_towards(starts: Array, goals: Array) -> Array:
+    """Headings pointing from each start position to its goal."""
+    d = np.asarray(goals, dtype=float) - np.asarray(starts, dtype=float)[:, :2]
+    return np.arctan2(d[:, 1], d[:, 0])
+
+
+def check_layout(scenario: Scenario, layout: Layout, agent_names: list[str] | None = None) -> None:
+    """Raise ``ValueError`` if two starts, two goals, or a start or goal and an obstacle overlap.
+
+    Exact: pairs whose bounding discs overlap go to the distance core (touching counts as overlap).
+    At a goal a robot is placed with its goal heading, or its start heading when there is none.
+    """
+    from convex_nav.distance import min_distance
+
+    specs = scenario.agents
+    n = len(specs)
+    names = agent_names or [f"agent_{i}" for i in range(n)]
+    if layout.starts.shape[0] != n:
+        raise ValueError(f"scenario {scenario.name!r}: {layout.starts.shape[0]} starts for {n} agents")
+    shapes = [s.shape for s in specs]
+    radii = np.array([s.bounding_radius for s in shapes])
+    goal_poses = np.column_stack(
+        [layout.goals, layout.starts[:, 2] if layout.goal_headings is None else layout.goal_headings]
+    )
+    obs_r = np.array([o.bounding_radius for o in layout.obstacles])
+    for label, poses in (("starts", layout.starts), ("goals", goal_poses)):
+        for i in range(n):
+            for j in range(i + 1, n):
+                if np.hypot(*(poses[i, :2] - poses[j, :2])) > radii[i] + radii[j]:
+                    continue
+                if min_distance(shapes[i], poses[i], shapes[j], poses[j]).intersecting:
+                    raise ValueError(
+                        f"scenario {scenario.name!r}: the {label} of {names[i]} and {names[j]} overlap "
+                        f"(at {poses[i, :2].round(3).tolist()} and {poses[j, :2].round(3).tolist()})"
+                    )
+            for k, ob in enumerate(layout.obstacles):
+                op = layout.obstacle_poses[k]
+                if np.hypot(*(poses[i, :2] - op[:2])) > radii[i] + obs_r[k]:
+                    continue
+                if min_distance(shapes[i], poses[i], ob, op).intersecting:
+                    which = "start" if label == "starts" else "goal"
+                    raise ValueError(
+                        f"scenario {scenario.name!r}: the {which} of {names[i]} overlaps obstacle {k}"
+                    )
+
+
+def main(name: str, argv: list[str] | None = None) -> None:
+    """``python -m convex_nav.scenarios.<name> [--out PNG] [--seed S]``: render the first frame."""
+    parser = argparse.ArgumentParser(prog=f"python -m convex_nav.scenarios.{name}", description=f"Render scenario {name!r} to a PNG.")
+    parser.add_argument("--out", default=f"{name}.png", help="output PNG path")
+    parser.add_argument("--seed", type=int, default=0, help="reset seed")
+    args = parser.parse_args(argv)
+    from convex_nav.env import ConvexNavEnv
+    from convex_nav.render import save_png
+
+    env = ConvexNavEnv(name, render_mode="rgb_array")
+    env.reset(seed=args.seed)
+    frame = env.render()
+    assert frame is not None
+    save_png(frame, args.out)
+    env.close()
+    print(args.out)
