@@ -64,6 +64,19 @@ def test_parallel_api(name: str) -> None:
     parallel_api_test(make(name), num_cycles=300)
 
 
+@pytest.mark.parametrize(
+    "name, options",
+    [
+        ("narrow_gap", {"n_agents": 1}),
+        ("random", {"n_agents": 1, "n_obstacles": 0}),
+        ("random", {"n_agents": 3, "n_obstacles": 0, "n_neighbours": 0, "n_obstacles_observed": 0}),
+        ("circle_swap", {"n_agents": 30, "n_neighbours": 8}),
+    ],
+)
+def test_parallel_api_edge_sizes(name: str, options: dict) -> None:
+    parallel_api_test(ConvexNavEnv(name, **options), num_cycles=40)
+
+
 @pytest.mark.parametrize("name", NAMES)
 def test_parallel_seed(name: str) -> None:
     parallel_seed_test(lambda: make(name), num_cycles=100)
