@@ -16,10 +16,7 @@
 from __future__ import annotations
 
 import argparse
-import contextlib
-import io
 import json
-import os
 import sys
 import time
 
@@ -31,21 +28,10 @@ from convex_nav.dynamics import Integrator, Unicycle
 from convex_nav.geometry import ConvexPolygon, DiscIntersection, Ellipse, Superellipse
 from convex_nav.scenarios import make_scenario
 from shields.ncbf import NCBFFilter, ShieldConfig
+from shields.qp import _quiet_fd as _quiet
 from shields.simulate import simulate
 
 PAPER_MS = {"distance": 4.80, "qp": 1.00, "total": 88.5}
-
-
-@contextlib.contextmanager
-def _quiet():
-    fd = os.dup(1)
-    try:
-        with open(os.devnull, "w") as null:
-            os.dup2(null.fileno(), 1)
-            yield
-    finally:
-        os.dup2(fd, 1)
-        os.close(fd)
 
 
 def reference_step(filt: NCBFFilter, X: np.ndarray, U: np.ndarray) -> np.ndarray:

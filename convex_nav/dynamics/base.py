@@ -17,6 +17,8 @@ from typing import ClassVar
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from convex_nav.geometry import _positive
+
 Array = NDArray[np.float64]
 
 __all__ = ["Dynamics", "wrap_angle"]
@@ -25,16 +27,6 @@ __all__ = ["Dynamics", "wrap_angle"]
 def wrap_angle(theta: ArrayLike) -> Array:
     """Wrap angles to ``[-pi, pi)``."""
     return (np.asarray(theta, dtype=np.float64) + np.pi) % (2.0 * np.pi) - np.pi
-
-
-def _positive(value: float, name: str) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name}: must be a positive finite number, got {value!r}") from None
-    if not np.isfinite(v) or v <= 0.0:
-        raise ValueError(f"{name}: must be a positive finite number, got {value!r}")
-    return v
 
 
 @dataclass(frozen=True)
