@@ -242,12 +242,16 @@ class NCBFFilter:
         empty = ~nz.any(axis=1)
         if np.any(empty & ((lo > self.config.check_tol) | (hi < -self.config.check_tol))):
             return None, "infeasible (a constraint row with no input in it)"
+        import scipy.sparse as sp
         from scipy.sparse.csgraph import connected_components
 
-        nzf = nz.astype(np.float64)
-        adj = (nzf.T @ nzf) > 0.0
-        ncomp, labels = connected_components(adj, directed=False)
-        row_label = np.where(empty, -1, labels[np.argmax(nz, axis=1)])
+        # bipartite graph variables <-> rows (sparse: no dense products on the hot path)
+        rr, vv = np.nonzero(nz)
+        R = C.shape[0]
+        g = sp.coo_matrix((np.ones(rr.shape[0]), (vv, n_var + rr)), shape=(n_var + R, n_var + R))
+        _, lab_all = connected_components(g, directed=False)
+        labels = lab_all[:n_var]
+        row_label = np.where(empty, -1, lab_all[n_var:])
         involved = nz.any(axis=0)
         for lab in np.unique(labels[involved]):
             vi = np.flatnonzero(labels == lab)
