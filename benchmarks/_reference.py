@@ -41,6 +41,8 @@ __all__ = [
     "shapely_distance",
     "polygon_penetration",
     "penetration",
+    "separation",
+    "length_scale",
 ]
 
 
@@ -169,30 +171,24 @@ def kkt_residual(shape_a, pose_a, shape_b, pose_b, za, zb, la, lb) -> dict:
     }
 
 
-def _newton_polish(shape_a, pose_a, shape_b, pose_b, za, zb, la, lb, iters: int = 30):
-    """Active-set Newton iteration on the KKT equations (14a) + (A_k = 0 on the active rows), started
-    from a conic solution; returns the polished (za, zb, la, lb) or None if it does not settle on a
-    point satisfying all of (14) better than the start."""
-    ia = np.flatnonzero(la > 1e-9 * max(1.0, la.max()))
-    ib = np.flatnonzero(lb > 1e-9 * max(1.0, lb.max()))
-    if len(ia) == 0 or len(ib) == 0 or len(ia) > 2 or len(ib) > 2:
-        return None
-    w = np.concatenate([za, zb, la[ia], lb[ib]])
+def _newton(shape_a, pose_a, shape_b, pose_b, za, zb, ia, ib, ma, mb, iters: int = 40):
+    """Newton iteration on (14a) + (A_k = 0 for k in the active sets ia, ib); None if singular."""
+    w = np.concatenate([za, zb, ma, mb])
     na, nb = len(ia), len(ib)
     I2 = np.eye(2)
+    n = 4 + na + nb
     for _ in range(iters):
-        a, b, ma, mb = w[:2], w[2:4], w[4 : 4 + na], w[4 + na :]
+        a, b, la, lb = w[:2], w[2:4], w[4 : 4 + na], w[4 + na :]
         Ga = grad_phi_world(shape_a, pose_a, a)[ia]
         Gb = grad_phi_world(shape_b, pose_b, b)[ib]
-        Ha = np.einsum("k,kij->ij", ma, hess_phi_world(shape_a, pose_a, a)[ia])
-        Hb = np.einsum("k,kij->ij", mb, hess_phi_world(shape_b, pose_b, b)[ib])
+        Ha = np.einsum("k,kij->ij", la, hess_phi_world(shape_a, pose_a, a)[ia])
+        Hb = np.einsum("k,kij->ij", lb, hess_phi_world(shape_b, pose_b, b)[ib])
         F = np.concatenate([
-            2 * (a - b) + ma @ Ga,
-            2 * (b - a) + mb @ Gb,
+            2 * (a - b) + la @ Ga,
+            2 * (b - a) + lb @ Gb,
             phi(shape_a, pose_a, a)[ia],
             phi(shape_b, pose_b, b)[ib],
         ])
-        n = 4 + na + nb
         J = np.zeros((n, n))
         J[:2, :2], J[:2, 2:4], J[:2, 4 : 4 + na] = 2 * I2 + Ha, -2 * I2, Ga.T
         J[2:4, :2], J[2:4, 2:4], J[2:4, 4 + na :] = -2 * I2, 2 * I2 + Hb, Gb.T
@@ -202,17 +198,67 @@ def _newton_polish(shape_a, pose_a, shape_b, pose_b, za, zb, la, lb, iters: int 
             step = np.linalg.solve(J, -F)
         except np.linalg.LinAlgError:
             return None
+        if not np.all(np.isfinite(step)):
+            return None
         w = w + step
-        if np.max(np.abs(step[:4])) <= 1e-15 * (1.0 + np.max(np.abs(w[:4]))):
+        if np.max(np.abs(step[:4])) <= 1e-16 * (1.0 + np.max(np.abs(w[:4]))):
             break
-    a, b = w[:2], w[2:4]
-    la2, lb2 = np.zeros_like(la), np.zeros_like(lb)
-    la2[ia], lb2[ib] = w[4 : 4 + na], w[4 + na :]
-    r0 = kkt_residual(shape_a, pose_a, shape_b, pose_b, za, zb, la, lb)
-    r1 = kkt_residual(shape_a, pose_a, shape_b, pose_b, a, b, la2, lb2)
-    if not all(np.isfinite(v) for v in r1.values()) or max(r1.values()) > max(r0.values()):
-        return None
-    return a, b, la2, lb2
+    return w[:2], w[2:4], w[4 : 4 + na], w[4 + na :]
+
+
+def _kkt_ok(shape_a, pose_a, shape_b, pose_b, a, b, la, lb, L: float) -> float:
+    """A normalised KKT error (inf if a multiplier is negative or a point infeasible)."""
+    r = kkt_residual(shape_a, pose_a, shape_b, pose_b, a, b, la, lb)
+    if r["dual_feasibility"] > 0:
+        return np.inf
+    ga = np.abs(grad_phi_world(shape_a, pose_a, a)).max()
+    gb = np.abs(grad_phi_world(shape_b, pose_b, b)).max()
+    feas = max(np.max(phi(shape_a, pose_a, a)) / max(ga * L, 1e-300), np.max(phi(shape_b, pose_b, b)) / max(gb * L, 1e-300))
+    return max(r["stationarity_a"] / L, r["stationarity_b"] / L, feas)
+
+
+def _newton_polish(shape_a, pose_a, shape_b, pose_b, za, zb, la, lb, L: float):
+    """Polish a conic solution by Newton on the KKT system of candidate active sets (every set of one
+    or two constraints among those nearly active at the conic point); returns the first candidate that
+    satisfies all of (14) to roundoff, else None."""
+    from itertools import combinations
+
+    def candidates(shape, pose, z, lam):
+        v = phi(shape, pose, z)
+        g = np.abs(grad_phi_world(shape, pose, z)).max(axis=1) * L
+        near = np.flatnonzero((np.abs(v) <= 1e-4 * np.maximum(g, 1e-300)) | (lam > 1e-8 * max(lam.max(), 1e-300)))
+        order = sorted(near, key=lambda k: -lam[k])
+        sets = [c for m in (1, 2) for c in combinations(order, m)]
+        return sorted(sets, key=lambda c: (len(c) != int(np.sum(lam > 1e-3 * max(lam.max(), 1e-300))), len(c)))
+
+    best = None
+    for ia in candidates(shape_a, pose_a, za, la):
+        for ib in candidates(shape_b, pose_b, zb, lb):
+            out = _newton(shape_a, pose_a, shape_b, pose_b, za, zb, list(ia), list(ib), la[list(ia)], lb[list(ib)])
+            if out is None:
+                continue
+            a, b, ma, mb = out
+            la2, lb2 = np.zeros_like(la), np.zeros_like(lb)
+            la2[list(ia)], lb2[list(ib)] = ma, mb
+            err = _kkt_ok(shape_a, pose_a, shape_b, pose_b, a, b, la2, lb2, L)
+            if err <= 1e-13:
+                return a, b, la2, lb2
+            if best is None or err < best[0]:
+                best = (err, (a, b, la2, lb2))
+    if best is not None and best[0] <= 1e-11:
+        return best[1]
+    return None
+
+
+def length_scale(shape) -> float:
+    """Radius of a disc about the body origin containing the shape, from the shape's data."""
+    k = _kind(shape)
+    if k == "polygon":
+        return float(np.max(np.linalg.norm(np.asarray(shape.vertices, dtype=float), axis=1)))
+    if k == "superellipse":
+        return float(math.hypot(shape.a, shape.b))
+    c, r = np.asarray(shape.centers, dtype=float), np.asarray(shape.radii, dtype=float)
+    return float(np.min(np.linalg.norm(c, axis=1) + r))
 
 
 def _corners(c: np.ndarray, r: np.ndarray) -> np.ndarray:
@@ -400,28 +446,32 @@ _CLARABEL = dict(
 )
 
 
-def _conic_constraints(cp, shape, pose, z):
-    """cvxpy constraints for z in the shape, and per constraint the factor kappa_k with
-    grad phi_k = kappa_k grad g_k on the boundary (g_k the conic form used here)."""
+def _conic_constraints(cp, shape, pose, z, S: float):
+    """cvxpy constraints for the point S z in the shape (coordinates scaled by 1/S), and per constraint
+    the factor kappa_k with grad phi_k = kappa_k grad g_k on the boundary (g_k the conic form, in
+    unscaled units) and the factor turning the scaled problem's multiplier into the unscaled one."""
     x = np.asarray(pose, dtype=float)
     R = _rot(x[2])
-    b = R.T @ (z - x[:2])
+    b = R.T @ (z - x[:2] / S)  # body coordinates / S
     k = _kind(shape)
     if k == "polygon":
         A, bb = world_halfspaces(shape, pose)
-        return [A @ z <= bb], ["vec"], [np.ones(len(bb))]
+        return [A @ z <= bb / S], [np.ones(len(bb))], [1.0]
     if k == "superellipse":
         # (b1/a)^p + (b2/b)^p <= 1  <=>  || (b1/a, b2/b) ||_p <= 1; grad phi = p * grad g on g = 0
-        return [cp.pnorm(cp.hstack([b[0] / shape.a, b[1] / shape.b]), shape.p) <= 1], ["scalar"], [np.array([float(shape.p)])]
+        g = cp.pnorm(cp.hstack([b[0] * (S / shape.a), b[1] * (S / shape.b)]), shape.p) <= 1
+        return [g], [np.array([float(shape.p)])], [S]
     c, r = np.asarray(shape.centers, dtype=float), np.asarray(shape.radii, dtype=float)
     # |b - c_k| <= r_k; grad phi = 2 r_k grad g on g = 0
-    return [cp.norm(b - c[j]) <= r[j] for j in range(len(r))], ["scalar"] * len(r), [np.array([2 * r[j]]) for j in range(len(r))]
+    cons = [cp.norm(b - c[j] / S) <= r[j] / S for j in range(len(r))]
+    return cons, [np.array([2 * r[j]]) for j in range(len(r))], [1.0] * len(r)
 
 
 def conic(shape_a, pose_a, shape_b, pose_b, polish: bool = True) -> Ref:
-    """Problem (12) minimising |z_a - z_b| (same minimisers) as a conic program with Clarabel,
-    optionally polished by an active-set Newton iteration on the KKT system (14) (re-derived
-    constraint functions; kept only if every KKT residual improves).
+    """Problem (12) minimising |z_a - z_b| (same minimisers) as a conic program with Clarabel, in
+    coordinates scaled to the shapes' size, optionally polished by Newton on the KKT system (14)
+    (re-derived constraint functions; kept only if it satisfies every KKT condition to roundoff:
+    status gets ``+newton``).
 
     Multipliers: with mu_k the conic multipliers of g_k <= 0 and the objective |s|, stationarity reads
     s/d + sum mu_k grad g_k = 0; times 2d and with grad phi_k = kappa_k grad g_k this is (14a) for
@@ -429,24 +479,30 @@ def conic(shape_a, pose_a, shape_b, pose_b, polish: bool = True) -> Ref:
     """
     import cvxpy as cp
 
+    S = max(length_scale(shape_a), length_scale(shape_b))
     za, zb = cp.Variable(2), cp.Variable(2)
-    ca, ta, ka = _conic_constraints(cp, shape_a, pose_a, za)
-    cb, tb, kb = _conic_constraints(cp, shape_b, pose_b, zb)
+    ca, ka, fa = _conic_constraints(cp, shape_a, pose_a, za, S)
+    cb, kb, fb = _conic_constraints(cp, shape_b, pose_b, zb, S)
     prob = cp.Problem(cp.Minimize(cp.norm(za - zb)), ca + cb)
-    prob.solve(solver=cp.CLARABEL, **_CLARABEL)
-    d = float(np.linalg.norm(za.value - zb.value))
+    import warnings
 
-    def lam(cons, kappas):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        prob.solve(solver=cp.CLARABEL, **_CLARABEL)
+    a, b = S * np.array(za.value), S * np.array(zb.value)
+    d = float(np.linalg.norm(a - b))
+
+    def lam(cons, kappas, factors):
         out = []
-        for c, kap in zip(cons, kappas):
-            mu = np.atleast_1d(np.asarray(c.dual_value, dtype=float))
+        for c, kap, f in zip(cons, kappas, factors):
+            mu = np.atleast_1d(np.asarray(c.dual_value, dtype=float)) * f
             out.append(2.0 * d * np.maximum(mu, 0.0) / kap)
         return np.concatenate(out)
 
-    a, b, la, lb = np.array(za.value), np.array(zb.value), lam(ca, ka), lam(cb, kb)
+    la, lb = lam(ca, ka, fa), lam(cb, kb, fb)
     status = str(prob.status)
-    if polish and d > 0:
-        out = _newton_polish(shape_a, pose_a, shape_b, pose_b, a, b, la, lb)
+    if polish and d > 1e-9 * S:
+        out = _newton_polish(shape_a, pose_a, shape_b, pose_b, a, b, la, lb, S)
         if out is not None:
             a, b, la, lb = out
             d = float(np.linalg.norm(a - b))
@@ -454,7 +510,25 @@ def conic(shape_a, pose_a, shape_b, pose_b, polish: bool = True) -> Ref:
     return Ref(d, a, b, la, lb, status)
 
 
-def penetration(shape_a, pose_a, shape_b, pose_b, samples: int = 4096) -> float:
+def separation(shape_a, pose_a, shape_b, pose_b, u0, window: float = 0.05) -> float:
+    """max_psi f(psi), f = min_B u.b - max_A u.a over directions within ``window`` rad of u0.
+
+    For convex sets the distance is max_u f(u) (separating hyperplanes), and at the maximiser f is
+    insensitive to direction errors to first order, so this certifies the distance to roundoff even
+    where the witness points are ill-conditioned (flat superellipse tips). Support functions are the
+    ones re-derived here."""
+    from scipy.optimize import minimize_scalar
+
+    def negf(t):
+        u = np.array([math.cos(t), math.sin(t)])
+        return -float(u @ support(shape_b, pose_b, -u) - u @ support(shape_a, pose_a, u))
+
+    t0 = math.atan2(u0[1], u0[0])
+    r = minimize_scalar(negf, bounds=(t0 - window, t0 + window), method="bounded", options={"xatol": 1e-15, "maxiter": 500})
+    return max(-float(r.fun), -negf(t0))
+
+
+def penetration(shape_a, pose_a, shape_b, pose_b, samples: int = 2048) -> float:
     """Minimum translation distance min_u (h_A(u) + h_B(-u)) (0 when apart), by a dense search over
     directions and a bounded scalar refinement around every local minimum of the sample."""
     from scipy.optimize import minimize_scalar

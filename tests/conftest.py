@@ -148,3 +148,89 @@ def paper_robots() -> tuple:
     three = DiscIntersection(-0.6 * np.stack([np.cos(ang), np.sin(ang)], axis=1), np.full(3, 1.3))
     two = DiscIntersection(np.array([[0.0, 0.55], [0.0, -0.55]]), np.array([1.0, 1.0]))
     return (Superellipse(1.5, 1.0, 4), three, two, Ellipse(1.2, 0.7), Superellipse(2.0, 1.0, 6))
+
+
+# ================================================================================================
+# Shared checks of a distance result against quantities re-derived in benchmarks/_reference.py
+# ================================================================================================
+
+
+def length_scale(shape_a, shape_b) -> float:
+    return float(shape_a.bounding_radius + shape_b.bounding_radius)
+
+
+def check_result(res, shape_a, pose_a, shape_b, pose_b, rtol: float = 1e-9) -> None:
+    """Invariants every DistanceResult must satisfy, whatever the pair class.
+
+    Separated: witness points in their shapes, |z_a - z_b| = distance, direction = (z_b - z_a)/d,
+    constraints_* = A_k(x, z*), KKT (14)/(28): stationarity, complementarity, lambda >= 0, every
+    witness pair at distance d. Intersecting: h = 0, multipliers and gradients zero, a common point.
+    """
+    from benchmarks import _reference as ref
+
+    L = length_scale(shape_a, shape_b)
+    tol_len = rtol * L
+    assert np.isfinite(res.distance) and np.isfinite(res.h) and np.isfinite(res.penetration)
+    assert res.distance >= 0 and res.penetration >= 0
+    assert res.h == res.distance**2 or abs(res.h - res.distance**2) <= 1e-15 * max(res.h, 1e-300)
+    ra = len(ref.phi(shape_a, pose_a, pose_a[:2]))
+    rb = len(ref.phi(shape_b, pose_b, pose_b[:2]))
+    assert res.multipliers_a.shape == (ra,) and res.multipliers_b.shape == (rb,)
+    assert res.constraints_a.shape == (ra,) and res.constraints_b.shape == (rb,)
+    k = res.witness_pairs.shape[0]
+    assert res.witness_pairs.shape == (k, 2, 2) and k in (1, 2)
+    assert res.grad_h_a.shape == (k, 3) and res.grad_h_b.shape == (k, 3)
+    assert np.all(np.isfinite(res.witness_pairs)) and np.all(np.isfinite(res.grad_h_a)) and np.all(np.isfinite(res.grad_h_b))
+    # constraint values at z* as reported
+    ca = ref.phi(shape_a, pose_a, res.point_a)
+    cb = ref.phi(shape_b, pose_b, res.point_b)
+    cscale_a = _constraint_scale(shape_a, L)
+    cscale_b = _constraint_scale(shape_b, L)
+    assert np.allclose(res.constraints_a, ca, rtol=0, atol=1e-12 * cscale_a)
+    assert np.allclose(res.constraints_b, cb, rtol=0, atol=1e-12 * cscale_b)
+    # primal feasibility (14d)/(28d) of every witness pair
+    for za, zb in res.witness_pairs:
+        assert np.max(ref.phi(shape_a, pose_a, za)) <= rtol * cscale_a, "witness point outside A"
+        assert np.max(ref.phi(shape_b, pose_b, zb)) <= rtol * cscale_b, "witness point outside B"
+    assert np.allclose(res.witness_pairs[0, 0], res.point_a, atol=1e-12 * L)
+    assert np.allclose(res.witness_pairs[0, 1], res.point_b, atol=1e-12 * L)
+    if res.intersecting:
+        assert res.distance == 0.0 and res.h == 0.0
+        assert np.all(res.multipliers_a == 0) and np.all(res.multipliers_b == 0)
+        assert np.all(res.grad_h_a == 0) and np.all(res.grad_h_b == 0)
+        assert np.linalg.norm(res.point_a - res.point_b) <= tol_len
+        assert k == 1
+        return
+    assert res.penetration == 0.0
+    assert res.distance > 0
+    for za, zb in res.witness_pairs:
+        assert abs(np.linalg.norm(zb - za) - res.distance) <= max(1e-12 * L, 1e-12 * res.distance) + 1e-3 * tol_len
+    assert np.allclose(res.direction, (res.point_b - res.point_a) / res.distance, atol=1e-9 * max(1.0, L / res.distance))
+    assert abs(np.linalg.norm(res.direction) - 1.0) <= 1e-12
+    # KKT (14)/(28) at every witness pair (lambda* is unique; Lem. 6 / Lem. 9)
+    la, lb = res.multipliers_a, res.multipliers_b
+    assert np.all(la >= 0) and np.all(lb >= 0)
+    for za, zb in res.witness_pairs:
+        r = ref.kkt_residual(shape_a, pose_a, shape_b, pose_b, za, zb, la, lb)
+        assert r["stationarity_a"] <= tol_len, r
+        assert r["stationarity_b"] <= tol_len, r
+        # complementarity (14b)/(28b): a positive multiplier only on an active row
+        for lam, vals, cs in ((la, ref.phi(shape_a, pose_a, za), cscale_a), (lb, ref.phi(shape_b, pose_b, zb), cscale_b)):
+            on = lam > 1e-12 * max(lam.max(), 1e-300)
+            assert np.all(np.abs(vals[on]) <= rtol * cs), (lam, vals)
+
+
+def _constraint_scale(shape, L: float) -> float:
+    """Typical size of a constraint value A_k: length for polygons, length^2 for discs, 1 otherwise."""
+    if hasattr(shape, "vertices"):
+        return L
+    if hasattr(shape, "centers"):
+        return L * L
+    return 1.0
+
+
+def h_of(shape_a, shape_b):
+    """h as a function of the stacked poses (6,), through the public API."""
+    from convex_nav.distance import min_distance
+
+    return lambda x: min_distance(shape_a, x[:3], shape_b, x[3:]).h

@@ -1,0 +1,468 @@
+"""Minimum distance for pairs with a strictly convex shape (problem (12), KKT (14)) against
+independent references: a conic formulation of (12) solved by Clarabel and polished by Newton on
+the KKT system (``benchmarks/_reference.py``, constraint functions re-derived from the shape data),
+closed forms, and finite differences of h for the envelope gradient.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
+
+from benchmarks import _reference as ref
+from conftest import (
+    SCALES,
+    check_result,
+    convex_polygons,
+    disc_intersections,
+    ellipses,
+    h_of,
+    length_scale,
+    paper_robots,
+    poses,
+    strictly_convex_shapes,
+    superellipses,
+)
+from convex_nav.distance import DistanceBatch, min_distance
+from convex_nav.geometry import ConvexPolygon, DiscIntersection, Ellipse, Superellipse, rotation
+
+REF = settings(max_examples=70, deadline=None)
+FEW = settings(max_examples=30, deadline=None)
+
+
+def _pair_poses(spread: float = 3.0):
+    return st.tuples(poses(spread), poses(spread))
+
+
+def compare_with_conic(res, A, xa, B, xb, dist_tol: float = 1e-8, lam_rtol: float = 1e-6):
+    """The distance within ``dist_tol`` x the length scale of the reference, the multipliers within
+    ``lam_rtol`` relative of the KKT-polished conic reference when the pair is clearly apart.
+
+    Reference distance: the conic solution's separating direction refined to max_u f(u) with the
+    re-derived support functions (``ref.separation``: a certificate that is exact to roundoff even at
+    flat superellipse tips, where witness points are ill-conditioned); the raw conic distance must agree
+    with it to solver accuracy (a check of the certificate itself)."""
+    r = ref.conic(A, xa, B, xb)
+    L = max(ref.length_scale(A), ref.length_scale(B))
+    if r.distance > 1e-9 * L:
+        d_ref = max(0.0, ref.separation(A, xa, B, xb, r.point_b - r.point_a))
+    else:
+        d_ref = 0.0
+    # the certificate is a lower bound, the conic distance (feasible points) an upper bound
+    assert d_ref <= r.distance + 1e-9 * L and r.distance - d_ref <= 1e-4 * L, (d_ref, r.distance, r.status)
+    assert abs(res.distance - d_ref) <= dist_tol * L, (res.distance, d_ref, r.distance, r.status)
+    if not res.intersecting and res.distance > 1e-6 * L and "newton" in r.status:
+        for ours, theirs in ((res.multipliers_a, r.multipliers_a), (res.multipliers_b, r.multipliers_b)):
+            scale = max(np.max(np.abs(theirs)), 1e-300)
+            assert np.max(np.abs(ours - theirs)) <= lam_rtol * scale, (ours, theirs)
+    return r
+
+
+# ================================================================================================
+# Random pairs vs the conic reference, KKT residuals
+# ================================================================================================
+
+
+@given(strictly_convex_shapes(), strictly_convex_shapes(), _pair_poses())
+@settings(max_examples=120, deadline=None)
+def test_strictly_convex_pairs_vs_conic(A, B, xs):
+    xa, xb = xs
+    res = min_distance(A, xa, B, xb)
+    check_result(res, A, xa, B, xb)
+    assert res.unique
+    compare_with_conic(res, A, xa, B, xb)
+
+
+@given(strictly_convex_shapes(), convex_polygons(), _pair_poses(), st.booleans())
+@settings(max_examples=120, deadline=None)
+def test_mixed_pairs_vs_conic(S, P, xs, swap):
+    xa, xb = xs
+    A, B = (P, S) if swap else (S, P)
+    res = min_distance(A, xa, B, xb)
+    check_result(res, A, xa, B, xb)
+    assert res.unique  # one strictly convex set: z* unique (Lem. 2)
+    compare_with_conic(res, A, xa, B, xb)
+
+
+@given(st.sampled_from(range(5)), st.sampled_from(range(5)), _pair_poses(4.0))
+@REF
+def test_paper_robots_vs_conic(i, j, xs):
+    assume(i != j)
+    A, B = paper_robots()[i], paper_robots()[j]
+    xa, xb = xs
+    res = min_distance(A, xa, B, xb)
+    check_result(res, A, xa, B, xb)
+    compare_with_conic(res, A, xa, B, xb)
+
+
+@given(st.sampled_from(SCALES), st.data())
+@settings(max_examples=60, deadline=None)
+def test_scales(scale, data):
+    A = data.draw(st.one_of(ellipses(scale=scale), superellipses(scale=scale), disc_intersections(scale=scale)))
+    B = data.draw(st.one_of(ellipses(scale=scale), superellipses(scale=scale), disc_intersections(scale=scale),
+                            convex_polygons(scale=scale)))
+    xa, xb = data.draw(_pair_poses(3.0 * scale))
+    res = min_distance(A, xa, B, xb)
+    check_result(res, A, xa, B, xb)
+    compare_with_conic(res, A, xa, B, xb)
+
+
+# ================================================================================================
+# Closed forms
+# ================================================================================================
+
+
+@given(st.floats(0.01, 3.0), st.floats(0.01, 3.0), poses(), st.floats(-np.pi, np.pi), st.floats(1e-9, 5.0),
+       st.floats(-np.pi, np.pi), st.floats(-np.pi, np.pi))
+@REF
+def test_disc_disc_closed_form(r1, r2, xa, ang, gap, ta, tb):
+    c1 = np.array([0.3, -0.1])
+    c2 = np.array([-0.2, 0.4])
+    A = DiscIntersection(c1[None], [r1])
+    B = DiscIntersection(c2[None], [r2])
+    xa = np.array([xa[0], xa[1], ta])
+    wa = xa[:2] + rotation(ta) @ c1
+    u = np.array([math.cos(ang), math.sin(ang)])
+    wb = wa + (r1 + r2 + gap) * u
+    xb = np.r_[wb - rotation(tb) @ c2, tb]
+    res = min_distance(A, xa, B, xb)
+    # (the gap itself is represented to ~1e-16 x the coordinates only)
+    scale = r1 + r2 + gap + float(np.abs(xa[:2]).max())
+    assert res.distance == pytest.approx(gap, abs=1e-12 * scale)
+    assert np.allclose(res.point_a, wa + r1 * u, atol=1e-12 * scale)
+    assert np.allclose(res.point_b, wb - r2 * u, atol=1e-12 * scale)
+    assert np.allclose(res.direction, u, atol=1e-9 * max(1.0, scale / gap))
+    # stationarity: 2 (z_a - z_b) + lambda 2 (z_a - c) = 0  ->  lambda_a = d / r_a
+    assert res.multipliers_a[0] == pytest.approx(res.distance / r1, rel=1e-9)
+    assert res.multipliers_b[0] == pytest.approx(res.distance / r2, rel=1e-9)
+    check_result(res, A, xa, B, xb)
+
+
+@given(st.floats(0.2, 3.0), st.floats(0.2, 3.0), st.floats(-np.pi, np.pi), st.floats(1e-6, 3.0), st.floats(-2.0, 2.0))
+@REF
+def test_ellipse_vs_long_rectangle_closed_form(a, b, theta, d, shift):
+    """An ellipse above the top edge y = -c of a 1000 m long rectangle: d = c - sqrt(a^2 s^2 + b^2 c^2)."""
+    E = Ellipse(a, b)
+    R = ConvexPolygon.rectangle(1000.0, 2.0)
+    hE = math.sqrt(a**2 * math.sin(theta) ** 2 + b**2 * math.cos(theta) ** 2)
+    xr = np.array([shift, -(hE + d) - 1.0, 0.0])  # top edge at y = -(hE + d)
+    xe = np.array([0.0, 0.0, theta])
+    for A, xa, B, xb in ((E, xe, R, xr), (R, xr, E, xe)):
+        res = min_distance(A, xa, B, xb)
+        assert res.distance == pytest.approx(d, abs=1e-12 * (a + b + d))
+        ke = 0 if A is E else 1
+        lam_e = (res.multipliers_a if ke == 0 else res.multipliers_b)[0]
+        lam_r = res.multipliers_b if ke == 0 else res.multipliers_a
+        assert lam_e == pytest.approx(d * hE, rel=1e-8)  # lambda_E = 2 d / |grad phi| and |grad phi| = 2 / h
+        assert np.count_nonzero(lam_r) == 1 and np.sum(lam_r) == pytest.approx(2 * d, rel=1e-9)
+        check_result(res, A, xa, B, xb)
+
+
+@given(st.floats(0.1, 3.0), st.floats(0.1, 3.0), st.floats(0.1, 3.0), st.floats(0.1, 3.0),
+       st.floats(-8.0, 8.0), st.floats(-8.0, 8.0))
+@REF
+def test_box_box_closed_form(w1, h1, w2, h2, dx, dy):
+    A, B = ConvexPolygon.rectangle(w1, h1), ConvexPolygon.rectangle(w2, h2)
+    gx = max(0.0, abs(dx) - (w1 + w2) / 2)
+    gy = max(0.0, abs(dy) - (h1 + h2) / 2)
+    res = min_distance(A, [0.0, 0.0, 0.0], B, [dx, dy, 0.0])
+    assert res.distance == pytest.approx(math.hypot(gx, gy), abs=1e-12 * (abs(dx) + abs(dy) + 1))
+    if gx == 0 and gy == 0:
+        assert res.intersecting
+        assert res.penetration == pytest.approx(min((w1 + w2) / 2 - abs(dx), (h1 + h2) / 2 - abs(dy)), abs=1e-12 * 10)
+    check_result(res, A, np.zeros(3), B, np.array([dx, dy, 0.0]))
+
+
+# ================================================================================================
+# Hard cases
+# ================================================================================================
+
+
+@pytest.mark.parametrize("alpha", [0.0, 1e-12, 1e-8, 1e-5, 3e-2])
+@pytest.mark.parametrize("gap", [1e-6, 0.3])
+@pytest.mark.parametrize("shift", [0.0, 0.7])
+def test_p6_flat_sides_facing(alpha, gap, shift):
+    S = Superellipse(2.0, 1.0, 6)
+    xa = np.array([0.0, 0.0, 0.0])
+    xb = np.array([shift, 2.0 + gap, alpha])
+    res = min_distance(S, xa, S, xb)
+    r = compare_with_conic(res, S, xa, S, xb)
+    if "newton" in r.status:  # witness points (ill-conditioned: z* ~ alpha^(1/5)) vs the polished reference
+        assert np.allclose(res.point_a, r.point_a, atol=1e-6) and np.allclose(res.point_b, r.point_b, atol=1e-6)
+    if alpha == 0.0 or alpha >= 1e-5:
+        check_gradient(res, S, xa, S, xb)
+    check_result(res, S, xa, S, xb)
+
+
+def check_gradient(res, A, xa, B, xb, step: float = 1e-8):
+    """grad_h_a / grad_h_b against central differences of h (these states are regular: z* unique,
+    one constraint per shape, lambda > 0 -- only the curvature vanishes). Near-flat contacts make h''
+    large (z* ~ alpha^(1/5) for p = 6), so the callers use this only where the step is far below the
+    state's own small parameter."""
+    f = h_of(A, B)
+    x = np.concatenate([xa, xb])
+    gfd = np.array([(f(x + step * e) - f(x - step * e)) / (2 * step) for e in np.eye(6)])
+    g = np.concatenate([res.grad_h_a[0], res.grad_h_b[0]])
+    assert np.max(np.abs(g - gfd)) <= 1e-5 * max(1.0, np.max(np.abs(gfd))), (g, gfd)
+
+
+@pytest.mark.parametrize("offset", [0.0, 1e-9, 1e-6, 1e-3, 0.05])
+@pytest.mark.parametrize("gap", [1e-6, 0.5])
+@pytest.mark.parametrize("turn", [0.0, np.pi, 1e-4])
+def test_p4_tips_facing(offset, gap, turn):
+    """x-tips of two p=4 superellipses (zero curvature there: singular Hessian) facing each other."""
+    S = Superellipse(1.5, 1.0, 4)
+    xa = np.array([0.0, 0.0, 0.0])
+    xb = np.array([3.0 + gap, offset, turn])
+    res = min_distance(S, xa, S, xb)
+    r = compare_with_conic(res, S, xa, S, xb)
+    if "newton" in r.status:
+        assert np.allclose(res.point_a, r.point_a, atol=1e-6) and np.allclose(res.point_b, r.point_b, atol=1e-6)
+    if offset == 0.0 or offset >= 1e-6:
+        check_gradient(res, S, xa, S, xb)
+    check_result(res, S, xa, S, xb)
+
+
+def _lens(width: float = 0.6, half_height: float = 1.0) -> DiscIntersection:
+    """Lens with corners at (0, +-half_height) ... rotated so the corners are on the x axis."""
+    # two discs centred at (0, +-s) with radius r: corners at (+-sqrt(r^2 - s^2), 0)
+    r = (width**2 + half_height**2) / (2 * width)
+    s = r - width
+    return DiscIntersection(np.array([[0.0, s], [0.0, -s]]), np.array([r, r]))
+
+
+@pytest.mark.parametrize("gap", [1e-7, 1e-3, 0.4])
+@pytest.mark.parametrize("tilt", [0.0, 0.2, -0.45])
+def test_disc_corner_facing_polygon_edge(gap, tilt):
+    """The lens' corner (1, 0) has a normal cone of half-angle atan(s / 1) = 0.49 rad: for |tilt| below
+    it the corner is the unique nearest point to a facing edge and both discs carry a multiplier."""
+    D = _lens()
+    P = ConvexPolygon.rectangle(1.0, 4.0)
+    xa = np.array([0.0, 0.0, tilt])
+    corner = rotation(tilt) @ D.corners[np.argmax(D.corners[:, 0])]
+    xb = np.array([corner[0] + gap + 0.5, corner[1] + 0.3, 0.0])
+    res = min_distance(D, xa, P, xb)
+    assert res.distance == pytest.approx(gap, abs=1e-12)
+    assert np.allclose(res.point_a, corner, atol=1e-12)
+    assert np.count_nonzero(res.multipliers_a) == 2
+    assert np.count_nonzero(res.multipliers_b) == 1 and np.sum(res.multipliers_b) == pytest.approx(2 * gap, rel=1e-9)
+    check_result(res, D, xa, P, xb)
+    compare_with_conic(res, D, xa, P, xb)
+
+
+@pytest.mark.parametrize("gap", [1e-7, 1e-3, 0.4])
+@pytest.mark.parametrize("tilt", [0.0, 0.3, -0.4])
+def test_disc_corner_facing_corner(gap, tilt):
+    D = _lens()
+    cx = float(np.max(D.corners[:, 0]))
+    xa = np.array([0.0, 0.0, tilt])
+    xb = np.array([2 * cx + gap, 0.0, -tilt])
+    res = min_distance(D, xa, D, xb)
+    check_result(res, D, xa, D, xb)
+    compare_with_conic(res, D, xa, D, xb)
+
+
+@pytest.mark.parametrize("gap", [1e-7, 1e-9, 1e-10, 1e-11, 1e-12, 3e-13])
+@pytest.mark.parametrize(
+    "A, B, xb0, u",
+    [
+        pytest.param(DiscIntersection([[0.0, 0.0]], [1.0]), DiscIntersection([[0.0, 0.0]], [0.5]), [1.5, 0.0, 0.3], [1.0, 0.0], id="disc-disc"),
+        pytest.param(Ellipse(2.0, 1.0), ConvexPolygon.rectangle(2.0, 2.0), [0.3, 2.0, 0.0], [0.0, 1.0], id="ellipse-edge"),
+        pytest.param(Superellipse(1.5, 1.0, 4), Ellipse(1.0, 1.0), [0.0, 2.0, 0.0], [0.0, 1.0], id="p4 tip-circle"),
+        pytest.param(_lens_corner := DiscIntersection([[0.0, 0.5333333333333333], [0.0, -0.5333333333333333]], [1.1333333333333333, 1.1333333333333333]),
+                     ConvexPolygon.rectangle(1.0, 4.0), [1.5, 0.2, 0.0], [1.0, 0.0], id="lens corner-edge"),
+    ],
+)
+def test_tiny_gaps(A, B, xb0, u, gap):
+    """Nearly touching (the intersection test and the separated branch meet here): the distance is
+    the gap to 1e-10 of the size whichever branch answers."""
+    xb = np.asarray(xb0, dtype=float) + np.r_[gap * np.asarray(u), 0.0]
+    res = min_distance(A, np.zeros(3), B, xb)
+    exact = ref.separation(A, np.zeros(3), B, xb, np.asarray(u, dtype=float))
+    assert exact == pytest.approx(gap, abs=1e-15 * 4)
+    # a gap below ~1e-11 x the size may be classed as touching (h = 0): an error far below 1e-8
+    assert res.distance == pytest.approx(max(exact, 0.0), abs=1e-10 * length_scale(A, B))
+    assert res.intersecting == (res.distance == 0.0)
+    check_result(res, A, np.zeros(3), B, xb)
+
+
+@pytest.mark.parametrize(
+    "A, B, xb",
+    [
+        pytest.param(DiscIntersection([[0.0, 0.0]], [1.0]), DiscIntersection([[0.0, 0.0]], [1.0]), [2.0, 0.0, 0.0], id="disc-disc"),
+        pytest.param(Ellipse(2.0, 1.0), ConvexPolygon.rectangle(2.0, 2.0), [3.0, 0.0, 0.0], id="ellipse tip on edge"),
+        pytest.param(Ellipse(2.0, 1.0), ConvexPolygon.rectangle(2.0, 2.0), [0.5, 2.0, 0.0], id="ellipse side on edge"),
+        pytest.param(Superellipse(1.5, 1.0, 4), Superellipse(1.5, 1.0, 4), [3.0, 0.0, 0.0], id="p4 tips"),
+        pytest.param(Superellipse(2.0, 1.0, 6), Superellipse(2.0, 1.0, 6), [0.0, 2.0, 0.0], id="p6 flats"),
+        pytest.param(Ellipse(1.0, 1.0), ConvexPolygon([[0.0, 0.0], [1.0, -1.0], [1.0, 1.0]]), [1.0, 0.0, 0.0], id="vertex on circle"),
+    ],
+)
+def test_touching(A, B, xb):
+    xb = np.asarray(xb, dtype=float)
+    res = min_distance(A, np.zeros(3), B, xb)
+    assert res.distance <= 1e-12
+    assert res.penetration <= 1e-12
+    assert np.isfinite(res.penetration)
+    check_result(res, A, np.zeros(3), B, xb)
+
+
+@given(strictly_convex_shapes(), st.one_of(strictly_convex_shapes(), convex_polygons()), poses(),
+       st.floats(0.0, 0.3), st.floats(-np.pi, np.pi))
+@REF
+def test_deep_overlap(A, B, xa, off, turn):
+    """B's centre near A's: intersecting, h = 0, multipliers zero, finite positive penetration."""
+    xb = xa + np.array([off, -off / 2, turn])
+    res = min_distance(A, xa, B, xb)
+    assert res.intersecting and res.h == 0.0 and res.distance == 0.0
+    assert np.isfinite(res.penetration) and res.penetration > 0
+    check_result(res, A, xa, B, xb)
+    # the common point is in both shapes
+    assert np.max(ref.phi(A, xa, res.point_a)) <= 1e-9 * max(1.0, length_scale(A, B) ** 2)
+    assert np.max(ref.phi(B, xb, res.point_b)) <= 1e-9 * max(1.0, length_scale(A, B) ** 2)
+
+
+@given(strictly_convex_shapes(), st.one_of(strictly_convex_shapes(), convex_polygons()), _pair_poses(1.5))
+@settings(max_examples=30, deadline=None)
+def test_overlap_penetration_is_the_minimum_translation_distance(A, B, xs):
+    """The docstring's definition: min_u (h_A(u) + h_B(-u)), against a dense independent search."""
+    xa, xb = xs
+    res = min_distance(A, xa, B, xb)
+    assume(res.intersecting)
+    exact = ref.penetration(A, xa, B, xb)
+    assert res.penetration == pytest.approx(exact, rel=1e-7, abs=1e-12)
+
+
+@pytest.mark.parametrize(
+    "A, B",
+    [
+        pytest.param(Ellipse(1.0, 1e-3), Ellipse(1.0, 1e-3), id="needle ellipses"),
+        pytest.param(Superellipse(1.0, 1e-3, 4), Ellipse(2.0, 0.5), id="needle p4 vs ellipse"),
+        pytest.param(Superellipse(2.0, 5e-3, 6), ConvexPolygon.rectangle(3.0, 1e-3), id="needle p6 vs sliver box"),
+        pytest.param(_lens(0.002, 1.0), _lens(0.002, 1.0), id="sliver lenses"),
+        pytest.param(_lens(0.002, 1.0), ConvexPolygon([[0, 0], [2.0, 0.001], [0, 0.002]]), id="sliver lens vs sliver triangle"),
+    ],
+)
+@pytest.mark.parametrize("seed", range(6))
+def test_thin_slivers(A, B, seed):
+    rng = np.random.default_rng(seed)
+    xa = np.array([0.0, 0.0, rng.uniform(-np.pi, np.pi)])
+    xb = np.r_[rng.uniform(-1.5, 1.5, 2), rng.uniform(-np.pi, np.pi)]
+    res = min_distance(A, xa, B, xb)
+    check_result(res, A, xa, B, xb)
+    compare_with_conic(res, A, xa, B, xb)
+
+
+# ================================================================================================
+# Gradient of h (envelope theorem) against central finite differences
+# ================================================================================================
+
+
+@given(strictly_convex_shapes(), st.one_of(strictly_convex_shapes(), convex_polygons()), _pair_poses(), st.booleans())
+@settings(max_examples=80, deadline=None)
+def test_gradient_matches_central_differences(S, T, xs, swap):
+    A, B = (T, S) if swap else (S, T)
+    xa, xb = xs
+    res = min_distance(A, xa, B, xb)
+    assume(not res.intersecting and res.distance > 1e-3)
+    f = h_of(A, B)
+    x = np.concatenate([xa, xb])
+    step = np.array([1e-6, 1e-6, 1e-6, 1e-6, 1e-6, 1e-6])
+    g = np.concatenate([res.grad_h_a[0], res.grad_h_b[0]])
+    cols, kink = [], False
+    for m in range(6):
+        e = np.zeros(6)
+        e[m] = step[m]
+        fp, f0, fm = f(x + e), res.h, f(x - e)
+        fwd, bwd = (fp - f0) / step[m], (f0 - fm) / step[m]
+        # a kink inside the stencil (a polygon edge switching, lambda_k crossing zero): not regular
+        if abs(fwd - bwd) > 1e-3 * max(1.0, abs(fwd)):
+            kink = True
+        cols.append((fp - fm) / (2 * step[m]))
+    assume(not kink)
+    gfd = np.array(cols)
+    assert np.max(np.abs(g - gfd)) <= 1e-5 * max(1.0, np.max(np.abs(gfd))), (g, gfd)
+
+
+# ================================================================================================
+# API: warm start, batch = single, bad input
+# ================================================================================================
+
+
+@given(strictly_convex_shapes(), st.one_of(strictly_convex_shapes(), convex_polygons()), _pair_poses(),
+       st.floats(-np.pi, np.pi))
+@REF
+def test_warm_start_same_answer(A, B, xs, ang):
+    xa, xb = xs
+    r0 = min_distance(A, xa, B, xb)
+    L = length_scale(A, B)
+    for w in (r0, r0.direction, -r0.direction, np.array([math.cos(ang), math.sin(ang)]), np.zeros(2)):
+        r1 = min_distance(A, xa, B, xb, warm_start=w)
+        assert r1.intersecting == r0.intersecting
+        assert r1.distance == pytest.approx(r0.distance, abs=1e-12 * L)
+        assert np.allclose(r1.point_a, r0.point_a, atol=1e-9 * L)
+        assert np.allclose(r1.multipliers_a, r0.multipliers_a, rtol=1e-7, atol=1e-12)
+        assert np.allclose(r1.multipliers_b, r0.multipliers_b, rtol=1e-7, atol=1e-12)
+
+
+@given(st.lists(st.one_of(strictly_convex_shapes(), convex_polygons()), min_size=3, max_size=6), st.data())
+@settings(max_examples=25, deadline=None)
+def test_batch_equals_single_pairs(shapes, data):
+    n = len(shapes)
+    X = np.array([data.draw(poses(3.0)) for _ in range(n)])
+    pairs = np.array([(i, j) for i in range(n) for j in range(i + 1, n)], dtype=np.int64)
+    batch = DistanceBatch(shapes)
+    out = batch.compute(X, pairs, copy=True)
+    assert out.distance.shape == (len(pairs),) and out.point_a.shape == (len(pairs), 2)
+    for q, (i, j) in enumerate(pairs):
+        s = min_distance(shapes[i], X[i], shapes[j], X[j])
+        r = out.result(q)
+        for name in ("distance", "h", "penetration", "intersecting"):
+            assert getattr(r, name) == getattr(s, name), name
+        for name in ("point_a", "point_b", "direction", "multipliers_a", "multipliers_b", "witness_pairs",
+                     "constraints_a", "constraints_b", "grad_h_a", "grad_h_b"):
+            assert np.array_equal(getattr(r, name), getattr(s, name)), name
+        assert out.distance[q] == s.distance
+        assert np.array_equal(out.multipliers_a[q, : len(s.multipliers_a)], s.multipliers_a)
+    # a second call with other poses must not change a copied result, and gives the same as fresh
+    out2 = batch.compute(X + 0.1, pairs)
+    assert np.array_equal(out.distance, DistanceBatch(shapes).compute(X, pairs).distance)
+    assert out2.distance.shape == out.distance.shape
+
+
+def test_bad_input_names_the_argument():
+    E, P = Ellipse(1.0, 0.5), ConvexPolygon.rectangle(1.0, 1.0)
+    ok = np.zeros(3)
+    cases = [
+        (lambda: min_distance(E, [0.0, np.nan, 0.0], P, [2.0, 0.0, 0.0]), "pose_a"),
+        (lambda: min_distance(E, ok, P, [2.0, 0.0, np.inf]), "pose_b"),
+        (lambda: min_distance(E, [0.0, 0.0], P, [2.0, 0.0, 0.0]), "pose_a"),
+        (lambda: min_distance(E, ok, P, np.zeros((1, 3))), "pose_b"),
+        (lambda: min_distance(E, ok, P, "abc"), "pose_b"),
+        (lambda: min_distance("disc", ok, P, [2.0, 0.0, 0.0]), "shape_a"),
+        (lambda: min_distance(E, ok, np.zeros((4, 2)), [2.0, 0.0, 0.0]), "shape_b"),
+        (lambda: min_distance(E, ok, P, [2.0, 0.0, 0.0], warm_start=np.zeros(3)), "warm_start"),
+        (lambda: DistanceBatch([]), "shapes"),
+        (lambda: DistanceBatch([E, None]), "shapes"),
+        (lambda: DistanceBatch([E, P]).compute(np.zeros((3, 3)), [[0, 1]]), "poses"),
+        (lambda: DistanceBatch([E, P]).compute(np.array([[0, 0, 0], [np.nan, 0, 0]]), [[0, 1]]), "poses"),
+        (lambda: DistanceBatch([E, P]).compute(np.zeros((2, 3)), [[0, 2]]), "pairs"),
+        (lambda: DistanceBatch([E, P]).compute(np.zeros((2, 3)), [[0, -1]]), "pairs"),
+        (lambda: DistanceBatch([E, P]).compute(np.zeros((2, 3)), [[0.0, 1.0]]), "pairs"),
+        (lambda: DistanceBatch([E, P]).compute(np.zeros((2, 3)), [0, 1]), "pairs"),
+        (lambda: DistanceBatch([E, P]).compute(np.zeros((2, 3)), [[1, 1]]), "pairs"),
+        (lambda: DistanceBatch([E, P]).compute(np.zeros((2, 3)), [[0, 1]], warm_start=np.zeros((2, 2))), "warm_start"),
+    ]
+    for call, name in cases:
+        with pytest.raises(ValueError, match=rf"(?<![A-Za-z_]){name}"):
+            call()
+
+
+@pytest.mark.parametrize("lookahead", [np.nan, np.inf, -1.0])
+def test_lookahead_validated(lookahead):
+    P, Q = ConvexPolygon.rectangle(1.0, 1.0), ConvexPolygon.regular(5, 0.7)
+    with pytest.raises(ValueError, match="lookahead"):
+        DistanceBatch([P, Q]).compute(np.array([[0.0, 0, 0], [2.0, 0, 0]]), [[0, 1]], lookahead=lookahead)
