@@ -15,7 +15,8 @@ Auxiliary variables ``lambda_dot^i`` (r_i) and ``lambda_dot^j`` (r_j) per pair, 
   ``Lambda_dot = lambda_dot^i (-1/2 A^i A^iT lambda*^iT - b^i) - lambda_dot^j b^j
   - 1/2 (lambda*^i A^i).(lambda*^i A_dot^i) - lambda*^i b_dot^i - lambda*^j b_dot^j`` where
   ``A_dot = dA/dtheta theta_dot`` and ``b_dot = db/dx . x_dot`` (affine in u);
-* (35c) the two equality rows ``lambda_dot^i A^i + lambda*^i A_dot^i + lambda_dot^j A^j + lambda*^j A_dot^j = 0``;
+* (35c) the two equality rows
+  ``lambda_dot^i A^i + lambda*^i A_dot^i + lambda_dot^j A^j + lambda*^j A_dot^j = 0``;
 * (35d) ``lambda_dot_k >= 0`` where ``lambda*_k < eps`` and (35e) ``|lambda_dot| <= M``, as aux bounds.
 
 For an obstacle j, A^j and b^j are constant (``A_dot^j = b_dot^j = 0``). By Lem. 10 every feasible
@@ -45,8 +46,10 @@ no solution and Lem. 5/7 and Thm. 1 -- hence (23) -- do not apply ((23d) is then
 which would freeze the rotation of the pair). z* and lambda* are still unique (Lem. 2, LICQ), so h is
 differentiable with the value-function gradient ``sum_k lambda*_k grad_x A_k(x, z*)`` (the envelope row
 of :mod:`shields.formulations`, proved there), which is also the limit of (19) from the neighbouring
-regular states. That row is used for such a pair (rcond(Q) < ``RCOND_MIN``, whether or not J_{2,eps}
-is empty: the rows with lambda*_k = 0 drop out of it) and the route is flagged.
+regular states. That row is used for such a pair and the route is flagged. The test is on the reduced
+KKT matrix ``[[grad_z^2 L, grad_z A_J0^T], [grad_z A_J0, 0]]`` (``reduced_kkt_rcond`` < ``RCOND_MIN``),
+which is singular exactly when LICQ or the second-order condition (15) fails, whether or not J_{2,eps}
+is empty (Q itself is singular whenever strict complementarity fails, which is (23)'s business).
 
 Complementarity (23g) is bilinear. It is trivially satisfied for k in J_1 (row is an equality) and for
 k off J_0 (lambda_dot_k = 0), so only ``B = J_{2,eps} ∩ J_0 \\ J_1`` matters. Each k in B has two
@@ -74,6 +77,11 @@ hence their least-cost selection.
 ``predicted_hdot`` per kept pair: Lambda_dot for (35), ``dh/dx . x_dot`` for (16)/(19) and
 ``2 s.(z_dot_i - z_dot_j)`` for (23) -- by Thm. 1 the latter equals the right derivative of h whenever
 (23d)-(23g) hold (they then imply (21), whose solution is unique).
+
+Not used here: the envelope formulation's discrete-time lookahead pieces (``res.pieces``); the paper's
+own devices for switches are the eps-sets of (22) and (35d). ``eps`` is compared with the raw
+multipliers and constraint values, whose units differ by shape (polygon rows: metres; disc rows: m^2;
+superellipse rows: none), exactly as in (22).
 """
 
 from __future__ import annotations
@@ -93,13 +101,14 @@ if TYPE_CHECKING:
 
 Array = NDArray[np.float64]
 
-__all__ = ["PaperFormulation", "PaperBlocks", "PairKKT", "pair_kkt", "kkt_sensitivity"]
+__all__ = ["PairKKT", "PaperBlocks", "PaperFormulation", "kkt_sensitivity", "pair_kkt", "reduced_kkt_rcond"]
 
 #: |A_k(x, z*)| <= ACTIVE_TOL counts as active (J_0, eq. (20a)); lambda*_k > LAMBDA_TOL * max(1, max
 #: lambda*) counts as strictly active (J_1, eq. (20b)).
 ACTIVE_TOL = 1e-9
 LAMBDA_TOL = 1e-10
-#: Q of (17) with a reciprocal condition number below this is treated as singular (see "singular Q").
+#: reduced KKT matrix (or Q of (17)) with a reciprocal condition number below this is singular (see
+#: "singular Q" in the module docstring).
 RCOND_MIN = 1e-10
 
 
@@ -186,6 +195,23 @@ def pair_kkt(shape_i: Shape, pose_i: Array, z_i: Array, lam_i: Array, A_i: Array
     grad_xz_L[2:, 3:] = Mj
     return PairKKT(np.asarray(z_i - z_j, float), np.concatenate([lam_i, lam_j]), np.concatenate([A_i, A_j]),
                    ri, hess_L, grad_zA, grad_xA, grad_xz_L)
+
+
+def reduced_kkt_rcond(kkt: PairKKT, J0: NDArray[np.bool_]) -> float:
+    """Reciprocal condition number of ``[[grad_z^2 L, grad_z A_J0^T], [grad_z A_J0, 0]]`` (J_0 of (20a)).
+
+    It is invertible exactly when LICQ (Assumption 3.c) and the second-order condition (15) on the
+    tangent space of the active constraints hold -- the hypotheses of Lem. 7 and Thm. 1. Unlike Q of (17)
+    it stays invertible when strict complementarity fails (a row of Q with ``lambda_k = A_k = 0`` is zero).
+    """
+    G = kkt.grad_zA[J0]
+    m = G.shape[0]
+    K = np.zeros((4 + m, 4 + m))
+    K[:4, :4] = kkt.hess_L
+    K[:4, 4:] = G.T
+    K[4:, :4] = G
+    sv = np.linalg.svd(K, compute_uv=False)
+    return float(sv[-1] / sv[0]) if sv[0] > 0 else 0.0
 
 
 def kkt_sensitivity(kkt: PairKKT) -> tuple[Array, Array, Array, float]:
@@ -286,7 +312,8 @@ class PaperFormulation(Formulation):
 
     # --- eq. (35) --------------------------------------------------------------------------------
     def _polygon_pair(self, Si: ConvexPolygon, xi: Array, lam_i: Array, Ti: Array, fi: Array,
-                      Sj: ConvexPolygon, xj: Array, lam_j: Array, Tj: Array, fj: Array, bound: float) -> _Piece:
+                      Sj: ConvexPolygon, xj: Array, lam_j: Array, Tj: Array, fj: Array,
+                      bound: float) -> _Piece:
         cfg = self.filt.config
         M = cfg.big_m
         Ai, bi = Si.A(xi), Si.b(xi)
@@ -327,12 +354,15 @@ class PaperFormulation(Formulation):
         J0 = (np.abs(A) <= ACTIVE_TOL) | J1
         J2e = (lam < cfg.eps) & (A > -cfg.eps)  # eq. (22)
         n_u = T.shape[1]
-        _, _, dh, _ = kkt_sensitivity(kkt)
-        route = "16"
-        if not np.all(np.isfinite(dh)):  # singular Q: see the module docstring
+        if reduced_kkt_rcond(kkt, J0) < RCOND_MIN:  # SSOSC / Assumption 3.b fails: see "singular Q"
             dh, route = env, "envelope-singular"
         elif J2e.any():
             return self._eq23(kkt, T, f0, bound, J0, J1, J2e, "23", n_u)
+        else:
+            _, _, dh, _ = kkt_sensitivity(kkt)
+            route = "16"
+            if not np.all(np.isfinite(dh)):
+                dh, route = env, "envelope-singular"
         pu = dh @ T
         p0 = float(dh @ f0)
         return _Piece(pu[None, :], np.zeros((1, 0)), np.array([bound - p0]), np.array([np.inf]),
