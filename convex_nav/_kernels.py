@@ -51,7 +51,7 @@ O_W0A, O_W0B, O_W1A, O_W1B = 11, 13, 15, 17
 O_STATUS, O_ITERS, O_PSI = 19, 20, 21
 O_GRAD = 22  # 2 witness pairs x (grad_a(3), grad_b(3)) = 12 columns
 O_NPIECE = O_GRAD + 12
-MAX_PIECES = 12
+MAX_PIECES = 16
 O_PIECE = O_NPIECE + 1  # per piece: h_k, grad_a(3), grad_b(3)
 PIECE_W = 7
 NOUT = O_PIECE + PIECE_W * MAX_PIECES
@@ -60,7 +60,7 @@ STATUS_OK = 0
 STATUS_MAXITER = 1
 
 _INF = np.inf
-_NSAMPLE = 32
+_NSAMPLE = 64
 
 
 # --------------------------------------------------------------------------------------------------
@@ -73,6 +73,13 @@ def _support_body(kind, cnt, row, bx, by):
     feature: polygon vertex index; 0 for superellipses; disc index k (on arc k) or 100 + corner index.
     rho: radius of curvature of the boundary at the point (0 at corners / vertices, inf where flat).
     """
+    m0 = max(abs(bx), abs(by))
+    if m0 > 0.0:
+        bx /= m0
+        by /= m0
+    else:  # a zero direction: any point of the shape will do
+        bx = 1.0
+        by = 0.0
     if kind == KIND_POLYGON:
         best = -_INF
         bi = 0
@@ -563,6 +570,19 @@ def _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, 
         la[k] = 0.0
         lb[k] = 0.0
     tol = 1e-10 * scale
+    if best > 0.0:
+        # the separating axis says apart; a vertex-edge distance of 0 means touching (roundoff)
+        d2min = _INF
+        for i in range(na):
+            for j in range(nb):
+                q, _, _ = _point_segment(VA[i, 0], VA[i, 1], VB[j, 0], VB[j, 1], VB[(j + 1) % nb, 0], VB[(j + 1) % nb, 1])
+                d2min = min(d2min, q)
+        for j in range(nb):
+            for i in range(na):
+                q, _, _ = _point_segment(VB[j, 0], VB[j, 1], VA[i, 0], VA[i, 1], VA[(i + 1) % na, 0], VA[(i + 1) % na, 1])
+                d2min = min(d2min, q)
+        if d2min <= (1e-15 * scale) ** 2:
+            best = 0.0
     if best <= 0.0:
         # intersecting (touching included): a common point
         o[O_INT] = 1.0
@@ -644,7 +664,10 @@ def _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, 
     # almost-active pieces: h = min over vertex-segment pairs of their squared distance, each C^1 in the
     # poses; those within d + lookahead are returned with their own value and envelope gradient
     lim = (d + lookahead + tol) ** 2
-    npc = 0
+    # collect every candidate, then keep the MAX_PIECES closest (the active pieces always among them)
+    ncand = 0
+    cq = np.empty(2 * na * nb)
+    cw = np.empty((2 * na * nb, 4))
     for side in range(2):
         nv = na if side == 0 else nb
         ne = nb if side == 0 else na
@@ -657,19 +680,27 @@ def _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, 
                 else:
                     q, cx, cy = _point_segment(VB[i, 0], VB[i, 1], VA[j, 0], VA[j, 1], VA[j2, 0], VA[j2, 1])
                     wax, way, wbx, wby = cx, cy, VB[i, 0], VB[i, 1]
-                if q <= lim and npc < MAX_PIECES and q > 0.0:
-                    dk = np.sqrt(q)
-                    kx = (wbx - wax) / dk
-                    ky = (wby - way) / dk
-                    base = O_PIECE + PIECE_W * npc
-                    o[base] = q
-                    o[base + 1] = -2.0 * dk * kx
-                    o[base + 2] = -2.0 * dk * ky
-                    o[base + 3] = 2.0 * dk * (kx * (way - pa[1]) - ky * (wax - pa[0]))
-                    o[base + 4] = 2.0 * dk * kx
-                    o[base + 5] = 2.0 * dk * ky
-                    o[base + 6] = -2.0 * dk * (kx * (wby - pb[1]) - ky * (wbx - pb[0]))
-                    npc += 1
+                if q <= lim and q > 0.0:
+                    cq[ncand] = q
+                    cw[ncand, 0], cw[ncand, 1], cw[ncand, 2], cw[ncand, 3] = wax, way, wbx, wby
+                    ncand += 1
+    order = np.argsort(cq[:ncand])
+    npc = min(ncand, MAX_PIECES)
+    for t in range(npc):
+        c = order[t]
+        q = cq[c]
+        wax, way, wbx, wby = cw[c, 0], cw[c, 1], cw[c, 2], cw[c, 3]
+        dk = np.sqrt(q)
+        kx = (wbx - wax) / dk
+        ky = (wby - way) / dk
+        base = O_PIECE + PIECE_W * t
+        o[base] = q
+        o[base + 1] = -2.0 * dk * kx
+        o[base + 2] = -2.0 * dk * ky
+        o[base + 3] = 2.0 * dk * (kx * (way - pa[1]) - ky * (wax - pa[0]))
+        o[base + 4] = 2.0 * dk * kx
+        o[base + 5] = 2.0 * dk * ky
+        o[base + 6] = -2.0 * dk * (kx * (wby - pb[1]) - ky * (wbx - pb[0]))
     o[O_NPIECE] = npc
     ux = (zbx - zax) / d
     uy = (zby - zay) / d
@@ -867,6 +898,23 @@ def _convex_pair(ka, na, ra, pa, kb, nb, rb, pb, scale, warm, o, la, lb, ca_, cb
             by = ay + f * uy
             best = np.arctan2(uy, ux)
             g = 0.0
+    if edge_a < 0 and edge_b < 0 and lo != hi and abs(g) > 1e-15 * scale:
+        # f' jumps across the last float of the bracket (zero curvature: p >= 4 tips, flat sides, where
+        # the support point moves like |dpsi|^(1/(p-1))): both points as the same convex combination of
+        # their support points at the two ends, chosen so that z_b - z_a has no tangential part.
+        f_l, g_l, _, ax_l, ay_l, bx_l, by_l, fa_l, fb_l = _eval(lo, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
+        f_h, g_h, _, ax_h, ay_h, bx_h, by_h, fa_h, fb_h = _eval(hi, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
+        if g_l > 0 and g_h < 0:
+            mu = g_l / (g_l - g_h)
+            ax = ax_l + mu * (ax_h - ax_l)
+            ay = ay_l + mu * (ay_h - ay_l)
+            bx = bx_l + mu * (bx_h - bx_l)
+            by = by_l + mu * (by_h - by_l)
+            fa = fa_l if mu < 0.5 else fa_h
+            fb = fb_l if mu < 0.5 else fb_h
+            best = lo + mu * (hi - lo)
+            f = np.sqrt((bx - ax) ** 2 + (by - ay) ** 2)
+            edge_a = -2  # mark: direction from the points
     if f <= 1e-13 * scale:
         # the maximum separation is not positive: touching or overlapping
         if status != 0 or f <= 0.0:
@@ -879,7 +927,7 @@ def _convex_pair(ka, na, ra, pa, kb, nb, rb, pb, scale, warm, o, la, lb, ca_, cb
             return
     ux = np.cos(best)
     uy = np.sin(best)
-    if edge_a >= 0 or edge_b >= 0:
+    if edge_a >= 0 or edge_b >= 0 or edge_a == -2:
         ux = (bx - ax) / f
         uy = (by - ay) / f
         nrm = np.sqrt(ux * ux + uy * uy)
@@ -902,6 +950,8 @@ def _convex_pair(ka, na, ra, pa, kb, nb, rb, pb, scale, warm, o, la, lb, ca_, cb
     sy = ay - by
     bax, bay = _constraints(ka, na, ra, pa[0], pa[1], ca, sa, ax, ay, ca_)
     bbx, bby = _constraints(kb, nb, rb, pb[0], pb[1], cb, sb, bx, by, cb_)
+    if edge_a == -2:
+        edge_a = -1
     _multipliers(ka, na, ra, ca, sa, bax, bay, fa, edge_a, -2.0 * sx, -2.0 * sy, la)
     _multipliers(kb, nb, rb, cb, sb, bbx, bby, fb, edge_b, 2.0 * sx, 2.0 * sy, lb)
 
@@ -909,21 +959,24 @@ def _convex_pair(ka, na, ra, pa, kb, nb, rb, pb, scale, warm, o, la, lb, ca_, cb
 @njit(cache=True)
 def _intersecting(ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb, zax, zay, zbx, zby, o):
     """Overlap (touching included): h = 0, a common point, and the penetration depth
-    min_u (h_A(u) + h_B(-u)) from the best of 32 sampled directions polished by golden section."""
-    bestf = -_INF
-    bi = 0
-    for i in range(_NSAMPLE):
-        psi = 2.0 * np.pi * i / _NSAMPLE
-        f, _, _, _, _, _, _, _, _ = _eval(psi, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
-        if f > bestf:
-            bestf = f
-            bi = i
+    min_u (h_A(u) + h_B(-u)): every local maximum of f among 64 sampled directions is polished by
+    golden section and the best one is kept."""
+    fs = np.empty(_NSAMPLE)
     h = 2.0 * np.pi / _NSAMPLE
-    psi = _golden_max(bi * h - h, bi * h + h, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
-    f, _, _, _, _, _, _, _, _ = _eval(psi, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
-    if f < bestf:
-        f = bestf
-        psi = bi * h
+    for i in range(_NSAMPLE):
+        fs[i], _, _, _, _, _, _, _, _ = _eval(h * i, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
+    f = -_INF
+    psi = 0.0
+    for i in range(_NSAMPLE):
+        if fs[i] >= fs[(i - 1) % _NSAMPLE] and fs[i] >= fs[(i + 1) % _NSAMPLE]:
+            cand = _golden_max(i * h - h, i * h + h, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
+            fc, _, _, _, _, _, _, _, _ = _eval(cand, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
+            if fs[i] > fc:
+                fc = fs[i]
+                cand = i * h
+            if fc > f:
+                f = fc
+                psi = cand
     o[O_DIST] = 0.0
     o[O_H] = 0.0
     o[O_INT] = 1.0

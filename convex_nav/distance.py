@@ -14,8 +14,8 @@ For every pair class the result carries:
 * the index sets (20a), (20b), (22) through :meth:`DistanceResult.active`,
   :meth:`DistanceResult.strictly_active`, :meth:`DistanceResult.almost_active`;
 * overlap: ``intersecting`` True (touching counts: the sets are closed), ``h = 0``, multipliers zero, a
-  common point, and ``penetration``: the minimum translation distance (exact for polygon pairs, from 32
-  sampled directions polished by golden section otherwise);
+  common point, and ``penetration``: the minimum translation distance (exact for polygon pairs; otherwise
+  every local maximum of the separation among 64 sampled directions, polished by golden section);
 * ``grad_h_a``, ``grad_h_b``: the pose gradients of h per witness pair from the envelope (sensitivity)
   theorem, ``grad_x h = sum_k lambda*_k grad_x A_k(x, z*)`` (see ``../shared/notes/pose-derivatives.md``).
   Since ``sum_k lambda_k grad_z A_k(z_a) = 2 (z_b - z_a)`` and ``grad_p A_k = -grad_z A_k``,
@@ -266,6 +266,8 @@ class DistanceBatch:
         else:
             X = poses  # type: ignore[assignment]
             P = pairs  # type: ignore[assignment]
+        if validate and (not np.isfinite(lookahead) or lookahead < 0):
+            raise ValueError(f"lookahead: must be a finite number >= 0, got {lookahead!r}")
         p = P.shape[0]
         if warm_start is None:
             W = np.zeros((p, 2))

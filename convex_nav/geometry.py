@@ -273,6 +273,10 @@ class ConvexPolygon(Shape):
         if np.any(norms <= 0):
             raise ValueError("A: zero row")
         N, c = AA / norms[:, None], bb / norms
+        for i in range(m):
+            for j in range(i + 1, m):
+                if np.allclose(N[i], N[j], atol=1e-12) and abs(c[i] - c[j]) <= 1e-12 * max(1.0, abs(c[i])):
+                    raise ValueError(f"A, b: row {j} duplicates row {i} (redundant rows break Assumption 4.b)")
         # vertices: pairwise intersections satisfying every row
         scale = max(1.0, float(np.max(np.abs(c))))
         tol = 1e-9 * scale
@@ -392,6 +396,7 @@ class ConvexPolygon(Shape):
         row[L.POLY_N : L.POLY_N + 2 * n] = self.normals.ravel()
         row[L.POLY_C : L.POLY_C + n] = self.offsets
         row[L.RADIUS] = self._radius
+        row.setflags(write=False)
         return self.kind, n, row
 
     def packed(self) -> tuple[int, int, Array]:
@@ -457,6 +462,8 @@ class Superellipse(StrictlyConvexShape):
 
     def support_body(self, direction: ArrayLike) -> Array:
         d = np.asarray(direction, dtype=float)
+        m = float(np.max(np.abs(d)))
+        d = d / m if m > 0 else np.array([1.0, 0.0])  # any point will do for a zero direction
         u = np.array([self.a * d[0], self.b * d[1]])
         q = self.p / (self.p - 1.0)
         nq = (abs(u[0]) ** q + abs(u[1]) ** q) ** (1.0 / q)
@@ -500,6 +507,7 @@ class Superellipse(StrictlyConvexShape):
         row = np.zeros(L.ROW)
         row[L.SE_A], row[L.SE_B], row[L.SE_P] = self.a, self.b, float(self.p)
         row[L.RADIUS] = self._radius
+        row.setflags(write=False)
         return self.kind, 1, row
 
     def packed(self) -> tuple[int, int, Array]:
@@ -582,6 +590,12 @@ class DiscIntersection(StrictlyConvexShape):
                     on_arc = True
             if not on_arc:
                 raise ValueError(f"centers, radii: disc {i} is redundant (contains the others' intersection)")
+        for p in corners:
+            on = np.abs(np.linalg.norm(p - c, axis=1) - r) <= tol
+            if np.sum(on) > 2:
+                raise ValueError(
+                    f"centers, radii: discs {[int(k) for k in np.flatnonzero(on)]} meet at one corner {p.tolist()}: their "
+                    "gradients there are linearly dependent (LICQ, Assumption 3.c)")
         cr = np.array(corners, dtype=float).reshape(-1, 2)
         co = np.array(owners, dtype=np.int64).reshape(-1, 2)
         for name, arr in (("centers", c), ("radii", r), ("corners", cr), ("corner_discs", co)):
@@ -670,6 +684,7 @@ class DiscIntersection(StrictlyConvexShape):
         row[L.DI_CORNER : L.DI_CORNER + 2 * nc] = self.corners.ravel()
         row[L.DI_OWNER : L.DI_OWNER + 2 * nc] = self.corner_discs.ravel()
         row[L.RADIUS] = self._radius
+        row.setflags(write=False)
         return self.kind, k, row
 
     def packed(self) -> tuple[int, int, Array]:

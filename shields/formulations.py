@@ -76,6 +76,9 @@ class Blocks:
     aux_weight: float = 1e-6
     predicted_hdot: Callable[[Array], Array] | None = None
     """Per kept pair, the h_dot lower bound the rows enforce, at a solution vector [u; aux]."""
+    branches: list[tuple[Array, Array, Array, Array]] | None = None
+    """Disjunctive constraints: alternative ``(aux_lo, aux_hi, lo, hi)`` for the same C (the first equal
+    to the fields above); the filter solves each and keeps the feasible solution of least cost."""
 
 
 class Formulation:

@@ -242,6 +242,9 @@ class NCBFFilter:
         empty = ~nz.any(axis=1)
         if np.any(empty & ((lo > self.config.check_tol) | (hi < -self.config.check_tol))):
             return None, "infeasible (a constraint row with no input in it)"
+        if n_var <= 60:  # small: one solve is cheaper than finding the groups
+            sol = self.backend.solve(np.diag(Hd), c, C, lo, hi, vlo, vhi)
+            return sol.x, sol.status
         import scipy.sparse as sp
         from scipy.sparse.csgraph import connected_components
 
@@ -322,21 +325,34 @@ class NCBFFilter:
         n_var = self.n_u + blocks.n_aux
         c = np.concatenate([-2.0 * u_nom, np.zeros(blocks.n_aux)])
         Hd = np.concatenate([np.full(self.n_u, 2.0), np.full(blocks.n_aux, 2.0 * blocks.aux_weight)])
-        vlo = np.concatenate([self.u_low, blocks.aux_lo])
-        vhi = np.concatenate([self.u_high, blocks.aux_hi])
-        C, lo, hi = blocks.C, blocks.lo, blocks.hi
-        v, status = self._solve_components(Hd, c, C, lo, hi, vlo, vhi)
-        t3 = time.perf_counter() if cfg.timings else 0.0
-        fallback = False
-        if v is not None:
-            val = C @ v
+        C = blocks.C
+        # disjunctive constraints (the (23g) branches of shields.paper): solve every variant of the bounds,
+        # keep the checked solution of least cost
+        variants = blocks.branches or [(blocks.aux_lo, blocks.aux_hi, blocks.lo, blocks.hi)]
+        best: tuple[float, Array] | None = None
+        status = "no branch"
+        for aux_lo, aux_hi, lo, hi in variants:
+            vlo = np.concatenate([self.u_low, aux_lo])
+            vhi = np.concatenate([self.u_high, aux_hi])
+            vb, st = self._solve_components(Hd, c, C, lo, hi, vlo, vhi)
+            if vb is None:
+                status = f"fallback: {st}"
+                continue
+            val = C @ vb
             scale = 1.0 + np.abs(lo[np.isfinite(lo)]).max(initial=0.0)
             viol = max(float(np.max(lo - val, initial=0.0)), float(np.max(val - hi, initial=0.0)),
-                       float(np.max(vlo - v, initial=0.0)), float(np.max(v - vhi, initial=0.0)))
+                       float(np.max(vlo - vb, initial=0.0)), float(np.max(vb - vhi, initial=0.0)))
             if viol > cfg.check_tol * scale:
-                status, fallback = f"fallback: constraint check failed by {viol:.2e}", True
-        else:
-            status, fallback = f"fallback: {status}", True
+                status = f"fallback: constraint check failed by {viol:.2e}"
+                continue
+            cost = float(0.5 * Hd @ (vb * vb) + c @ vb)
+            if best is None or cost < best[0]:
+                best = (cost, vb)
+        t3 = time.perf_counter() if cfg.timings else 0.0
+        v = best[1] if best is not None else None
+        fallback = v is None
+        if not fallback:
+            status = "solved"
         if fallback or v is None:
             self.fallback_count += 1
             v = np.zeros(n_var)

@@ -221,7 +221,11 @@ def test_p4_tips_facing(offset, gap, turn):
     res = min_distance(S, xa, S, xb)
     r = compare_with_conic(res, S, xa, S, xb)
     if "newton" in r.status:
-        assert np.allclose(res.point_a, r.point_a, atol=1e-6) and np.allclose(res.point_b, r.point_b, atol=1e-6)
+        # tip on tip (turn = pi) is flat to 4th order on both sides: the tangential position of z* moves
+        # by (eps * scale)^(1/3) ~ 6e-6 for a rounding-level change of the data (sin(pi) = 1.2e-16 tilts B),
+        # so no solver pins it closer (with turn = 0 or 1e-4 the rotation is exact enough to compare).
+        tol = 1e-6 if turn != np.pi else 10 * (2.2e-16 * 3.0) ** (1 / 3)
+        assert np.allclose(res.point_a, r.point_a, atol=tol) and np.allclose(res.point_b, r.point_b, atol=tol)
     if offset == 0.0 or offset >= 1e-6:
         check_gradient(res, S, xa, S, xb)
     check_result(res, S, xa, S, xb)
@@ -333,7 +337,14 @@ def test_overlap_penetration_is_the_minimum_translation_distance(A, B, xs):
     res = min_distance(A, xa, B, xb)
     assume(res.intersecting)
     exact = ref.penetration(A, xa, B, xb)
-    assert res.penetration == pytest.approx(exact, rel=1e-7, abs=1e-12)
+    # our value is attained: the overlap width along the returned direction, with independent supports
+    u = res.direction
+    width = float(u @ ref.support(A, xa, u) - u @ ref.support(B, xb, -u))
+    assert res.penetration == pytest.approx(width, rel=1e-12, abs=1e-12)
+    # and it is the minimum: the dense independent search finds no direction with less overlap (its
+    # bounded scalar polish can stop short at a polygon kink, so it may come out slightly higher)
+    assert res.penetration <= exact * (1 + 1e-12) + 1e-12
+    assert res.penetration == pytest.approx(exact, rel=1e-5, abs=1e-12)
 
 
 @pytest.mark.parametrize(

@@ -362,9 +362,6 @@ _OCTA = (
 )
 
 
-@pytest.mark.xfail(strict=True, reason="convex_nav._kernels._poly_poly keeps the first MAX_PIECES=12 "
-                   "vertex-edge pieces within distance + lookahead, not the closest: the active piece "
-                   "(h_k = h) can be dropped, and then the envelope rows do not bound h_dot")
 def test_envelope_lookahead_keeps_the_active_piece():
     """Found by the random sweep: two octagons (64 + 64 vertex-edge pieces), default lookahead 0.5 m.
     The envelope's per-pair prediction must stay <= the true h_dot (it is the minimum over pieces that
