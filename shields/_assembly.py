@@ -5,6 +5,9 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from convex_nav import _kernels as K
+from convex_nav._layout import MAX_R
+
 
 @njit(cache=True)
 def _row(C, r, ga, gb, i, j, F, G, offsets, mdims, n):
@@ -63,3 +66,103 @@ def envelope_rows(pairs, keep, h, nwit, grad_a, grad_b, npiece, pieces, F, G, of
                 drift[r] = _row(C, r, grad_a[q, w], grad_b[q, w], i, j, F, G, offsets, mdims, n)
                 r += 1
     return C, drift, hrow, owner
+
+
+@njit(cache=True)
+def pairs_within(cand, poses, radii, radius):
+    """The candidate pairs whose bounding discs are within ``radius`` of each other (broad phase)."""
+    keep = np.empty(cand.shape[0], np.bool_)
+    cnt = 0
+    for q in range(cand.shape[0]):
+        i = cand[q, 0]
+        j = cand[q, 1]
+        dx = poses[i, 0] - poses[j, 0]
+        dy = poses[i, 1] - poses[j, 1]
+        ok = np.sqrt(dx * dx + dy * dy) - radii[i] - radii[j] <= radius
+        keep[q] = ok
+        cnt += ok
+    out = np.empty((cnt, 2), np.int64)
+    r = 0
+    for q in range(cand.shape[0]):
+        if keep[q]:
+            out[r, 0] = cand[q, 0]
+            out[r, 1] = cand[q, 1]
+            r += 1
+    return out
+
+
+@njit(cache=True)
+def envelope_step(cand, poses, radii, radius, kinds, counts, rows, warm_tab, lookahead, margin, alpha,
+                  F, G, offsets, mdims, n, n_u):
+    """One fused step of the envelope formulation: broad phase, every distance, h per agent, warm
+    starts, and the rows ``C u >= lo`` (linear class-K alpha). See :mod:`shields.formulations`."""
+    pairs = pairs_within(cand, poses, radii, radius)
+    P = pairs.shape[0]
+    out = np.empty((P, K.NOUT))
+    la = np.empty((P, MAX_R))
+    lb = np.empty((P, MAX_R))
+    cna = np.empty((P, MAX_R))
+    cnb = np.empty((P, MAX_R))
+    warm = np.empty((P, 2))
+    for q in range(P):
+        warm[q, 0] = warm_tab[pairs[q, 0], pairs[q, 1], 0]
+        warm[q, 1] = warm_tab[pairs[q, 0], pairs[q, 1], 1]
+    K.batch_distance(kinds, counts, rows, poses, pairs, warm, lookahead, out, la, lb, cna, cnb)
+    h_min = np.full(n, np.inf)
+    colliding = False
+    R = 0
+    nkeep = 0
+    for q in range(P):
+        i = pairs[q, 0]
+        j = pairs[q, 1]
+        h = out[q, K.O_H]
+        h_min[i] = min(h_min[i], h)
+        if j < n:
+            h_min[j] = min(h_min[j], h)
+        if out[q, K.O_INT] > 0.5:
+            colliding = True
+        else:
+            warm_tab[i, j, 0] = out[q, K.O_U]
+            warm_tab[i, j, 1] = out[q, K.O_U + 1]
+            npc = int(out[q, K.O_NPIECE])
+            R += npc if npc > 0 else int(out[q, K.O_NWIT])
+            nkeep += 1
+    keep = np.empty(nkeep, np.int64)
+    C = np.zeros((R, n_u))
+    lo = np.empty(R)
+    drift = np.empty(R)
+    owner = np.empty(R, np.int64)
+    starts = np.empty(nkeep, np.int64)
+    ga = np.empty(3)
+    gb = np.empty(3)
+    r = 0
+    k = 0
+    for q in range(P):
+        if out[q, K.O_INT] > 0.5:
+            continue
+        keep[k] = q
+        starts[k] = r
+        i = pairs[q, 0]
+        j = pairs[q, 1]
+        npc = int(out[q, K.O_NPIECE])
+        nrow = npc if npc > 0 else int(out[q, K.O_NWIT])
+        for w in range(nrow):
+            if npc > 0:
+                base = K.O_PIECE + K.PIECE_W * w
+                hr = out[q, base]
+                for s in range(3):
+                    ga[s] = out[q, base + 1 + s]
+                    gb[s] = out[q, base + 4 + s]
+            else:
+                base = K.O_GRAD + 6 * w
+                hr = out[q, K.O_H]
+                for s in range(3):
+                    ga[s] = out[q, base + s]
+                    gb[s] = out[q, base + 3 + s]
+            d = _row(C, r, ga, gb, i, j, F, G, offsets, mdims, n)
+            drift[r] = d
+            lo[r] = -alpha * (hr - margin) - d
+            owner[r] = k
+            r += 1
+        k += 1
+    return pairs, out, la, lb, cna, cnb, h_min, colliding, keep, C, lo, drift, starts

@@ -107,12 +107,21 @@ class EnvelopeFormulation(Formulation):
         hi = np.full(C.shape[0], np.inf)
         n_u, nk = f.n_u, len(ctx.keep)
 
-        def predicted(v: Array, C: Array = C, drift: Array = drift, owner: Array = owner) -> Array:
-            out = np.full(nk, np.inf)
-            np.minimum.at(out, owner, C @ v[:n_u] + drift)
-            return out
-
+        starts = np.flatnonzero(np.concatenate(([True], owner[1:] != owner[:-1]))) if len(owner) else owner
+        predicted = min_over_rows(C, drift, starts, n_u)
         return Blocks(C=C, lo=lo, hi=hi, predicted_hdot=predicted)
+
+
+def min_over_rows(C: Array, drift: Array, starts: NDArray[np.int64], n_u: int) -> Callable[[Array], Array]:
+    """Per kept pair, the smallest ``C_r u + drift_r`` over its rows (a pair's rows are contiguous,
+    starting at ``starts``)."""
+
+    def predicted(v: Array) -> Array:
+        if len(starts) == 0:
+            return np.zeros(0)
+        return np.minimum.reduceat(C @ v[:n_u] + drift, starts)
+
+    return predicted
 
 
 def _paper(filt: NCBFFilter) -> Formulation:

@@ -36,7 +36,9 @@ from numpy.typing import ArrayLike, NDArray
 
 from convex_nav.distance import BatchResult, DistanceBatch
 from convex_nav.geometry import ConvexPolygon, Shape
-from shields.formulations import FORMULATIONS, Formulation, PairContext, make_formulation
+from shields._assembly import envelope_step, pairs_within
+from shields.formulations import (FORMULATIONS, Blocks, EnvelopeFormulation, Formulation, PairContext,
+                                  make_formulation, min_over_rows)
 from shields.qp import QPBackend, make_backend
 
 Array = NDArray[np.float64]
@@ -148,12 +150,16 @@ class NCBFFilter:
         self._all_poses[n:] = op
         self._formulation: Formulation = make_formulation(self.config.formulation, self)
         self._alpha_fn = alpha_fn
+        self._fused = isinstance(self._formulation, EnvelopeFormulation) and alpha_fn is None
         self._backend: QPBackend | None = None
         # groups of agents sharing a dynamics model, for batched f and g
         groups: dict[Any, list[int]] = {}
         for i, d in enumerate(self.dynamics):
             groups.setdefault(d, []).append(i)
-        self._groups = [(d, np.array(ix, dtype=np.int64)) for d, ix in groups.items()]
+        self._groups: list[tuple[Any, Any]] = []
+        for d, ix in groups.items():
+            contiguous = ix == list(range(ix[0], ix[0] + len(ix)))
+            self._groups.append((d, slice(ix[0], ix[0] + len(ix)) if contiguous else np.array(ix, dtype=np.int64)))
         self._warm = np.zeros((n + m, n + m, 2))
         self._mask = np.arange(self.m_max)[None, :] < self.m_dims[:, None]
         self.fallback_count = 0
@@ -162,6 +168,9 @@ class NCBFFilter:
         self._aa_pairs = np.stack([iu, ju], axis=1).astype(np.int64)
         ia, ko = np.meshgrid(np.arange(n), np.arange(m), indexing="ij")
         self._ao_pairs = np.stack([ia.ravel(), n + ko.ravel()], axis=1).astype(np.int64)
+        self._cand = np.ascontiguousarray(np.concatenate([self._aa_pairs, self._ao_pairs]), dtype=np.int64)
+        self._F = np.zeros((n, 3))
+        self._G = np.zeros((n, 3, self.m_max))
 
     # ------------------------------------------------------------------------------------------
     def __getstate__(self) -> dict[str, Any]:
@@ -194,6 +203,11 @@ class NCBFFilter:
 
     # ------------------------------------------------------------------------------------------
     def _check(self, poses: ArrayLike, u_nominal: ArrayLike) -> tuple[Array, Array]:
+        if (isinstance(poses, np.ndarray) and isinstance(u_nominal, np.ndarray) and poses.shape == (self.n, 3)
+                and u_nominal.shape == (self.n, self.m_max) and poses.dtype == np.float64
+                and u_nominal.dtype == np.float64 and np.isfinite(poses).all()
+                and np.isfinite(u_nominal[self._mask]).all()):
+            return poses, u_nominal  # fast path: well-formed input (the checks below name the culprit)
         X = np.asarray(poses, dtype=np.float64)
         if X.shape != (self.n, 3):
             raise ValueError(f"state: expected poses of shape ({self.n}, 3), got {X.shape}")
@@ -235,16 +249,16 @@ class NCBFFilter:
         sub-problems with the same optimum (the cost is separable), so the work grows with the size
         of the interacting groups, not with n. Variables in no row are clipped to their bounds."""
         n_var = Hd.shape[0]
-        v = np.clip(-c / Hd, vlo, vhi)
         if C.shape[0] == 0:
-            return v, "solved"
+            return np.clip(-c / Hd, vlo, vhi), "solved"
+        if n_var <= 60:  # small: one solve is cheaper than finding the groups
+            sol = self.backend.solve(np.diag(Hd), c, C, lo, hi, vlo, vhi)
+            return sol.x, sol.status
+        v = np.clip(-c / Hd, vlo, vhi)
         nz = C != 0.0
         empty = ~nz.any(axis=1)
         if np.any(empty & ((lo > self.config.check_tol) | (hi < -self.config.check_tol))):
             return None, "infeasible (a constraint row with no input in it)"
-        if n_var <= 60:  # small: one solve is cheaper than finding the groups
-            sol = self.backend.solve(np.diag(Hd), c, C, lo, hi, vlo, vhi)
-            return sol.x, sol.status
         import scipy.sparse as sp
         from scipy.sparse.csgraph import connected_components
 
@@ -270,11 +284,7 @@ class NCBFFilter:
         """Pairs (agent-agent, agent-obstacle) whose bounding discs are within ``radius``."""
         P = self._all_poses
         P[: self.n] = X
-        cand = np.concatenate([self._aa_pairs, self._ao_pairs]) if len(self._ao_pairs) else self._aa_pairs
-        if cand.shape[0] == 0:
-            return cand
-        gap = np.linalg.norm(P[cand[:, 0], :2] - P[cand[:, 1], :2], axis=1) - self.radii[cand[:, 0]] - self.radii[cand[:, 1]]
-        return np.ascontiguousarray(cand[gap <= self.config.radius])
+        return pairs_within(self._cand, P, self.radii, float(self.config.radius))
 
     def distances(self, X: Array, pairs: NDArray[np.int64]) -> BatchResult:
         P = self._all_poses
@@ -285,8 +295,7 @@ class NCBFFilter:
 
     def drift_and_input(self, X: Array) -> tuple[Array, Array]:
         """f (n, 3) and g (n, 3, m_max) (zero-padded) at the poses X."""
-        F = np.zeros((self.n, 3))
-        G = np.zeros((self.n, 3, self.m_max))
+        F, G = self._F, self._G
         for d, ix in self._groups:
             F[ix] = d.f_batch(X[ix])
             G[ix, :, : d.input_dim] = d.g_batch(X[ix])
@@ -300,28 +309,43 @@ class NCBFFilter:
         cfg = self.config
         t0 = time.perf_counter() if cfg.timings else 0.0
         self.steps += 1
-        pairs = self.candidate_pairs(X)
         u_nom = self._stack(U)
-        h_min = np.full(self.n, np.inf)
-        if pairs.shape[0] == 0:
-            u = np.clip(u_nom, self.u_low, self.u_high)
-            zero = {"distance_s": 0.0, "assembly_s": 0.0, "qp_s": 0.0}
-            return self._finish(U, u, "unconstrained", False, False, h_min, pairs, np.zeros(0), np.zeros(0), 0, t0, zero)
-        res = self.distances(X, pairs)
-        t1 = time.perf_counter() if cfg.timings else 0.0
-        h = res.h.copy()
-        inter = res.intersecting.copy()
-        np.minimum.at(h_min, pairs[:, 0], h)
-        ag = pairs[:, 1] < self.n
-        np.minimum.at(h_min, pairs[ag, 1], h[ag])
-        ok = ~inter
-        self._warm[pairs[ok, 0], pairs[ok, 1]] = res.direction[ok]
-        colliding = bool(inter.any())
-        keep = np.flatnonzero(~inter)
-        F, G = self.drift_and_input(X)
-        ctx = PairContext(self, X, F, G, pairs, res, keep)
-        blocks = self._formulation.build(ctx)
-        t2 = time.perf_counter() if cfg.timings else 0.0
+        if self._fused:
+            # envelope formulation, linear alpha: broad phase, distances and rows in one compiled call
+            F, G = self.drift_and_input(X)
+            P = self._all_poses
+            P[: self.n] = X
+            b = self._batch
+            pairs, out, _la, _lb, _ca, _cb, h_min, colliding, keep, C, lo, drift, starts = envelope_step(
+                self._cand, P, self.radii, float(cfg.radius), b.kinds, b.counts, b.rows, self._warm,
+                float(cfg.lookahead), float(cfg.margin), float(cfg.alpha), F, G, self.u_offsets, self.m_dims,
+                self.n, self.n_u)
+            t1 = t2 = time.perf_counter() if cfg.timings else 0.0
+            h = out[:, 1]  # convex_nav._kernels.O_H
+            if pairs.shape[0] == 0:
+                return self._unconstrained(U, u_nom, h_min, pairs, t0)
+            blocks = Blocks(C=C, lo=lo, hi=np.full(C.shape[0], np.inf),
+                            predicted_hdot=min_over_rows(C, drift, starts, self.n_u))
+        else:
+            pairs = self.candidate_pairs(X)
+            h_min = np.full(self.n, np.inf)
+            if pairs.shape[0] == 0:
+                return self._unconstrained(U, u_nom, h_min, pairs, t0)
+            res = self.distances(X, pairs)
+            t1 = time.perf_counter() if cfg.timings else 0.0
+            h = res.h.copy()
+            inter = res.intersecting.copy()
+            np.minimum.at(h_min, pairs[:, 0], h)
+            ag = pairs[:, 1] < self.n
+            np.minimum.at(h_min, pairs[ag, 1], h[ag])
+            ok = ~inter
+            self._warm[pairs[ok, 0], pairs[ok, 1]] = res.direction[ok]
+            colliding = bool(inter.any())
+            keep = np.flatnonzero(~inter)
+            F, G = self.drift_and_input(X)
+            ctx = PairContext(self, X, F, G, pairs, res, keep)
+            blocks = self._formulation.build(ctx)
+            t2 = time.perf_counter() if cfg.timings else 0.0
         n_var = self.n_u + blocks.n_aux
         c = np.concatenate([-2.0 * u_nom, np.zeros(blocks.n_aux)])
         Hd = np.concatenate([np.full(self.n_u, 2.0), np.full(blocks.n_aux, 2.0 * blocks.aux_weight)])
@@ -339,9 +363,9 @@ class NCBFFilter:
                 status = f"fallback: {st}"
                 continue
             val = C @ vb
-            scale = 1.0 + np.abs(lo[np.isfinite(lo)]).max(initial=0.0)
-            viol = max(float(np.max(lo - val, initial=0.0)), float(np.max(val - hi, initial=0.0)),
-                       float(np.max(vlo - vb, initial=0.0)), float(np.max(vb - vhi, initial=0.0)))
+            scale = 1.0 + float(np.max(np.abs(lo), where=np.isfinite(lo), initial=0.0))
+            viol = max(0.0, float(np.max(lo - val, initial=0.0)), float(np.max(val - hi, initial=0.0)),
+                       float(np.max(np.concatenate([vlo - vb, vb - vhi]))))
             if viol > cfg.check_tol * scale:
                 status = f"fallback: constraint check failed by {viol:.2e}"
                 continue
@@ -361,6 +385,12 @@ class NCBFFilter:
         pred = blocks.predicted_hdot(v) if blocks.predicted_hdot is not None else np.zeros(len(keep))
         timings = {"distance_s": t1 - t0, "assembly_s": t2 - t1, "qp_s": t3 - t2} if cfg.timings else {}
         return self._finish(U, u, status, fallback, colliding, h_min, pairs, h, pred, blocks.C.shape[0], t0, timings)
+
+    def _unconstrained(self, U: Array, u_nom: Array, h_min: Array, pairs: NDArray[np.int64],
+                       t0: float) -> tuple[Array, ShieldReport]:
+        u = np.clip(u_nom, self.u_low, self.u_high)
+        zero = {"distance_s": 0.0, "assembly_s": 0.0, "qp_s": 0.0}
+        return self._finish(U, u, "unconstrained", False, False, h_min, pairs, np.zeros(0), np.zeros(0), 0, t0, zero)
 
     def _finish(self, U: Array, u: Array, status: str, fallback: bool, colliding: bool, h_min: Array,
                 pairs: NDArray[np.int64], h: Array, pred: Array, rows: int, t0: float,
