@@ -7,8 +7,9 @@
   controllers; ``_distance_us`` and ``_qp_us`` split it as Table II does (QP includes assembly);
 * ``reference_<scenario>_step_us`` -- the same step done plainly: SciPy SLSQP (strictly convex / mixed
   pairs) or a freshly set-up OSQP (polygon pairs) per pair for the distances, then OSQP set up fresh
-  for the control QP; ``speedup_<scenario>`` the ratio of medians; ``max_u_error`` the largest
-  difference between the two safe inputs over the compared states;
+  for the control QP; ``speedup_<scenario>`` the ratio of the medians of both, timed back to back at
+  the same states (``<scenario>_step_us_at_reference_states``); ``max_u_error`` the largest difference
+  between the two safe inputs over those states;
 * ``scaling``: ``{n, step_us, pairs}`` for n = 10, 20, 50, 100 robots at constant density with the
   enforcement radius (median over a closed-loop run).
 """
@@ -116,7 +117,9 @@ def _scenario_run(name: str, steps: int, ref_states: int) -> dict:
         ref_t.append(time.perf_counter() - t0)
         err = max(err, float(np.max(np.abs(uo[filt._mask] - ur))))
     out[f"reference_{name}_step_us"] = 1e6 * float(np.median(ref_t))
-    out[f"speedup_{name}"] = out[f"reference_{name}_step_us"] / out[f"{name}_step_us"]
+    out[f"{name}_step_us_at_reference_states"] = 1e6 * float(np.median(ours_t))
+    # the ratio at the same states, timed back to back
+    out[f"speedup_{name}"] = float(np.median(ref_t)) / float(np.median(ours_t))
     out[f"{name}_max_u_error"] = err
     return out
 
