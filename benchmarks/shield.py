@@ -99,23 +99,32 @@ def _scenario_run(name: str, steps: int, ref_states: int) -> dict:
     dyn = [a.dynamics for a in sc.agents]
     filt = NCBFFilter(shapes, dyn, config=ShieldConfig(lookahead=0.0))
     ctrl = Proportional()
-    idx = np.flatnonzero(active)
-    pick = idx[np.linspace(0, len(idx) - 1, min(ref_states, len(idx))).astype(int)]
-    ref_t, ours_t, err = [], [], 0.0
     layout = sc.sample(np.random.default_rng(0))
+    world = type("W", (), {})()
+    world.agents, world.dynamics, world.goals = [f"a{i}" for i in range(len(shapes))], dyn, layout.goals
+    world.goal_headings = layout.goal_headings
+
+    def nominal(X: np.ndarray) -> np.ndarray:
+        world.poses = X
+        return ctrl(world)
+
+    # compare where the shield acts: states at which it changed the nominal input
+    idx = [k for k in np.flatnonzero(active) if filt.certify(run.poses[k], nominal(run.poses[k]))[1].intervened.any()]
+    idx = np.array(idx if idx else np.flatnonzero(active))
+    pick = idx[np.linspace(0, len(idx) - 1, min(ref_states, len(idx))).astype(int)]
+    out[f"{name}_reference_states_intervened"] = int(len(idx))
+    ref_t, ours_t, err = [], [], 0.0
     for k in pick:
         X = run.poses[k]
-        world = type("W", (), {})()
-        world.agents, world.dynamics, world.poses, world.goals = [f"a{i}" for i in range(len(shapes))], dyn, X, layout.goals
-        world.goal_headings = layout.goal_headings
-        U = ctrl(world)
+        U = nominal(X)
         t0 = time.perf_counter()
         uo, _ = filt.certify(X, U)
         ours_t.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
         ur = reference_step(filt, X, U)
         ref_t.append(time.perf_counter() - t0)
-        err = max(err, float(np.max(np.abs(uo[filt._mask] - ur))))
+        ok = ur.shape == (filt.n_u,) and bool(np.all(np.isfinite(ur)))
+        err = max(err, float(np.max(np.abs(uo[filt._mask] - ur))) if ok else float("inf"))
     out[f"reference_{name}_step_us"] = 1e6 * float(np.median(ref_t))
     out[f"{name}_step_us_at_reference_states"] = 1e6 * float(np.median(ours_t))
     # the ratio at the same states, timed back to back
