@@ -8,7 +8,10 @@ PYTHON ?= python3
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e ".[dev,render]"
+	# torch first, pinned: the CPU build of 2.13.0 lies on this machine's disk (a bare requirement would
+	# pull a multi-GB CUDA build)
+	$(PY) -m pip install -q torch==2.13.0
+	$(PY) -m pip install -q -e ".[dev,render,train]"
 	touch $@
 
 install: $(VENV)/.installed
