@@ -19,3 +19,14 @@ def test_readme_snippet_runs():
     assert buf.getvalue().startswith("solved")
     # the filter kept the NCBF condition: predicted h_dot >= -alpha (h - margin)
     assert (rep.predicted_hdot >= -(rep.pair_h - 0.1) - 1e-7).all()
+
+
+def test_readme_env_snippet_runs():
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    blocks = re.findall(r"```python\n(.*?)```", text, re.S)
+    assert len(blocks) >= 2
+    ns: dict = {}
+    exec(compile(blocks[1], "README.md", "exec"), ns)
+    info = ns["infos"]["agent_0"]["shield"]
+    assert {"u_nominal", "u_safe", "correction", "intervened", "h_min", "status", "fallback"} <= set(info)
+    assert len(ns["env"].agents) == 6
