@@ -244,6 +244,7 @@ def _refine(psi0, step0, scale, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb):
     gbest = abs(g0) if x0 == psi0 else _INF
     x = 0.5 * (lo + hi)
     converged = False
+    width_old = hi - lo
     for _ in range(200):
         iters += 1
         f, g, rho, _, _, _, _, _, _ = _eval(x, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
@@ -263,10 +264,14 @@ def _refine(psi0, step0, scale, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb):
             break
         den = rho + f
         xn = 0.5 * (lo + hi)
+        # Newton inside the bracket while its steps at least halve (rtsafe); a step no shorter than half
+        # the previous one means ping-pong where the curvature changes fast (next to a flat side): bisect
         if den > 0 and den < _INF:
-            cand = x + g / den
-            if cand > lo and cand < hi:
+            dx = g / den
+            cand = x + dx
+            if cand > lo and cand < hi and abs(dx) <= 0.5 * width_old:
                 xn = cand
+        width_old = abs(xn - x)
         if xn == x:
             xn = 0.5 * (lo + hi)
         x = xn
@@ -419,6 +424,8 @@ def _gjk(d0x, d0y, scale, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb):
 @njit(cache=True)
 def _solve2(a11, a12, a21, a22, r1, r2):
     det = a11 * a22 - a12 * a21
+    if det == 0.0:  # only for the two opposite rows of a segment piece, whose multipliers are unused
+        return 0.0, 0.0
     return (r1 * a22 - a12 * r2) / det, (a11 * r2 - a21 * r1) / det
 
 
@@ -1020,6 +1027,73 @@ def _grad_rows(o, pa, pb):
 
 
 @njit(cache=True)
+def _mixed_pieces(kp, np_, rp, pp, kc, nc, rc, pc, poly_is_a, scale, lookahead, o):
+    """Almost-active pieces of a polygon / strictly convex pair: h = min over the polygon's edges of
+    the squared distance from the convex shape to that edge (a segment), each piece C^1 in the poses
+    (the convex side makes its witness unique). Edges within ``distance + lookahead`` are solved as
+    segment pairs and stored like the polygon-polygon pieces (value, gradients)."""
+    d = o[O_DIST]
+    c = np.cos(pp[2])
+    s = np.sin(pp[2])
+    seg = np.zeros(rp.shape[0])
+    tmp = np.zeros(NOUT)
+    la = np.zeros(MAX_R)
+    lb = np.zeros(MAX_R)
+    cn = np.zeros(MAX_R)
+    cm = np.zeros(MAX_R)
+    warm = np.zeros(2)
+    rc_r = rc[RADIUS]
+    npc = 0
+    cand_q = np.empty(np_)
+    cand_g = np.empty((np_, 6))
+    for e in range(np_):
+        e2 = (e + 1) % np_
+        v0x = rp[POLY_V + 2 * e]
+        v0y = rp[POLY_V + 2 * e + 1]
+        v1x = rp[POLY_V + 2 * e2]
+        v1y = rp[POLY_V + 2 * e2 + 1]
+        # cheap lower bound: the convex shape's bounding disc against the segment
+        w0x = pp[0] + c * v0x - s * v0y
+        w0y = pp[1] + s * v0x + c * v0y
+        w1x = pp[0] + c * v1x - s * v1y
+        w1y = pp[1] + s * v1x + c * v1y
+        q, _, _ = _point_segment(pc[0], pc[1], w0x, w0y, w1x, w1y)
+        if np.sqrt(q) - rc_r > d + lookahead:
+            continue
+        # the edge as a two-vertex polygon in the polygon's body frame
+        seg[POLY_V], seg[POLY_V + 1], seg[POLY_V + 2], seg[POLY_V + 3] = v0x, v0y, v1x, v1y
+        nx = rp[POLY_N + 2 * e]
+        ny = rp[POLY_N + 2 * e + 1]
+        seg[POLY_N], seg[POLY_N + 1], seg[POLY_N + 2], seg[POLY_N + 3] = nx, ny, -nx, -ny
+        seg[POLY_C] = nx * v0x + ny * v0y
+        seg[POLY_C + 1] = -(nx * v0x + ny * v0y)
+        seg[RADIUS] = max(np.sqrt(v0x * v0x + v0y * v0y), np.sqrt(v1x * v1x + v1y * v1y))
+        for k in range(NOUT):
+            tmp[k] = 0.0
+        if poly_is_a:
+            _convex_pair(KIND_POLYGON, 2, seg, pp, kc, nc, rc, pc, scale, warm, tmp, la, lb, cn, cm)
+            _grad_rows(tmp, pp, pc)
+        else:
+            _convex_pair(kc, nc, rc, pc, KIND_POLYGON, 2, seg, pp, scale, warm, tmp, la, lb, cn, cm)
+            _grad_rows(tmp, pc, pp)
+        if tmp[O_INT] > 0.5 or tmp[O_DIST] > d + lookahead:
+            continue
+        cand_q[npc] = tmp[O_H]
+        for k in range(6):
+            cand_g[npc, k] = tmp[O_GRAD + k]
+        npc += 1
+    order = np.argsort(cand_q[:npc])
+    m = min(npc, MAX_PIECES)
+    for t in range(m):
+        k = order[t]
+        base = O_PIECE + PIECE_W * t
+        o[base] = cand_q[k]
+        for r in range(6):
+            o[base + 1 + r] = cand_g[k, r]
+    o[O_NPIECE] = m
+
+
+@njit(cache=True)
 def batch_distance(kinds, counts, rows, poses, pairs, warm, lookahead, out, lam_a, lam_b, con_a, con_b):
     """Minimum distance for every pair (i, j) of ``pairs`` among the packed shapes.
 
@@ -1054,3 +1128,8 @@ def batch_distance(kinds, counts, rows, poses, pairs, warm, lookahead, out, lam_
                 _constraints(ka, counts[i], rows[i], pa[0], pa[1], np.cos(pa[2]), np.sin(pa[2]), o[O_PA], o[O_PA + 1], con_a[q])
                 _constraints(kb, counts[j], rows[j], pb[0], pb[1], np.cos(pb[2]), np.sin(pb[2]), o[O_PB], o[O_PB + 1], con_b[q])
         _grad_rows(o, pa, pb)
+        if lookahead > 0.0 and o[O_INT] < 0.5 and (ka == KIND_POLYGON) != (kb == KIND_POLYGON):
+            if ka == KIND_POLYGON:
+                _mixed_pieces(ka, counts[i], rows[i], pa, kb, counts[j], rows[j], pb, True, scale, lookahead, o)
+            else:
+                _mixed_pieces(kb, counts[j], rows[j], pb, ka, counts[i], rows[i], pa, False, scale, lookahead, o)

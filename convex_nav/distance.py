@@ -162,13 +162,14 @@ class BatchResult:
 
     @property
     def n_pieces(self) -> NDArray[np.int64]:
-        """Polygon pairs: number of almost-active vertex-edge pieces (0 for other pairs)."""
+        """Pairs with a polygon: number of almost-active pieces (0 for strictly convex pairs)."""
         return self.raw[:, K.O_NPIECE].astype(np.int64)
 
     @property
     def pieces(self) -> Array:
         """(P, MAX_PIECES, 7): per piece h_k, grad_{x_a} h_k (3), grad_{x_b} h_k (3). ``h`` is the minimum
-        of the pieces' h_k over all vertex-edge pairs (exact for separated polygons)."""
+        of the pieces' h_k (vertex-edge pairs of two polygons; the edges of a polygon against a strictly
+        convex shape) -- exact for separated sets."""
         return self.raw[:, K.O_PIECE : K.O_PIECE + K.PIECE_W * K.MAX_PIECES].reshape(-1, K.MAX_PIECES, K.PIECE_W)
 
     @property
@@ -244,8 +245,10 @@ class DistanceBatch:
 
         ``warm_start``: (P, 2) previous ``direction`` per pair (rows of NaN or zeros are ignored).
         ``validate=False`` skips the argument checks (hot loops that built the arrays themselves).
-        ``lookahead`` (m): polygon pairs also return every vertex-edge piece whose distance is within
-        ``distance + lookahead`` (``BatchResult.pieces``), for shields working in discrete time.
+        ``lookahead`` (m): pairs with a polygon also return their almost-active pieces
+        (``BatchResult.pieces``): polygon pairs every vertex-edge piece, polygon / strictly convex
+        pairs every polygon edge, whose distance is within ``distance + lookahead`` (the pair's h is
+        the minimum of the pieces' h_k), for shields working in discrete time.
         """
         n = len(self.shapes)
         if validate:
