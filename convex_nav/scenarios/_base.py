@@ -32,6 +32,7 @@ Array = NDArray[np.float64]
 
 __all__ = [
     "AgentSpec",
+    "EllipseSwap",
     "Layout",
     "Scenario",
     "check_layout",
@@ -225,3 +226,35 @@ def main(name: str, argv: list[str] | None = None) -> None:
     save_png(frame, args.out)
     env.close()
     print(args.out)
+
+
+@dataclass(frozen=True)
+class EllipseSwap(Scenario):
+    """The paper's swap (Sec. VIII-A): five robots start counter-clockwise on an ellipse and go to the
+    diametrically opposite point. Subclasses give the robots (Fig. 1a polygons, Fig. 1b strictly convex)."""
+
+    semi_major: float = 15.0
+    """Semi-major axis (m) of the ellipse the robots start on."""
+    semi_minor: float = 7.5
+    """Semi-minor axis (m)."""
+    start_jitter: float = 0.0
+    """Random offset (rad, uniform in +-start_jitter) of each robot's angle on the ellipse; 0 = paper."""
+    v_max: float = 2.0
+    """Speed bound (m/s) of every robot."""
+    omega_max: float = 1.0
+    """Angular speed bound (rad/s) of every robot."""
+
+    def __post_init__(self) -> None:
+        for f in ("semi_major", "semi_minor", "v_max", "omega_max"):
+            object.__setattr__(self, f, option_positive(getattr(self, f), f))
+        object.__setattr__(self, "start_jitter", option_nonnegative(self.start_jitter, "start_jitter"))
+
+    def sample(self, rng: np.random.Generator) -> Layout:
+        n = len(self.agents)
+        phase = rng.uniform(-self.start_jitter, self.start_jitter, n) if self.start_jitter > 0 else 0.0
+        starts, goals = ellipse_swap(n, self.semi_major, self.semi_minor, phase)
+        return Layout(starts=starts, goals=goals)
+
+    @property
+    def extent(self) -> float:
+        return max(self.semi_major, self.semi_minor) + 3.0

@@ -15,15 +15,7 @@ import numpy as np
 
 from convex_nav.dynamics import Integrator, Unicycle
 from convex_nav.geometry import DiscIntersection, Ellipse, Superellipse
-from convex_nav.scenarios._base import (
-    AgentSpec,
-    Layout,
-    Scenario,
-    ellipse_swap,
-    main,
-    option_nonnegative,
-    option_positive,
-)
+from convex_nav.scenarios._base import AgentSpec, EllipseSwap, main
 
 __all__ = ["PaperConvex"]
 
@@ -34,26 +26,10 @@ def _three_discs() -> DiscIntersection:
 
 
 @dataclass(frozen=True)
-class PaperConvex(Scenario):
+class PaperConvex(EllipseSwap):
     """Fig. 1b of the paper (options keep the paper's values by default)."""
 
-    semi_major: float = 15.0
-    """Semi-major axis (m) of the ellipse the robots start on."""
-    semi_minor: float = 7.5
-    """Semi-minor axis (m)."""
-    start_jitter: float = 0.0
-    """Random offset (rad, uniform in +-start_jitter) of each robot's angle on the ellipse; 0 = paper."""
-    v_max: float = 2.0
-    """Speed bound (m/s) of every robot."""
-    omega_max: float = 1.0
-    """Angular speed bound (rad/s) of every robot."""
-
     name: ClassVar[str] = "paper_convex"
-
-    def __post_init__(self) -> None:
-        for f in ("semi_major", "semi_minor", "v_max", "omega_max"):
-            object.__setattr__(self, f, option_positive(getattr(self, f), f))
-        object.__setattr__(self, "start_jitter", option_nonnegative(self.start_jitter, "start_jitter"))
 
     def _agents(self) -> list[AgentSpec]:
         integ = Integrator(v_max=self.v_max, omega_max=self.omega_max)
@@ -65,15 +41,6 @@ class PaperConvex(Scenario):
             AgentSpec(Ellipse(1.6, 0.8), uni),
             AgentSpec(Superellipse(2.0, 1.0, 6), uni),
         ]
-
-    def sample(self, rng: np.random.Generator) -> Layout:
-        phase = rng.uniform(-self.start_jitter, self.start_jitter, 5) if self.start_jitter > 0 else 0.0
-        starts, goals = ellipse_swap(5, self.semi_major, self.semi_minor, phase)
-        return Layout(starts=starts, goals=goals)
-
-    @property
-    def extent(self) -> float:
-        return max(self.semi_major, self.semi_minor) + 3.0
 
 
 if __name__ == "__main__":
