@@ -111,23 +111,33 @@ def _scenario_run(name: str, steps: int, ref_states: int) -> dict:
     # compare where the shield acts: states at which it changed the nominal input
     idx = [k for k in np.flatnonzero(active) if filt.certify(run.poses[k], nominal(run.poses[k]))[1].intervened.any()]
     idx = np.array(idx if idx else np.flatnonzero(active))
-    pick = idx[np.linspace(0, len(idx) - 1, min(ref_states, len(idx))).astype(int)]
+    # a run of consecutive intervening steps from the middle of the crossing: the shield is timed as it
+    # runs (warm-started from the previous step), the reference at exactly the same states
+    mid = len(idx) // 2
+    pick = idx[max(0, mid - ref_states // 2): max(0, mid - ref_states // 2) + ref_states]
+    filt = NCBFFilter(shapes, dyn, config=ShieldConfig(lookahead=0.0))
+    if len(pick):
+        filt.certify(run.poses[pick[0] - 1], nominal(run.poses[pick[0] - 1]))  # the step before
     out[f"{name}_reference_states_intervened"] = int(len(idx))
-    ref_t, ours_t, err = [], [], 0.0
-    for k in pick:
-        X = run.poses[k]
-        U = nominal(X)
+    # ours over the block as it runs, then the reference over the same states (not interleaved, so
+    # neither evicts the other's caches), then the agreement of the safe inputs
+    Us = [nominal(run.poses[k]) for k in pick]
+    ours_t, uos = [], []
+    for k, U in zip(pick, Us):
         t0 = time.perf_counter()
-        uo, _ = filt.certify(X, U)
+        uo, _ = filt.certify(run.poses[k], U)
         ours_t.append(time.perf_counter() - t0)
+        uos.append(uo)
+    ref_t, err = [], 0.0
+    for k, U, uo in zip(pick, Us, uos):
         t0 = time.perf_counter()
-        ur = reference_step(filt, X, U)
+        ur = reference_step(filt, run.poses[k], U)
         ref_t.append(time.perf_counter() - t0)
         ok = ur.shape == (filt.n_u,) and bool(np.all(np.isfinite(ur)))
         err = max(err, float(np.max(np.abs(uo[filt._mask] - ur))) if ok else float("inf"))
     out[f"reference_{name}_step_us"] = 1e6 * float(np.median(ref_t))
     out[f"{name}_step_us_at_reference_states"] = 1e6 * float(np.median(ours_t))
-    # the ratio at the same states, timed back to back
+    # the ratio at the same states
     out[f"speedup_{name}"] = float(np.median(ref_t)) / float(np.median(ours_t))
     out[f"{name}_max_u_error"] = err
     return out
