@@ -10,6 +10,8 @@
   for the control QP; ``speedup_<scenario>`` the ratio of the medians of both, timed back to back at
   the same states (``<scenario>_step_us_at_reference_states``); ``max_u_error`` the largest difference
   between the two safe inputs over those states;
+* ``<scenario>_paper_formulation_step_us`` and ``_min_h`` -- the same closed loop with the paper's
+  formulation (``formulation="paper"``) beside ``_envelope_min_h`` (the default);
 * ``scaling``: ``{n, step_us, pairs}`` for n = 10, 20, 50, 100 robots at constant density with the
   enforcement radius (median over a closed-loop run).
 """
@@ -94,6 +96,13 @@ def _scenario_run(name: str, steps: int, ref_states: int) -> dict:
         f"{name}_qp_us": float(np.median(split[active, 1])),
         f"{name}_steps_timed": int(active.sum()),
     }
+    # the paper's formulation ((35) / (16) / (23)) on the same closed loop, for comparison
+    pap = simulate(sc, 0, "ncbf", Proportional(), steps=steps, timings=True, config=ShieldConfig(formulation="paper"))
+    psplit = np.array(pap.split_us)
+    pact = psplit[:, 0] > 0
+    out[f"{name}_paper_formulation_step_us"] = float(np.median(np.array(pap.step_us)[pact]))
+    out[f"{name}_paper_formulation_min_h"] = float(pap.min_h.min())
+    out[f"{name}_envelope_min_h"] = float(run.min_h.min())
     # the reference on a subset of the same states, and the agreement of the safe inputs
     shapes = [a.shape for a in sc.agents]
     dyn = [a.dynamics for a in sc.agents]
