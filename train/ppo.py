@@ -1,0 +1,519 @@
+"""Parameter-shared PPO (stable-baselines3) on any scenario, with the NCBF shield (default), the
+bounding-disc baseline (``--shield circle``) or none.
+
+``python -m train.ppo --out runs/ppo_ncbf --env-options n_agents=4 --time-budget-min 20``
+
+Every agent of ``--copies`` env copies is one sub-environment of one SB3 VecEnv
+(:class:`train.vec_env.SharedPolicyVecEnv`), so one policy acts for everyone. The run folder holds:
+
+* ``model.zip`` -- the final policy (SB3 format; ``python -m train.evaluate --policy ppo:RUN``);
+* ``config.json`` -- this configuration, the environment spec, package versions, git commit, the
+  step counter, wall-clock time and why the run stopped;
+* ``checkpoints/step_<N>/`` -- every ``--checkpoint-every`` agent-steps, at a rollout boundary: the
+  model (weights, optimiser, step counter, last observation), the pickled VecEnv (every copy's full
+  episode and generator state) and the torch / numpy / python RNG states. Each is written to a
+  temporary folder and renamed, so an interrupted run never leaves a half-written checkpoint;
+* ``tb/`` -- TensorBoard logs (SB3's rollout/train scalars, plus ``safety/*`` and ``shield/*``).
+
+``--resume`` continues from the newest checkpoint exactly: same weights, optimiser state, step
+counter, environments mid-episode and random streams, so the resumed run computes what the
+uninterrupted run would have (bit for bit on the same machine and thread count). On resume the
+saved configuration is the default and only the run-length fields (``total_timesteps``,
+``time_budget_min``, ``checkpoint_every``, ``keep_checkpoints``, ``progress_bar``, ``tensorboard``,
+``verbose``, ``torch_threads``) may change. Ctrl-C (or SIGTERM) stops the run; everything up to the
+last checkpoint is kept and ``model.zip`` is that checkpoint's model.
+
+``--time-budget-min`` stops at the last rollout boundary that fits the wall-clock budget (the next
+iteration's duration is estimated from the last one) and saves a checkpoint there. The budget counts the
+training time of the whole run: a resumed run gets what the earlier parts left (up to its last checkpoint).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import random
+import shutil
+import signal
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal, cast
+
+import numpy as np
+
+from train.config import EnvSpec, parse_options, versions, write_json
+
+__all__ = ["PPOConfig", "TrainResult", "latest_checkpoint", "main", "train"]
+
+RUN_LENGTH_FIELDS = ("total_timesteps", "time_budget_min", "checkpoint_every", "keep_checkpoints", "progress_bar",
+                     "tensorboard", "verbose", "torch_threads", "resume")
+
+
+@dataclass
+class PPOConfig:
+    """Parameter-shared PPO on a convex_nav scenario (field docstrings are the CLI help)."""
+
+    out: Path = Path("runs/ppo")
+    """Run folder: model.zip, config.json, checkpoints/, tb/."""
+    scenario: str = "circle_swap"
+    """Scenario name (paper_convex, paper_polytope, circle_swap, narrow_gap, random)."""
+    env_options: tuple[str, ...] = ("n_agents=4",)
+    """Environment and scenario options as KEY=VALUE (Python literals), e.g. n_agents=4 max_cycles=300."""
+    shield: Literal["ncbf", "circle", "none"] = "ncbf"
+    """Safety shield applied to every joint action during training: ncbf (exact shapes), circle
+    (bounding-disc baseline) or none."""
+    shield_options: tuple[str, ...] = ()
+    """ShieldConfig fields as KEY=VALUE, e.g. margin=0.1 alpha=1.0."""
+    correction_penalty: float = 0.0
+    """Reward penalty per unit of shield correction ||u_safe - u_nominal|| (physical units)."""
+    off_goal_penalty: float = 0.0
+    """Reward penalty per step an agent is not at its goal (so arrived agents wait for the others; see
+    train.vec_env)."""
+    copies: int = 4
+    """Parallel-env copies in the VecEnv (sub-environments = copies x agents)."""
+    total_timesteps: int = 3_000_000
+    """Agent-steps to train for in total (counting every agent of every copy)."""
+    time_budget_min: float | None = None
+    """Wall-clock training budget in minutes, counted over the run including resumed parts (stops at the
+    last rollout boundary that fits)."""
+    seed: int = 0
+    """Seed of the model, the action sampling and the environments."""
+    resume: bool = False
+    """Continue the run in --out from its newest checkpoint."""
+    checkpoint_every: int = 100_000
+    """Agent-steps between checkpoints (taken at the next rollout boundary)."""
+    keep_checkpoints: int = 3
+    """Checkpoints kept (the oldest are deleted); 0 keeps all."""
+    n_steps: int = 256
+    """Steps per sub-environment per rollout (a rollout has n_steps x copies x agents samples)."""
+    batch_size: int = 1024
+    """Minibatch size of the PPO update."""
+    n_epochs: int = 5
+    """Passes over each rollout."""
+    learning_rate: float = 3e-4
+    """Adam step size."""
+    anneal_lr: bool = False
+    """Decay the step size linearly to 0 over the run: over total_timesteps, or over the time budget if
+    that is used up first (then a resumed run depends on wall-clock time and is not bit-exact)."""
+    gamma: float = 0.99
+    """Discount factor."""
+    gae_lambda: float = 0.95
+    """GAE lambda."""
+    clip_range: float = 0.2
+    """PPO clipping parameter."""
+    ent_coef: float = 0.0
+    """Entropy bonus."""
+    vf_coef: float = 0.5
+    """Value loss weight."""
+    max_grad_norm: float = 0.5
+    """Gradient clipping norm."""
+    target_kl: float | None = None
+    """Stop an update early when the KL divergence exceeds this."""
+    net_arch: tuple[int, ...] = (64, 64)
+    """Hidden layer sizes of the (separate) policy and value MLPs."""
+    log_std_init: float = 0.0
+    """Initial log standard deviation of the Gaussian policy."""
+    torch_threads: int = 1
+    """torch intra-op threads (1 leaves the other core to the environment work of other jobs)."""
+    progress_bar: bool = True
+    """Show a progress bar (tqdm)."""
+    tensorboard: bool = True
+    """Write TensorBoard logs to OUT/tb."""
+    verbose: int = 0
+    """SB3 verbosity (0 quiet, 1 prints the rollout/train tables)."""
+
+    def __post_init__(self) -> None:
+        self.out = Path(self.out)
+        self.env_options = tuple(self.env_options)
+        self.shield_options = tuple(self.shield_options)
+        self.net_arch = tuple(int(h) for h in self.net_arch)
+        for name in ("copies", "total_timesteps", "checkpoint_every", "n_steps", "batch_size", "n_epochs",
+                     "torch_threads"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+                raise ValueError(f"{name}: must be an integer >= 1, got {v!r}")
+        if self.keep_checkpoints < 0:
+            raise ValueError(f"keep_checkpoints: must be >= 0, got {self.keep_checkpoints!r}")
+        if self.time_budget_min is not None and not self.time_budget_min > 0:
+            raise ValueError(f"time_budget_min: must be > 0, got {self.time_budget_min!r}")
+        for name in ("correction_penalty", "off_goal_penalty"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"{name}: must be >= 0, got {getattr(self, name)!r}")
+
+    @property
+    def env_spec(self) -> EnvSpec:
+        """The environment the policy trains in (validated on access)."""
+        return EnvSpec(self.scenario, parse_options(self.env_options), self.shield, parse_options(self.shield_options))
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["out"] = str(self.out)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> PPOConfig:
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ValueError(f"config: unknown field(s) {', '.join(unknown)}")
+        return cls(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items()})  # type: ignore[arg-type]
+
+
+@dataclass
+class TrainResult:
+    """What one call of :func:`train` did."""
+
+    out: Path
+    num_timesteps: int
+    stop_reason: str  # "total_timesteps", "time_budget", "interrupted"
+    elapsed_s: float
+    checkpoint: Path | None
+
+
+# ---- checkpoints ---------------------------------------------------------------------------------
+
+def _checkpoint_dirs(out: Path) -> list[tuple[int, Path]]:
+    root = out / "checkpoints"
+    if not root.is_dir():
+        return []
+    found = []
+    for p in root.iterdir():
+        if p.is_dir() and p.name.startswith("step_") and p.name[5:].isdigit() and (p / "meta.json").is_file():
+            found.append((int(p.name[5:]), p))
+    return sorted(found)
+
+
+def latest_checkpoint(out: str | Path) -> Path:
+    """The newest complete checkpoint of run ``out`` (``FileNotFoundError`` if there is none)."""
+    found = _checkpoint_dirs(Path(out))
+    if not found:
+        raise FileNotFoundError(f"--resume: no checkpoint in {Path(out) / 'checkpoints'} (nothing to resume; "
+                                "start a new run without --resume)")
+    return found[-1][1]
+
+
+def _rng_state() -> dict[str, Any]:
+    import torch
+
+    return {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()}
+
+
+def _set_rng_state(state: dict[str, Any]) -> None:
+    import torch
+
+    torch.set_rng_state(state["torch"])
+    np.random.set_state(state["numpy"])
+    random.setstate(state["python"])
+
+
+def _write_checkpoint(model: Any, out: Path, keep: int, elapsed_s: float) -> Path:
+    import cloudpickle
+
+    step = int(model.num_timesteps)
+    root = out / "checkpoints"
+    final = root / f"step_{step:012d}"
+    if (final / "meta.json").is_file():
+        return final
+    tmp = root / f".tmp_step_{step:012d}_{os.getpid()}"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir(parents=True)
+    model.save(tmp / "model.zip")
+    with open(tmp / "state.pkl", "wb") as f:
+        cloudpickle.dump({"vec_env": model.get_env(), "rng": _rng_state()}, f)
+    write_json(tmp / "meta.json", {"num_timesteps": step, "elapsed_s": elapsed_s, "time": time.time()})
+    if final.exists():
+        shutil.rmtree(final)
+    tmp.rename(final)
+    if keep:
+        for _, old in _checkpoint_dirs(out)[:-keep]:
+            shutil.rmtree(old, ignore_errors=True)
+    return final
+
+
+def _load_checkpoint(ck: Path, cfg: PPOConfig, algo: Any) -> tuple[Any, dict[str, Any]]:
+    import cloudpickle
+
+    try:
+        meta = json.loads((ck / "meta.json").read_text())
+        with open(ck / "state.pkl", "rb") as f:
+            state = cloudpickle.load(f)
+        vec = state["vec_env"]
+        model = algo.load(ck / "model.zip", env=vec, device="cpu", force_reset=False,
+                         tensorboard_log=str(cfg.out / "tb") if cfg.tensorboard else None, verbose=cfg.verbose)
+    except Exception as e:
+        raise ValueError(f"--resume: checkpoint {ck} is unreadable ({type(e).__name__}: {e}); delete it to resume "
+                         "from the one before") from e
+    vec._reset_seeds()  # PPO.load re-seeds the env for its next reset(); training resumes mid-episode instead
+    if int(model.num_timesteps) != int(meta["num_timesteps"]):
+        raise ValueError(f"--resume: checkpoint {ck} is inconsistent (model at step {model.num_timesteps}, "
+                         f"meta.json says {meta['num_timesteps']})")
+    return model, {**state, "meta": meta}
+
+
+# ---- the callback: checkpoints, budget, progress bar, safety scalars ------------------------------
+
+def _make_callback(cfg: PPOConfig, t_start: float, elapsed_before: float) -> Any:
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class _Run(BaseCallback):
+        def __init__(self) -> None:
+            super().__init__(verbose=0)
+            self.stop_reason: str | None = None
+            self.last_checkpoint: Path | None = None
+            self._stop_now = False
+            self._iter_t: float | None = None
+            self._iter_dt = 0.0
+            self._bar: Any = None
+            self._stats = np.zeros(4)  # steps, interventions, correction, collision events at episode ends
+            self._episodes = 0
+
+        def _on_training_start(self) -> None:
+            self.next_checkpoint = (self.model.num_timesteps // cfg.checkpoint_every + 1) * cfg.checkpoint_every
+            if cfg.progress_bar:
+                from tqdm.auto import tqdm
+
+                self._bar = tqdm(total=cfg.total_timesteps, initial=self.model.num_timesteps, unit="step",
+                                 unit_scale=True, dynamic_ncols=True, desc=f"ppo {cfg.scenario}/{cfg.shield}")
+
+        def elapsed(self) -> float:
+            return elapsed_before + time.perf_counter() - t_start
+
+        def _on_rollout_start(self) -> None:
+            now = time.perf_counter()
+            if self._iter_t is not None:
+                self._iter_dt = now - self._iter_t
+            self._iter_t = now
+            steps = self.model.num_timesteps
+            over_budget = (cfg.time_budget_min is not None
+                           and self.elapsed() + self._iter_dt > 60.0 * cfg.time_budget_min)
+            if over_budget:
+                self.stop_reason = "time_budget"
+                self._stop_now = True
+            if steps >= self.next_checkpoint or (over_budget and steps > 0):
+                self.last_checkpoint = _write_checkpoint(self.model, cfg.out, cfg.keep_checkpoints, self.elapsed())
+                self.next_checkpoint = (steps // cfg.checkpoint_every + 1) * cfg.checkpoint_every
+            if self._bar is not None:
+                buf = self.model.ep_success_buffer
+                post = {"success": f"{np.mean(buf):.2f}" if buf else "-"}
+                if cfg.time_budget_min is not None:
+                    post["min"] = f"{self.elapsed() / 60:.1f}/{cfg.time_budget_min:g}"
+                self._bar.set_postfix(post, refresh=False)
+
+        def _on_step(self) -> bool:
+            if self._stop_now:
+                return False
+            infos = self.locals["infos"]
+            dones = self.locals["dones"]
+            s = self._stats
+            s[0] += len(infos)
+            for info, done in zip(infos, dones):
+                sh = info.get("shield")
+                if sh is not None:
+                    s[1] += sh["intervened"]
+                    s[2] += sh["correction"]
+                if done:
+                    s[3] += info.get("collisions", 0)
+                    self._episodes += 1
+            if self._bar is not None:
+                self._bar.update(len(infos))
+            return True
+
+        def _on_rollout_end(self) -> None:
+            s = self._stats
+            if s[0]:
+                self.logger.record("shield/intervention_rate", s[1] / s[0])
+                self.logger.record("shield/mean_correction", s[2] / s[0])
+            if self._episodes:
+                self.logger.record("safety/collisions_per_agent_episode", s[3] / self._episodes)
+            self.logger.record("time/wall_clock_min", self.elapsed() / 60.0)
+            self._stats[:] = 0.0
+            self._episodes = 0
+
+        def _on_training_end(self) -> None:
+            if self._bar is not None:
+                self._bar.close()
+
+    return _Run()
+
+
+# ---- training ------------------------------------------------------------------------------------
+
+def _check_resume_config(saved: PPOConfig, cfg: PPOConfig) -> None:
+    a, b = saved.to_dict(), cfg.to_dict()
+    changed = [k for k in a if k not in RUN_LENGTH_FIELDS and k != "out" and a[k] != b[k]]
+    if changed:
+        raise ValueError(f"--resume: cannot change {', '.join(changed)} of an existing run "
+                         f"(saved: {', '.join(f'{k}={a[k]!r}' for k in changed)}); start a new --out instead")
+
+
+def _budget_ppo() -> type:
+    """SB3's PPO whose progress (for the learning-rate schedule) is the larger of steps / total and
+    elapsed / time budget. Saved models are plain PPO files (``PPO.load`` reads them)."""
+    from stable_baselines3 import PPO
+
+    class BudgetPPO(PPO):
+        time_budget_s: float | None = None
+        elapsed_fn: Any = None
+
+        def _update_current_progress_remaining(self, num_timesteps: int, total_timesteps: int) -> None:
+            super()._update_current_progress_remaining(num_timesteps, total_timesteps)
+            if self.time_budget_s and self.elapsed_fn is not None:
+                by_time = 1.0 - self.elapsed_fn() / self.time_budget_s
+                self._current_progress_remaining = max(0.0, min(self._current_progress_remaining, by_time))
+
+        def _excluded_save_params(self) -> list[str]:
+            return [*super()._excluded_save_params(), "time_budget_s", "elapsed_fn"]
+
+    return BudgetPPO
+
+
+def _learning_rate(cfg: PPOConfig) -> Any:
+    if not cfg.anneal_lr:
+        return cfg.learning_rate
+    lr0 = cfg.learning_rate
+    return lambda progress_remaining: lr0 * progress_remaining
+
+
+def _policy_kwargs(cfg: PPOConfig) -> dict[str, Any]:
+    import torch
+
+    arch = list(cfg.net_arch)
+    return {"net_arch": {"pi": arch, "vf": list(arch)}, "activation_fn": torch.nn.Tanh, "log_std_init": cfg.log_std_init}
+
+
+def train(cfg: PPOConfig) -> TrainResult:
+    """Train (or, with ``cfg.resume``, continue) a run; see the module docstring."""
+    import torch
+
+    from train.vec_env import SharedPolicyVecEnv
+
+    algo = _budget_ppo()
+
+    out = cfg.out
+    spec = cfg.env_spec  # validates scenario, shield and options before any work
+    torch.set_num_threads(cfg.torch_threads)
+    cfg_path = out / "config.json"
+    elapsed_before = 0.0
+    if cfg.resume:
+        if not cfg_path.is_file():
+            raise FileNotFoundError(f"--resume: {cfg_path} not found (is --out the folder of an earlier run?)")
+        saved = PPOConfig.from_dict(json.loads(cfg_path.read_text())["config"])
+        _check_resume_config(saved, cfg)
+        model, state = _load_checkpoint(latest_checkpoint(out), cfg, algo)
+        elapsed_before = float(state["meta"].get("elapsed_s", 0.0))
+        _set_rng_state(state["rng"])  # after PPO.load, which reseeds the global generators
+    else:
+        if _checkpoint_dirs(out) or (out / "model.zip").exists():
+            raise FileExistsError(f"--out {out} already holds a run; pass --resume to continue it or choose a new --out")
+        if cfg.n_steps * cfg.copies * len(spec.make().possible_agents) < cfg.batch_size:
+            raise ValueError(f"batch_size {cfg.batch_size} exceeds the rollout size "
+                             f"(n_steps x copies x agents); lower it or raise n_steps / copies")
+        vec = SharedPolicyVecEnv([spec.make] * cfg.copies, correction_penalty=cfg.correction_penalty,
+                                 off_goal_penalty=cfg.off_goal_penalty)
+        model = algo("MlpPolicy", vec, learning_rate=_learning_rate(cfg), n_steps=cfg.n_steps, batch_size=cfg.batch_size,
+                    n_epochs=cfg.n_epochs, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda, clip_range=cfg.clip_range,
+                    ent_coef=cfg.ent_coef, vf_coef=cfg.vf_coef, max_grad_norm=cfg.max_grad_norm,
+                    target_kl=cfg.target_kl, policy_kwargs=_policy_kwargs(cfg), seed=cfg.seed, device="cpu",
+                    tensorboard_log=str(out / "tb") if cfg.tensorboard else None, verbose=cfg.verbose)
+    out.mkdir(parents=True, exist_ok=True)
+    record: dict[str, Any] = {"config": cfg.to_dict(), "env": spec.to_dict(), "versions": versions(),
+                              "observation_space": str(model.observation_space), "action_space": str(model.action_space),
+                              "n_envs": model.n_envs, "status": "running", "num_timesteps": int(model.num_timesteps)}
+    if cfg_path.is_file():
+        record["history"] = json.loads(cfg_path.read_text()).get("history", [])
+    write_json(cfg_path, record)
+
+    t_start = time.perf_counter()
+    callback = _make_callback(cfg, t_start, elapsed_before)
+    model.time_budget_s = None if cfg.time_budget_min is None else 60.0 * cfg.time_budget_min
+    model.elapsed_fn = callback.elapsed
+    stop_reason = "total_timesteps"
+    ck: Path | None
+    previous_handler = signal.getsignal(signal.SIGTERM)
+
+    def _sigterm(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt
+
+    if previous_handler in (signal.SIG_DFL, None):
+        try:
+            signal.signal(signal.SIGTERM, _sigterm)
+        except ValueError:  # not in the main thread
+            previous_handler = None
+    try:
+        remaining = max(cfg.total_timesteps - int(model.num_timesteps), 0)
+        if remaining:
+            model.learn(remaining, callback=callback, reset_num_timesteps=not cfg.resume, tb_log_name="ppo",
+                        progress_bar=False)
+        if callback.stop_reason == "time_budget":
+            stop_reason = "time_budget"
+            ck = callback.last_checkpoint
+        else:
+            ck = _write_checkpoint(model, out, cfg.keep_checkpoints, callback.elapsed())
+    except KeyboardInterrupt:
+        stop_reason = "interrupted"
+        found = _checkpoint_dirs(out)
+        ck = found[-1][1] if found else None
+        if callback._bar is not None:
+            callback._bar.close()
+    finally:
+        if previous_handler in (signal.SIG_DFL, None):
+            try:
+                signal.signal(signal.SIGTERM, signal.SIG_DFL)
+            except ValueError:
+                pass
+    if ck is not None:
+        shutil.copyfile(ck / "model.zip", out / ".model.zip.tmp")
+        os.replace(out / ".model.zip.tmp", out / "model.zip")
+        steps = int(json.loads((ck / "meta.json").read_text())["num_timesteps"])
+        elapsed = float(json.loads((ck / "meta.json").read_text())["elapsed_s"])
+    else:
+        steps, elapsed = 0, callback.elapsed()
+    record.update(status=stop_reason, num_timesteps=steps, elapsed_s=elapsed,
+                  checkpoint=None if ck is None else str(ck))
+    record.setdefault("history", []).append({"stop_reason": stop_reason, "num_timesteps": steps,
+                                             "elapsed_s": elapsed, "resumed": cfg.resume,
+                                             "invocation_s": time.perf_counter() - t_start})
+    write_json(cfg_path, record)
+    return TrainResult(out, steps, stop_reason, elapsed, ck)
+
+
+def _parse(argv: list[str] | None) -> PPOConfig:
+    import tyro
+
+    argv = list(sys.argv[1:] if argv is None else argv)
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--out", type=Path, default=PPOConfig.out)
+    pre.add_argument("--resume", action="store_true")
+    known, _ = pre.parse_known_args(argv)
+    default = None
+    if known.resume and "-h" not in argv and "--help" not in argv:
+        cfg_path = known.out / "config.json"
+        if not cfg_path.is_file():
+            raise FileNotFoundError(f"--resume: {cfg_path} not found (is --out the folder of an earlier run?)")
+        default = PPOConfig.from_dict({**json.loads(cfg_path.read_text())["config"], "out": str(known.out)})
+    return cast(PPOConfig, tyro.cli(PPOConfig, args=argv, default=default, description=__doc__))
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        cfg = _parse(argv)
+        res = train(cfg)
+    except (ValueError, FileNotFoundError, FileExistsError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    where = f"; checkpoint {res.checkpoint}" if res.checkpoint else ""
+    print(f"{res.stop_reason}: {res.num_timesteps} agent-steps in {res.elapsed_s / 60:.1f} min{where}; "
+          f"model {res.out / 'model.zip'}")
+    if res.stop_reason == "interrupted":
+        print(f"resume with: python -m train.ppo --out {res.out} --resume")
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
