@@ -40,6 +40,32 @@ def plot_pairwise_h(pair_h: np.ndarray, dt: float, margin: float, path: str | Pa
     return path
 
 
+def plot_min_h(curves: dict[str, tuple[np.ndarray, np.ndarray]], margin: float, path: str | Path,
+               title: str = "") -> Path:
+    """The smallest pairwise h over time of several runs in one figure (log y, margin line; Fig. 5 right).
+
+    ``curves`` maps a label to ``(t, min_h)``; values are floored at 1e-6 so contact (h = 0) shows."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4), constrained_layout=True)
+    for label, (t, h) in curves.items():
+        ax.semilogy(t, np.maximum(h, 1e-6), lw=1.3, label=label)
+    ax.axhline(margin, color="r", ls="--", lw=1, label=r"margin $\epsilon_1^2$")
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("min over pairs of h (m$^2$)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title(title or "smallest pairwise h")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def plot_snapshots(shapes: list[Any], poses: np.ndarray, goals: np.ndarray, path: str | Path, every: int = 40,
                    obstacles: tuple[Any, ...] = (), obstacle_poses: np.ndarray | None = None, title: str = "") -> Path:
     """Fig. 1: the robots' exact outlines every ``every`` steps, start 'o', goal '*'."""
