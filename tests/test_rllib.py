@@ -1,19 +1,30 @@
 """train.rllib: one RLlib PPO iteration on the shielded env through RLlib's PettingZoo wrapper, with one
-policy shared by every agent. Skipped when the optional ``ray[rllib]`` extra is not installed."""
+policy shared by every agent (skipped when the optional ``ray[rllib]`` extra is not installed), and bad input
+failing before Ray starts."""
 
 from __future__ import annotations
 
+import importlib.util
 import json
 
 import numpy as np
 import pytest
 
-pytest.importorskip("ray.rllib")
-
 from train import rllib
 from train.rllib import SHARED_POLICY, RLlibConfig
 
+needs_ray = pytest.mark.skipif(importlib.util.find_spec("ray") is None,
+                               reason="the optional extra ray[rllib] is not installed")
 
+
+def test_bad_input_fails_before_ray_starts(capsys):
+    assert rllib.main(["--scenario", "nope", "--iterations", "1"]) == 2
+    assert "unknown scenario 'nope'" in capsys.readouterr().err
+    assert rllib.main(["--env-options", "n_agentz=2"]) == 2
+    assert "n_agentz" in capsys.readouterr().err
+
+
+@needs_ray
 def test_the_wrapper_sees_the_env_and_every_agent_maps_to_one_policy():
     cfg = RLlibConfig(env_options=("n_agents=3", "max_cycles=20"), shield="ncbf")
     env = rllib.make_rllib_env(cfg.env_spec.to_dict())
@@ -31,6 +42,7 @@ def test_the_wrapper_sees_the_env_and_every_agent_maps_to_one_policy():
     assert set(algo_cfg.policies) == {SHARED_POLICY}
 
 
+@needs_ray
 def test_one_training_iteration_locally(tmp_path):
     cfg = RLlibConfig(env_options=("n_agents=2", "max_cycles=25"), shield="ncbf", iterations=1, train_batch_size=100,
                       minibatch_size=50, num_epochs=1, hidden=(16,), num_cpus=1, out=tmp_path / "run")

@@ -84,6 +84,9 @@ class EvalConfig:
     """Also write a GIF of episode 0 per combination (needs --plots)."""
     progress_bar: bool = True
     """Show a progress bar over all episodes."""
+    torch_threads: int = 1
+    """torch intra-op threads for ppo policies (1: a batch of a few observations gains nothing from more,
+    and spinning threads slow a busy machine down by orders of magnitude)."""
 
     def __post_init__(self) -> None:
         self.policy = tuple(self.policy)
@@ -359,6 +362,10 @@ def _plots(folder: Path, runs: list[tuple[dict[str, Any], list[EpisodeRecord], E
 
 def run(cfg: EvalConfig) -> list[dict[str, Any]]:
     """Evaluate every combination of ``cfg``; write JSON / CSV / plots as asked; return the results."""
+    if any(p.startswith("ppo:") for p in cfg.policy):
+        import torch
+
+        torch.set_num_threads(cfg.torch_threads)
     _, combos = prepare(cfg)
     bar = None
     if cfg.progress_bar:
