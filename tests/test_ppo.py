@@ -25,7 +25,8 @@ def _cfg(out: Path, total: int = 512, **kw) -> PPOConfig:
     base = {"out": out, "scenario": "circle_swap", "env_options": ("n_agents=2", "max_cycles=40"), "shield": "none",
             "copies": 1, "n_steps": 64, "batch_size": 64, "n_epochs": 2, "total_timesteps": total,
             "checkpoint_every": 128, "keep_checkpoints": 0, "net_arch": (16,), "progress_bar": False,
-            "tensorboard": False, "seed": 3}
+            "tensorboard": False, "seed": 3, "anneal_lr": False}  # (an annealed schedule spans total_timesteps,
+    # which test_resume_continues_exactly changes between the two parts)
     base.update(kw)
     return PPOConfig(**base)
 

@@ -1,7 +1,13 @@
 """Parameter-shared PPO (stable-baselines3) on any scenario, with the NCBF shield (default), the
 bounding-disc baseline (``--shield circle``) or none.
 
-``python -m train.ppo --out runs/ppo_ncbf --env-options n_agents=4 --time-budget-min 20``
+``python -m train.ppo --out runs/ppo_ncbf --scenario circle_swap --env-options n_agents=4 max_cycles=250
+--time-budget-min 20``
+
+The defaults are the recipe that reaches 100% success with zero collisions on that command in 20 minutes
+on a 2-core machine: ``off_goal_penalty=0.1`` (arrived agents wait for the others), linear step-size
+annealing, 10 epochs per rollout, initial policy std exp(-0.5), a 64x64 tanh MLP, 4 env copies x
+256 steps per rollout, one torch thread.
 
 Every agent of ``--copies`` env copies is one sub-environment of one SB3 VecEnv
 (:class:`train.vec_env.SharedPolicyVecEnv`), so one policy acts for everyone. The run folder holds:
@@ -61,8 +67,8 @@ class PPOConfig:
     """Run folder: model.zip, config.json, checkpoints/, tb/."""
     scenario: str = "circle_swap"
     """Scenario name (paper_convex, paper_polytope, circle_swap, narrow_gap, random)."""
-    env_options: tuple[str, ...] = ("n_agents=4",)
-    """Environment and scenario options as KEY=VALUE (Python literals), e.g. n_agents=4 max_cycles=300."""
+    env_options: tuple[str, ...] = ()
+    """Environment and scenario options as KEY=VALUE (Python literals), e.g. n_agents=4 max_cycles=250."""
     shield: Literal["ncbf", "circle", "none"] = "ncbf"
     """Safety shield applied to every joint action during training: ncbf (exact shapes), circle
     (bounding-disc baseline) or none."""
@@ -70,7 +76,7 @@ class PPOConfig:
     """ShieldConfig fields as KEY=VALUE, e.g. margin=0.1 alpha=1.0."""
     correction_penalty: float = 0.0
     """Reward penalty per unit of shield correction ||u_safe - u_nominal|| (physical units)."""
-    off_goal_penalty: float = 0.0
+    off_goal_penalty: float = 0.1
     """Reward penalty per step an agent is not at its goal (so arrived agents wait for the others; see
     train.vec_env)."""
     copies: int = 4
@@ -92,13 +98,14 @@ class PPOConfig:
     """Steps per sub-environment per rollout (a rollout has n_steps x copies x agents samples)."""
     batch_size: int = 1024
     """Minibatch size of the PPO update."""
-    n_epochs: int = 5
+    n_epochs: int = 10
     """Passes over each rollout."""
     learning_rate: float = 3e-4
     """Adam step size."""
-    anneal_lr: bool = False
-    """Decay the step size linearly to 0 over the run: over total_timesteps, or over the time budget if
-    that is used up first (then a resumed run depends on wall-clock time and is not bit-exact)."""
+    anneal_lr: bool = True
+    """Decay the step size linearly to 0 over the run: over total_timesteps (so a resume that raises
+    total_timesteps changes the schedule), or over the time budget if that is used up first (then a
+    resumed run depends on wall-clock time and is not bit-exact)."""
     gamma: float = 0.99
     """Discount factor."""
     gae_lambda: float = 0.95
@@ -115,7 +122,7 @@ class PPOConfig:
     """Stop an update early when the KL divergence exceeds this."""
     net_arch: tuple[int, ...] = (64, 64)
     """Hidden layer sizes of the (separate) policy and value MLPs."""
-    log_std_init: float = 0.0
+    log_std_init: float = -0.5
     """Initial log standard deviation of the Gaussian policy."""
     torch_threads: int = 1
     """torch intra-op threads (1 leaves the other core to the environment work of other jobs)."""

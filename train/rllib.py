@@ -40,7 +40,7 @@ class RLlibConfig:
 
     scenario: str = "circle_swap"
     """Scenario name (paper_convex, paper_polytope, circle_swap, narrow_gap, random)."""
-    env_options: tuple[str, ...] = ("n_agents=4",)
+    env_options: tuple[str, ...] = ()
     """Environment and scenario options as KEY=VALUE."""
     shield: Literal["ncbf", "circle", "none"] = "ncbf"
     """Safety shield on every joint action."""
