@@ -98,7 +98,8 @@ def _version(dist: str) -> str | None:
 
 
 def versions() -> dict[str, Any]:
-    """Python, platform, the key packages and the git commit (if any), for saving beside a model."""
+    """Python, platform, the key packages, the git commit and the files modified since (if a git
+    checkout), for saving beside a model."""
     out: dict[str, Any] = {"python": sys.version.split()[0], "platform": platform.platform()}
     for dist in ("convex_nav", "numpy", "scipy", "numba", "gymnasium", "pettingzoo", "torch", "stable-baselines3",
                  "daqp", "osqp", "ray"):
@@ -107,8 +108,11 @@ def versions() -> dict[str, Any]:
         root = Path(__file__).resolve().parents[1]
         out["git_commit"] = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True,
                                            timeout=5, check=False).stdout.strip() or None
+        status = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
+                                capture_output=True, text=True, timeout=5, check=False).stdout
+        out["git_dirty"] = sorted(line[3:] for line in status.splitlines()) if out["git_commit"] else None
     except (OSError, subprocess.SubprocessError):
-        out["git_commit"] = None
+        out["git_commit"] = out["git_dirty"] = None
     return out
 
 
