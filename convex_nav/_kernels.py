@@ -577,18 +577,29 @@ def _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, 
         la[k] = 0.0
         lb[k] = 0.0
     tol = 1e-10 * scale
+    # exact distance over vertex-edge pairs when the separating axis says apart (a distance of 0 then
+    # means touching by roundoff)
+    d2 = _INF
+    zax = 0.0
+    zay = 0.0
+    zbx = 0.0
+    zby = 0.0
     if best > 0.0:
-        # the separating axis says apart; a vertex-edge distance of 0 means touching (roundoff)
-        d2min = _INF
         for i in range(na):
             for j in range(nb):
-                q, _, _ = _point_segment(VA[i, 0], VA[i, 1], VB[j, 0], VB[j, 1], VB[(j + 1) % nb, 0], VB[(j + 1) % nb, 1])
-                d2min = min(d2min, q)
+                j2 = (j + 1) % nb
+                q, cx, cy = _point_segment(VA[i, 0], VA[i, 1], VB[j, 0], VB[j, 1], VB[j2, 0], VB[j2, 1])
+                if q < d2:
+                    d2 = q
+                    zax, zay, zbx, zby = VA[i, 0], VA[i, 1], cx, cy
         for j in range(nb):
             for i in range(na):
-                q, _, _ = _point_segment(VB[j, 0], VB[j, 1], VA[i, 0], VA[i, 1], VA[(i + 1) % na, 0], VA[(i + 1) % na, 1])
-                d2min = min(d2min, q)
-        if d2min <= (1e-15 * scale) ** 2:
+                i2 = (i + 1) % na
+                q, cx, cy = _point_segment(VB[j, 0], VB[j, 1], VA[i, 0], VA[i, 1], VA[i2, 0], VA[i2, 1])
+                if q < d2:
+                    d2 = q
+                    zax, zay, zbx, zby = cx, cy, VB[j, 0], VB[j, 1]
+        if d2 <= (1e-15 * scale) ** 2:
             best = 0.0
     if best <= 0.0:
         # intersecting (touching included): a common point
@@ -647,26 +658,6 @@ def _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, 
         o[O_NWIT] = 1.0
         o[O_W0A], o[O_W0A + 1], o[O_W0B], o[O_W0B + 1] = zx, zy, zx, zy
         return
-    # separated: exact distance over vertex-edge pairs
-    d2 = _INF
-    zax = 0.0
-    zay = 0.0
-    zbx = 0.0
-    zby = 0.0
-    for i in range(na):
-        for j in range(nb):
-            j2 = (j + 1) % nb
-            q, cx, cy = _point_segment(VA[i, 0], VA[i, 1], VB[j, 0], VB[j, 1], VB[j2, 0], VB[j2, 1])
-            if q < d2:
-                d2 = q
-                zax, zay, zbx, zby = VA[i, 0], VA[i, 1], cx, cy
-    for j in range(nb):
-        for i in range(na):
-            i2 = (i + 1) % na
-            q, cx, cy = _point_segment(VB[j, 0], VB[j, 1], VA[i, 0], VA[i, 1], VA[i2, 0], VA[i2, 1])
-            if q < d2:
-                d2 = q
-                zax, zay, zbx, zby = cx, cy, VB[j, 0], VB[j, 1]
     d = np.sqrt(d2)
     # almost-active pieces: h = min over vertex-segment pairs of their squared distance, each C^1 in the
     # poses; those within d + lookahead are returned with their own value and envelope gradient
