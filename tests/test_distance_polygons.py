@@ -97,6 +97,11 @@ def test_multipliers_match_independent_dual_solve(A, B, xs):
 def test_matches_osqp_qp(A, B, xs):
     xa, xb = xs
     res = min_distance(A, xa, B, xb)
+    if ref.shapely_distance(A, xa, B, xb) == 0.0:
+        # overlapping: QP (25) has a whole set of minimisers at value 0 and OSQP may not certify it at
+        # eps = 1e-10 within its iteration cap; shapely is the oracle for these
+        assert res.intersecting and res.distance == 0.0
+        return
     r = ref.osqp_polygon(A, xa, B, xb)
     assert r.status == "solved"
     assert abs(res.distance - r.distance) <= 1e-8
