@@ -20,6 +20,16 @@ and shrinks hit the cache.
 
 from __future__ import annotations
 
+import os
+
+from hypothesis import settings as _settings
+
+# CI runs once on a fresh clone: a fixed example stream there (the same every run); locally hypothesis
+# explores freshly each time and keeps its database of failures.
+_settings.register_profile("ci", derandomize=True)
+if os.environ.get("CI"):
+    _settings.load_profile("ci")
+
 import functools
 
 import numpy as np
