@@ -105,7 +105,7 @@ class EnvelopeFormulation(Formulation):
                                            f.u_offsets, f.m_dims, f.n, f.n_u)
         lo = -f.alpha(h - f.config.margin) - drift
         hi = np.full(C.shape[0], np.inf)
-        n_u, nk = f.n_u, len(ctx.keep)
+        n_u = f.n_u
 
         starts = np.flatnonzero(np.concatenate(([True], owner[1:] != owner[:-1]))) if len(owner) else owner
         predicted = min_over_rows(C, drift, starts, n_u)
