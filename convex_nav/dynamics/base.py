@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
+from functools import cached_property
 from typing import ClassVar
 
 import numpy as np
@@ -50,15 +51,26 @@ class Dynamics(ABC):
     def g_batch(self, x: Array) -> Array:
         """Input matrix ``g(x)`` for a batch of poses, (k, 3) -> (k, 3, m)."""
 
-    @property
     @abstractmethod
-    def u_low(self) -> Array:
-        """Lower input bounds, shape (m,)."""
+    def _input_box(self) -> tuple[Array, Array]:
+        """The input bounds (low, high), each shape (m,)."""
+
+    @cached_property
+    def _bounds(self) -> tuple[Array, Array]:
+        lo, hi = (np.array(v, dtype=np.float64) for v in self._input_box())
+        lo.setflags(write=False)
+        hi.setflags(write=False)
+        return lo, hi
 
     @property
-    @abstractmethod
+    def u_low(self) -> Array:
+        """Lower input bounds, shape (m,) (read-only)."""
+        return self._bounds[0]
+
+    @property
     def u_high(self) -> Array:
-        """Upper input bounds, shape (m,)."""
+        """Upper input bounds, shape (m,) (read-only)."""
+        return self._bounds[1]
 
     def f(self, x: ArrayLike) -> Array:
         """Drift ``f(x)``, shape (3,)."""

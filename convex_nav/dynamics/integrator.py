@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cached_property
 from typing import ClassVar
 
 import numpy as np
@@ -31,21 +30,9 @@ class Integrator(Dynamics):
         object.__setattr__(self, "v_max", _positive(self.v_max, "v_max"))
         object.__setattr__(self, "omega_max", _positive(self.omega_max, "omega_max"))
 
-    @cached_property
-    def _bounds(self) -> tuple[Array, Array]:
+    def _input_box(self) -> tuple[Array, Array]:
         hi = np.array([self.v_max, self.v_max, self.omega_max])
-        lo = -hi
-        lo.setflags(write=False)
-        hi.setflags(write=False)
-        return lo, hi
-
-    @property
-    def u_low(self) -> Array:
-        return self._bounds[0]
-
-    @property
-    def u_high(self) -> Array:
-        return self._bounds[1]
+        return -hi, hi
 
     def f_batch(self, x: Array) -> Array:
         return np.zeros((x.shape[0], 3))

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cached_property
 from typing import ClassVar
 
 import numpy as np
@@ -45,22 +44,11 @@ class Unicycle(Dynamics):
                 raise ValueError(f"v_min: must be finite and below v_max = {self.v_max}, got {self.v_min!r}")
             object.__setattr__(self, "v_min", vmin)
 
-    @cached_property
-    def _bounds(self) -> tuple[Array, Array]:
+    def _input_box(self) -> tuple[Array, Array]:
         vmin = -self.v_max if self.v_min is None else self.v_min
         lo = np.array([vmin, -self.omega_max])
         hi = np.array([self.v_max, self.omega_max])
-        lo.setflags(write=False)
-        hi.setflags(write=False)
         return lo, hi
-
-    @property
-    def u_low(self) -> Array:
-        return self._bounds[0]
-
-    @property
-    def u_high(self) -> Array:
-        return self._bounds[1]
 
     def f_batch(self, x: Array) -> Array:
         return np.zeros((x.shape[0], 3))
