@@ -110,7 +110,6 @@ def envelope_step(cand, poses, radii, radius, kinds, counts, rows, warm_tab, loo
     K.batch_distance(kinds, counts, rows, poses, pairs, warm, lookahead, out, la, lb, cna, cnb)
     h_min = np.full(n, np.inf)
     colliding = False
-    R = 0
     nkeep = 0
     for q in range(P):
         i = pairs[q, 0]
@@ -124,45 +123,35 @@ def envelope_step(cand, poses, radii, radius, kinds, counts, rows, warm_tab, loo
         else:
             warm_tab[i, j, 0] = out[q, K.O_U]
             warm_tab[i, j, 1] = out[q, K.O_U + 1]
-            npc = int(out[q, K.O_NPIECE])
-            R += npc if npc > 0 else int(out[q, K.O_NWIT])
             nkeep += 1
     keep = np.empty(nkeep, np.int64)
-    C = np.zeros((R, n_u))
-    lo = np.empty(R)
-    drift = np.empty(R)
-    owner = np.empty(R, np.int64)
-    starts = np.empty(nkeep, np.int64)
-    ga = np.empty(3)
-    gb = np.empty(3)
-    r = 0
     k = 0
     for q in range(P):
-        if out[q, K.O_INT] > 0.5:
-            continue
-        keep[k] = q
-        starts[k] = r
-        i = pairs[q, 0]
-        j = pairs[q, 1]
-        npc = int(out[q, K.O_NPIECE])
-        nrow = npc if npc > 0 else int(out[q, K.O_NWIT])
-        for w in range(nrow):
-            if npc > 0:
-                base = K.O_PIECE + K.PIECE_W * w
-                hr = out[q, base]
-                for s in range(3):
-                    ga[s] = out[q, base + 1 + s]
-                    gb[s] = out[q, base + 4 + s]
-            else:
-                base = K.O_GRAD + 6 * w
-                hr = out[q, K.O_H]
-                for s in range(3):
-                    ga[s] = out[q, base + s]
-                    gb[s] = out[q, base + 3 + s]
-            d = _row(C, r, ga, gb, i, j, F, G, offsets, mdims, n)
-            drift[r] = d
-            lo[r] = -alpha * (hr - margin) - d
-            owner[r] = k
-            r += 1
-        k += 1
+        if out[q, K.O_INT] < 0.5:
+            keep[k] = q
+            k += 1
+    # the rows themselves: the same assembly as the unfused path, on views of the kernel output
+    hv = np.empty(P)
+    nwit = np.empty(P, np.int64)
+    npiece = np.empty(P, np.int64)
+    grad_a = np.empty((P, 2, 3))
+    grad_b = np.empty((P, 2, 3))
+    pieces = np.empty((P, K.MAX_PIECES, K.PIECE_W))
+    for q in range(P):
+        hv[q] = out[q, K.O_H]
+        nwit[q] = int(out[q, K.O_NWIT])
+        npiece[q] = int(out[q, K.O_NPIECE])
+        for w in range(2):
+            for s in range(3):
+                grad_a[q, w, s] = out[q, K.O_GRAD + 6 * w + s]
+                grad_b[q, w, s] = out[q, K.O_GRAD + 6 * w + 3 + s]
+        for w in range(npiece[q]):
+            for s in range(K.PIECE_W):
+                pieces[q, w, s] = out[q, K.O_PIECE + K.PIECE_W * w + s]
+    C, drift, hrow, owner = envelope_rows(pairs, keep, hv, nwit, grad_a, grad_b, npiece, pieces, F, G,
+                                          offsets, mdims, n, n_u)
+    lo = -alpha * (hrow - margin) - drift
+    starts = np.empty(nkeep, np.int64)
+    for r in range(owner.shape[0] - 1, -1, -1):
+        starts[owner[r]] = r
     return pairs, out, la, lb, cna, cnb, h_min, colliding, keep, C, lo, drift, starts
