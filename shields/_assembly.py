@@ -10,45 +10,56 @@ from convex_nav._layout import MAX_R
 
 
 @njit(cache=True)
-def _row(C, r, ga, gb, i, j, F, G, offsets, mdims, n):
+def _row(indices, data, p, ga, gb, i, j, F, G, offsets, mdims, n):
+    """Write one row's entries from position p; returns its drift term and the next position."""
     d = 0.0
     for s in range(3):
         d += ga[s] * F[i, s]
-    oa = offsets[i]
     for c in range(mdims[i]):
         v = 0.0
         for s in range(3):
             v += ga[s] * G[i, s, c]
-        C[r, oa + c] = v
+        indices[p] = offsets[i] + c
+        data[p] = v
+        p += 1
     if j < n:
         for s in range(3):
             d += gb[s] * F[j, s]
-        ob = offsets[j]
         for c in range(mdims[j]):
             v = 0.0
             for s in range(3):
                 v += gb[s] * G[j, s, c]
-            C[r, ob + c] += v
-    return d
+            indices[p] = offsets[j] + c
+            data[p] = v
+            p += 1
+    return d, p
 
 
 @njit(cache=True)
-def envelope_rows(pairs, keep, h, nwit, grad_a, grad_b, npiece, pieces, F, G, offsets, mdims, n, n_u):
-    """Rows ``C`` (R, n_u), drift terms (R,), the value h of each row and its kept-pair index.
+def envelope_rows(pairs, keep, h, nwit, grad_a, grad_b, npiece, pieces, F, G, offsets, mdims, n):
+    """Rows in compressed-row form ``(indptr, indices, data)`` over the stacked inputs, drift terms
+    (R,), the value h of each row and its kept-pair index.
 
     Pairs with almost-active pieces (polygon pairs) get one row per piece ``(h_k, grad h_k)``; the others
     one row per extreme witness pair with the pair's h. A row is ``grad_a . (f_i + g_i u_i)`` plus
-    ``grad_b . (f_j + g_j u_j)`` when j is an agent.
+    ``grad_b . (f_j + g_j u_j)`` when j is an agent: it has entries for agent i's inputs (and j's).
     """
     R = 0
+    nnz = 0
     for k in range(keep.shape[0]):
         q = keep[k]
-        R += npiece[q] if npiece[q] > 0 else nwit[q]
-    C = np.zeros((R, n_u))
+        nr = npiece[q] if npiece[q] > 0 else nwit[q]
+        R += nr
+        j = pairs[q, 1]
+        nnz += nr * (mdims[pairs[q, 0]] + (mdims[j] if j < n else 0))
+    indptr = np.zeros(R + 1, np.int64)
+    indices = np.empty(nnz, np.int64)
+    data = np.empty(nnz)
     drift = np.zeros(R)
     hrow = np.zeros(R)
     owner = np.empty(R, np.int64)
     r = 0
+    p = 0
     for k in range(keep.shape[0]):
         q = keep[k]
         i = pairs[q, 0]
@@ -57,15 +68,18 @@ def envelope_rows(pairs, keep, h, nwit, grad_a, grad_b, npiece, pieces, F, G, of
             for w in range(npiece[q]):
                 owner[r] = k
                 hrow[r] = pieces[q, w, 0]
-                drift[r] = _row(C, r, pieces[q, w, 1:4], pieces[q, w, 4:7], i, j, F, G, offsets, mdims, n)
+                drift[r], p = _row(indices, data, p, pieces[q, w, 1:4], pieces[q, w, 4:7], i, j, F, G, offsets,
+                                   mdims, n)
                 r += 1
+                indptr[r] = p
         else:
             for w in range(nwit[q]):
                 owner[r] = k
                 hrow[r] = h[q]
-                drift[r] = _row(C, r, grad_a[q, w], grad_b[q, w], i, j, F, G, offsets, mdims, n)
+                drift[r], p = _row(indices, data, p, grad_a[q, w], grad_b[q, w], i, j, F, G, offsets, mdims, n)
                 r += 1
-    return C, drift, hrow, owner
+                indptr[r] = p
+    return indptr, indices, data, drift, hrow, owner
 
 
 @njit(cache=True)
@@ -93,9 +107,9 @@ def pairs_within(cand, poses, radii, radius):
 
 @njit(cache=True)
 def envelope_step(cand, poses, radii, radius, kinds, counts, rows, warm_tab, lookahead, margin, alpha,
-                  F, G, offsets, mdims, n, n_u):
+                  F, G, offsets, mdims, n):
     """One fused step of the envelope formulation: broad phase, every distance, h per agent, warm
-    starts, and the rows ``C u >= lo`` (linear class-K alpha). See :mod:`shields.formulations`."""
+    starts, and the rows ``C u >= lo`` (compressed rows, linear class-K alpha). See :mod:`shields.formulations`."""
     pairs = pairs_within(cand, poses, radii, radius)
     P = pairs.shape[0]
     out = np.empty((P, K.NOUT))
@@ -148,10 +162,10 @@ def envelope_step(cand, poses, radii, radius, kinds, counts, rows, warm_tab, loo
         for w in range(npiece[q]):
             for s in range(K.PIECE_W):
                 pieces[q, w, s] = out[q, K.O_PIECE + K.PIECE_W * w + s]
-    C, drift, hrow, owner = envelope_rows(pairs, keep, hv, nwit, grad_a, grad_b, npiece, pieces, F, G,
-                                          offsets, mdims, n, n_u)
+    indptr, indices, data, drift, hrow, owner = envelope_rows(pairs, keep, hv, nwit, grad_a, grad_b, npiece,
+                                                              pieces, F, G, offsets, mdims, n)
     lo = -alpha * (hrow - margin) - drift
     starts = np.empty(nkeep, np.int64)
     for r in range(owner.shape[0] - 1, -1, -1):
         starts[owner[r]] = r
-    return pairs, out, la, lb, cna, cnb, h_min, colliding, keep, C, lo, drift, starts
+    return pairs, out, la, lb, cna, cnb, h_min, colliding, keep, indptr, indices, data, lo, drift, starts

@@ -43,6 +43,7 @@ from numpy.typing import NDArray
 
 from convex_nav.distance import BatchResult
 from shields._assembly import envelope_rows
+from shields._sparse import RowMatrix
 
 if TYPE_CHECKING:
     from shields.ncbf import NCBFFilter
@@ -67,7 +68,8 @@ class PairContext:
 class Blocks:
     """Rows ``lo <= C [u; aux] <= hi`` and bounds on the auxiliary variables."""
 
-    C: Array
+    C: Array | RowMatrix
+    """Dense, or in compressed-row form (the filter solves with the latter)."""
     lo: Array
     hi: Array
     n_aux: int = 0
@@ -99,20 +101,18 @@ class EnvelopeFormulation(Formulation):
     def build(self, ctx: PairContext) -> Blocks:
         f = self.filt
         res = ctx.res
-        C, drift, h, owner = envelope_rows(ctx.pairs, np.ascontiguousarray(ctx.keep), res.h, res.n_witness,
-                                           np.ascontiguousarray(res.grad_a), np.ascontiguousarray(res.grad_b),
-                                           res.n_pieces, np.ascontiguousarray(res.pieces), ctx.F, ctx.G,
-                                           f.u_offsets, f.m_dims, f.n, f.n_u)
+        indptr, indices, data, drift, h, owner = envelope_rows(
+            ctx.pairs, np.ascontiguousarray(ctx.keep), res.h, res.n_witness, np.ascontiguousarray(res.grad_a),
+            np.ascontiguousarray(res.grad_b), res.n_pieces, np.ascontiguousarray(res.pieces), ctx.F, ctx.G,
+            f.u_offsets, f.m_dims, f.n)
+        C = RowMatrix(indptr, indices, data, f.n_u)
         lo = -f.alpha(h - f.config.margin) - drift
         hi = np.full(C.shape[0], np.inf)
-        n_u = f.n_u
-
         starts = np.flatnonzero(np.concatenate(([True], owner[1:] != owner[:-1]))) if len(owner) else owner
-        predicted = min_over_rows(C, drift, starts, n_u)
-        return Blocks(C=C, lo=lo, hi=hi, predicted_hdot=predicted)
+        return Blocks(C=C, lo=lo, hi=hi, predicted_hdot=min_over_rows(C, drift, starts, f.n_u))
 
 
-def min_over_rows(C: Array, drift: Array, starts: NDArray[np.int64], n_u: int) -> Callable[[Array], Array]:
+def min_over_rows(C: RowMatrix, drift: Array, starts: NDArray[np.int64], n_u: int) -> Callable[[Array], Array]:
     """Per kept pair, the smallest ``C_r u + drift_r`` over its rows (a pair's rows are contiguous,
     starting at ``starts``)."""
 

@@ -37,13 +37,21 @@ from numpy.typing import ArrayLike, NDArray
 from convex_nav.distance import BatchResult, DistanceBatch
 from convex_nav.geometry import ConvexPolygon, Shape
 from shields._assembly import envelope_step, pairs_within
-from shields.formulations import (FORMULATIONS, Blocks, EnvelopeFormulation, Formulation, PairContext,
-                                  make_formulation, min_over_rows)
+from shields._sparse import RowMatrix, max_violation
+from shields.formulations import (
+    FORMULATIONS,
+    Blocks,
+    EnvelopeFormulation,
+    Formulation,
+    PairContext,
+    make_formulation,
+    min_over_rows,
+)
 from shields.qp import QPBackend, make_backend
 
 Array = NDArray[np.float64]
 
-__all__ = ["ShieldConfig", "ShieldReport", "NCBFFilter"]
+__all__ = ["NCBFFilter", "ShieldConfig", "ShieldReport"]
 
 
 @dataclass(frozen=True)
@@ -144,6 +152,7 @@ class NCBFFilter:
         self.n_u = int(self.u_offsets[-1])
         self.u_low = np.concatenate([np.asarray(d.u_low, float) for d in self.dynamics])
         self.u_high = np.concatenate([np.asarray(d.u_high, float) for d in self.dynamics])
+        self._Hd = np.full(self.n_u, 2.0)  # the cost ||u - u_nom||^2 = 1/2 u' (2 I) u - 2 u_nom' u + const
         self.radii = np.array([s.bounding_radius for s in self.shapes] + [o.bounding_radius for o in self.obstacles])
         self._batch = DistanceBatch(list(self.shapes) + list(self.obstacles))
         self._all_poses = np.zeros((n + m, 3))
@@ -171,6 +180,13 @@ class NCBFFilter:
         self._cand = np.ascontiguousarray(np.concatenate([self._aa_pairs, self._ao_pairs]), dtype=np.int64)
         self._F = np.zeros((n, 3))
         self._G = np.zeros((n, 3, self.m_max))
+        # models whose f and g do not depend on the pose are evaluated once, here
+        for d, ix in self._groups:
+            if d.pose_independent:
+                k = len(range(n)[ix]) if isinstance(ix, slice) else len(ix)
+                self._F[ix] = d.f_batch(np.zeros((k, 3)))
+                self._G[ix, :, : d.input_dim] = d.g_batch(np.zeros((k, 3)))
+        self._pose_groups = [(d, ix) for d, ix in self._groups if not d.pose_independent]
 
     # ------------------------------------------------------------------------------------------
     def __getstate__(self) -> dict[str, Any]:
@@ -243,42 +259,15 @@ class NCBFFilter:
         out[self._mask] = u
         return out
 
-    def _solve_components(self, Hd: Array, c: Array, C: Array, lo: Array, hi: Array, vlo: Array,
-                          vhi: Array) -> tuple[Array | None, str]:
-        """Solve the (diagonal-cost) QP block by block: variables coupled by no row form independent
-        sub-problems with the same optimum (the cost is separable), so the work grows with the size
-        of the interacting groups, not with n. Variables in no row are clipped to their bounds."""
-        n_var = Hd.shape[0]
-        if C.shape[0] == 0:
+    def _solve_qp(self, Hd: Array, c: Array, C: Array | RowMatrix, lo: Array, hi: Array, vlo: Array,
+                  vhi: Array) -> tuple[Array | None, str]:
+        """The (diagonal-cost) QP through the back-end; variables in no row are clipped to their bounds
+        (see :mod:`shields.qp` for how a large QP is split into the groups that interact)."""
+        A = C if isinstance(C, RowMatrix) else RowMatrix.from_dense(C)
+        if A.shape[0] == 0:
             return np.clip(-c / Hd, vlo, vhi), "solved"
-        if n_var <= 60:  # small: one solve is cheaper than finding the groups
-            sol = self.backend.solve(np.diag(Hd), c, C, lo, hi, vlo, vhi)
-            return sol.x, sol.status
-        v = np.clip(-c / Hd, vlo, vhi)
-        nz = C != 0.0
-        empty = ~nz.any(axis=1)
-        if np.any(empty & ((lo > self.config.check_tol) | (hi < -self.config.check_tol))):
-            return None, "infeasible (a constraint row with no input in it)"
-        import scipy.sparse as sp
-        from scipy.sparse.csgraph import connected_components
-
-        # bipartite graph variables <-> rows (sparse: no dense products on the hot path)
-        rr, vv = np.nonzero(nz)
-        R = C.shape[0]
-        g = sp.coo_matrix((np.ones(rr.shape[0]), (vv, n_var + rr)), shape=(n_var + R, n_var + R))
-        _, lab_all = connected_components(g, directed=False)
-        labels = lab_all[:n_var]
-        row_label = np.where(empty, -1, lab_all[n_var:])
-        involved = nz.any(axis=0)
-        for lab in np.unique(labels[involved]):
-            vi = np.flatnonzero(labels == lab)
-            ri = np.flatnonzero(row_label == lab)
-            sol = self.backend.solve(np.diag(Hd[vi]), c[vi], np.ascontiguousarray(C[np.ix_(ri, vi)]),
-                                     lo[ri], hi[ri], vlo[vi], vhi[vi])
-            if sol.x is None:
-                return None, sol.status
-            v[vi] = sol.x
-        return v, "solved"
+        sol = self.backend.solve(Hd, c, A, lo, hi, vlo, vhi)
+        return sol.x, sol.status
 
     def candidate_pairs(self, X: Array) -> NDArray[np.int64]:
         """Pairs (agent-agent, agent-obstacle) whose bounding discs are within ``radius``."""
@@ -296,7 +285,7 @@ class NCBFFilter:
     def drift_and_input(self, X: Array) -> tuple[Array, Array]:
         """f (n, 3) and g (n, 3, m_max) (zero-padded) at the poses X."""
         F, G = self._F, self._G
-        for d, ix in self._groups:
+        for d, ix in self._pose_groups:
             F[ix] = d.f_batch(X[ix])
             G[ix, :, : d.input_dim] = d.g_batch(X[ix])
         return F, G
@@ -316,10 +305,11 @@ class NCBFFilter:
             P = self._all_poses
             P[: self.n] = X
             b = self._batch
-            pairs, out, _la, _lb, _ca, _cb, h_min, colliding, keep, C, lo, drift, starts = envelope_step(
-                self._cand, P, self.radii, float(cfg.radius), b.kinds, b.counts, b.rows, self._warm,
-                float(cfg.lookahead), float(cfg.margin), float(cfg.alpha), F, G, self.u_offsets, self.m_dims,
-                self.n, self.n_u)
+            (pairs, out, _la, _lb, _ca, _cb, h_min, colliding, keep, indptr, indices, data, lo, drift,
+             starts) = envelope_step(self._cand, P, self.radii, float(cfg.radius), b.kinds, b.counts, b.rows,
+                                     self._warm, float(cfg.lookahead), float(cfg.margin), float(cfg.alpha), F, G,
+                                     self.u_offsets, self.m_dims, self.n)
+            C = RowMatrix(indptr, indices, data, self.n_u)
             t1 = t2 = time.perf_counter() if cfg.timings else 0.0
             h = out[:, 1]  # convex_nav._kernels.O_H
             if pairs.shape[0] == 0:
@@ -347,29 +337,32 @@ class NCBFFilter:
             blocks = self._formulation.build(ctx)
             t2 = time.perf_counter() if cfg.timings else 0.0
         n_var = self.n_u + blocks.n_aux
-        c = np.concatenate([-2.0 * u_nom, np.zeros(blocks.n_aux)])
-        Hd = np.concatenate([np.full(self.n_u, 2.0), np.full(blocks.n_aux, 2.0 * blocks.aux_weight)])
-        C = blocks.C
+        if blocks.n_aux:
+            c = np.concatenate([-2.0 * u_nom, np.zeros(blocks.n_aux)])
+            Hd = np.concatenate([self._Hd, np.full(blocks.n_aux, 2.0 * blocks.aux_weight)])
+        else:
+            c, Hd = -2.0 * u_nom, self._Hd
+        C = blocks.C if isinstance(blocks.C, RowMatrix) else RowMatrix.from_dense(blocks.C)
         # disjunctive constraints (the (23g) branches of shields.paper): solve every variant of the bounds,
         # keep the checked solution of least cost
         variants = blocks.branches or [(blocks.aux_lo, blocks.aux_hi, blocks.lo, blocks.hi)]
         best: tuple[float, Array] | None = None
         status = "no branch"
         for aux_lo, aux_hi, lo, hi in variants:
-            vlo = np.concatenate([self.u_low, aux_lo])
-            vhi = np.concatenate([self.u_high, aux_hi])
-            vb, st = self._solve_components(Hd, c, C, lo, hi, vlo, vhi)
+            if blocks.n_aux:
+                vlo = np.concatenate([self.u_low, aux_lo])
+                vhi = np.concatenate([self.u_high, aux_hi])
+            else:
+                vlo, vhi = self.u_low, self.u_high
+            vb, st = self._solve_qp(Hd, c, C, lo, hi, vlo, vhi)
             if vb is None:
                 status = f"fallback: {st}"
                 continue
-            val = C @ vb
-            scale = 1.0 + float(np.max(np.abs(lo), where=np.isfinite(lo), initial=0.0))
-            viol = max(0.0, float(np.max(lo - val, initial=0.0)), float(np.max(val - hi, initial=0.0)),
-                       float(np.max(np.concatenate([vlo - vb, vb - vhi]))))
-            if viol > cfg.check_tol * scale:
+            viol, scale = max_violation(C.indptr, C.indices, C.data, vb, lo, hi, vlo, vhi)
+            if not viol <= cfg.check_tol * scale:  # also catches NaN
                 status = f"fallback: constraint check failed by {viol:.2e}"
                 continue
-            cost = float(0.5 * Hd @ (vb * vb) + c @ vb)
+            cost = float(0.5 * Hd @ (vb * vb) + c @ vb) if len(variants) > 1 else 0.0
             if best is None or cost < best[0]:
                 best = (cost, vb)
         t3 = time.perf_counter() if cfg.timings else 0.0

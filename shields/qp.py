@@ -1,9 +1,22 @@
-"""Small dense QP back-ends behind one interface:
-``min 1/2 v'Hv + c'v  s.t.  vlo <= v <= vhi, lo <= C v <= hi``.
+"""QP back-ends behind one interface, for the shield's QPs with a diagonal cost:
+``min 1/2 v' diag(Hd) v + c'v  s.t.  vlo <= v <= vhi, lo <= A v <= hi`` with ``A`` a sparse
+:class:`~shields._sparse.RowMatrix`.
 
-``DaqpBackend`` (default; dual active set, exact multipliers, no set-up cost) and ``OsqpBackend``
-(one solver per problem shape, set up once and then ``update()``-d; a set-up -- counted in
-``rebuilds`` -- happens only for a shape not seen before; tight tolerances and polishing since its default tolerance left inputs ~1e-3 off).
+``DaqpBackend`` (default): daqp's dense dual active-set solver (exact multipliers, no set-up cost) on
+small dense sub-problems. Small QPs go to it whole. Larger ones are solved by constraint generation:
+start from the box-clipped unconstrained optimum, put every row it violates into a working set, solve
+the working-set QP, add the rows its solution violates, repeat. The working set only grows, so this ends;
+the last solution is optimal for a relaxation of the QP and feasible for all of it, hence optimal for
+the QP (and an infeasible working set proves the QP infeasible). Because the cost is separable, each
+working-set QP splits into independent groups of variables coupled by its rows; each group is one small
+dense daqp solve, and a group whose rows did not change is not solved again. In a crowd only the pairs in
+conflict enter, in small groups, so the work grows with the number of conflicts, not with n^2.
+
+``OsqpBackend``: OSQP on the whole sparse problem, set up once per sparsity pattern and ``update()``-d
+while the pattern stays (it changes only when the set of rows -- pairs and pieces -- changes; a set-up
+is counted in ``rebuilds``); tight tolerances and polishing, since its default tolerance left inputs
+~1e-3 off.
+
 Both are created lazily and hold no unpicklable state until the first solve, and drop it on pickling.
 """
 
@@ -18,6 +31,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from shields._sparse import RowMatrix, mark_violated, split_components
+
 Array = NDArray[np.float64]
 
 
@@ -31,25 +46,35 @@ class QPBackend:
     name = "base"
     rebuilds: int = 0
 
-    def solve(self, H: Array, c: Array, C: Array, lo: Array, hi: Array, vlo: Array, vhi: Array) -> QPSolution:
-        """min 1/2 v'Hv + c'v  s.t.  vlo <= v <= vhi,  lo <= C v <= hi."""
+    def solve(self, Hd: Array, c: Array, A: RowMatrix, lo: Array, hi: Array, vlo: Array,
+              vhi: Array) -> QPSolution:
+        """min 1/2 v' diag(Hd) v + c'v  s.t.  vlo <= v <= vhi,  lo <= A v <= hi  (Hd > 0)."""
         raise NotImplementedError
 
 
 @dataclass
 class DaqpBackend(QPBackend):
-    """daqp's dense dual active-set solver (exact to its primal tolerance)."""
+    """daqp on dense sub-problems; larger QPs by constraint generation over independent groups."""
 
     primal_tol: float = 1e-10
+    dense_below: int = 60
+    """QPs with at most this many variables are solved in one dense call."""
+    add_tol: float = 1e-11
+    """A row joins the working set when violated by more than ``add_tol (1 + |bound|)``."""
     name: str = "daqp"
     rebuilds: int = 0
+    last_rounds: int = field(default=0, repr=False)
+    """Working-set rounds of the last solve (0: solved whole or unconstrained)."""
+    last_groups: int = field(default=0, repr=False)
+    """Groups in the last working set, and the variables of the largest (``last_largest``)."""
+    last_largest: int = field(default=0, repr=False)
 
-    def solve(self, H: Array, c: Array, C: Array, lo: Array, hi: Array, vlo: Array, vhi: Array) -> QPSolution:
+    def _dense(self, Hd: Array, c: Array, C: Array, lo: Array, hi: Array, vlo: Array, vhi: Array) -> QPSolution:
         import daqp
 
         # daqp reads the first len(v) bounds as simple bounds on v
         x, _fval, flag, _info = daqp.solve(
-            np.ascontiguousarray(H), np.ascontiguousarray(c), np.ascontiguousarray(C),
+            np.diag(Hd), np.ascontiguousarray(c), np.ascontiguousarray(C),
             np.concatenate([vhi, hi]), np.concatenate([vlo, lo]), primal_tol=self.primal_tol,
         )
         if flag not in (1, 2):  # 1 optimal, 2 soft-optimal
@@ -59,53 +84,83 @@ class DaqpBackend(QPBackend):
             return QPSolution(None, "daqp returned non-finite values")
         return QPSolution(x, "solved")
 
+    def solve(self, Hd: Array, c: Array, A: RowMatrix, lo: Array, hi: Array, vlo: Array,
+              vhi: Array) -> QPSolution:
+        n_var = Hd.shape[0]
+        self.last_rounds = self.last_groups = self.last_largest = 0
+        if n_var <= self.dense_below and A.shape[0] > 0:
+            return self._dense(Hd, c, A.toarray(), lo, hi, vlo, vhi)
+        v = np.clip(-c / Hd, vlo, vhi)
+        in_set = np.zeros(A.shape[0], np.bool_)
+        solved: dict[bytes, Array] = {}
+        while True:
+            added = mark_violated(A.indptr, A.indices, A.data, v, lo, hi, self.add_tol, in_set)
+            if added < 0:
+                return QPSolution(None, "infeasible (a constraint row with no variable in it)")
+            if added == 0:
+                return QPSolution(v, "solved")
+            self.last_rounds += 1
+            rows = np.flatnonzero(in_set)
+            var_ptr, vars_, row_ptr, grows, blk_ptr, blk = split_components(A.indptr, A.indices, A.data, rows,
+                                                                             n_var)
+            self.last_groups = var_ptr.shape[0] - 1
+            self.last_largest = int(np.max(np.diff(var_ptr), initial=0))
+            for g in range(var_ptr.shape[0] - 1):
+                vi = vars_[var_ptr[g]: var_ptr[g + 1]]
+                ri = grows[row_ptr[g]: row_ptr[g + 1]]
+                key = ri.tobytes()
+                x = solved.get(key)
+                if x is None:
+                    Cg = blk[blk_ptr[g]: blk_ptr[g + 1]].reshape(ri.shape[0], vi.shape[0])
+                    sol = self._dense(Hd[vi], c[vi], Cg, lo[ri], hi[ri], vlo[vi], vhi[vi])
+                    if sol.x is None:
+                        return sol
+                    x = solved[key] = sol.x
+                v[vi] = x
+
 
 @dataclass
 class OsqpBackend(QPBackend):
-    """OSQP, set up once per problem shape and updated in place afterwards."""
+    """OSQP on the whole sparse QP, set up once per sparsity pattern and updated in place afterwards."""
 
     eps: float = 1e-9
     name: str = "osqp"
     rebuilds: int = 0
-    _solvers: dict[tuple[int, int], Any] = field(default_factory=dict, repr=False)
+    _solver: Any = field(default=None, repr=False)
+    _pattern: tuple[bytes, bytes] | None = field(default=None, repr=False)
 
     def __getstate__(self) -> dict[str, Any]:
         d = dict(self.__dict__)
-        d["_solvers"] = {}
+        d["_solver"], d["_pattern"] = None, None
         return d
 
-    def solve(self, H: Array, c: Array, C: Array, lo: Array, hi: Array, vlo: Array, vhi: Array) -> QPSolution:
+    def solve(self, Hd: Array, c: Array, A: RowMatrix, lo: Array, hi: Array, vlo: Array,
+              vhi: Array) -> QPSolution:
         import osqp
         import scipy.sparse as sp
 
-        C = np.vstack([np.eye(H.shape[0]), C])
-        lo = np.concatenate([vlo, lo])
-        hi = np.concatenate([vhi, hi])
-        n, m = H.shape[0], C.shape[0]
-        # dense patterns (every entry stored) so that the sparsity never changes for a given shape
-        Pd = sp.csc_matrix(np.triu(np.ones((n, n))))
-        Ad = sp.csc_matrix(np.ones((m, n)))
-        Hu = np.triu(H)
-        Px = Hu.T[np.triu(np.ones((n, n))).T.astype(bool)]  # column-major upper triangle
-        Ax = C.T.reshape(-1)  # column-major dense
-        lo_ = np.maximum(lo, -1e20)
-        hi_ = np.minimum(hi, 1e20)
+        n = Hd.shape[0]
+        R = A.shape[0]
+        # [I; A] in compressed-column form, with every structural entry kept (sorted, no duplicates summed
+        # away), so that the pattern is a function of the rows only
+        eye = sp.identity(n, format="csr")
+        M = sp.vstack([eye, sp.csr_matrix((A.data, A.indices, A.indptr), shape=(R, n))], format="csc")
+        M.sort_indices()
+        P = sp.diags(Hd, format="csc")
+        lo_ = np.maximum(np.concatenate([vlo, lo]), -1e20)
+        hi_ = np.minimum(np.concatenate([vhi, hi]), 1e20)
+        pattern = (M.indptr.tobytes(), M.indices.tobytes())
         sink = io.StringIO()
         with contextlib.redirect_stdout(sink), _quiet_fd():
-            solver = self._solvers.get((n, m))
-            if solver is None:
+            if self._solver is None or pattern != self._pattern:
                 solver = osqp.OSQP()
-                P0 = Pd.copy()
-                P0.data = Px.copy()
-                A0 = Ad.copy()
-                A0.data = Ax.copy()
-                solver.setup(P0, c, A0, lo_, hi_, verbose=False, eps_abs=self.eps, eps_rel=self.eps,
+                solver.setup(P, c, M, lo_, hi_, verbose=False, eps_abs=self.eps, eps_rel=self.eps,
                              polishing=True, max_iter=20000)
-                self._solvers[(n, m)] = solver
+                self._solver, self._pattern = solver, pattern
                 self.rebuilds += 1
             else:
-                solver.update(q=c, l=lo_, u=hi_, Px=Px, Ax=Ax)
-            res = solver.solve(raise_error=False)
+                self._solver.update(q=c, l=lo_, u=hi_, Px=np.asarray(Hd, dtype=np.float64), Ax=M.data)
+            res = self._solver.solve(raise_error=False)
         status = str(res.info.status)
         if "solved" not in status or "inaccurate" in status:
             return QPSolution(None, f"osqp {status}")

@@ -166,7 +166,7 @@ def solve_with_branches(filt: NCBFFilter, X, U):
     best = None
     for b, (alo, ahi, blo, bhi) in enumerate(variants):
         vlo, vhi = np.concatenate([filt.u_low, alo]), np.concatenate([filt.u_high, ahi])
-        v, _ = filt._solve_components(Hd, c, blocks.C, blo, bhi, vlo, vhi)
+        v, _ = filt._solve_qp(Hd, c, blocks.C, blo, bhi, vlo, vhi)
         if v is None:
             continue
         val = blocks.C @ v

@@ -1,0 +1,206 @@
+"""Sparse constraint rows of the shield QP and the compiled kernels of its working-set solve.
+
+Every NCBF row couples at most two agents, so the rows of a crowd are very sparse: ``RowMatrix`` keeps
+them in compressed-row form (no dense ``(rows, n_u)`` block that grows with n^2), and the kernels below
+evaluate them, find the independent groups of variables a set of rows couples (union-find), and cut the
+small dense sub-problems out for the dense QP solver (see :class:`shields.qp.DaqpBackend`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+from numpy.typing import NDArray
+
+Array = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+
+@dataclass(frozen=True)
+class RowMatrix:
+    """A constraint matrix in compressed-row form: row r has the entries ``data[indptr[r]:indptr[r+1]]``
+    in the columns ``indices[...]``. Entries are structural (a stored zero stays stored), so the pattern
+    depends only on which rows there are, not on the state."""
+
+    indptr: IntArray
+    indices: IntArray
+    data: Array
+    n_cols: int
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return (self.indptr.shape[0] - 1, self.n_cols)
+
+    def __matmul__(self, v: Array) -> Array:
+        return csr_matvec(self.indptr, self.indices, self.data, np.ascontiguousarray(v, dtype=np.float64))
+
+    def toarray(self) -> Array:
+        return csr_to_dense(self.indptr, self.indices, self.data, self.n_cols)
+
+    @classmethod
+    def from_dense(cls, C: Array) -> RowMatrix:
+        C = np.ascontiguousarray(C, dtype=np.float64)
+        if C.ndim != 2:
+            raise ValueError(f"C: expected a 2-D array, got shape {C.shape}")
+        indptr, indices, data = dense_to_csr(C)
+        return cls(indptr, indices, data, int(C.shape[1]))
+
+
+@njit(cache=True)
+def csr_matvec(indptr, indices, data, v):
+    R = indptr.shape[0] - 1
+    out = np.zeros(R)
+    for r in range(R):
+        s = 0.0
+        for k in range(indptr[r], indptr[r + 1]):
+            s += data[k] * v[indices[k]]
+        out[r] = s
+    return out
+
+
+@njit(cache=True)
+def csr_to_dense(indptr, indices, data, n_cols):
+    R = indptr.shape[0] - 1
+    out = np.zeros((R, n_cols))
+    for r in range(R):
+        for k in range(indptr[r], indptr[r + 1]):
+            out[r, indices[k]] += data[k]
+    return out
+
+
+@njit(cache=True)
+def dense_to_csr(C):
+    R, n = C.shape
+    indptr = np.zeros(R + 1, np.int64)
+    for r in range(R):
+        cnt = 0
+        for j in range(n):
+            if C[r, j] != 0.0:
+                cnt += 1
+        indptr[r + 1] = indptr[r] + cnt
+    indices = np.empty(indptr[R], np.int64)
+    data = np.empty(indptr[R])
+    p = 0
+    for r in range(R):
+        for j in range(n):
+            if C[r, j] != 0.0:
+                indices[p] = j
+                data[p] = C[r, j]
+                p += 1
+    return indptr, indices, data
+
+
+@njit(cache=True)
+def mark_violated(indptr, indices, data, v, lo, hi, tol, in_set):
+    """Add to ``in_set`` every row outside it that ``v`` violates by more than ``tol (1 + |bound|)``.
+    Returns the number added, or -1 if a violated row has no entries (the QP is infeasible)."""
+    added = 0
+    for r in range(indptr.shape[0] - 1):
+        if in_set[r]:
+            continue
+        s = 0.0
+        for k in range(indptr[r], indptr[r + 1]):
+            s += data[k] * v[indices[k]]
+        if lo[r] - s > tol * (1.0 + abs(lo[r])) or s - hi[r] > tol * (1.0 + abs(hi[r])):
+            if indptr[r + 1] == indptr[r]:
+                return -1
+            in_set[r] = True
+            added += 1
+    return added
+
+
+@njit(cache=True)
+def _find(parent, a):
+    while parent[a] != a:
+        parent[a] = parent[parent[a]]
+        a = parent[a]
+    return a
+
+
+@njit(cache=True)
+def split_components(indptr, indices, data, rows, n_var):
+    """The groups of variables that ``rows`` couple, each with its rows and its dense block.
+
+    Returns ``var_ptr, vars, row_ptr, grows, blk_ptr, blk``: group g has the variables
+    ``vars[var_ptr[g]:var_ptr[g+1]]`` (ascending), the rows ``grows[row_ptr[g]:row_ptr[g+1]]``
+    (ascending) and the row-major dense block ``blk[blk_ptr[g]:blk_ptr[g+1]]`` of those rows on those
+    variables. Variables in none of the rows belong to no group.
+    """
+    parent = np.arange(n_var)
+    used = np.zeros(n_var, np.bool_)
+    for t in range(rows.shape[0]):
+        r = rows[t]
+        a0 = indices[indptr[r]]
+        used[a0] = True
+        ra = _find(parent, a0)
+        for k in range(indptr[r] + 1, indptr[r + 1]):
+            used[indices[k]] = True
+            rb = _find(parent, indices[k])
+            if rb != ra:
+                parent[rb] = ra
+    # number the groups by their smallest variable
+    label = np.full(n_var, -1, np.int64)
+    ng = 0
+    for a in range(n_var):
+        if used[a]:
+            root = _find(parent, a)
+            if label[root] < 0:
+                label[root] = ng
+                ng += 1
+            label[a] = label[root]
+    nv = np.zeros(ng, np.int64)
+    nr = np.zeros(ng, np.int64)
+    for a in range(n_var):
+        if label[a] >= 0:
+            nv[label[a]] += 1
+    for t in range(rows.shape[0]):
+        nr[label[indices[indptr[rows[t]]]]] += 1
+    var_ptr = np.zeros(ng + 1, np.int64)
+    row_ptr = np.zeros(ng + 1, np.int64)
+    blk_ptr = np.zeros(ng + 1, np.int64)
+    for g in range(ng):
+        var_ptr[g + 1] = var_ptr[g] + nv[g]
+        row_ptr[g + 1] = row_ptr[g] + nr[g]
+        blk_ptr[g + 1] = blk_ptr[g] + nv[g] * nr[g]
+    vars_ = np.empty(var_ptr[ng], np.int64)
+    local = np.empty(n_var, np.int64)  # position of a variable inside its group
+    fill = var_ptr[:-1].copy()
+    for a in range(n_var):
+        g = label[a]
+        if g >= 0:
+            local[a] = fill[g] - var_ptr[g]
+            vars_[fill[g]] = a
+            fill[g] += 1
+    grows = np.empty(row_ptr[ng], np.int64)
+    blk = np.zeros(blk_ptr[ng])
+    rfill = row_ptr[:-1].copy()
+    for t in range(rows.shape[0]):
+        r = rows[t]
+        g = label[indices[indptr[r]]]
+        i = rfill[g] - row_ptr[g]
+        grows[rfill[g]] = r
+        rfill[g] += 1
+        base = blk_ptr[g] + i * nv[g]
+        for k in range(indptr[r], indptr[r + 1]):
+            blk[base + local[indices[k]]] += data[k]
+    return var_ptr, vars_, row_ptr, grows, blk_ptr, blk
+
+
+@njit(cache=True)
+def max_violation(indptr, indices, data, v, lo, hi, vlo, vhi):
+    """The largest violation of ``lo <= A v <= hi`` and ``vlo <= v <= vhi``, and the scale
+    ``1 + max |finite lo|`` the post-solve check measures it against."""
+    viol = 0.0
+    scale = 0.0
+    for r in range(indptr.shape[0] - 1):
+        s = 0.0
+        for k in range(indptr[r], indptr[r + 1]):
+            s += data[k] * v[indices[k]]
+        viol = max(viol, lo[r] - s, s - hi[r])
+        if np.isfinite(lo[r]):
+            scale = max(scale, abs(lo[r]))
+    for a in range(v.shape[0]):
+        viol = max(viol, vlo[a] - v[a], v[a] - vhi[a])
+    return viol, 1.0 + scale

@@ -1,0 +1,220 @@
+"""The QP layer: compressed rows, the split into independent groups, and the working-set solve of
+``shields.qp.DaqpBackend`` against the whole QP solved at once (daqp dense) and an independent
+interior-point solver (cvxpy + Clarabel); OSQP on the whole sparse problem; a crowd step."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.sparse.csgraph import connected_components
+
+from benchmarks.shield import crowd, crowd_steps
+from shields._sparse import RowMatrix, split_components
+from shields.qp import DaqpBackend, OsqpBackend
+
+QP = settings(max_examples=40, deadline=None)
+
+
+def sparse_rows(rng: np.random.Generator, R: int, n: int, per_row: int = 6, zero_rows: int = 0) -> np.ndarray:
+    """Dense (R, n) with a few entries per row, like NCBF rows (each row couples two small blocks)."""
+    C = np.zeros((R, n))
+    for r in range(R - zero_rows):
+        k = min(int(rng.integers(1, per_row + 1)), n)
+        cols = rng.choice(n, size=k, replace=False)
+        C[r, cols] = rng.normal(size=k)
+    return C
+
+
+def random_qp(seed: int, n: int, R: int):
+    """A feasible QP with a diagonal cost: a point inside the box satisfies every row (some tight,
+    some two-sided, some equalities), and the unconstrained optimum lies far outside."""
+    rng = np.random.default_rng(seed)
+    C = sparse_rows(rng, R, n)
+    vlo, vhi = -rng.uniform(0.5, 2.0, n), rng.uniform(0.5, 2.0, n)
+    vf = rng.uniform(0.5, 0.9) * rng.uniform(vlo, vhi)
+    s = C @ vf
+    lo = s - rng.exponential(0.3, R) * (rng.random(R) < 0.7)
+    hi = np.where(rng.random(R) < 0.2, s + rng.exponential(0.3, R), np.inf)
+    eq = rng.random(R) < 0.05
+    hi[eq] = lo[eq] = s[eq]
+    Hd = rng.uniform(0.5, 3.0, n)
+    c = rng.normal(scale=3.0, size=n)
+    return Hd, c, C, lo, hi, vlo, vhi
+
+
+def clarabel_qp(Hd, c, C, lo, hi, vlo, vhi) -> np.ndarray:
+    import cvxpy as cp
+
+    v = cp.Variable(Hd.shape[0])
+    cons = [v >= vlo, v <= vhi]
+    fl, fh = np.isfinite(lo), np.isfinite(hi)
+    if fl.any():
+        cons.append(C[fl] @ v >= lo[fl])
+    if fh.any():
+        cons.append(C[fh] @ v <= hi[fh])
+    prob = cp.Problem(cp.Minimize(0.5 * cp.sum(cp.multiply(Hd, cp.square(v))) + c @ v), cons)
+    prob.solve(solver=cp.CLARABEL, tol_gap_abs=1e-12, tol_gap_rel=1e-12, tol_feas=1e-12)
+    assert prob.status == "optimal", prob.status
+    return np.asarray(v.value)
+
+
+def cost(Hd, c, v) -> float:
+    return float(0.5 * Hd @ (v * v) + c @ v)
+
+
+# ------------------------------------------------------------------------------------------------
+@given(st.integers(0, 2**31), st.integers(1, 40), st.integers(1, 60))
+@QP
+def test_row_matrix_round_trip_and_product(seed, R, n):
+    rng = np.random.default_rng(seed)
+    C = sparse_rows(rng, R, n, per_row=min(6, n), zero_rows=int(rng.integers(0, 2)) if R > 1 else 0)
+    A = RowMatrix.from_dense(C)
+    assert A.shape == C.shape and A.indices.shape[0] == np.count_nonzero(C)
+    np.testing.assert_array_equal(A.toarray(), C)
+    v = rng.normal(size=n)
+    np.testing.assert_allclose(A @ v, C @ v, rtol=1e-14, atol=1e-14)
+
+
+@given(st.integers(0, 2**31), st.integers(1, 80), st.integers(2, 120))
+@QP
+def test_split_components_matches_graph_components(seed, R, n):
+    """Groups = connected components of the variable/row graph restricted to the chosen rows; each
+    group's block is the dense sub-matrix of its rows on its variables."""
+    rng = np.random.default_rng(seed)
+    C = sparse_rows(rng, R, n, per_row=3)
+    A = RowMatrix.from_dense(C)
+    rows = np.flatnonzero(rng.random(R) < 0.6)
+    var_ptr, vars_, row_ptr, grows, blk_ptr, blk = split_components(A.indptr, A.indices, A.data, rows, n)
+    # the reference: scipy's connected components of the bipartite graph
+    sub = C[rows] != 0
+    rr, vv = np.nonzero(sub)
+    g = sp.coo_matrix((np.ones(rr.size), (vv, n + rr)), shape=(n + rows.size, n + rows.size))
+    _, lab = connected_components(g, directed=False)
+    used = sub.any(axis=0)
+    expect = {frozenset(np.flatnonzero((lab[:n] == k) & used)) for k in np.unique(lab[:n][used])}
+    got = [frozenset(vars_[var_ptr[k]: var_ptr[k + 1]]) for k in range(var_ptr.size - 1)]
+    assert len(got) == len(expect) and set(got) == expect
+    seen_rows = []
+    for k in range(var_ptr.size - 1):
+        vi = vars_[var_ptr[k]: var_ptr[k + 1]]
+        ri = grows[row_ptr[k]: row_ptr[k + 1]]
+        assert np.all(np.diff(vi) > 0) and np.all(np.diff(ri) > 0)
+        np.testing.assert_array_equal(blk[blk_ptr[k]: blk_ptr[k + 1]].reshape(ri.size, vi.size), C[np.ix_(ri, vi)])
+        # no row of the group touches a variable outside it
+        assert not (C[np.ix_(ri, np.setdiff1d(np.arange(n), vi))] != 0).any()
+        seen_rows.extend(ri.tolist())
+    assert sorted(seen_rows) == rows.tolist()
+
+
+@given(st.integers(0, 2**31), st.integers(61, 220), st.floats(0.3, 1.5))
+@QP
+def test_working_set_solve_is_the_qp_optimum(seed, n, density):
+    """Past the dense threshold the working-set solve must return the optimum of the whole QP: feasible
+    for every row and bound, and of the same cost and point as daqp on the whole QP and Clarabel."""
+    Hd, c, C, lo, hi, vlo, vhi = random_qp(seed, n, max(1, int(density * n)))
+    A = RowMatrix.from_dense(C)
+    ws = DaqpBackend()
+    sol = ws.solve(Hd, c, A, lo, hi, vlo, vhi)
+    whole = DaqpBackend(dense_below=10**9).solve(Hd, c, A, lo, hi, vlo, vhi)
+    assert sol.status == "solved" and whole.status == "solved"
+    v, w = sol.x, whole.x
+    assert ws.last_rounds >= 1
+    val = C @ v
+    assert np.all(val >= lo - 1e-9) and np.all(val <= hi + 1e-9)
+    assert np.all(v >= vlo - 1e-12) and np.all(v <= vhi + 1e-12)
+    np.testing.assert_allclose(v, w, atol=1e-7)
+    assert abs(cost(Hd, c, v) - cost(Hd, c, w)) <= 1e-9 * (1 + abs(cost(Hd, c, w)))
+    ref = clarabel_qp(Hd, c, C, lo, hi, vlo, vhi)
+    np.testing.assert_allclose(v, ref, atol=1e-5)
+    assert cost(Hd, c, v) <= cost(Hd, c, ref) + 1e-7 * (1 + abs(cost(Hd, c, ref)))
+
+
+def test_working_set_splits_and_skips_rows_that_never_bind():
+    """Many independent blocks with a few binding rows each: the working set holds only the rows the
+    iterates violate, in groups no larger than one block."""
+    rng = np.random.default_rng(7)
+    blocks, m = 30, 4
+    n = blocks * m
+    C = np.zeros((blocks * 6, n))
+    for b in range(blocks):
+        C[6 * b: 6 * b + 6, m * b: m * b + m] = rng.normal(size=(6, m))
+    lo = np.where(rng.random(C.shape[0]) < 0.3, 1.0, -1e3)  # some rows bind, the rest never do
+    Hd, c = np.full(n, 2.0), np.zeros(n)
+    be = DaqpBackend()
+    sol = be.solve(Hd, c, RowMatrix.from_dense(C), lo, np.full(C.shape[0], np.inf), np.full(n, -50.0),
+                   np.full(n, 50.0))
+    assert sol.status == "solved"
+    assert be.last_largest <= m and be.last_groups >= 2
+    whole = DaqpBackend(dense_below=10**9).solve(Hd, c, RowMatrix.from_dense(C), lo, np.full(C.shape[0], np.inf),
+                                                 np.full(n, -50.0), np.full(n, 50.0))
+    np.testing.assert_allclose(sol.x, whole.x, atol=1e-8)
+
+
+@pytest.mark.parametrize("dense_below", [0, 10**9])
+def test_infeasible_qp_is_reported(dense_below):
+    """x_0 >= 1 and x_0 <= 0 hidden among many harmless rows; and a violated row with no variable."""
+    rng = np.random.default_rng(1)
+    n = 80
+    C = sparse_rows(rng, 100, n)
+    C[10] = 0.0
+    C[10, 0] = 1.0
+    C[50] = 0.0
+    C[50, 0] = -1.0
+    lo = np.full(100, -1e3)
+    lo[10], lo[50] = 1.0, 0.0
+    args = (np.full(n, 2.0), np.zeros(n), RowMatrix.from_dense(C), lo, np.full(100, np.inf), np.full(n, -5.0),
+            np.full(n, 5.0))
+    assert DaqpBackend(dense_below=dense_below).solve(*args).x is None
+    C2 = sparse_rows(rng, 100, n, zero_rows=1)
+    lo2 = np.full(100, -1e3)
+    lo2[-1] = 1.0  # 0 >= 1
+    sol = DaqpBackend(dense_below=dense_below).solve(np.full(n, 2.0), np.zeros(n), RowMatrix.from_dense(C2), lo2,
+                                                     np.full(100, np.inf), np.full(n, -5.0), np.full(n, 5.0))
+    assert sol.x is None
+
+
+def test_osqp_whole_sparse_qp_matches_and_is_set_up_once_per_pattern():
+    Hd, c, C, lo, hi, vlo, vhi = random_qp(3, 90, 90)
+    A = RowMatrix.from_dense(C)
+    be = OsqpBackend()
+    s1 = be.solve(Hd, c, A, lo, hi, vlo, vhi)
+    ref = DaqpBackend().solve(Hd, c, A, lo, hi, vlo, vhi)
+    assert s1.status == "solved" and be.rebuilds == 1
+    np.testing.assert_allclose(s1.x, ref.x, atol=1e-6)
+    # same pattern, new values: updated in place
+    A2 = RowMatrix(A.indptr, A.indices, A.data * 1.01, A.n_cols)
+    s2 = be.solve(Hd, c + 0.1, A2, lo, hi, vlo, vhi)
+    assert be.rebuilds == 1
+    np.testing.assert_allclose(s2.x, DaqpBackend().solve(Hd, c + 0.1, A2, lo, hi, vlo, vhi).x, atol=1e-6)
+    # a row fewer: a new pattern, set up again
+    keep = np.arange(C.shape[0] - 1)
+    be.solve(Hd, c, RowMatrix.from_dense(C[keep]), lo[keep], hi[keep], vlo, vhi)
+    assert be.rebuilds == 2
+
+
+def test_crowd_step_equals_the_whole_qp():
+    """50 robots: the filter's working-set solve gives the same safe inputs as one dense QP over all
+    agents and as OSQP on the whole sparse QP, while splitting into several small groups."""
+    filt, X, goals = crowd(50)
+    steps = list(crowd_steps(filt, X, goals, 30))
+    split_seen = False
+    for X, U, Us, rep, _ in steps[::5]:
+        assert rep.status == "solved"
+        be = filt.backend
+        if be.last_groups > 1 and be.last_largest < filt.n_u:
+            split_seen = True
+        f_dense = filt.__class__(filt.shapes, filt.dynamics, config=filt.config)
+        f_dense._backend = DaqpBackend(dense_below=10**9)
+        ud, rd = f_dense.certify(X, U)
+        assert rd.status == "solved"
+        np.testing.assert_allclose(Us, ud, atol=1e-7)
+    assert split_seen
+    fo = filt.__class__(filt.shapes, filt.dynamics, config=filt.config)
+    fo._backend = OsqpBackend()
+    X, U, Us, _, _ = steps[-1]
+    uo, ro = fo.certify(X, U)
+    assert ro.status == "solved"
+    np.testing.assert_allclose(uo, Us, atol=1e-5)
