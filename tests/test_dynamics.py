@@ -43,6 +43,19 @@ def test_input_dims_and_paper_matrices() -> None:
 
 
 @pytest.mark.parametrize("model", MODELS, ids=lambda m: type(m).__name__)
+@settings(max_examples=20, deadline=None)
+@given(x=poses)
+def test_pose_independent_flag_is_true_to_the_model(model: Dynamics, x: np.ndarray) -> None:
+    """A model flagged pose-independent (the shield evaluates its f, g once) has the same f, g at every
+    pose; the unicycle's g turns with the heading, so it must not carry the flag."""
+    origin = np.zeros(3)
+    same = np.array_equal(model.f(x), model.f(origin)) and np.array_equal(model.g(x), model.g(origin))
+    if model.pose_independent:
+        assert same
+    assert Integrator.pose_independent and not Unicycle.pose_independent
+
+
+@pytest.mark.parametrize("model", MODELS, ids=lambda m: type(m).__name__)
 @settings(max_examples=40, deadline=None)
 @given(x=poses, u1=st.lists(finite, min_size=3, max_size=3), u2=st.lists(finite, min_size=3, max_size=3), a=finite)
 def test_control_affine(model: Dynamics, x: np.ndarray, u1: list[float], u2: list[float], a: float) -> None:

@@ -41,6 +41,8 @@ class Dynamics(ABC):
 
     state_dim: ClassVar[int] = 3
     input_dim: ClassVar[int]
+    pose_independent: ClassVar[bool] = False
+    """``f`` and ``g`` are the same at every pose (callers may evaluate them once)."""
 
     # --- the model ------------------------------------------------------------------------------
     @abstractmethod

@@ -25,6 +25,7 @@ class Integrator(Dynamics):
     """Largest angular speed (rad/s)."""
 
     input_dim: ClassVar[int] = 3
+    pose_independent: ClassVar[bool] = True
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "v_max", _positive(self.v_max, "v_max"))
