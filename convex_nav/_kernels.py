@@ -215,12 +215,13 @@ def _refine(psi0, step0, scale, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb):
     if abs(g0) <= gtol:
         return psi0, psi0, psi0, iters, True
     sgn = 1.0 if g0 > 0 else -1.0
-    # first try a Newton step to size the bracket search
+    # size the bracket search by a Newton step (1.5 x, so that it usually lands past the root) unless
+    # that step is long (near a flat side the curvature term is small and Newton overshoots wildly)
     step = step0
     den = rho0 + f0
     if den > 0 and den < _INF:
         nstep = abs(g0) / den
-        if nstep < step:
+        if nstep < max(step, 0.1):
             step = max(nstep * 1.5, 1e-14)
     x0 = psi0
     x1 = psi0
@@ -812,6 +813,55 @@ def _kink_edge(kind, cnt, row, c, s, f_lo, f_hi):
 
 
 @njit(cache=True)
+def _edge_toward(kind, cnt, row, c, s, ux, uy):
+    """The polygon edge whose world outward normal is closest to (ux, uy), and that normal's angle."""
+    best = -_INF
+    e = -1
+    for k in range(cnt):
+        nx = c * row[POLY_N + 2 * k] - s * row[POLY_N + 2 * k + 1]
+        ny = s * row[POLY_N + 2 * k] + c * row[POLY_N + 2 * k + 1]
+        v = nx * ux + ny * uy
+        if v > best:
+            best = v
+            e = k
+    nx = c * row[POLY_N + 2 * e] - s * row[POLY_N + 2 * e + 1]
+    ny = s * row[POLY_N + 2 * e] + c * row[POLY_N + 2 * e + 1]
+    return e, nx, ny
+
+
+KINK_DPSI = 1e-8
+
+
+@njit(cache=True)
+def _kink_certificate(psi0, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb):
+    """Is the maximum of f at the polygon edge kink next to psi0 (a polygon edge faces the other set)?
+
+    f is concave where positive (f'' <= -f), so f' decreases: f' > 0 just below the edge normal's angle
+    and f' < 0 just above it prove that the maximum is the kink itself. Returns (True, angle) then,
+    skipping the bracket search that would otherwise shrink onto the kink; else (False, psi0)."""
+    ux = np.cos(psi0)
+    uy = np.sin(psi0)
+    for side in range(2):
+        if side == 0 and ka == KIND_POLYGON:
+            e, nx, ny = _edge_toward(ka, na, ra, ca, sa, ux, uy)
+            psi = np.arctan2(ny, nx)
+        elif side == 1 and kb == KIND_POLYGON:
+            e, nx, ny = _edge_toward(kb, nb, rb, cb, sb, -ux, -uy)
+            psi = np.arctan2(-ny, -nx)
+        else:
+            continue
+        f_l, g_l, _, _, _, _, _, fa_l, fb_l = _eval(psi - KINK_DPSI, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
+        f_h, g_h, _, _, _, _, _, fa_h, fb_h = _eval(psi + KINK_DPSI, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
+        if not (f_l > 0.0 and f_h > 0.0 and g_l > 0.0 and g_h < 0.0):
+            continue
+        if side == 0 and _kink_edge(ka, na, ra, ca, sa, fa_l, fa_h) == e:
+            return True, psi
+        if side == 1 and _kink_edge(kb, nb, rb, cb, sb, fb_l, fb_h) == e:
+            return True, psi
+    return False, psi0
+
+
+@njit(cache=True)
 def _convex_pair(ka, na, ra, pa, kb, nb, rb, pb, scale, warm, o, la, lb, ca_, cb_):
     ca = np.cos(pa[2])
     sa = np.sin(pa[2])
@@ -855,13 +905,19 @@ def _convex_pair(ka, na, ra, pa, kb, nb, rb, pb, scale, warm, o, la, lb, ca_, cb
             # undecided (extremely close): refine from -v and decide by the sign of the maximum
             psi0 = np.arctan2(-vy, -vx)
             step0 = 1e-6
-    lo, hi, best, it, conv = _refine(psi0, step0, scale, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
+    kink = False
+    if have and (ka == KIND_POLYGON or kb == KIND_POLYGON):
+        kink, psi_k = _kink_certificate(psi0, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
+    if kink:
+        lo, hi, best, it, conv = psi_k - KINK_DPSI, psi_k + KINK_DPSI, psi_k, 1, True
+    else:
+        lo, hi, best, it, conv = _refine(psi0, step0, scale, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
     iters += it
     f, g, rho, ax, ay, bx, by, fa, fb = _eval(best, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
     edge_a = -1
     edge_b = -1
     # a polygon edge kink: the optimum direction is that edge's normal, exactly
-    if lo != hi and abs(g) > 1e-15 * scale:
+    if lo != hi and (kink or abs(g) > 1e-15 * scale):
         _, _, _, _, _, _, _, fa_lo, fb_lo = _eval(lo, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
         _, _, _, _, _, _, _, fa_hi, fb_hi = _eval(hi, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
         edge_a = _kink_edge(ka, na, ra, ca, sa, fa_lo, fa_hi)
@@ -1032,7 +1088,17 @@ def _mixed_pieces(kp, np_, rp, pp, kc, nc, rc, pc, poly_is_a, scale, lookahead, 
     lb = np.zeros(MAX_R)
     cn = np.zeros(MAX_R)
     cm = np.zeros(MAX_R)
+    # the pair's own direction (A to B) and the convex shape's witness point: the separation of an edge
+    # and the convex shape along that direction is a lower bound on their distance (distance is the
+    # largest separation over directions), and the direction is a good start for the segment pair
+    ux = o[O_U]
+    uy = o[O_U + 1]
     warm = np.zeros(2)
+    if poly_is_a:
+        qx, qy = o[O_PB], o[O_PB + 1]  # the convex shape's witness point
+    else:
+        qx, qy = o[O_PA], o[O_PA + 1]
+    zc = ux * qx + uy * qy  # min over the convex shape (B) of u . b, or max over it (A) of u . a
     rc_r = rc[RADIUS]
     npc = 0
     cand_q = np.empty(np_)
@@ -1051,6 +1117,12 @@ def _mixed_pieces(kp, np_, rp, pp, kc, nc, rc, pc, poly_is_a, scale, lookahead, 
         q, _, _ = _point_segment(pc[0], pc[1], w0x, w0y, w1x, w1y)
         if np.sqrt(q) - rc_r > d + lookahead:
             continue
+        if poly_is_a:
+            sep = zc - max(ux * w0x + uy * w0y, ux * w1x + uy * w1y)
+        else:
+            sep = min(ux * w0x + uy * w0y, ux * w1x + uy * w1y) - zc
+        if sep > d + lookahead:
+            continue
         # the edge as a two-vertex polygon in the polygon's body frame
         seg[POLY_V], seg[POLY_V + 1], seg[POLY_V + 2], seg[POLY_V + 3] = v0x, v0y, v1x, v1y
         nx = rp[POLY_N + 2 * e]
@@ -1061,6 +1133,16 @@ def _mixed_pieces(kp, np_, rp, pp, kc, nc, rc, pc, poly_is_a, scale, lookahead, 
         seg[RADIUS] = max(np.sqrt(v0x * v0x + v0y * v0y), np.sqrt(v1x * v1x + v1y * v1y))
         for k in range(NOUT):
             tmp[k] = 0.0
+        # start from the edge's end nearer the convex witness, towards that witness (exact when the
+        # edge's nearest point is that end and the witness is shared; an edge kink is then certified)
+        e0 = (w0x - qx) ** 2 + (w0y - qy) ** 2
+        e1 = (w1x - qx) ** 2 + (w1y - qy) ** 2
+        nwx, nwy = (w0x, w0y) if e0 <= e1 else (w1x, w1y)
+        sgn = 1.0 if poly_is_a else -1.0
+        warm[0] = sgn * (qx - nwx)
+        warm[1] = sgn * (qy - nwy)
+        if warm[0] == 0.0 and warm[1] == 0.0:
+            warm[0], warm[1] = ux, uy
         if poly_is_a:
             _convex_pair(KIND_POLYGON, 2, seg, pp, kc, nc, rc, pc, scale, warm, tmp, la, lb, cn, cm)
             _grad_rows(tmp, pp, pc)

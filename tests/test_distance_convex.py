@@ -10,10 +10,6 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import assume, given, settings
-from hypothesis import strategies as st
-
-from benchmarks import _reference as ref
 from conftest import (
     SCALES,
     check_result,
@@ -27,6 +23,10 @@ from conftest import (
     strictly_convex_shapes,
     superellipses,
 )
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
+
+from benchmarks import _reference as ref
 from convex_nav.distance import DistanceBatch, min_distance
 from convex_nav.geometry import ConvexPolygon, DiscIntersection, Ellipse, Superellipse, rotation
 
@@ -477,3 +477,89 @@ def test_lookahead_validated(lookahead):
     P, Q = ConvexPolygon.rectangle(1.0, 1.0), ConvexPolygon.regular(5, 0.7)
     with pytest.raises(ValueError, match="lookahead"):
         DistanceBatch([P, Q]).compute(np.array([[0.0, 0, 0], [2.0, 0, 0]]), [[0, 1]], lookahead=lookahead)
+
+
+# ================================================================================================
+# Almost-active pieces of mixed pairs (the shield's lookahead rows)
+# ================================================================================================
+
+
+def _point_distance(S, xs, w) -> float:
+    """Distance from the point w to the strictly convex S: the largest separation over directions
+    u (from w towards S) of ``u . support(S, -u) - u . w`` -- smooth in u, so a grid and a bounded
+    refinement find it to roundoff (re-derived support function)."""
+    from scipy.optimize import minimize_scalar
+
+    def f(t):
+        u = np.array([math.cos(t), math.sin(t)])
+        return float(u @ ref.support(S, xs, -u) - u @ w)
+
+    ts = np.linspace(-np.pi, np.pi, 180, endpoint=False)
+    t0 = float(ts[int(np.argmax([f(t) for t in ts]))])
+    win = 2 * np.pi / 180
+    r = minimize_scalar(lambda t: -f(t), bounds=(t0 - win, t0 + win), method="bounded",
+                        options={"xatol": 1e-13, "maxiter": 500})
+    return max(-float(r.fun), f(t0))
+
+
+def _edge_distance(S, xs, w0, w1) -> float:
+    """Distance between the segment [w0, w1] and S (apart): either the nearest point of the segment is
+    inside it -- then S's support point towards the segment's line, on one of its two sides, projects
+    inside the segment and the distance is the gap to the line -- or it is an end point."""
+    t = (w1 - w0) / np.linalg.norm(w1 - w0)
+    for nu in (np.array([t[1], -t[0]]), np.array([-t[1], t[0]])):
+        s = ref.support(S, xs, -nu)
+        gap = float(nu @ (s - w0))
+        par = float((s - w0) @ (w1 - w0) / ((w1 - w0) @ (w1 - w0)))
+        if gap > 0 and 0.0 <= par <= 1.0:
+            return gap
+    return min(_point_distance(S, xs, w0), _point_distance(S, xs, w1))
+
+
+@given(strictly_convex_shapes(), convex_polygons(), _pair_poses(), st.booleans(), st.sampled_from([0.2, 0.5, 1.5]))
+@settings(max_examples=40, deadline=None)
+def test_mixed_pieces_are_the_edges_within_the_lookahead(S, P, xs, swap, la):
+    """The pieces of a polygon / strictly convex pair are exactly the polygon's edges whose distance to
+    the convex shape is within distance + lookahead (the cheap bounds that skip edges must not drop
+    one), with the values and pose gradients of those edge distances (central differences)."""
+    xa, xb = xs
+    A, B = (P, S) if swap else (S, P)
+    res = DistanceBatch([A, B]).compute(np.array([xa, xb]), [[0, 1]], lookahead=la)
+    assume(not res.intersecting[0])
+    d = float(res.distance[0])
+    xp, xc = (xa, xb) if swap else (xb, xa)
+    n = len(P.vertices)
+
+    def edge(e, xp_, xc_):
+        W = ref.world_vertices(P, xp_)
+        return _edge_distance(S, xc_, W[e], W[(e + 1) % n])
+
+    brute = [edge(e, xp, xc) for e in range(n)]
+    L = max(ref.length_scale(P), ref.length_scale(S))
+    assume(all(abs(b - (d + la)) > 1e-6 * L for b in brute))  # no edge on the cut-off
+    inside = sorted((b, e) for e, b in enumerate(brute) if b <= d + la)
+    k = int(res.n_pieces[0])
+    assert k == min(len(inside), 16)
+    got = res.pieces[0, :k]
+    np.testing.assert_allclose(np.sqrt(got[:, 0]), [v for v, _ in inside[:k]], atol=1e-7 * L)
+    # gradients of each piece (matched to its edge by value) against central differences, Richardson-
+    # extrapolated from steps 2e-4 and 1e-4 (x L): the reference's values carry ~1e-10 of noise next to
+    # flat superellipse sides (too much for a much smaller step), and a piece can switch between its
+    # edge's interior and an end point within a much larger one
+    def central(e, c, step):
+        dx = np.zeros(3)
+        dx[c % 3] = step if c % 3 < 2 else step / L
+        xa_p, xb_p, xa_m, xb_m = xa.copy(), xb.copy(), xa.copy(), xb.copy()
+        if c < 3:
+            xa_p, xa_m = xa + dx, xa - dx
+        else:
+            xb_p, xb_m = xb + dx, xb - dx
+        pp, cp_ = (xa_p, xb_p) if swap else (xb_p, xa_p)
+        pm, cm = (xa_m, xb_m) if swap else (xb_m, xa_m)
+        return (edge(e, pp, cp_) ** 2 - edge(e, pm, cm) ** 2) / (2 * dx[c % 3])
+
+    for row in got:
+        e = min(inside[:k], key=lambda t: abs(t[0] - math.sqrt(row[0])))[1]
+        fd = np.array([(4 * central(e, c, 1e-4 * L) - central(e, c, 2e-4 * L)) / 3 for c in range(6)])
+        scale = 2 * max(d, 1e-3 * L) * max(1.0, L)
+        np.testing.assert_allclose(row[1:7], fd, atol=1e-5 * scale)

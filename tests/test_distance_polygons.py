@@ -11,11 +11,11 @@ import math
 
 import numpy as np
 import pytest
+from conftest import check_result, convex_polygons, h_of, length_scale, poses
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from benchmarks import _reference as ref
-from conftest import check_result, convex_polygons, h_of, length_scale, poses
 from convex_nav.distance import DistanceBatch, min_distance
 from convex_nav.geometry import ConvexPolygon, rotation
 
@@ -431,3 +431,49 @@ def test_near_parallel_edges(P, xa, data, delta, tau, alpha, sgn):
     check_result(res, P, xa, P, xb)
     val, la, lb = ref.polygon_dual(P, xa, P, xb)
     assert val == pytest.approx(res.h, abs=1e-8)
+
+
+@given(convex_polygons(), convex_polygons(), poses(3.0), poses(3.0), st.sampled_from([0.2, 0.5, 1.5]))
+@settings(max_examples=60, deadline=None)
+def test_polygon_pieces_are_the_vertex_edge_pairs_within_the_lookahead(A, B, xa, xb, la):
+    """The pieces of a separated polygon pair: every vertex-edge distance (a vertex of one, an edge of
+    the other) within distance + lookahead, by shapely, the closest 16 kept; their pose gradients by
+    central differences of the same vertex-edge distance."""
+    import shapely
+
+    res = DistanceBatch([A, B]).compute(np.array([xa, xb]), [[0, 1]], lookahead=la)
+    assume(not res.intersecting[0])
+    d = float(res.distance[0])
+    L = max(ref.length_scale(A), ref.length_scale(B))
+
+    def pieces(xa_, xb_):
+        VA, VB = ref.world_vertices(A, xa_), ref.world_vertices(B, xb_)
+        out = {}
+        for side, (V, W) in enumerate(((VA, VB), (VB, VA))):
+            for i, v in enumerate(V):
+                for e in range(len(W)):
+                    seg = shapely.LineString([W[e], W[(e + 1) % len(W)]])
+                    out[(side, i, e)] = float(shapely.Point(v).distance(seg))
+        return out
+
+    brute = pieces(xa, xb)
+    assume(all(abs(v - (d + la)) > 1e-7 * L for v in brute.values()))
+    # compared as sorted values: several vertex-edge pairs can share one (a vertex-vertex contact)
+    inside = sorted((v, key) for key, v in brute.items() if v <= d + la and v > 0)
+    k = int(res.n_pieces[0])
+    assert k == min(len(inside), 16)
+    got = res.pieces[0, :k]
+    np.testing.assert_allclose(np.sqrt(got[:, 0]), [v for v, _ in inside[:k]], atol=1e-9 * L)
+    step = 1e-6 * L
+    for row in got:
+        key = min(inside[:k], key=lambda t: abs(t[0] - math.sqrt(row[0])))[1]
+        fd = np.zeros(6)
+        for c in range(6):
+            dx = np.zeros(3)
+            dx[c % 3] = step if c % 3 < 2 else step / L
+            if c < 3:
+                hp, hm = pieces(xa + dx, xb)[key], pieces(xa - dx, xb)[key]
+            else:
+                hp, hm = pieces(xa, xb + dx)[key], pieces(xa, xb - dx)[key]
+            fd[c] = (hp ** 2 - hm ** 2) / (2 * dx[c % 3])
+        np.testing.assert_allclose(row[1:7], fd, atol=1e-5 * 2 * max(d, 1e-3 * L) * max(1.0, L))
