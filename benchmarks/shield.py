@@ -83,18 +83,23 @@ def reference_step(filt: NCBFFilter, X: np.ndarray, U: np.ndarray) -> np.ndarray
     return np.asarray(res.x)
 
 
-def _scenario_run(name: str, steps: int, ref_states: int) -> dict:
+def _scenario_run(name: str, steps: int, ref_states: int, rounds: int = 5, repeats: int = 3) -> dict:
     sc = make_scenario(name)
-    run = simulate(sc, 0, "ncbf", Proportional(), steps=steps, timings=True)
-    split = np.array(run.split_us)
+    # the closed loop, run ``repeats`` times (the same states each time) and pooled: one run can fall in a
+    # slow spell of this shared machine
+    runs = [simulate(sc, 0, "ncbf", Proportional(), steps=steps, timings=True) for _ in range(repeats)]
+    run = runs[0]
+    split = np.concatenate([np.array(r.split_us) for r in runs])
     active = split[:, 0] > 0  # steps with at least one pair in range
-    tot = np.array(run.step_us)[active]
+    tot = np.concatenate([np.array(r.step_us) for r in runs])[active]
+    active = active[: len(run.step_us)]
     out = {
         f"{name}_step_us": float(np.median(tot)),
         f"{name}_step_p99_us": float(np.percentile(tot, 99)),
-        f"{name}_distance_us": float(np.median(split[active, 0])),
-        f"{name}_qp_us": float(np.median(split[active, 1])),
-        f"{name}_steps_timed": int(active.sum()),
+        f"{name}_distance_us": float(np.median(split[split[:, 0] > 0, 0])),
+        f"{name}_qp_us": float(np.median(split[split[:, 0] > 0, 1])),
+        f"{name}_steps_timed": int(tot.shape[0]),
+        f"{name}_run_medians_us": [float(np.median(np.array(r.step_us)[active])) for r in runs],
     }
     # the paper's formulation ((35) / (16) / (23)) on the same closed loop, for comparison
     pap = simulate(sc, 0, "ncbf", Proportional(), steps=steps, timings=True, config=ShieldConfig(formulation="paper"))
@@ -124,30 +129,37 @@ def _scenario_run(name: str, steps: int, ref_states: int) -> dict:
     # runs (warm-started from the previous step), the reference at exactly the same states
     mid = len(idx) // 2
     pick = idx[max(0, mid - ref_states // 2): max(0, mid - ref_states // 2) + ref_states]
-    filt = NCBFFilter(shapes, dyn, config=ShieldConfig(lookahead=0.0))
-    if len(pick):
-        filt.certify(run.poses[pick[0] - 1], nominal(run.poses[pick[0] - 1]))  # the step before
-    out[f"{name}_reference_states_intervened"] = int(len(idx))
-    # ours over the block as it runs, then the reference over the same states (not interleaved, so
-    # neither evicts the other's caches), then the agreement of the safe inputs
+    out[f"{name}_reference_states_intervened"] = len(idx)
+    # ours over the block as it runs, then the reference over the same states (not interleaved per state,
+    # so neither evicts the other's caches); repeated in rounds, since this shared machine drifts between
+    # fast and slow spells: the speed-up is the median of the per-round ratios
     Us = [nominal(run.poses[k]) for k in pick]
-    ours_t, uos = [], []
-    for k, U in zip(pick, Us):
-        t0 = time.perf_counter()
-        uo, _ = filt.certify(run.poses[k], U)
-        ours_t.append(time.perf_counter() - t0)
-        uos.append(uo)
-    ref_t, err = [], 0.0
-    for k, U, uo in zip(pick, Us, uos):
-        t0 = time.perf_counter()
-        ur = reference_step(filt, run.poses[k], U)
-        ref_t.append(time.perf_counter() - t0)
-        ok = ur.shape == (filt.n_u,) and bool(np.all(np.isfinite(ur)))
-        err = max(err, float(np.max(np.abs(uo[filt._mask] - ur))) if ok else float("inf"))
-    out[f"reference_{name}_step_us"] = 1e6 * float(np.median(ref_t))
-    out[f"{name}_step_us_at_reference_states"] = 1e6 * float(np.median(ours_t))
-    # the ratio at the same states
-    out[f"speedup_{name}"] = float(np.median(ref_t)) / float(np.median(ours_t))
+    ours_all, ref_all, ratios, err = [], [], [], 0.0
+    for rnd in range(rounds):
+        f_r = NCBFFilter(shapes, dyn, config=ShieldConfig(lookahead=0.0))
+        if len(pick):
+            f_r.certify(run.poses[pick[0] - 1], nominal(run.poses[pick[0] - 1]))  # the step before
+        ours_t, uos = [], []
+        for k, U in zip(pick, Us):
+            t0 = time.perf_counter()
+            uo, _ = f_r.certify(run.poses[k], U)
+            ours_t.append(time.perf_counter() - t0)
+            uos.append(uo)
+        ref_t = []
+        for k, U, uo in zip(pick, Us, uos):
+            t0 = time.perf_counter()
+            ur = reference_step(f_r, run.poses[k], U)
+            ref_t.append(time.perf_counter() - t0)
+            if rnd == 0:
+                ok = ur.shape == (f_r.n_u,) and bool(np.all(np.isfinite(ur)))
+                err = max(err, float(np.max(np.abs(uo[f_r._mask] - ur))) if ok else float("inf"))
+        ours_all += ours_t
+        ref_all += ref_t
+        ratios.append(float(np.median(ref_t)) / float(np.median(ours_t)))
+    out[f"reference_{name}_step_us"] = 1e6 * float(np.median(ref_all))
+    out[f"{name}_step_us_at_reference_states"] = 1e6 * float(np.median(ours_all))
+    out[f"speedup_{name}"] = float(np.median(ratios))
+    out[f"speedup_{name}_rounds"] = ratios
     out[f"{name}_max_u_error"] = err
     return out
 
@@ -156,34 +168,55 @@ _PALETTE = [Superellipse(1.0, 0.6, 4), Ellipse(1.0, 0.5), DiscIntersection([[0, 
             ConvexPolygon.rectangle(1.6, 0.8), ConvexPolygon.regular(5, 0.8), Superellipse(1.0, 0.7, 6)]
 
 
-def scaling(ns: tuple[int, ...], steps: int, spacing: float = 5.0) -> list[dict]:
-    """Robots on a jittered grid (constant density), each aiming at another's start, through the crowd."""
+def crowd(n: int, spacing: float = 5.0, radius: float = 4.0) -> tuple[NCBFFilter, np.ndarray, np.ndarray]:
+    """n robots of mixed shapes and dynamics on a jittered grid (constant density), each aimed at
+    another's start through the crowd: the filter, the poses and the goals (seeded by n)."""
+    rng = np.random.default_rng(n)
+    side = int(np.ceil(np.sqrt(n)))
+    grid = np.array([(i % side, i // side) for i in range(n)], dtype=float) * spacing
+    X = np.column_stack([grid + rng.uniform(-0.5, 0.5, (n, 2)), rng.uniform(-np.pi, np.pi, n)])
+    goals = grid[rng.permutation(n)]
+    shapes = [_PALETTE[i % len(_PALETTE)] for i in range(n)]
+    dyn = [Integrator() if i % 3 else Unicycle() for i in range(n)]
+    return NCBFFilter(shapes, dyn, config=ShieldConfig(radius=radius)), X, goals
+
+
+def crowd_steps(filt: NCBFFilter, X: np.ndarray, goals: np.ndarray, steps: int, dt: float = 0.05):
+    """Closed loop of ``crowd``: yields (poses, nominal inputs, safe inputs, report, seconds) per step."""
+    world = type("W", (), {})()
+    world.agents = [f"a{i}" for i in range(filt.n)]
+    world.dynamics, world.goals, world.goal_headings = filt.dynamics, goals, None
+    ctrl = StraightLine()
+    for _ in range(steps):
+        world.poses = X
+        U = ctrl(world)
+        t0 = time.perf_counter()
+        Us, rep = filt.certify(X, U)
+        sec = time.perf_counter() - t0
+        yield X, U, Us, rep, sec
+        Xn = X.copy()
+        for i, d in enumerate(filt.dynamics):
+            Xn[i] = d.step_batch(X[i : i + 1], Us[i : i + 1, : d.input_dim], dt)[0]
+        X = Xn
+
+
+def scaling(ns: tuple[int, ...], steps: int, warmup: int = 2) -> list[dict]:
+    """Median step time of ``crowd`` closed loops of n robots (the first ``warmup`` steps, which load
+    compiled kernels, are run but not timed)."""
     out = []
     for n in ns:
-        rng = np.random.default_rng(n)
-        side = int(np.ceil(np.sqrt(n)))
-        grid = np.array([(i % side, i // side) for i in range(n)], dtype=float) * spacing
-        X = np.column_stack([grid + rng.uniform(-0.5, 0.5, (n, 2)), rng.uniform(-np.pi, np.pi, n)])
-        goals = grid[rng.permutation(n)]
-        shapes = [_PALETTE[i % len(_PALETTE)] for i in range(n)]
-        dyn = [Integrator() if i % 3 else Unicycle() for i in range(n)]
-        filt = NCBFFilter(shapes, dyn, config=ShieldConfig(radius=4.0))
-        world = type("W", (), {})()
-        world.agents, world.dynamics, world.goals, world.goal_headings = [f"a{i}" for i in range(n)], dyn, goals, None
-        ctrl = StraightLine()
-        ts, npairs = [], []
-        for _ in range(steps):
-            world.poses = X
-            U = ctrl(world)
-            t0 = time.perf_counter()
-            Us, rep = filt.certify(X, U)
-            ts.append(time.perf_counter() - t0)
+        filt, X, goals = crowd(n)
+        ts, npairs, groups, largest = [], [], [], []
+        for k, (_X, _U, _Us, rep, sec) in enumerate(crowd_steps(filt, X, goals, steps + warmup)):
+            if k < warmup:
+                continue
+            ts.append(sec)
             npairs.append(rep.num_pairs)
-            Xn = X.copy()
-            for i, d in enumerate(dyn):
-                Xn[i] = d.step_batch(X[i : i + 1], Us[i : i + 1, : d.input_dim], 0.05)[0]
-            X = Xn
-        out.append({"n": n, "step_us": 1e6 * float(np.median(ts)), "pairs": float(np.median(npairs)),
+            groups.append(getattr(filt.backend, "last_groups", 0))
+            largest.append(getattr(filt.backend, "last_largest", 0))
+        out.append({"n": n, "step_us": 1e6 * float(np.median(ts)), "step_p99_us": 1e6 * float(np.percentile(ts, 99)),
+                    "pairs": float(np.median(npairs)), "us_per_pair": 1e6 * float(np.median(ts)) / max(float(np.median(npairs)), 1.0),
+                    "qp_groups": float(np.median(groups)), "largest_group_vars": int(np.max(largest)),
                     "fallbacks": int(filt.fallback_count)})
     return out
 
@@ -194,15 +227,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--steps", type=int, default=600, help="closed-loop steps per paper scenario")
     ap.add_argument("--ref-states", type=int, default=40, help="states at which the reference is timed")
     ap.add_argument("--scaling-steps", type=int, default=60)
-    ap.add_argument("--quick", action="store_true", help="small run (CI smoke)")
+    ap.add_argument("--rounds", type=int, default=5, help="rounds of ours-then-reference timing")
+    ap.add_argument("--repeats", type=int, default=3, help="closed-loop runs pooled per scenario")
+    ap.add_argument("--quick", action="store_true", help="small run (a smoke test)")
     a = ap.parse_args(argv)
     if a.quick:
-        a.steps, a.ref_states, a.scaling_steps = 200, 5, 5
+        a.steps, a.ref_states, a.scaling_steps, a.rounds, a.repeats = 200, 5, 5, 1, 1
     t0 = time.perf_counter()
     simulate(make_scenario("paper_convex"), 0, "ncbf", Proportional(), steps=2)  # JIT warm-up / cache load
     out: dict = {"jit_warmup_s": time.perf_counter() - t0}
     for name in ("paper_convex", "paper_polytope"):
-        out.update(_scenario_run(name, a.steps, a.ref_states))
+        out.update(_scenario_run(name, a.steps, a.ref_states, a.rounds, a.repeats))
     out["max_u_error"] = max(out["paper_convex_max_u_error"], out["paper_polytope_max_u_error"])
     out["scaling"] = scaling((10, 20, 50, 100), a.scaling_steps)
     out["paper_table_ms"] = PAPER_MS
