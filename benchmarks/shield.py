@@ -4,16 +4,22 @@
 
 * ``<scenario>_step_us`` / ``_step_p99_us`` -- median / p99 of one whole ``certify`` call (broad phase,
   all distances, assembly, QP, checks) along a closed-loop run of the paper's swap with the nominal
-  controllers; ``_distance_us`` and ``_qp_us`` split it as Table II does (QP includes assembly);
+  controllers, pooled over ``--repeats`` runs of the same loop (``_run_medians_us`` per run: this
+  shared machine has fast and slow spells); ``_distance_us`` and ``_qp_us`` split it as Table II does
+  (QP includes assembly);
 * ``reference_<scenario>_step_us`` -- the same step done plainly: SciPy SLSQP (strictly convex / mixed
   pairs) or a freshly set-up OSQP (polygon pairs) per pair for the distances, then OSQP set up fresh
-  for the control QP; ``speedup_<scenario>`` the ratio of the medians of both, timed back to back at
-  the same states (``<scenario>_step_us_at_reference_states``); ``max_u_error`` the largest difference
-  between the two safe inputs over those states;
+  for the control QP; ``speedup_<scenario>`` the median over ``--rounds`` rounds (``_rounds``) of the
+  ratio of the medians of both, each round timing ours and then the reference at the same states
+  (``<scenario>_step_us_at_reference_states``); ``max_u_error`` the largest difference between the
+  two safe inputs over those states;
 * ``<scenario>_paper_formulation_step_us`` and ``_min_h`` -- the same closed loop with the paper's
   formulation (``formulation="paper"``) beside ``_envelope_min_h`` (the default);
-* ``scaling``: ``{n, step_us, pairs}`` for n = 10, 20, 50, 100 robots at constant density with the
-  enforcement radius (median over a closed-loop run).
+* ``scaling``: ``{n, step_us, step_p99_us, pairs, us_per_pair, qp_groups, largest_group_vars,
+  fallbacks}`` for n = 10, 20, 50, 100 robots at constant density (``crowd``: a jittered grid, 5 m
+  apart, mixed shapes and dynamics, each aimed through the crowd) with enforcement radius 4 m, median
+  over a closed-loop run; ``qp_groups`` is the median number of independent groups the working-set QP
+  split into and ``largest_group_vars`` the most variables one group ever had.
 """
 
 from __future__ import annotations
