@@ -14,9 +14,6 @@ import re
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
-
 from conftest import (
     SCALES,
     any_shapes,
@@ -27,6 +24,10 @@ from conftest import (
     superellipses,
     unit_vectors,
 )
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from benchmarks import _reference as ref
 from convex_nav.geometry import (
     ConvexPolygon,
     DiscIntersection,
@@ -70,20 +71,9 @@ def dense_boundary(shape, num: int = 20000) -> np.ndarray:
             p = c[k] + r[k] * e
             inside = np.all(np.linalg.norm(p[:, None, :] - c[None], axis=2) <= r * (1 + 1e-12), axis=1)
             pts.append(p[inside])
-        # corners (circle-circle intersections inside every disc), computed here: the extreme points
-        # of an arc are its ends, which a uniform sample misses to first order
-        for i in range(len(r)):
-            for j in range(i + 1, len(r)):
-                d = float(np.linalg.norm(c[j] - c[i]))
-                if d == 0 or d > r[i] + r[j] or d < abs(r[i] - r[j]):
-                    continue
-                a = (r[i] ** 2 - r[j] ** 2 + d * d) / (2 * d)
-                h = math.sqrt(max(r[i] ** 2 - a * a, 0.0))
-                e = (c[j] - c[i]) / d
-                for sgn in (1.0, -1.0):
-                    q = c[i] + a * e + sgn * h * np.array([-e[1], e[0]])
-                    if np.all(np.linalg.norm(q - c, axis=1) <= r * (1 + 1e-9)):
-                        pts.append(q[None])
+        # corners (circle-circle intersections inside every disc), from the reference module's own
+        # construction: the extreme points of an arc are its ends, which a uniform sample misses
+        pts.append(ref._corners(c, r))
         return np.vstack(pts)
     raise TypeError(shape)
 
