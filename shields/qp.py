@@ -57,8 +57,10 @@ class DaqpBackend(QPBackend):
     """daqp on dense sub-problems; larger QPs by constraint generation over independent groups."""
 
     primal_tol: float = 1e-10
-    dense_below: int = 60
-    """QPs with at most this many variables are solved in one dense call."""
+    dense_below: int = 120
+    """QPs with at most this many variables are solved in one dense call (below about 130 variables one
+    dense solve beat the working set in crowd steps measured here, above it the working set won: 2x at
+    266 variables)."""
     add_tol: float = 1e-11
     """A row joins the working set when violated by more than ``add_tol (1 + |bound|)``."""
     name: str = "daqp"

@@ -109,19 +109,21 @@ def test_split_components_matches_graph_components(seed, R, n):
     assert sorted(seen_rows) == rows.tolist()
 
 
-@given(st.integers(0, 2**31), st.integers(61, 220), st.floats(0.3, 1.5))
+@given(st.integers(0, 2**31), st.integers(2, 220), st.floats(0.3, 1.5))
 @QP
 def test_working_set_solve_is_the_qp_optimum(seed, n, density):
-    """Past the dense threshold the working-set solve must return the optimum of the whole QP: feasible
+    """The working-set solve must return the optimum of the whole QP: feasible
     for every row and bound, and of the same cost and point as daqp on the whole QP and Clarabel."""
     Hd, c, C, lo, hi, vlo, vhi = random_qp(seed, n, max(1, int(density * n)))
     A = RowMatrix.from_dense(C)
-    ws = DaqpBackend()
+    ws = DaqpBackend(dense_below=0)  # always the working set
     sol = ws.solve(Hd, c, A, lo, hi, vlo, vhi)
     whole = DaqpBackend(dense_below=10**9).solve(Hd, c, A, lo, hi, vlo, vhi)
     assert sol.status == "solved" and whole.status == "solved"
     v, w = sol.x, whole.x
-    assert ws.last_rounds >= 1
+    v0 = np.clip(-c / Hd, vlo, vhi)
+    if np.any(C @ v0 < lo - 1e-9) or np.any(C @ v0 > hi + 1e-9):
+        assert ws.last_rounds >= 1  # the working set was used, not skipped
     val = C @ v
     assert np.all(val >= lo - 1e-9) and np.all(val <= hi + 1e-9)
     assert np.all(v >= vlo - 1e-12) and np.all(v <= vhi + 1e-12)
@@ -143,7 +145,7 @@ def test_working_set_splits_and_skips_rows_that_never_bind():
         C[6 * b: 6 * b + 6, m * b: m * b + m] = rng.normal(size=(6, m))
     lo = np.where(rng.random(C.shape[0]) < 0.3, 1.0, -1e3)  # some rows bind, the rest never do
     Hd, c = np.full(n, 2.0), np.zeros(n)
-    be = DaqpBackend()
+    be = DaqpBackend(dense_below=0)
     sol = be.solve(Hd, c, RowMatrix.from_dense(C), lo, np.full(C.shape[0], np.inf), np.full(n, -50.0),
                    np.full(n, 50.0))
     assert sol.status == "solved"
@@ -181,7 +183,7 @@ def test_osqp_whole_sparse_qp_matches_and_is_set_up_once_per_pattern():
     A = RowMatrix.from_dense(C)
     be = OsqpBackend()
     s1 = be.solve(Hd, c, A, lo, hi, vlo, vhi)
-    ref = DaqpBackend().solve(Hd, c, A, lo, hi, vlo, vhi)
+    ref = DaqpBackend(dense_below=0).solve(Hd, c, A, lo, hi, vlo, vhi)
     assert s1.status == "solved" and be.rebuilds == 1
     np.testing.assert_allclose(s1.x, ref.x, atol=1e-6)
     # same pattern, new values: updated in place
