@@ -221,7 +221,7 @@ def _refine(psi0, step0, scale, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb):
     den = rho0 + f0
     if den > 0 and den < _INF:
         nstep = abs(g0) / den
-        if nstep < max(step, 0.1):
+        if nstep < step or (step0 >= 1e-3 and nstep < 0.1):  # not from a near-touching start (step0 tiny)
             step = max(nstep * 1.5, 1e-14)
     x0 = psi0
     x1 = psi0
@@ -854,9 +854,27 @@ def _kink_certificate(psi0, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb):
         f_h, g_h, _, _, _, _, _, fa_h, fb_h = _eval(psi + KINK_DPSI, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
         if not (f_l > 0.0 and f_h > 0.0 and g_l > 0.0 and g_h < 0.0):
             continue
-        if side == 0 and _kink_edge(ka, na, ra, ca, sa, fa_l, fa_h) == e:
-            return True, psi
-        if side == 1 and _kink_edge(kb, nb, rb, cb, sb, fb_l, fb_h) == e:
+        if side == 0 and _kink_edge(ka, na, ra, ca, sa, fa_l, fa_h) != e:
+            continue
+        if side == 1 and _kink_edge(kb, nb, rb, cb, sb, fb_l, fb_h) != e:
+            continue
+        # the sign change only brackets the maximum within KINK_DPSI; it is the kink itself exactly when
+        # the other set's support point along the edge normal projects inside the edge (then that point
+        # and its projection are a feasible pair at the separation, which bounds the distance below)
+        if side == 0:
+            row, c, s, p, cnt = ra, ca, sa, pa, na
+            qx, qy, _, _ = _support(kb, nb, rb, pb[0], pb[1], cb, sb, -nx, -ny)
+        else:
+            row, c, s, p, cnt = rb, cb, sb, pb, nb
+            qx, qy, _, _ = _support(ka, na, ra, pa[0], pa[1], ca, sa, -nx, -ny)
+        e2 = (e + 1) % cnt
+        v0x = p[0] + c * row[POLY_V + 2 * e] - s * row[POLY_V + 2 * e + 1]
+        v0y = p[1] + s * row[POLY_V + 2 * e] + c * row[POLY_V + 2 * e + 1]
+        v1x = p[0] + c * row[POLY_V + 2 * e2] - s * row[POLY_V + 2 * e2 + 1]
+        v1y = p[1] + s * row[POLY_V + 2 * e2] + c * row[POLY_V + 2 * e2 + 1]
+        tx = v1x - v0x
+        ty = v1y - v0y
+        if tx * (qx - v0x) + ty * (qy - v0y) >= 0.0 and tx * (qx - v1x) + ty * (qy - v1y) <= 0.0:
             return True, psi
     return False, psi0
 
@@ -982,11 +1000,10 @@ def _convex_pair(ka, na, ra, pa, kb, nb, rb, pb, scale, warm, o, la, lb, ca_, cb
     ux = np.cos(best)
     uy = np.sin(best)
     if edge_a >= 0 or edge_b >= 0 or edge_a == -2:
-        ux = (bx - ax) / f
-        uy = (by - ay) / f
-        nrm = np.sqrt(ux * ux + uy * uy)
-        ux /= nrm
-        uy /= nrm
+        nrm = np.sqrt((bx - ax) ** 2 + (by - ay) ** 2)
+        if nrm > 0.0:  # touching to roundoff: the points coincide, keep the direction of the angle
+            ux = (bx - ax) / nrm
+            uy = (by - ay) / nrm
     d = f
     o[O_DIST] = d
     o[O_H] = d * d
@@ -1121,7 +1138,7 @@ def _mixed_pieces(kp, np_, rp, pp, kc, nc, rc, pc, poly_is_a, scale, lookahead, 
             sep = zc - max(ux * w0x + uy * w0y, ux * w1x + uy * w1y)
         else:
             sep = min(ux * w0x + uy * w0y, ux * w1x + uy * w1y) - zc
-        if sep > d + lookahead:
+        if sep > d + lookahead + 1e-9 * scale:  # a margin: an edge at the cut-off is decided exactly below
             continue
         # the edge as a two-vertex polygon in the polygon's body frame
         seg[POLY_V], seg[POLY_V + 1], seg[POLY_V + 2], seg[POLY_V + 3] = v0x, v0y, v1x, v1y

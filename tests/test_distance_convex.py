@@ -479,6 +479,40 @@ def test_lookahead_validated(lookahead):
         DistanceBatch([P, Q]).compute(np.array([[0.0, 0, 0], [2.0, 0, 0]]), [[0, 1]], lookahead=lookahead)
 
 
+@pytest.mark.parametrize("L", [2.0, 20.0])
+@pytest.mark.parametrize("delta", [0.0, 5e-9, -5e-9, 1e-7])
+@pytest.mark.parametrize("swap", [False, True])
+def test_vertex_optimum_next_to_an_edge_normal(L, delta, swap):
+    """A disc whose nearest point of a square is its corner, seen from within delta rad of an edge's
+    normal: the edge-kink shortcut must not take the corner's direction for the edge's (that put the
+    witness L * delta outside the square); the witness is the corner, exactly."""
+    sq = ConvexPolygon(np.array([[-1.0, -1], [1, -1], [1, 1], [-1, 1]]))
+    disc = Ellipse(0.5, 0.5)
+    cen = np.array([1.0, 1.0]) + L * np.array([np.cos(delta), np.sin(delta)])
+    xs, xd = np.zeros(3), np.array([cen[0], cen[1], 0.0])
+    A, xa, B, xb = (disc, xd, sq, xs) if swap else (sq, xs, disc, xd)
+    res = min_distance(A, xa, B, xb)
+    check_result(res, A, xa, B, xb)
+    corner = res.point_b if swap else res.point_a
+    if delta >= 0:  # the corner is the nearest point of the square
+        np.testing.assert_allclose(corner, [1.0, 1.0], atol=1e-12 * L)
+    expect = L - 0.5 if delta >= 0 else L * np.cos(delta) - 0.5  # the corner, or the edge x = 1
+    np.testing.assert_allclose(res.distance, expect, rtol=1e-12)
+
+
+def test_touching_to_roundoff_does_not_divide_by_zero():
+    """Found by review: a pair whose separation is ~1e-16 (the witness points coincide after rounding)
+    raised ZeroDivisionError when the direction was normalised."""
+    P, S = ConvexPolygon.regular(12, 1.5), Superellipse(2.0, 1.0, 6)
+    xa = np.array([0.0, 0.0, -0.7829593859686614])
+    xb = np.array([-3.0857040497514263, 1.6531374693508243, 0.006166340936847536])
+    res = min_distance(P, xa, S, xb)
+    assert np.isfinite(res.distance) and res.distance <= 1e-12
+    assert np.all(np.isfinite(res.direction)) and abs(np.linalg.norm(res.direction) - 1) < 1e-12
+    out = DistanceBatch([P, S]).compute(np.array([xa, xb]), [[0, 1]], lookahead=0.5)
+    assert np.all(np.isfinite(out.raw))
+
+
 # ================================================================================================
 # Almost-active pieces of mixed pairs (the shield's lookahead rows)
 # ================================================================================================
