@@ -95,7 +95,8 @@ def dense_to_csr(C):
 @njit(cache=True)
 def mark_violated(indptr, indices, data, v, lo, hi, tol, in_set):
     """Add to ``in_set`` every row outside it that ``v`` violates by more than ``tol (1 + |bound|)``.
-    Returns the number added, or -1 if a violated row has no entries (the QP is infeasible)."""
+    Returns the number added; -1 if a violated row has no entries (the QP is infeasible), -2 if a row's
+    value or bound is NaN (or its value infinite)."""
     added = 0
     for r in range(indptr.shape[0] - 1):
         if in_set[r]:
@@ -103,7 +104,11 @@ def mark_violated(indptr, indices, data, v, lo, hi, tol, in_set):
         s = 0.0
         for k in range(indptr[r], indptr[r + 1]):
             s += data[k] * v[indices[k]]
-        if lo[r] - s > tol * (1.0 + abs(lo[r])) or s - hi[r] > tol * (1.0 + abs(hi[r])):
+        if not (np.isfinite(s) and lo[r] == lo[r] and hi[r] == hi[r]):
+            return -2  # NaN / inf in the data
+        bad = (lo[r] > s and (lo[r] == np.inf or lo[r] - s > tol * (1.0 + abs(lo[r])))) or (
+            hi[r] < s and (hi[r] == -np.inf or s - hi[r] > tol * (1.0 + abs(hi[r]))))
+        if bad:
             if indptr[r + 1] == indptr[r]:
                 return -1
             in_set[r] = True
@@ -130,6 +135,11 @@ def split_components(indptr, indices, data, rows, n_var):
     """
     parent = np.arange(n_var)
     used = np.zeros(n_var, np.bool_)
+    for t in range(rows.shape[0]):
+        if indptr[rows[t] + 1] == indptr[rows[t]]:
+            raise ValueError("rows: a row with no entries belongs to no group")
+        if t > 0 and rows[t] <= rows[t - 1]:
+            raise ValueError("rows: must be strictly increasing")
     for t in range(rows.shape[0]):
         r = rows[t]
         a0 = indices[indptr[r]]
@@ -191,16 +201,21 @@ def split_components(indptr, indices, data, rows, n_var):
 @njit(cache=True)
 def max_violation(indptr, indices, data, v, lo, hi, vlo, vhi):
     """The largest violation of ``lo <= A v <= hi`` and ``vlo <= v <= vhi``, and the scale
-    ``1 + max |finite lo|`` the post-solve check measures it against."""
+    ``1 + max |finite lo|`` the post-solve check measures it against; inf when a value or bound is NaN
+    (or a value infinite)."""
     viol = 0.0
     scale = 0.0
     for r in range(indptr.shape[0] - 1):
         s = 0.0
         for k in range(indptr[r], indptr[r + 1]):
             s += data[k] * v[indices[k]]
+        if not (np.isfinite(s) and lo[r] == lo[r] and hi[r] == hi[r]):
+            return np.inf, 1.0  # NaN or inf anywhere fails the check
         viol = max(viol, lo[r] - s, s - hi[r])
         if np.isfinite(lo[r]):
             scale = max(scale, abs(lo[r]))
     for a in range(v.shape[0]):
+        if not (np.isfinite(v[a]) and vlo[a] == vlo[a] and vhi[a] == vhi[a]):
+            return np.inf, 1.0
         viol = max(viol, vlo[a] - v[a], v[a] - vhi[a])
     return viol, 1.0 + scale

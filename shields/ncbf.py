@@ -67,7 +67,8 @@ class ShieldConfig:
     formulation: str = "envelope"
     """'envelope' (value-function gradient), 'paper' ((35) for polygon pairs, (16)/(23) otherwise)."""
     backend: str = "daqp"
-    """QP back-end: 'daqp' or 'osqp'."""
+    """QP back-end: 'daqp' (default; dense solves of the interacting groups, see :mod:`shields.qp`) or
+    'osqp' (the whole sparse QP, set up once per sparsity pattern)."""
     eps: float = 1e-3
     """epsilon of the almost-active sets (22) and of (35d)."""
     big_m: float = 1e3
@@ -111,6 +112,7 @@ class ShieldReport:
     num_pairs: int
     num_rows: int
     rebuilds: int
+    """Solver set-ups so far (OSQP: one per new sparsity pattern; daqp needs none)."""
     pair_h: Array = field(repr=False)
     """h per enforced pair (in the order of ``pairs``)."""
     pairs: NDArray[np.int64] = field(repr=False)

@@ -90,6 +90,8 @@ class DaqpBackend(QPBackend):
               vhi: Array) -> QPSolution:
         n_var = Hd.shape[0]
         self.last_rounds = self.last_groups = self.last_largest = 0
+        if not np.all(vlo <= vhi):  # also NaN bounds
+            return QPSolution(None, "infeasible (an empty or undefined variable bound)")
         if n_var <= self.dense_below and A.shape[0] > 0:
             return self._dense(Hd, c, A.toarray(), lo, hi, vlo, vhi)
         v = np.clip(-c / Hd, vlo, vhi)
@@ -97,8 +99,10 @@ class DaqpBackend(QPBackend):
         solved: dict[bytes, Array] = {}
         while True:
             added = mark_violated(A.indptr, A.indices, A.data, v, lo, hi, self.add_tol, in_set)
-            if added < 0:
+            if added == -1:
                 return QPSolution(None, "infeasible (a constraint row with no variable in it)")
+            if added < 0:
+                return QPSolution(None, "non-finite constraint data")
             if added == 0:
                 return QPSolution(v, "solved")
             self.last_rounds += 1
@@ -129,7 +133,7 @@ class OsqpBackend(QPBackend):
     name: str = "osqp"
     rebuilds: int = 0
     _solver: Any = field(default=None, repr=False)
-    _pattern: tuple[bytes, bytes] | None = field(default=None, repr=False)
+    _pattern: tuple[tuple[int, int], bytes, bytes] | None = field(default=None, repr=False)
 
     def __getstate__(self) -> dict[str, Any]:
         d = dict(self.__dict__)
@@ -151,7 +155,7 @@ class OsqpBackend(QPBackend):
         P = sp.diags(Hd, format="csc")
         lo_ = np.maximum(np.concatenate([vlo, lo]), -1e20)
         hi_ = np.minimum(np.concatenate([vhi, hi]), 1e20)
-        pattern = (M.indptr.tobytes(), M.indices.tobytes())
+        pattern = (M.shape, M.indptr.tobytes(), M.indices.tobytes())
         sink = io.StringIO()
         with contextlib.redirect_stdout(sink), _quiet_fd():
             if self._solver is None or pattern != self._pattern:

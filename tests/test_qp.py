@@ -220,3 +220,54 @@ def test_crowd_step_equals_the_whole_qp():
     uo, ro = fo.certify(X, U)
     assert ro.status == "solved"
     np.testing.assert_allclose(uo, Us, atol=1e-5)
+
+
+def test_bad_data_is_never_reported_solved():
+    """Found by review: NaN in a row, a NaN or empty variable bound, a row that can never hold: the
+    working set reports them, and the post-solve check (``max_violation``) fails them whatever a
+    solver returned."""
+    from shields._sparse import max_violation
+
+    n = 4
+    C = np.array([[1.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 1.0]])
+    lo, hi = np.array([1.0, 1.0]), np.full(2, np.inf)
+    vlo, vhi = np.full(n, -5.0), np.full(n, 5.0)
+    Hd, c = np.full(n, 2.0), np.zeros(n)
+    A = RowMatrix.from_dense(C)
+    good = DaqpBackend(dense_below=0).solve(Hd, c, A, lo, hi, vlo, vhi)
+    assert good.status == "solved"
+    assert max_violation(A.indptr, A.indices, A.data, good.x, lo, hi, vlo, vhi)[0] <= 1e-9
+    # NaN coefficient / bound / solution
+    A_nan = RowMatrix(A.indptr, A.indices, np.where(np.arange(A.data.size) == 0, np.nan, A.data), n)
+    assert DaqpBackend(dense_below=0).solve(Hd, c, A_nan, lo, hi, vlo, vhi).x is None
+    assert max_violation(A_nan.indptr, A_nan.indices, A_nan.data, good.x, lo, hi, vlo, vhi)[0] == np.inf
+    lo_nan = np.array([np.nan, 1.0])
+    assert DaqpBackend(dense_below=0).solve(Hd, c, A, lo_nan, hi, vlo, vhi).x is None
+    assert max_violation(A.indptr, A.indices, A.data, good.x, lo_nan, hi, vlo, vhi)[0] == np.inf
+    assert max_violation(A.indptr, A.indices, A.data, np.full(n, np.nan), lo, hi, vlo, vhi)[0] == np.inf
+    # an empty box, and a row bound of +inf (never satisfiable)
+    for dense_below in (0, 10**9):
+        be = DaqpBackend(dense_below=dense_below)
+        assert be.solve(Hd, c, A, lo, hi, np.array([1.0, -5, -5, -5]), np.array([0.0, 5, 5, 5])).x is None
+        assert be.solve(Hd, c, A, lo, hi, np.array([np.nan, -5, -5, -5]), vhi).x is None
+    sol = DaqpBackend(dense_below=0).solve(Hd, c, A, np.array([np.inf, 1.0]), hi, vlo, vhi)
+    assert sol.x is None or max_violation(A.indptr, A.indices, A.data, sol.x, np.array([np.inf, 1.0]), hi, vlo,
+                                          vhi)[0] > 1e-7
+    # the group split refuses rows it cannot place
+    E = RowMatrix.from_dense(np.array([[1.0, 0.0], [0.0, 0.0]]))
+    with pytest.raises(ValueError, match="rows"):
+        split_components(E.indptr, E.indices, E.data, np.array([0, 1]), 2)
+
+
+def test_osqp_sets_up_again_when_only_empty_rows_change():
+    """Found by review: the pattern key must include the shape; an empty row changes no index array
+    but does change the bounds, and ``0 >= 1`` must be reported infeasible."""
+    n = 4
+    Hd, c = np.full(n, 2.0), np.zeros(n)
+    vlo, vhi = np.full(n, -5.0), np.full(n, 5.0)
+    be = OsqpBackend()
+    one = RowMatrix.from_dense(np.array([[1.0, 1.0, 0.0, 0.0]]))
+    assert be.solve(Hd, c, one, np.array([1.0]), np.array([np.inf]), vlo, vhi).status == "solved"
+    two = RowMatrix.from_dense(np.array([[1.0, 1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0]]))
+    sol = be.solve(Hd, c, two, np.array([1.0, 1.0]), np.full(2, np.inf), vlo, vhi)
+    assert sol.x is None and be.rebuilds == 2
