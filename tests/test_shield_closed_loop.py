@@ -71,3 +71,46 @@ def test_doorway_ncbf_passes_where_bounding_discs_cannot():
     assert ours.reached.all() and ours.collision_events == 0 and ours.min_h.min() > 0
     assert not disc.reached.any() and disc.collision_events == 0
     assert disc.poses[-1, 0, 0] < 0.0  # still on the start side of the wall
+
+
+def test_crowd_of_50_through_itself_stays_apart():
+    """The working-set QP in closed loop: 50 robots of mixed shapes and dynamics on a grid, each driven
+    straight at another's start through the crowd (``benchmarks.shield.crowd``), 200 steps. With the
+    shield no pair ever touches (exact distances of all 1225 pairs at 4 points inside every step) and
+    no step falls back; without it the same crowd collides."""
+    from benchmarks.shield import crowd, crowd_steps
+    from convex_nav.distance import DistanceBatch
+
+    n, dt, steps = 50, 0.05, 200
+    filt, X0, goals = crowd(n)
+    batch = DistanceBatch(list(filt.shapes))
+    iu, ju = np.triu_indices(n, 1)
+    allp = np.ascontiguousarray(np.stack([iu, ju], axis=1), dtype=np.int64)
+
+    def substeps(X, Us):
+        for frac in (0.25, 0.5, 0.75, 1.0):
+            Y = X.copy()
+            for i, d in enumerate(filt.dynamics):
+                Y[i] = d.step_batch(X[i : i + 1], Us[i : i + 1, : d.input_dim], frac * dt)[0]
+            yield batch.compute(Y, allp, validate=False).h.min()
+
+    worst, fallbacks, split = np.inf, 0, 0
+    for X, _U, Us, rep, _ in crowd_steps(filt, X0, goals, steps, dt):
+        worst = min(worst, *substeps(X, Us))
+        fallbacks += rep.fallback
+        split += filt.backend.last_groups > 1
+    assert worst > 0.0 and fallbacks == 0
+    assert split > steps // 4  # the crowd's QP was split into groups on many steps
+    # the nominal inputs alone: the same crowd collides
+    worst_free = np.inf
+    X = X0.copy()
+    world = type("W", (), {})()
+    world.agents = [f"a{i}" for i in range(n)]
+    world.dynamics, world.goals, world.goal_headings = filt.dynamics, goals, None
+    for _ in range(steps):
+        world.poses = X
+        U = StraightLine()(world)
+        worst_free = min(worst_free, *substeps(X, U))
+        for i, d in enumerate(filt.dynamics):
+            X[i] = d.step_batch(X[i : i + 1], U[i : i + 1, : d.input_dim], dt)[0]
+    assert worst_free == 0.0
