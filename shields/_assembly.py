@@ -10,28 +10,29 @@ from convex_nav._layout import MAX_R
 
 
 @njit(cache=True)
-def _row(indices, data, p, ga, gb, i, j, F, G, offsets, mdims, n):
-    """Write one row's entries from position p; returns its drift term and the next position."""
+def _agent_part(indices, data, p, grad, a, F, G, offsets, mdims):
+    """Agent a's entries ``grad . g_a`` of a row from position p: its drift term and the next position."""
     d = 0.0
     for s in range(3):
-        d += ga[s] * F[i, s]
-    for c in range(mdims[i]):
+        d += grad[s] * F[a, s]
+    for c in range(mdims[a]):
         v = 0.0
         for s in range(3):
-            v += ga[s] * G[i, s, c]
-        indices[p] = offsets[i] + c
+            v += grad[s] * G[a, s, c]
+        indices[p] = offsets[a] + c
         data[p] = v
         p += 1
+    return d, p
+
+
+@njit(cache=True)
+def _row(indices, data, p, ga, gb, i, j, F, G, offsets, mdims, n):
+    """Write one row's entries from position p (agent i's, then agent j's unless j is an obstacle);
+    returns its drift term and the next position."""
+    d, p = _agent_part(indices, data, p, ga, i, F, G, offsets, mdims)
     if j < n:
-        for s in range(3):
-            d += gb[s] * F[j, s]
-        for c in range(mdims[j]):
-            v = 0.0
-            for s in range(3):
-                v += gb[s] * G[j, s, c]
-            indices[p] = offsets[j] + c
-            data[p] = v
-            p += 1
+        dj, p = _agent_part(indices, data, p, gb, j, F, G, offsets, mdims)
+        d += dj
     return d, p
 
 
