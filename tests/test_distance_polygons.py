@@ -87,6 +87,15 @@ def test_multipliers_match_independent_dual_solve(A, B, xs):
     val, la, lb = ref.polygon_dual(A, xa, B, xb)
     L = length_scale(A, B)
     assert val == pytest.approx(res.h, abs=1e-8 * L * L)
+    if res.intersecting:
+        # touching / overlapping: the dual optimum (value 0) need not be unique (Lem. 9 asks for
+        # separated sets; a vertex-on-vertex contact has a ray of them), so the solver's multipliers
+        # cannot be compared; ours (zero) must be dual optimal
+        Aa, ba = ref.world_halfspaces(A, xa)
+        Ab, bb = ref.world_halfspaces(B, xb)
+        assert np.all(res.multipliers_a == 0.0) and np.all(res.multipliers_b == 0.0)
+        assert ref.dual_value(Aa, ba, Ab, bb, res.multipliers_a, res.multipliers_b) == pytest.approx(val, abs=1e-8 * L * L)
+        return
     lam_scale = max(1.0, np.max(la, initial=0.0), np.max(lb, initial=0.0))
     assert np.max(np.abs(res.multipliers_a - la)) <= 1e-6 * lam_scale
     assert np.max(np.abs(res.multipliers_b - lb)) <= 1e-6 * lam_scale
