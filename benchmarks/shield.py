@@ -96,14 +96,14 @@ def _scenario_run(name: str, steps: int, ref_states: int, rounds: int = 5, repea
     runs = [simulate(sc, 0, "ncbf", Proportional(), steps=steps, timings=True) for _ in range(repeats)]
     run = runs[0]
     split = np.concatenate([np.array(r.split_us) for r in runs])
-    active = split[:, 0] > 0  # steps with at least one pair in range
-    tot = np.concatenate([np.array(r.step_us) for r in runs])[active]
-    active = active[: len(run.step_us)]
+    timed = split[:, 0] > 0  # steps with at least one pair in range, over all runs
+    tot = np.concatenate([np.array(r.step_us) for r in runs])[timed]
+    active = np.array(run.split_us)[:, 0] > 0  # the same, in the first run (its states are reused below)
     out = {
         f"{name}_step_us": float(np.median(tot)),
         f"{name}_step_p99_us": float(np.percentile(tot, 99)),
-        f"{name}_distance_us": float(np.median(split[split[:, 0] > 0, 0])),
-        f"{name}_qp_us": float(np.median(split[split[:, 0] > 0, 1])),
+        f"{name}_distance_us": float(np.median(split[timed, 0])),
+        f"{name}_qp_us": float(np.median(split[timed, 1])),
         f"{name}_steps_timed": int(tot.shape[0]),
         f"{name}_run_medians_us": [float(np.median(np.array(r.step_us)[active])) for r in runs],
     }

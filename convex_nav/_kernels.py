@@ -541,6 +541,55 @@ def _point_segment(qx, qy, ax, ay, bx, by):
 
 
 @njit(cache=True)
+def _best_axis(n, N, O, m, W):
+    """Separating-axis test over one polygon's n edge normals N (offsets O) against the other's m world
+    vertices W: the largest separation min_W n.w - o and its edge (the first on ties)."""
+    best = -_INF
+    kbest = 0
+    for k in range(n):
+        mn = _INF
+        for j in range(m):
+            v = N[k, 0] * W[j, 0] + N[k, 1] * W[j, 1]
+            if v < mn:
+                mn = v
+        sep = mn - O[k]
+        if sep > best:
+            best = sep
+            kbest = k
+    return best, kbest
+
+
+@njit(cache=True)
+def _nearest_vertex_edge(n, V, m, W):
+    """The nearest pair of a vertex of V (n vertices) and a point on an edge of W (m vertices):
+    squared distance, the vertex, the edge point (the first on ties)."""
+    d2 = _INF
+    vx = vy = wx = wy = 0.0
+    for i in range(n):
+        for j in range(m):
+            j2 = (j + 1) % m
+            q, cx, cy = _point_segment(V[i, 0], V[i, 1], W[j, 0], W[j, 1], W[j2, 0], W[j2, 1])
+            if q < d2:
+                d2 = q
+                vx, vy, wx, wy = V[i, 0], V[i, 1], cx, cy
+    return d2, vx, vy, wx, wy
+
+
+@njit(cache=True)
+def _vertex_inside(n, V, m, N, O, tol):
+    """The first of V's n vertices inside the polygon with m half-planes N . z <= O (within tol)."""
+    for i in range(n):
+        inside = True
+        for k in range(m):
+            if N[k, 0] * V[i, 0] + N[k, 1] * V[i, 1] - O[k] > tol:
+                inside = False
+                break
+        if inside:
+            return True, V[i, 0], V[i, 1]
+    return False, 0.0, 0.0
+
+
+@njit(cache=True)
 def _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, lb):
     VA = np.empty((na, 2))
     NA = np.empty((na, 2))
@@ -551,29 +600,12 @@ def _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, 
     _world_poly(na, ra, pa[0], pa[1], ca, sa, VA, NA, OA)
     _world_poly(nb, rb, pb[0], pb[1], cb, sb, VB, NB, OB)
     # separating axis test: sep(u) = min_B u.b - max_A u.a, u from A to B
-    best = -_INF
-    bux = 1.0
-    buy = 0.0
-    for k in range(na):
-        m = _INF
-        for j in range(nb):
-            v = NA[k, 0] * VB[j, 0] + NA[k, 1] * VB[j, 1]
-            if v < m:
-                m = v
-        sep = m - OA[k]
-        if sep > best:
-            best = sep
-            bux, buy = NA[k, 0], NA[k, 1]
-    for k in range(nb):
-        m = _INF
-        for i in range(na):
-            v = NB[k, 0] * VA[i, 0] + NB[k, 1] * VA[i, 1]
-            if v < m:
-                m = v
-        sep = m - OB[k]
-        if sep > best:
-            best = sep
-            bux, buy = -NB[k, 0], -NB[k, 1]
+    best, ka_ = _best_axis(na, NA, OA, nb, VB)
+    bux, buy = NA[ka_, 0], NA[ka_, 1]
+    sep_b, kb_ = _best_axis(nb, NB, OB, na, VA)
+    if sep_b > best:
+        best = sep_b
+        bux, buy = -NB[kb_, 0], -NB[kb_, 1]
     for k in range(MAX_R):
         la[k] = 0.0
         lb[k] = 0.0
@@ -586,20 +618,10 @@ def _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, 
     zbx = 0.0
     zby = 0.0
     if best > 0.0:
-        for i in range(na):
-            for j in range(nb):
-                j2 = (j + 1) % nb
-                q, cx, cy = _point_segment(VA[i, 0], VA[i, 1], VB[j, 0], VB[j, 1], VB[j2, 0], VB[j2, 1])
-                if q < d2:
-                    d2 = q
-                    zax, zay, zbx, zby = VA[i, 0], VA[i, 1], cx, cy
-        for j in range(nb):
-            for i in range(na):
-                i2 = (i + 1) % na
-                q, cx, cy = _point_segment(VB[j, 0], VB[j, 1], VA[i, 0], VA[i, 1], VA[i2, 0], VA[i2, 1])
-                if q < d2:
-                    d2 = q
-                    zax, zay, zbx, zby = cx, cy, VB[j, 0], VB[j, 1]
+        d2, zax, zay, zbx, zby = _nearest_vertex_edge(na, VA, nb, VB)
+        q, zbx2, zby2, zax2, zay2 = _nearest_vertex_edge(nb, VB, na, VA)
+        if q < d2:
+            d2, zax, zay, zbx, zby = q, zax2, zay2, zbx2, zby2
         if d2 <= (1e-15 * scale) ** 2:
             best = 0.0
     if best <= 0.0:
@@ -607,30 +629,9 @@ def _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, 
         o[O_INT] = 1.0
         o[O_PEN] = -best
         o[O_U], o[O_U + 1] = bux, buy
-        found = False
-        zx = 0.0
-        zy = 0.0
-        for i in range(na):
-            inside = True
-            for k in range(nb):
-                if NB[k, 0] * VA[i, 0] + NB[k, 1] * VA[i, 1] - OB[k] > tol:
-                    inside = False
-                    break
-            if inside:
-                zx, zy = VA[i, 0], VA[i, 1]
-                found = True
-                break
+        found, zx, zy = _vertex_inside(na, VA, nb, NB, OB, tol)
         if not found:
-            for j in range(nb):
-                inside = True
-                for k in range(na):
-                    if NA[k, 0] * VB[j, 0] + NA[k, 1] * VB[j, 1] - OA[k] > tol:
-                        inside = False
-                        break
-                if inside:
-                    zx, zy = VB[j, 0], VB[j, 1]
-                    found = True
-                    break
+            found, zx, zy = _vertex_inside(nb, VB, na, NA, OA, tol)
         if not found:
             # an edge-edge crossing
             for i in range(na):
@@ -817,16 +818,14 @@ def _edge_toward(kind, cnt, row, c, s, ux, uy):
     """The polygon edge whose world outward normal is closest to (ux, uy), and that normal's angle."""
     best = -_INF
     e = -1
+    bx = by = 0.0
     for k in range(cnt):
         nx = c * row[POLY_N + 2 * k] - s * row[POLY_N + 2 * k + 1]
         ny = s * row[POLY_N + 2 * k] + c * row[POLY_N + 2 * k + 1]
         v = nx * ux + ny * uy
         if v > best:
-            best = v
-            e = k
-    nx = c * row[POLY_N + 2 * e] - s * row[POLY_N + 2 * e + 1]
-    ny = s * row[POLY_N + 2 * e] + c * row[POLY_N + 2 * e + 1]
-    return e, nx, ny
+            best, e, bx, by = v, k, nx, ny
+    return e, bx, by
 
 
 KINK_DPSI = 1e-8

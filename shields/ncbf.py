@@ -183,11 +183,11 @@ class NCBFFilter:
         self._F = np.zeros((n, 3))
         self._G = np.zeros((n, 3, self.m_max))
         # models whose f and g do not depend on the pose are evaluated once, here
+        origin = np.zeros((n, 3))
         for d, ix in self._groups:
             if d.pose_independent:
-                k = len(range(n)[ix]) if isinstance(ix, slice) else len(ix)
-                self._F[ix] = d.f_batch(np.zeros((k, 3)))
-                self._G[ix, :, : d.input_dim] = d.g_batch(np.zeros((k, 3)))
+                self._F[ix] = d.f_batch(origin[ix])
+                self._G[ix, :, : d.input_dim] = d.g_batch(origin[ix])
         self._pose_groups = [(d, ix) for d, ix in self._groups if not d.pose_independent]
 
     # ------------------------------------------------------------------------------------------

@@ -11,13 +11,28 @@ from typing import Any
 import numpy as np
 
 
-def plot_pairwise_h(pair_h: np.ndarray, dt: float, margin: float, path: str | Path, labels: list[str] | None = None,
-                    title: str = "") -> Path:
-    """Fig. 5: every pairwise h over time (left) and the minimum over pairs (right), log y, margin line."""
+def _pyplot() -> Any:
+    """matplotlib.pyplot on the file-only Agg back-end (imported when a plot is asked for)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(plt: Any, fig: Any, path: str | Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_pairwise_h(pair_h: np.ndarray, dt: float, margin: float, path: str | Path, labels: list[str] | None = None,
+                    title: str = "") -> Path:
+    """Fig. 5: every pairwise h over time (left) and the minimum over pairs (right), log y, margin line."""
+    plt = _pyplot()
 
     t = np.arange(pair_h.shape[0]) * dt
     fig, ax = plt.subplots(1, 2, figsize=(11, 4), constrained_layout=True)
@@ -33,11 +48,7 @@ def plot_pairwise_h(pair_h: np.ndarray, dt: float, margin: float, path: str | Pa
     if labels is not None and len(labels) <= 12:
         ax[0].legend(fontsize=7, ncol=2)
     fig.suptitle(title or "pairwise squared minimum distance h")
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
 
 
 def plot_min_h(curves: dict[str, tuple[np.ndarray, np.ndarray]], margin: float, path: str | Path,
@@ -45,10 +56,7 @@ def plot_min_h(curves: dict[str, tuple[np.ndarray, np.ndarray]], margin: float, 
     """The smallest pairwise h over time of several runs in one figure (log y, margin line; Fig. 5 right).
 
     ``curves`` maps a label to ``(t, min_h)``; values are floored at 1e-6 so contact (h = 0) shows."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
 
     fig, ax = plt.subplots(figsize=(7, 4), constrained_layout=True)
     for label, (t, h) in curves.items():
@@ -59,20 +67,13 @@ def plot_min_h(curves: dict[str, tuple[np.ndarray, np.ndarray]], margin: float, 
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
     ax.set_title(title or "smallest pairwise h")
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
 
 
 def plot_snapshots(shapes: list[Any], poses: np.ndarray, goals: np.ndarray, path: str | Path, every: int = 40,
                    obstacles: tuple[Any, ...] = (), obstacle_poses: np.ndarray | None = None, title: str = "") -> Path:
     """Fig. 1: the robots' exact outlines every ``every`` steps, start 'o', goal '*'."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
 
     fig, ax = plt.subplots(figsize=(8, 5), constrained_layout=True)
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
@@ -94,21 +95,14 @@ def plot_snapshots(shapes: list[Any], poses: np.ndarray, goals: np.ndarray, path
         ax.fill(b[:, 0], b[:, 1], color="0.4")
     ax.set_aspect("equal")
     ax.set_title(title)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
 
 
 def animate(shapes: list[Any], poses: np.ndarray, goals: np.ndarray, path: str | Path, every: int = 4,
             fps: int = 20) -> Path:
     """A GIF of the run (one frame every ``every`` steps)."""
     import imageio.v2 as imageio
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
 
     lo = poses[:, :, :2].min(axis=(0, 1)) - 3
     hi = poses[:, :, :2].max(axis=(0, 1)) + 3
