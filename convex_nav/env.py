@@ -328,6 +328,34 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
         a[:m] = np.clip((uu - self._u_mid[i, :m]) / self._u_half[i, :m], -1.0, 1.0)
         return a
 
+    def read_actions(self, actions: Any) -> Array:
+        """The joint action as an (n, M) float array in agent order, validated as :meth:`step` does
+        (``RuntimeError`` after the episode ended, ``ValueError`` naming the agent otherwise); nothing
+        changes. Wrappers call this before they act on an action."""
+        if not self.agents:
+            raise RuntimeError("step: the episode is over (or never started); call reset()")
+        return self._read_actions(actions)
+
+    def actions_to_inputs(self, actions: Array) -> Array:
+        """Physical inputs (n, M) for normalised joint actions (n, M): clipped to [-1, 1] and mapped onto
+        each agent's input box; zeros in the padding."""
+        a = np.clip(actions, -1.0, 1.0) * self._active
+        return (self._u_mid + a * self._u_half) * self._active
+
+    def inputs_to_actions(self, inputs: Array) -> Array:
+        """Normalised joint actions (n, M) (float64, so that the env applies the inputs exactly) for
+        physical inputs (n, M): the inverse map of :meth:`actions_to_inputs`, clipped, zeros in the padding."""
+        half = np.where(self._active > 0, self._u_half, 1.0)
+        return np.clip((inputs - self._u_mid) / half, -1.0, 1.0) * self._active
+
+    @property
+    def poses(self) -> Array:
+        """Current poses (n, 3), read-only (:attr:`world` gives copies of everything)."""
+        self._require_reset()
+        view = self._poses.view()
+        view.setflags(write=False)
+        return view
+
     def _check_action(self, agent: str, action: Any) -> NDArray[Any]:
         arr = action if type(action) is np.ndarray else np.asarray(action)
         if arr.shape != (self.action_dim,):

@@ -30,6 +30,12 @@ only shrinks the feasible set, and u = 0 stays feasible whenever h >= margin (dr
 
 ``paper`` -- the paper's formulations, eq. (35) for polygon pairs and (16)/(19) or (23) for pairs with a
 strictly convex shape; see :mod:`shields.paper`.
+
+``sampled`` (the default) -- the sampled-data formulation: the held input keeps every pair apart over the
+whole control period, not only at the sample; see :mod:`shields.sampled`.
+
+Both continuous-time formulations (``envelope``, ``paper``) bound the derivative at the sample only and
+leave pairs that already intersect out of the QP (h has no gradient there).
 """
 
 from __future__ import annotations
@@ -42,7 +48,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from convex_nav.distance import BatchResult
-from shields._assembly import envelope_rows
+from shields._assembly import envelope_rows, envelope_step
 from shields._sparse import RowMatrix
 
 if TYPE_CHECKING:
@@ -78,13 +84,35 @@ class Blocks:
     aux_weight: float = 1e-6
     predicted_hdot: Callable[[Array], Array] | None = None
     """Per kept pair, the h_dot lower bound the rows enforce, at a solution vector [u; aux]."""
+    period_bound: Callable[[Array], Array] | None = None
+    """Per pair, a certified lower bound of the signed distance over the whole held period at a solution
+    vector (the sampled-data formulation; None for the continuous-time ones)."""
     branches: list[tuple[Array, Array, Array, Array]] | None = None
     """Disjunctive constraints: alternative ``(aux_lo, aux_hi, lo, hi)`` for the same C (the first equal
     to the fields above); the filter solves each and keeps the feasible solution of least cost."""
 
 
+@dataclass
+class StepRows:
+    """A formulation's view of one step: the enforced pairs, their distances and the QP rows."""
+
+    pairs: NDArray[np.int64]
+    """(P, 2) pairs within the enforcement radius (indices into agents + obstacles)."""
+    h: Array
+    """(P,) squared minimum distance (0 for intersecting pairs)."""
+    distance: Array
+    """(P,) signed distance (minus the penetration depth for intersecting pairs)."""
+    h_min: Array
+    """(n,) smallest h of each agent (inf if it has no pair in range)."""
+    colliding: bool
+    blocks: Blocks | None
+    """None when no pair is in range."""
+
+
 class Formulation:
     name = "base"
+    needs_held_input_bounds = False
+    """The formulation relies on the held-input contract of :mod:`convex_nav.dynamics.base`."""
 
     def __init__(self, filt: NCBFFilter):
         self.filt = filt
@@ -92,11 +120,54 @@ class Formulation:
     def build(self, ctx: PairContext) -> Blocks:
         raise NotImplementedError
 
+    def step(self, X: Array, F: Array, G: Array) -> StepRows:
+        """Pairs, distances and rows at poses X (drift F, input matrices G): broad phase, one batched
+        distance call, then :meth:`build` on the pairs that do not intersect."""
+        f = self.filt
+        pairs = f.candidate_pairs(X)
+        h_min = np.full(f.n, np.inf)
+        if pairs.shape[0] == 0:
+            return StepRows(pairs, np.zeros(0), np.zeros(0), h_min, False, None)
+        res = f.distances(X, pairs)
+        h = res.h.copy()
+        inter = res.intersecting.copy()
+        np.minimum.at(h_min, pairs[:, 0], h)
+        ag = pairs[:, 1] < f.n
+        np.minimum.at(h_min, pairs[ag, 1], h[ag])
+        ok = ~inter
+        f._warm[pairs[ok, 0], pairs[ok, 1]] = res.direction[ok]
+        dist = np.where(inter, -res.penetration, res.distance)
+        keep = np.flatnonzero(ok)
+        blocks = self.build(PairContext(f, X, F, G, pairs, res, keep))
+        return StepRows(pairs, h, dist, h_min, bool(inter.any()), blocks)
+
 
 class EnvelopeFormulation(Formulation):
     """One row per pair and extreme witness pair: ``grad_x h . (f + g u) >= -alpha(h - margin)``."""
 
     name = "envelope"
+
+    def step(self, X: Array, F: Array, G: Array) -> StepRows:
+        f = self.filt
+        if f.custom_alpha:
+            return super().step(X, F, G)
+        # linear alpha: broad phase, distances and rows in one compiled call
+        cfg = f.config
+        P = f._all_poses
+        P[: f.n] = X
+        b = f._batch
+        (pairs, out, _la, _lb, _ca, _cb, h_min, colliding, _keep, indptr, indices, data, lo, drift,
+         starts) = envelope_step(f._cand, P, f.radii, f.radius, b.kinds, b.counts, b.rows, f._warm,
+                                 float(cfg.lookahead), float(cfg.margin), float(cfg.alpha), F, G, f.u_offsets,
+                                 f.m_dims, f.n)
+        h = out[:, 1]  # convex_nav._kernels.O_H
+        dist = np.where(out[:, 3] > 0.5, -out[:, 2], out[:, 0])  # O_INT, O_PEN, O_DIST
+        if pairs.shape[0] == 0:
+            return StepRows(pairs, h, dist, h_min, False, None)
+        C = RowMatrix(indptr, indices, data, f.n_u)
+        blocks = Blocks(C=C, lo=lo, hi=np.full(C.shape[0], np.inf),
+                        predicted_hdot=min_over_rows(C, drift, starts, f.n_u))
+        return StepRows(pairs, h, dist, h_min, bool(colliding), blocks)
 
     def build(self, ctx: PairContext) -> Blocks:
         f = self.filt
@@ -130,7 +201,14 @@ def _paper(filt: NCBFFilter) -> Formulation:
     return PaperFormulation(filt)
 
 
+def _sampled(filt: NCBFFilter) -> Formulation:
+    from shields.sampled import SampledFormulation
+
+    return SampledFormulation(filt)
+
+
 FORMULATIONS: dict[str, Callable[[Any], Formulation]] = {
+    "sampled": _sampled,
     "envelope": EnvelopeFormulation,
     "paper": _paper,
 }

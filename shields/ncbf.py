@@ -3,29 +3,45 @@
 ``NCBFFilter.certify(poses, u_nominal) -> (u_safe, report)`` works without an environment. Per step:
 
 1. broad phase: agent-agent and agent-obstacle pairs whose bounding discs are within the enforcement
-   radius ``radius`` (Sec. VIII-C.1) enter the QP;
-2. one batched call of the exact distance core gives h, the multipliers and the witness sets;
+   radius (Sec. VIII-C.1) enter the QP;
+2. one batched call of the exact distance core gives h, the direction of separation, the multipliers and
+   the witness sets;
 3. a :class:`~shields.formulations.Formulation` turns each pair into linear constraints on the stacked
-   inputs (and its own auxiliary variables) that enforce ``h_dot >= -alpha(h - margin)`` (Rem. 5);
-4. the QP ``min ||u - u_nom||^2`` subject to those rows and ``u in U`` is solved; the returned u is
-   re-checked against its constraints. If the QP is infeasible, the solver fails or the check fails,
-   the known-safe input ``u = 0`` is applied (for the driftless models here ``x_dot = 0``, so no pair
-   gets closer), flagged in the report and counted.
+   inputs (and its own auxiliary variables). The default, ``"sampled"`` (:mod:`shields.sampled`), keeps
+   every pair apart over the whole period ``dt`` for which the input is held, pairs already in contact
+   included (they are pushed apart through their signed distance); ``"envelope"`` and ``"paper"`` are the
+   continuous-time conditions ``h_dot >= -alpha(h - margin)`` at the sample (Rem. 5);
+4. the QP ``min ||u - u_nom||^2`` subject to those rows and ``u in U`` is solved, with the inequality rows
+   tightened by ``TIGHTEN (1 + |bound|)`` wherever the stop input allows (so an exact solver's answer
+   meets the untightened rows despite its tolerance), and accepted if it meets the tightened rows to
+   ``check_tol (1 + |bound|)``;
+5. if it is infeasible (a pair below the margin that cannot be pushed out at the decay rate), the
+   *relaxed* QP is solved: every row the stop input violates is relaxed to pass through the stop input
+   (so that pair's bound can no longer drop below its value now) and keeps its target as a soft
+   constraint with a slack penalised by ``recovery_weight``; the largest slack is reported. For models
+   that can stop the relaxed QP is always feasible, so a world in trouble keeps moving out of it;
+6. only if a solver fails is the QP split into its independent groups of agents: each group is solved
+   on its own and the agents of a group that still fails get their stop input (``x_dot = 0``: no pair
+   of theirs gets closer), flagged in the report (``fallback``, ``held``) and counted.
 
-Enforcement radius: a pair outside ``radius`` is unconstrained for one step, during which its gap can
-shrink by at most ``dt * (v_i + v_j + r_i |w_i| + r_j |w_j|)``. Choose ``radius`` at least that bound
-for the fastest pair (plus the margin): then a pair enters the QP before it can reach ``h = margin``.
-``NCBFFilter.min_safe_radius(dt)`` computes it from the agents' input bounds.
+Models: every agent's model must have a stop input (``Dynamics.stop_input``); a model that cannot stop
+(a unicycle with ``v_min > 0``) has no certified fallback and is rejected at construction. The sampled
+formulation also needs the held-input contract (``Dynamics.held_input_bounds``).
 
-Pairs already intersecting (``h = 0``) cannot be constrained through h (its gradient vanishes); they are
-reported (``report.colliding``) and left out of the QP, so the others stay enforced.
+Enforcement radius: a pair outside the radius is unconstrained for one step, during which its gap can
+shrink by at most ``dt * (V_i + V_j)`` with ``V = speed_max + turn_rate_max * bounding_radius`` (every point
+of a body moves at most that fast). :meth:`NCBFFilter.min_safe_radius` is that bound for the two fastest
+agents plus ``sqrt(margin)``: a pair then enters the QP before it can reach the margin. The default radius is
+``max(6 m, min_safe_radius)``; an explicit radius below ``min_safe_radius`` raises ``ValueError``.
 
 Non-finite nominal inputs are rejected with ``ValueError`` naming the agent (the caller's bug should not
-be hidden); out-of-bound finite nominal inputs are fine -- the QP projects them into U.
+be hidden); finite out-of-bound nominal inputs are projected into U by the QP (entries beyond
+``1e6`` times an input's range from its box are first saturated there, so the QP's data stay finite).
 """
 
 from __future__ import annotations
 
+import numbers
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -36,22 +52,49 @@ from numpy.typing import ArrayLike, NDArray
 
 from convex_nav.distance import BatchResult, DistanceBatch
 from convex_nav.geometry import ConvexPolygon, Shape
-from shields._assembly import envelope_step, pairs_within
-from shields._sparse import RowMatrix, max_violation
-from shields.formulations import (
-    FORMULATIONS,
-    Blocks,
-    EnvelopeFormulation,
-    Formulation,
-    PairContext,
-    make_formulation,
-    min_over_rows,
-)
+from shields._assembly import pairs_within
+from shields._sparse import RowMatrix, split_components
+from shields.formulations import FORMULATIONS, Blocks, Formulation, StepRows, make_formulation
 from shields.qp import QPBackend, make_backend
 
 Array = NDArray[np.float64]
 
-__all__ = ["NCBFFilter", "ShieldConfig", "ShieldReport"]
+__all__ = ["NCBFFilter", "ShieldConfig", "ShieldReport", "min_safe_radius"]
+
+_SATURATE = 1e6  # nominal inputs beyond this many input ranges from the box are saturated there
+TIGHTEN = 1e-9
+"""Relative tightening of the inequality rows in the solve (module docstring, step 4): an exact solver's
+solution then meets the untightened rows despite its own tolerance (daqp's is 1e-10)."""
+
+
+def _real(value: Any, name: str, *, low: float = 0.0, strict: bool = True, none: bool = False) -> float | None:
+    """A finite real number (numpy scalars included, booleans not) above ``low`` (or at least it)."""
+    if value is None and none:
+        return None
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+        raise ValueError(f"{name}: must be a finite number, got {value!r}")
+    v = float(value)
+    if not np.isfinite(v) or (v <= low if strict else v < low):
+        rel = ">" if strict else ">="
+        raise ValueError(f"{name}: must be a finite number {rel} {low:g}, got {value!r}")
+    return v
+
+
+def _row_norms(D: Array) -> Array:
+    """Euclidean norm of every row without overflow for finite entries near the float limit."""
+    m = np.max(np.abs(D), axis=1)
+    safe = np.where(m > 0, m, 1.0)
+    with np.errstate(over="ignore"):
+        return m * np.sqrt(np.sum((D / safe[:, None]) ** 2, axis=1))
+
+
+def min_safe_radius(shapes: Sequence[Shape], dynamics: Sequence[Any], dt: float, margin: float) -> float:
+    """Smallest enforcement radius (m) such that no pair can go from outside it to ``h <= margin`` within
+    one held period ``dt``: ``dt (V_1 + V_2) + sqrt(margin)`` for the two fastest agents, with
+    ``V = speed_max + turn_rate_max * bounding_radius`` (static obstacles do not move)."""
+    speed = sorted(float(d.speed_max) + float(d.turn_rate_max) * s.bounding_radius for s, d in zip(shapes, dynamics))
+    top = speed[-2:] if len(speed) > 1 else speed + [0.0]
+    return float(dt) * float(sum(top)) + float(np.sqrt(margin))
 
 
 @dataclass(frozen=True)
@@ -59,39 +102,51 @@ class ShieldConfig:
     """Parameters of the NCBF filter."""
 
     alpha: float = 1.0
-    """Gain of the linear class-K function alpha(h - margin) (eq. (7), Rem. 5)."""
+    """Gain of the linear class-K function alpha(h - margin) (eq. (7), Rem. 5); the sampled formulation
+    decays h towards the margin by ``1 - exp(-alpha dt)`` per period."""
     margin: float = 0.1
-    """epsilon_1^2 of Rem. 5 in m^2: the filter keeps h above it."""
-    radius: float = 6.0
-    """Enforcement radius R (m) between bounding discs (Sec. VIII-C.1)."""
-    formulation: str = "envelope"
-    """'envelope' (value-function gradient), 'paper' ((35) for polygon pairs, (16)/(23) otherwise)."""
+    """epsilon_1^2 of Rem. 5 in m^2: the filter keeps h above it (0 allowed: then pairs never touch)."""
+    radius: float | None = None
+    """Enforcement radius R (m) between bounding discs (Sec. VIII-C.1); None: ``max(6 m, min_safe_radius)``.
+    A radius below ``min_safe_radius`` raises ``ValueError``."""
+    dt: float = 0.1
+    """Control period (s) over which the safe input is held (zero-order hold); the wrappers set it to the
+    environment's ``dt``."""
+    formulation: str = "sampled"
+    """'sampled' (default: safe over the whole held period, :mod:`shields.sampled`), 'envelope'
+    (value-function gradient, continuous time) or 'paper' ((35) for polygon pairs, (16)/(23) otherwise)."""
     backend: str = "daqp"
     """QP back-end: 'daqp' (default; dense solves of the interacting groups, see :mod:`shields.qp`) or
     'osqp' (the whole sparse QP, set up once per sparsity pattern)."""
     eps: float = 1e-3
-    """epsilon of the almost-active sets (22) and of (35d)."""
+    """epsilon of the almost-active sets (22) and of (35d) ('paper')."""
     big_m: float = 1e3
-    """M of (23h) / (35e)."""
+    """M of (23h) / (35e) ('paper')."""
     check_tol: float = 1e-7
-    """Tolerance of the post-solve check of every constraint."""
+    """Tolerance of the post-solve check of every row and bound (relative: ``check_tol (1 + |bound|)``)."""
     lookahead: float = 0.5
-    """Polygon pairs: vertex-edge pieces within distance + lookahead (m) get rows of their own; set it to at
-    least the closing distance of a pair within one control period (the wrappers use that bound)."""
+    """'envelope': polygon pairs' vertex-edge pieces within distance + lookahead (m) get rows of their own
+    (set it to at least the closing distance of a pair within one control period)."""
+    recovery_weight: float = 1e4
+    """Weight of the squared slack in the relaxed QP (used only when the QP is infeasible)."""
     timings: bool = False
     """Record wall-clock timings in the report (off by default: reports stay deterministic)."""
 
     def __post_init__(self) -> None:
-        for name in ("alpha", "radius", "eps", "big_m", "check_tol"):
-            v = getattr(self, name)
-            if not isinstance(v, (int, float)) or not np.isfinite(v) or v <= 0:
-                raise ValueError(f"{name}: must be a positive finite number, got {v!r}")
-        if not isinstance(self.lookahead, (int, float)) or not np.isfinite(self.lookahead) or self.lookahead < 0:
-            raise ValueError(f"lookahead: must be a finite number >= 0, got {self.lookahead!r}")
-        if not isinstance(self.margin, (int, float)) or not np.isfinite(self.margin) or self.margin < 0:
-            raise ValueError(f"margin: must be a finite number >= 0, got {self.margin!r}")
-        if self.formulation not in FORMULATIONS:
+        for name in ("alpha", "dt", "eps", "big_m", "check_tol", "recovery_weight"):
+            object.__setattr__(self, name, _real(getattr(self, name), name))
+        object.__setattr__(self, "radius", _real(self.radius, "radius", none=True))
+        for name in ("lookahead", "margin"):
+            object.__setattr__(self, name, _real(getattr(self, name), name, strict=False))
+        if self.dt > 1e3:
+            raise ValueError(f"dt: must be at most 1000 s, got {self.dt!r}")
+        if not isinstance(self.timings, (bool, np.bool_)):
+            raise ValueError(f"timings: must be a bool, got {self.timings!r}")
+        object.__setattr__(self, "timings", bool(self.timings))
+        if not isinstance(self.formulation, str) or self.formulation not in FORMULATIONS:
             raise ValueError(f"formulation: unknown {self.formulation!r}; valid: {sorted(FORMULATIONS)}")
+        if not isinstance(self.backend, str):
+            raise ValueError(f"backend: must be a string, got {self.backend!r}")
         make_backend(self.backend)  # validates the name
 
 
@@ -100,8 +155,10 @@ class ShieldReport:
     """What one ``certify`` call did. Arrays are per agent unless said otherwise."""
 
     status: str
-    """'solved', 'unconstrained' (no pair in range), or 'fallback: <reason>'."""
+    """'solved', 'relaxed' (the QP was infeasible; the relaxed QP of the module docstring was solved),
+    'unconstrained' (no pair in range), or 'fallback: <reason>' (a solver failed; see ``held``)."""
     fallback: bool
+    """Some agents got their stop input because a solver failed (``held`` says which)."""
     intervened: NDArray[np.bool_]
     correction: Array
     """||u_safe - u_nominal|| per agent (physical units)."""
@@ -118,7 +175,17 @@ class ShieldReport:
     pairs: NDArray[np.int64] = field(repr=False)
     """Enforced pairs as indices into agents + obstacles (obstacle k has index n_agents + k)."""
     predicted_hdot: Array = field(repr=False)
-    """The lower bound on h_dot the QP enforced per pair, at the returned input."""
+    """The lower bound on h_dot the QP enforced per pair entering the QP, at the returned input (sampled
+    formulation: the secant bound over the period, see :mod:`shields.sampled`)."""
+    pair_distance: Array = field(default_factory=lambda: np.zeros(0), repr=False)
+    """Signed distance per enforced pair (minus the penetration depth for intersecting pairs)."""
+    period_bound: Array = field(default_factory=lambda: np.zeros(0), repr=False)
+    """Sampled formulation: per enforced pair a certified lower bound of the signed distance over the held
+    period at the returned input (empty for the continuous-time formulations)."""
+    slack: float = 0.0
+    """Largest slack of the relaxed QP (0 unless ``status == 'relaxed'``; units of the rows)."""
+    held: NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, np.bool_), repr=False)
+    """Agents given their stop input by the fallback."""
     timings: dict[str, float] | None = None
 
 
@@ -129,16 +196,24 @@ class NCBFFilter:
                  obstacles: Sequence[ConvexPolygon] = (), obstacle_poses: ArrayLike | None = None,
                  config: ShieldConfig | None = None, agent_names: Sequence[str] | None = None,
                  alpha_fn: Callable[[Array], Array] | None = None):
+        if config is not None and not isinstance(config, ShieldConfig):
+            raise ValueError(f"config: expected a ShieldConfig, got {type(config).__name__}")
         self.config = config or ShieldConfig()
         self.shapes = tuple(shapes)
         self.dynamics = tuple(dynamics)
         n = len(self.shapes)
         if n == 0:
             raise ValueError("shapes: at least one agent is needed")
+        for k, sh in enumerate(self.shapes):
+            if not isinstance(sh, Shape):
+                raise ValueError(f"shapes[{k}]: expected a convex_nav.geometry.Shape, got {type(sh).__name__}")
         if len(self.dynamics) != n:
             raise ValueError(f"dynamics: expected {n} models (one per shape), got {len(self.dynamics)}")
         self.obstacles = tuple(obstacles)
         m = len(self.obstacles)
+        for k, ob in enumerate(self.obstacles):
+            if not isinstance(ob, ConvexPolygon):
+                raise ValueError(f"obstacles[{k}]: expected a ConvexPolygon, got {type(ob).__name__}")
         if obstacle_poses is None:
             op = np.zeros((m, 3))
         else:
@@ -147,21 +222,46 @@ class NCBFFilter:
             raise ValueError(f"obstacle_poses: expected a finite array of shape ({m}, 3)")
         self.obstacle_poses = op
         self.names = tuple(agent_names) if agent_names is not None else tuple(f"agent_{i}" for i in range(n))
+        if len(self.names) != n:
+            raise ValueError(f"agent_names: expected {n} names, got {len(self.names)}")
         self.n = n
+        self._alpha_fn = alpha_fn
+        self._formulation: Formulation = make_formulation(self.config.formulation, self)
+        for i, d in enumerate(self.dynamics):
+            if getattr(d, "stop_input", None) is None:
+                raise ValueError(
+                    f"dynamics[{i}] ({d!r}, agent {self.names[i]!r}): the model has no input that stops it "
+                    "(e.g. a unicycle with v_min > 0), so the shield has no certified fallback for it; "
+                    "allow v_min <= 0")
+            if self._formulation.needs_held_input_bounds and not getattr(d, "held_input_bounds", False):
+                raise ValueError(
+                    f"dynamics[{i}] ({type(d).__name__}): the {self.config.formulation!r} formulation needs "
+                    "the held-input bounds of convex_nav.dynamics.base (held_input_bounds = True); use "
+                    "formulation='envelope' or 'paper'")
         self.m_dims = np.array([d.input_dim for d in self.dynamics], dtype=np.int64)
         self.m_max = int(self.m_dims.max())
         self.u_offsets = np.concatenate([[0], np.cumsum(self.m_dims)]).astype(np.int64)
         self.n_u = int(self.u_offsets[-1])
         self.u_low = np.concatenate([np.asarray(d.u_low, float) for d in self.dynamics])
         self.u_high = np.concatenate([np.asarray(d.u_high, float) for d in self.dynamics])
+        self.u_stop = np.concatenate([np.asarray(d.stop_input, float) for d in self.dynamics])
+        span = self.u_high - self.u_low
+        self._u_sat = (self.u_low - _SATURATE * span, self.u_high + _SATURATE * span)
         self._Hd = np.full(self.n_u, 2.0)  # the cost ||u - u_nom||^2 = 1/2 u' (2 I) u - 2 u_nom' u + const
         self.radii = np.array([s.bounding_radius for s in self.shapes] + [o.bounding_radius for o in self.obstacles])
+        need = self.min_safe_radius()
+        if self.config.radius is None:
+            self.radius = max(6.0, need)
+        elif self.config.radius < need:
+            raise ValueError(
+                f"radius: {self.config.radius:g} m is below min_safe_radius = {need:.4g} m for dt = "
+                f"{self.config.dt:g} s (a pair outside the radius could reach the margin within one period); "
+                "pass radius >= min_safe_radius or radius=None")
+        else:
+            self.radius = float(self.config.radius)
         self._batch = DistanceBatch(list(self.shapes) + list(self.obstacles))
         self._all_poses = np.zeros((n + m, 3))
         self._all_poses[n:] = op
-        self._formulation: Formulation = make_formulation(self.config.formulation, self)
-        self._alpha_fn = alpha_fn
-        self._fused = isinstance(self._formulation, EnvelopeFormulation) and alpha_fn is None
         self._backend: QPBackend | None = None
         # groups of agents sharing a dynamics model, for batched f and g
         groups: dict[Any, list[int]] = {}
@@ -173,7 +273,9 @@ class NCBFFilter:
             self._groups.append((d, slice(ix[0], ix[0] + len(ix)) if contiguous else np.array(ix, dtype=np.int64)))
         self._warm = np.zeros((n + m, n + m, 2))
         self._mask = np.arange(self.m_max)[None, :] < self.m_dims[:, None]
+        self._agent_of_var = np.repeat(np.arange(n), self.m_dims)
         self.fallback_count = 0
+        self.relaxed_count = 0
         self.steps = 0
         iu, ju = np.triu_indices(n, 1)
         self._aa_pairs = np.stack([iu, ju], axis=1).astype(np.int64)
@@ -202,22 +304,26 @@ class NCBFFilter:
             self._backend = make_backend(self.config.backend)
         return self._backend
 
+    @property
+    def formulation(self) -> Formulation:
+        return self._formulation
+
+    @property
+    def custom_alpha(self) -> bool:
+        """A class-K function other than the linear ``config.alpha * x`` was given."""
+        return self._alpha_fn is not None
+
     def alpha(self, x: Array) -> Array:
         """The class-K function applied to h - margin (linear by default)."""
         if self._alpha_fn is not None:
             return np.asarray(self._alpha_fn(x), dtype=np.float64)
         return self.config.alpha * x
 
-    def min_safe_radius(self, dt: float) -> float:
-        """Enforcement radius so that no pair can go from outside it to h <= margin in one step."""
-        speed = []
-        for d, s in zip(self.dynamics, self.shapes):
-            lim = np.maximum(np.abs(d.u_low), np.abs(d.u_high))
-            v = float(np.linalg.norm(lim[:-1]))
-            w = float(lim[-1])
-            speed.append(v + w * s.bounding_radius)
-        top = sorted(speed)[-2:] if len(speed) > 1 else speed + [0.0]
-        return dt * float(sum(top)) + float(np.sqrt(self.config.margin))
+    def min_safe_radius(self, dt: float | None = None) -> float:
+        """Enforcement radius so that no pair can go from outside it to h <= margin in one period
+        (``config.dt`` unless given); see :func:`min_safe_radius`."""
+        period = self.config.dt if dt is None else _real(dt, "dt")
+        return min_safe_radius(self.shapes, self.dynamics, float(period), self.config.margin)
 
     # ------------------------------------------------------------------------------------------
     def _check(self, poses: ArrayLike, u_nominal: ArrayLike) -> tuple[Array, Array]:
@@ -226,7 +332,10 @@ class NCBFFilter:
                 and u_nominal.dtype == np.float64 and np.isfinite(poses).all()
                 and np.isfinite(u_nominal[self._mask]).all()):
             return poses, u_nominal  # fast path: well-formed input (the checks below name the culprit)
-        X = np.asarray(poses, dtype=np.float64)
+        try:
+            X = np.asarray(poses, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"state: expected poses of shape ({self.n}, 3), got {type(poses).__name__}") from None
         if X.shape != (self.n, 3):
             raise ValueError(f"state: expected poses of shape ({self.n}, 3), got {X.shape}")
         bad = ~np.all(np.isfinite(X), axis=1)
@@ -239,13 +348,20 @@ class NCBFFilter:
                 raise ValueError(f"u_nominal: missing agents {missing}, unknown agents {extra}")
             rows = []
             for i, a in enumerate(self.names):
-                ui = np.asarray(u_nominal[a], dtype=np.float64).reshape(-1)
+                try:
+                    ui = np.asarray(u_nominal[a], dtype=np.float64).reshape(-1)
+                except (TypeError, ValueError):
+                    raise ValueError(f"u_nominal: agent {a!r} needs {self.m_dims[i]} numbers") from None
                 if ui.shape[0] < self.m_dims[i]:
                     raise ValueError(f"u_nominal: agent {a!r} needs {self.m_dims[i]} inputs, got {ui.shape[0]}")
                 rows.append(np.pad(ui[: self.m_dims[i]], (0, self.m_max - self.m_dims[i])))
             U = np.stack(rows)
         else:
-            U = np.asarray(u_nominal, dtype=np.float64)
+            try:
+                U = np.asarray(u_nominal, dtype=np.float64)
+            except (TypeError, ValueError):
+                raise ValueError(f"u_nominal: expected an array of shape ({self.n}, {self.m_max}), got "
+                                 f"{type(u_nominal).__name__}") from None
             if U.shape != (self.n, self.m_max):
                 raise ValueError(f"u_nominal: expected shape ({self.n}, {self.m_max}) (padded), got {U.shape}")
         bad = ~np.all(np.isfinite(U) | ~self._mask, axis=1)
@@ -254,28 +370,18 @@ class NCBFFilter:
         return X, U
 
     def _stack(self, U: Array) -> Array:
-        return U[self._mask]
+        return np.clip(U[self._mask], *self._u_sat)
 
     def _unstack(self, u: Array) -> Array:
         out = np.zeros((self.n, self.m_max))
         out[self._mask] = u
         return out
 
-    def _solve_qp(self, Hd: Array, c: Array, C: Array | RowMatrix, lo: Array, hi: Array, vlo: Array,
-                  vhi: Array) -> tuple[Array | None, str]:
-        """The (diagonal-cost) QP through the back-end; variables in no row are clipped to their bounds
-        (see :mod:`shields.qp` for how a large QP is split into the groups that interact)."""
-        A = C if isinstance(C, RowMatrix) else RowMatrix.from_dense(C)
-        if A.shape[0] == 0:
-            return np.clip(-c / Hd, vlo, vhi), "solved"
-        sol = self.backend.solve(Hd, c, A, lo, hi, vlo, vhi)
-        return sol.x, sol.status
-
     def candidate_pairs(self, X: Array) -> NDArray[np.int64]:
-        """Pairs (agent-agent, agent-obstacle) whose bounding discs are within ``radius``."""
+        """Pairs (agent-agent, agent-obstacle) whose bounding discs are within the enforcement radius."""
         P = self._all_poses
         P[: self.n] = X
-        return pairs_within(self._cand, P, self.radii, float(self.config.radius))
+        return pairs_within(self._cand, P, self.radii, self.radius)
 
     def distances(self, X: Array, pairs: NDArray[np.int64]) -> BatchResult:
         P = self._all_poses
@@ -301,104 +407,169 @@ class NCBFFilter:
         t0 = time.perf_counter() if cfg.timings else 0.0
         self.steps += 1
         u_nom = self._stack(U)
-        if self._fused:
-            # envelope formulation, linear alpha: broad phase, distances and rows in one compiled call
-            F, G = self.drift_and_input(X)
-            P = self._all_poses
-            P[: self.n] = X
-            b = self._batch
-            (pairs, out, _la, _lb, _ca, _cb, h_min, colliding, keep, indptr, indices, data, lo, drift,
-             starts) = envelope_step(self._cand, P, self.radii, float(cfg.radius), b.kinds, b.counts, b.rows,
-                                     self._warm, float(cfg.lookahead), float(cfg.margin), float(cfg.alpha), F, G,
-                                     self.u_offsets, self.m_dims, self.n)
-            C = RowMatrix(indptr, indices, data, self.n_u)
-            t1 = t2 = time.perf_counter() if cfg.timings else 0.0
-            h = out[:, 1]  # convex_nav._kernels.O_H
-            if pairs.shape[0] == 0:
-                return self._unconstrained(U, u_nom, h_min, pairs, t0)
-            blocks = Blocks(C=C, lo=lo, hi=np.full(C.shape[0], np.inf),
-                            predicted_hdot=min_over_rows(C, drift, starts, self.n_u))
-        else:
-            pairs = self.candidate_pairs(X)
-            h_min = np.full(self.n, np.inf)
-            if pairs.shape[0] == 0:
-                return self._unconstrained(U, u_nom, h_min, pairs, t0)
-            res = self.distances(X, pairs)
-            t1 = time.perf_counter() if cfg.timings else 0.0
-            h = res.h.copy()
-            inter = res.intersecting.copy()
-            np.minimum.at(h_min, pairs[:, 0], h)
-            ag = pairs[:, 1] < self.n
-            np.minimum.at(h_min, pairs[ag, 1], h[ag])
-            ok = ~inter
-            self._warm[pairs[ok, 0], pairs[ok, 1]] = res.direction[ok]
-            colliding = bool(inter.any())
-            keep = np.flatnonzero(~inter)
-            F, G = self.drift_and_input(X)
-            ctx = PairContext(self, X, F, G, pairs, res, keep)
-            blocks = self._formulation.build(ctx)
-            t2 = time.perf_counter() if cfg.timings else 0.0
-        n_var = self.n_u + blocks.n_aux
-        if blocks.n_aux:
-            c = np.concatenate([-2.0 * u_nom, np.zeros(blocks.n_aux)])
-            Hd = np.concatenate([self._Hd, np.full(blocks.n_aux, 2.0 * blocks.aux_weight)])
-        else:
-            c, Hd = -2.0 * u_nom, self._Hd
+        F, G = self.drift_and_input(X)
+        st = self._formulation.step(X, F, G)
+        t1 = time.perf_counter() if cfg.timings else 0.0
+        if st.blocks is None:
+            u = np.clip(u_nom, self.u_low, self.u_high)
+            zero = {"distance_s": 0.0, "assembly_s": 0.0, "qp_s": 0.0}
+            return self._finish(U, u, "unconstrained", st, None, None, 0.0, None, t0, zero)
+        blocks = st.blocks
+        v, status, slack, held = self._solve(blocks, u_nom)
+        t3 = time.perf_counter() if cfg.timings else 0.0
+        timings = {"distance_s": t1 - t0, "assembly_s": 0.0, "qp_s": t3 - t1} if cfg.timings else {}
+        return self._finish(U, v[: self.n_u].copy(), status, st, blocks, v, slack, held, t0, timings)
+
+    # --- the QP stages of the module docstring -------------------------------------------------
+    def _solve(self, blocks: Blocks, u_nom: Array) -> tuple[Array, str, float, NDArray[np.bool_] | None]:
+        """(solution vector, status, largest slack, held agents or None)."""
+        cfg = self.config
+        n_aux = blocks.n_aux
         C = blocks.C if isinstance(blocks.C, RowMatrix) else RowMatrix.from_dense(blocks.C)
+        if n_aux:
+            c = np.concatenate([-2.0 * u_nom, np.zeros(n_aux)])
+            Hd = np.concatenate([self._Hd, np.full(n_aux, 2.0 * blocks.aux_weight)])
+            v_stop = np.concatenate([self.u_stop, np.zeros(n_aux)])
+        else:
+            c, Hd, v_stop = -2.0 * u_nom, self._Hd, self.u_stop
+        at_stop = C @ v_stop
         # disjunctive constraints (the (23g) branches of shields.paper): solve every variant of the bounds,
         # keep the checked solution of least cost
         variants = blocks.branches or [(blocks.aux_lo, blocks.aux_hi, blocks.lo, blocks.hi)]
         best: tuple[float, Array] | None = None
-        status = "no branch"
+        reason = "no branch"
         for aux_lo, aux_hi, lo, hi in variants:
-            if blocks.n_aux:
-                vlo = np.concatenate([self.u_low, aux_lo])
-                vhi = np.concatenate([self.u_high, aux_hi])
-            else:
-                vlo, vhi = self.u_low, self.u_high
-            vb, st = self._solve_qp(Hd, c, C, lo, hi, vlo, vhi)
-            if vb is None:
-                status = f"fallback: {st}"
+            vlo, vhi = self._var_box(aux_lo, aux_hi)
+            x, reason = self._solve_checked(Hd, c, C, lo, hi, vlo, vhi, at_stop)
+            if x is None:
                 continue
-            viol, scale = max_violation(C.indptr, C.indices, C.data, vb, lo, hi, vlo, vhi)
-            if not viol <= cfg.check_tol * scale:  # also catches NaN
-                status = f"fallback: constraint check failed by {viol:.2e}"
-                continue
-            cost = float(0.5 * Hd @ (vb * vb) + c @ vb) if len(variants) > 1 else 0.0
+            cost = float(0.5 * Hd @ (x * x) + c @ x) if len(variants) > 1 else 0.0
             if best is None or cost < best[0]:
-                best = (cost, vb)
-        t3 = time.perf_counter() if cfg.timings else 0.0
-        v = best[1] if best is not None else None
-        fallback = v is None
-        if not fallback:
-            status = "solved"
-        if fallback or v is None:
-            self.fallback_count += 1
-            v = np.zeros(n_var)
-            v[: self.n_u] = np.clip(np.zeros(self.n_u), self.u_low, self.u_high)
-        u = v[: self.n_u].copy()
-        pred = blocks.predicted_hdot(v) if blocks.predicted_hdot is not None else np.zeros(len(keep))
-        timings = {"distance_s": t1 - t0, "assembly_s": t2 - t1, "qp_s": t3 - t2} if cfg.timings else {}
-        return self._finish(U, u, status, fallback, colliding, h_min, pairs, h, pred, blocks.C.shape[0], t0, timings)
+                best = (cost, x)
+        if best is not None:
+            return best[1], "solved", 0.0, None
+        # relaxed QP: rows the stop input violates pass through it; their targets become soft
+        aux_lo, aux_hi, lo, hi = variants[0]
+        vlo, vhi = self._var_box(aux_lo, aux_hi)
+        C2, lo2, hi2, Hd2, c2, vlo2, vhi2, at_stop2, n_slack = self._relaxed(C, lo, hi, Hd, c, vlo, vhi, at_stop)
+        x, why = self._solve_checked(Hd2, c2, C2, lo2, hi2, vlo2, vhi2, at_stop2)
+        n_var = Hd.shape[0]
+        if x is not None:
+            self.relaxed_count += 1
+            slack = float(np.max(x[n_var:], initial=0.0))
+            return x[:n_var], "relaxed", slack, None
+        # a solver failed: solve the independent groups one by one, hold the agents of those that fail
+        self.fallback_count += 1
+        v, held_vars = self._by_groups(Hd2, c2, C2, lo2, hi2, vlo2, vhi2, at_stop2, v_stop, n_var)
+        held = np.zeros(self.n, np.bool_)
+        held[self._agent_of_var[held_vars[held_vars < self.n_u]]] = True
+        return v[:n_var], f"fallback: {why or reason}", float(np.max(v[n_var:], initial=0.0)), held
 
-    def _unconstrained(self, U: Array, u_nom: Array, h_min: Array, pairs: NDArray[np.int64],
-                       t0: float) -> tuple[Array, ShieldReport]:
-        u = np.clip(u_nom, self.u_low, self.u_high)
-        zero = {"distance_s": 0.0, "assembly_s": 0.0, "qp_s": 0.0}
-        return self._finish(U, u, "unconstrained", False, False, h_min, pairs, np.zeros(0), np.zeros(0), 0, t0, zero)
+    def _var_box(self, aux_lo: Array, aux_hi: Array) -> tuple[Array, Array]:
+        if aux_lo.shape[0]:
+            return np.concatenate([self.u_low, aux_lo]), np.concatenate([self.u_high, aux_hi])
+        return self.u_low, self.u_high
 
-    def _finish(self, U: Array, u: Array, status: str, fallback: bool, colliding: bool, h_min: Array,
-                pairs: NDArray[np.int64], h: Array, pred: Array, rows: int, t0: float,
+    def _tightened(self, lo: Array, hi: Array, at_stop: Array) -> tuple[Array, Array, Array]:
+        """Inequality rows tightened by ``TIGHTEN (1 + |bound|)``, but never past the stop input's value
+        (so that stays feasible where it was); equality rows unchanged. Returns (lo_t, hi_t, check
+        tolerance per row)."""
+        scale = 1.0 + np.abs(np.where(np.isfinite(lo), lo, np.where(np.isfinite(hi), hi, 0.0)))
+        tt = TIGHTEN * scale
+        ineq = lo < hi
+        lo_t = np.where(ineq & np.isfinite(lo), np.where(at_stop < lo, lo + tt, np.minimum(lo + tt, at_stop)), lo)
+        hi_t = np.where(ineq & np.isfinite(hi), np.where(at_stop > hi, hi - tt, np.maximum(hi - tt, at_stop)), hi)
+        return lo_t, hi_t, self.config.check_tol * scale
+
+    def _solve_checked(self, Hd: Array, c: Array, C: RowMatrix, lo: Array, hi: Array, vlo: Array, vhi: Array,
+                       at_stop: Array) -> tuple[Array | None, str]:
+        """Solve with tightened rows; accept only a solution within the box that meets the tightened rows
+        to the check tolerance (an exact solver meets the untightened rows exactly)."""
+        if C.shape[0] == 0:
+            return np.clip(-c / Hd, vlo, vhi), ""
+        lo_t, hi_t, tol = self._tightened(lo, hi, at_stop)
+        sol = self.backend.solve(Hd, c, C, lo_t, hi_t, vlo, vhi)
+        if sol.x is None:
+            return None, sol.status
+        x = sol.x
+        vals = C @ x
+        btol = self.config.check_tol * (1.0 + np.abs(vlo) + np.abs(vhi))
+        ok = (np.all(vals >= lo_t - tol) and np.all(vals <= hi_t + tol) and np.all(x >= vlo - btol)
+              and np.all(x <= vhi + btol))
+        if not ok:  # also catches NaN
+            viol = np.concatenate([lo_t - tol - vals, vals - hi_t - tol])
+            worst = float(np.max(viol)) if np.all(np.isfinite(viol)) else float("inf")
+            return None, f"constraint check failed by {worst:.2e}"
+        return np.clip(x, vlo, vhi), ""
+
+    def _relaxed(self, C: RowMatrix, lo: Array, hi: Array, Hd: Array, c: Array, vlo: Array, vhi: Array,
+                 at_stop: Array) -> tuple[RowMatrix, Array, Array, Array, Array, Array, Array, Array, int]:
+        """The relaxed QP: a slack ``sigma_r in [0, lo_r - at_stop_r]`` (or on the upper side) for every
+        row the stop input violates, penalised by ``recovery_weight sigma^2``."""
+        low = at_stop < lo
+        high = at_stop > hi
+        rows = np.flatnonzero(low | high)
+        k = rows.shape[0]
+        n_var = Hd.shape[0]
+        sign = np.where(low[rows], 1.0, -1.0)
+        count = np.zeros(C.shape[0] + 1, np.int64)
+        count[rows + 1] = 1
+        indptr = C.indptr + np.cumsum(count)
+        pos = C.indptr[rows + 1]
+        indices = np.insert(C.indices, pos, n_var + np.arange(k))
+        data = np.insert(C.data, pos, sign)
+        C2 = RowMatrix(indptr, indices, data, n_var + k)
+        room = np.where(low[rows], lo[rows] - at_stop[rows], at_stop[rows] - hi[rows])
+        Hd2 = np.concatenate([Hd, np.full(k, 2.0 * self.config.recovery_weight)])
+        c2 = np.concatenate([c, np.zeros(k)])
+        vlo2 = np.concatenate([vlo, np.zeros(k)])
+        vhi2 = np.concatenate([vhi, room * (1.0 + 1e-12) + 1e-300])
+        at2 = at_stop.copy()
+        at2[rows] += sign * room  # the stop input with full slack meets every relaxed row
+        return C2, lo, hi, Hd2, c2, vlo2, vhi2, at2, k
+
+    def _by_groups(self, Hd: Array, c: Array, C: RowMatrix, lo: Array, hi: Array, vlo: Array, vhi: Array,
+                   at_stop: Array, v_stop: Array, n_var: int) -> tuple[Array, NDArray[np.int64]]:
+        """Solve each independent group of variables on its own; a group that fails gets the stop input
+        (its slack variables at their largest value). Returns the solution and the held variables."""
+        x = np.clip(-c / Hd, vlo, vhi)
+        rows = np.flatnonzero(np.diff(C.indptr) > 0)
+        var_ptr, vars_, row_ptr, grows, blk_ptr, blk = split_components(C.indptr, C.indices, C.data, rows,
+                                                                         Hd.shape[0])
+        held: list[NDArray[np.int64]] = []
+        for g in range(var_ptr.shape[0] - 1):
+            vi = vars_[var_ptr[g]: var_ptr[g + 1]]
+            ri = grows[row_ptr[g]: row_ptr[g + 1]]
+            Cg = RowMatrix.from_dense(blk[blk_ptr[g]: blk_ptr[g + 1]].reshape(ri.shape[0], vi.shape[0]))
+            xg, _ = self._solve_checked(Hd[vi], c[vi], Cg, lo[ri], hi[ri], vlo[vi], vhi[vi], at_stop[ri])
+            if xg is None:
+                stop = np.where(vi < n_var, v_stop[np.minimum(vi, n_var - 1)], vhi[vi])
+                x[vi] = stop
+                held.append(vi)
+            else:
+                x[vi] = xg
+        return x, (np.concatenate(held) if held else np.zeros(0, np.int64))
+
+    def _finish(self, U: Array, u: Array, status: str, st: StepRows, blocks: Blocks | None, v: Array | None,
+                slack: float, held: NDArray[np.bool_] | None, t0: float,
                 timings: dict[str, float]) -> tuple[Array, ShieldReport]:
         u_safe = self._unstack(u)
-        corr = np.linalg.norm(u_safe - U * self._mask, axis=1)
+        corr = _row_norms(u_safe - U * self._mask)
+        if blocks is not None and v is not None:
+            pred = blocks.predicted_hdot(v) if blocks.predicted_hdot is not None else np.zeros(0)
+            period = blocks.period_bound(v) if blocks.period_bound is not None else np.zeros(0)
+            rows = int(blocks.C.shape[0])
+        else:
+            pred, period, rows = np.zeros(0), np.zeros(0), 0
         if self.config.timings:
             timings = dict(timings)
             timings["total_s"] = time.perf_counter() - t0
         rep = ShieldReport(
-            status=status, fallback=fallback, intervened=corr > 1e-9, correction=corr, h_min=h_min,
-            colliding=colliding, num_pairs=int(pairs.shape[0]), num_rows=int(rows),
+            status=status, fallback=held is not None, intervened=corr > 1e-9, correction=corr, h_min=st.h_min,
+            colliding=st.colliding, num_pairs=int(st.pairs.shape[0]), num_rows=rows,
             rebuilds=int(self._backend.rebuilds if self._backend is not None else 0),
-            pair_h=h, pairs=pairs, predicted_hdot=pred, timings=timings if self.config.timings else None,
+            pair_h=st.h, pairs=st.pairs, predicted_hdot=pred, pair_distance=st.distance, period_bound=period,
+            slack=slack, held=held if held is not None else np.zeros(self.n, np.bool_),
+            timings=timings if self.config.timings else None,
         )
         return u_safe, rep

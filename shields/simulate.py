@@ -8,6 +8,7 @@ obstacles) at ``check_substeps`` points inside each step -- so a collision betwe
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -68,8 +69,7 @@ def simulate(scenario: Scenario, seed: int, shield: str = "ncbf", controller: An
         protect = shapes if shield == "ncbf" else tuple(
             DiscIntersection(np.zeros((1, 2)), np.array([s.bounding_radius])) for s in shapes)
         cfg = config or ShieldConfig()
-        if timings and not cfg.timings:
-            cfg = ShieldConfig(**{**cfg.__dict__, "timings": True})
+        cfg = dataclasses.replace(cfg, dt=dt, timings=cfg.timings or timings)  # the filter holds for this dt
         filt = NCBFFilter(protect, dyn, world.obstacles, world.obstacle_poses, cfg)
     m = len(world.obstacles)
     check = DistanceBatch(list(shapes) + list(world.obstacles))

@@ -28,6 +28,7 @@ from scipy.optimize import linprog
 from convex_nav.distance import min_distance
 from convex_nav.dynamics import Integrator, Unicycle
 from convex_nav.geometry import ConvexPolygon, DiscIntersection, Ellipse, Superellipse
+from shields._sparse import RowMatrix
 from shields.formulations import Blocks, PairContext
 from shields.ncbf import NCBFFilter, ShieldConfig
 from shields.paper import PaperBlocks, kkt_sensitivity, pair_kkt
@@ -166,7 +167,8 @@ def solve_with_branches(filt: NCBFFilter, X, U):
     best = None
     for b, (alo, ahi, blo, bhi) in enumerate(variants):
         vlo, vhi = np.concatenate([filt.u_low, alo]), np.concatenate([filt.u_high, ahi])
-        v, _ = filt._solve_qp(Hd, c, blocks.C, blo, bhi, vlo, vhi)
+        v = filt.backend.solve(Hd, c, RowMatrix.from_dense(blocks.C) if isinstance(blocks.C, np.ndarray)
+                               else blocks.C, blo, bhi, vlo, vhi).x
         if v is None:
             continue
         val = blocks.C @ v

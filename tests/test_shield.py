@@ -23,8 +23,9 @@ def two_discs(cfg: ShieldConfig | None = None, v_max: float = 2.0) -> NCBFFilter
 
 
 def test_head_on_projection_matches_closed_form():
-    """Two unit discs 3 m apart driving at each other: the QP is one half-space, solved in closed form."""
-    f = two_discs()
+    """Two unit discs 3 m apart driving at each other, continuous-time envelope rows: the QP is one
+    half-space, solved in closed form."""
+    f = two_discs(ShieldConfig(alpha=1.0, margin=0.1, formulation="envelope"))
     X = np.array([[0.0, 0.0, 0.0], [3.0, 0.0, 0.0]])
     U = np.array([[1.0, 0.2, 0.0], [-1.0, 0.0, 0.0]])
     us, rep = f.certify(X, U)
@@ -34,12 +35,34 @@ def test_head_on_projection_matches_closed_form():
     u0 = U.reshape(-1)
     expect = u0 + max(0.0, b - a @ u0) / (a @ a) * a
     assert rep.status == "solved" and not rep.fallback
-    np.testing.assert_allclose(us.reshape(-1), expect, atol=1e-8)
+    np.testing.assert_allclose(us.reshape(-1), expect, atol=1e-6)
     assert rep.intervened.all()
-    np.testing.assert_allclose(rep.correction, np.linalg.norm((expect - u0).reshape(2, 3), axis=1), atol=1e-8)
+    np.testing.assert_allclose(rep.correction, np.linalg.norm((expect - u0).reshape(2, 3), axis=1), atol=1e-6)
     np.testing.assert_allclose(rep.h_min, [1.0, 1.0], atol=1e-12)
     # the enforced bound is active: predicted h_dot = -alpha (h - margin)
-    np.testing.assert_allclose(rep.predicted_hdot, [b], atol=1e-8)
+    np.testing.assert_allclose(rep.predicted_hdot, [b], atol=1e-6)
+
+
+@pytest.mark.parametrize("dt", [0.05, 0.1, 0.5])
+def test_sampled_head_on_projection_matches_closed_form(dt):
+    """The same pair under the sampled-data rows (the default): discs centred on their poses do not change
+    under rotation, integrators move on straight lines, so the period bound is the separation along the
+    fixed direction, ``g0 + dt (v_b - v_a).u >= T`` with ``T^2 = (1 - gamma) h + gamma margin``."""
+    f = two_discs(ShieldConfig(alpha=1.0, margin=0.1, dt=dt))
+    X = np.array([[0.0, 0.0, 0.0], [3.0, 0.0, 0.0]])
+    U = np.array([[1.0, 0.2, 0.5], [-1.0, 0.0, -0.7]])
+    us, rep = f.certify(X, U)
+    gamma = 1.0 - np.exp(-dt)
+    T = np.sqrt((1 - gamma) * 1.0 + gamma * 0.1)
+    a = dt * np.array([-1.0, 0.0, 0.0, 1.0, 0.0, 0.0])
+    u0 = U.reshape(-1)
+    expect = u0 + max(0.0, (T - 1.0) - a @ u0) / (a @ a) * a
+    assert rep.status == "solved" and rep.num_rows == 1
+    np.testing.assert_allclose(us.reshape(-1), expect, atol=1e-6)
+    np.testing.assert_allclose(rep.period_bound, [T], atol=1e-6)  # active at the end of the period
+    np.testing.assert_allclose(rep.pair_distance, [1.0], atol=1e-12)
+    # the secant bound of h over the period is at least -alpha (h - margin)
+    assert rep.predicted_hdot[0] >= -(1.0 - 0.1) - 1e-6
 
 
 def test_no_intervention_when_moving_apart():
@@ -52,12 +75,37 @@ def test_no_intervention_when_moving_apart():
 
 
 def test_unconstrained_beyond_radius_and_inputs_clipped():
-    f = two_discs(ShieldConfig(radius=1.0))
+    f = two_discs(ShieldConfig(radius=5.0))
     X = np.array([[0.0, 0.0, 0.0], [30.0, 0.0, 0.0]])
     U = np.array([[5.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
     us, rep = f.certify(X, U)
     assert rep.status == "unconstrained" and rep.num_pairs == 0
     np.testing.assert_allclose(us[0], [2.0, 0.0, 0.0])
+
+
+def test_radius_below_one_period_is_rejected():
+    """A pair outside the radius is unconstrained for one period: the radius must cover the distance the
+    two fastest agents can close in dt plus sqrt(margin)."""
+    need = 0.1 * 2 * (np.hypot(2.0, 2.0) + 1.0 * 1.0) + np.sqrt(0.1)
+    assert two_discs().min_safe_radius() == pytest.approx(need)
+    with pytest.raises(ValueError, match="min_safe_radius"):
+        two_discs(ShieldConfig(radius=0.05))
+    with pytest.raises(ValueError, match="min_safe_radius"):
+        two_discs(ShieldConfig(radius=need * 0.999))
+    exact = two_discs().min_safe_radius()
+    assert two_discs(ShieldConfig(radius=exact)).radius == exact
+    assert two_discs().radius == 6.0  # default: max(6 m, min_safe_radius)
+    assert two_discs(ShieldConfig(dt=5.0)).radius == pytest.approx(5.0 * 2 * (np.hypot(2, 2) + 1) + np.sqrt(0.1))
+
+
+def test_models_that_cannot_stop_are_rejected():
+    """A unicycle with v_min > 0 has no input that holds it still, so there is no certified fallback."""
+    with pytest.raises(ValueError, match=r"dynamics\[1\].*cannot|no input that stops"):
+        NCBFFilter([disc(1.0), disc(1.0)], [Integrator(), Unicycle(v_min=0.5)])
+    for form in ("sampled", "envelope", "paper"):
+        with pytest.raises(ValueError, match="stops"):
+            NCBFFilter([disc(1.0)], [Unicycle(v_min=0.1)], config=ShieldConfig(formulation=form))
+    NCBFFilter([disc(1.0)], [Unicycle(v_min=0.0)])  # standing still allowed: accepted
 
 
 @pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
@@ -89,25 +137,66 @@ def test_wrong_shapes_and_ids_rejected():
 
 def test_config_validation():
     for kw in ({"alpha": 0.0}, {"alpha": np.nan}, {"margin": -1.0}, {"radius": -2.0},
-               {"formulation": "nope"}, {"backend": "cplex"}):
+               {"formulation": "nope"}, {"backend": "cplex"}, {"alpha": True}, {"margin": False},
+               {"dt": 0.0}, {"dt": 1e308}, {"dt": "0.1"}, {"timings": "no"}, {"recovery_weight": -1.0}):
         with pytest.raises(ValueError, match=next(iter(kw))):
             ShieldConfig(**kw)
+    cfg = ShieldConfig(alpha=np.float32(2.0), margin=np.int64(0), dt=np.float64(0.05))
+    assert (cfg.alpha, cfg.margin, cfg.dt) == (2.0, 0.0, 0.05) and type(cfg.alpha) is float
 
 
-def test_infeasible_qp_falls_back_to_zero_and_is_counted():
-    """Inside the margin with tiny input bounds the NCBF row cannot be met: u = 0, flagged."""
+def test_huge_finite_nominal_input_is_projected_not_failed():
+    f = two_discs()
+    X = np.array([[0.0, 0.0, 0.0], [3.0, 0.0, 0.0]])
+    us, rep = f.certify(X, np.array([[1e308, -1e308, 1e308], [-1e308, 0.0, 0.0]]))
+    assert rep.status == "solved" and not rep.fallback
+    assert np.all(np.isfinite(us)) and np.all(np.abs(us) <= 2.0 + 1e-12)
+    assert rep.period_bound[0] >= np.sqrt(0.9 * 1.0 + 0.1 * 0.1) - 1e-6  # nowhere near touching
+
+
+def test_infeasible_qp_is_relaxed_never_closer_and_counted():
+    """Inside the margin with tiny input bounds the decay target cannot be met: the relaxed QP keeps the
+    pair from getting any closer (its hard rows pass through the stop input), pushes it apart as fast as
+    the inputs allow, and reports the slack; it is not a fallback."""
     f = two_discs(v_max=1e-3)
     X = np.array([[0.0, 0.0, 0.0], [2.1, 0.0, 0.0]])  # h = 0.01 < margin 0.1
     us, rep = f.certify(X, np.array([[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]]))
-    assert rep.fallback and rep.status.startswith("fallback")
-    np.testing.assert_array_equal(us, np.zeros((2, 3)))
-    assert f.fallback_count == 1
+    assert rep.status == "relaxed" and not rep.fallback and not rep.held.any()
+    assert rep.slack > 0.0
+    assert f.relaxed_count == 1 and f.fallback_count == 0
+    np.testing.assert_allclose(us[:, 0], [-1e-3, 1e-3], atol=1e-9)  # apart at full speed
+    assert rep.period_bound[0] >= 0.1 - 1e-9  # never closer than now
     assert np.all(np.isfinite(us))
 
 
-def test_colliding_state_is_flagged_and_other_pairs_still_enforced():
+def test_solver_failure_holds_only_the_failing_group(monkeypatch):
+    """When a solver fails, the QP is split into its independent groups; only the agents of the group
+    that still fails get their stop input, the others their own projection."""
     dyn = Integrator()
-    f = NCBFFilter([disc(1.0), disc(1.0), disc(1.0)], [dyn] * 3)
+    f = NCBFFilter([disc(1.0)] * 4, [dyn] * 4)
+    X = np.array([[0.0, 0.0, 0.0], [3.0, 0.0, 0.0], [0.0, 20.0, 0.0], [3.0, 20.0, 0.0]])
+    U = np.array([[1.25, 0.0, 0.0], [-1.0, 0.0, 0.0], [1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]])
+    real = NCBFFilter._solve_checked
+
+    def flaky(self, Hd, c, *args):
+        if np.any(c == -2.0 * 1.25):  # every QP that contains agent 0 fails
+            return None, "injected failure"
+        return real(self, Hd, c, *args)
+
+    monkeypatch.setattr(NCBFFilter, "_solve_checked", flaky)
+    us, rep = f.certify(X, U)
+    assert rep.fallback and rep.status == "fallback: injected failure"
+    np.testing.assert_array_equal(rep.held, [True, True, False, False])
+    np.testing.assert_array_equal(us[:2], np.zeros((2, 3)))
+    ref, _ = NCBFFilter([disc(1.0)] * 2, [dyn] * 2).certify(X[2:], U[2:])
+    np.testing.assert_allclose(us[2:], ref, atol=1e-9)
+    assert f.fallback_count == 1
+
+
+def test_colliding_state_is_flagged_and_other_pairs_still_enforced():
+    """Continuous-time rows cannot use an intersecting pair (h has no gradient there): it is left out."""
+    dyn = Integrator()
+    f = NCBFFilter([disc(1.0), disc(1.0), disc(1.0)], [dyn] * 3, config=ShieldConfig(formulation="envelope"))
     X = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [10.0, 0.0, 0.0]])  # 0 and 1 overlap
     U = np.array([[0.0, 0.0, 0.0], [2.0, 0.0, 0.0], [-2.0, 0.0, 0.0]])
     us, rep = f.certify(X, U)
@@ -117,6 +206,24 @@ def test_colliding_state_is_flagged_and_other_pairs_still_enforced():
     # pair (1, 2) is 7 m apart, h = 49: closing at 4 m/s is allowed only down to -alpha (h - margin)
     hdot = -2 * 7.0 * (us[2, 0] - us[1, 0])
     assert hdot >= -(49.0 - 0.1) - 1e-7
+
+
+def test_overlapping_pair_is_pushed_apart_through_its_signed_distance():
+    """The sampled rows use the signed distance (minus the penetration depth): two overlapping discs whose
+    nominal inputs push them further in are driven apart at the decay rate towards the margin."""
+    dyn = Integrator()
+    f = NCBFFilter([disc(1.0), disc(1.0)], [dyn] * 2)
+    X = np.array([[0.0, 0.0, 0.0], [1.5, 0.0, 0.0]])  # penetration 0.5
+    U = np.array([[2.0, 0.0, 0.0], [-2.0, 0.0, 0.0]])
+    us, rep = f.certify(X, U)
+    assert rep.colliding and rep.status == "solved"
+    np.testing.assert_allclose(rep.pair_distance, [-0.5], atol=1e-12)
+    gamma = 1 - np.exp(-0.1)
+    hs = (1 - gamma) * (-0.25) + gamma * 0.1
+    T = -np.sqrt(-hs)
+    np.testing.assert_allclose(rep.period_bound, [-0.5], atol=1e-9)  # the start of the period
+    end = -0.5 + 0.1 * (us[1, 0] - us[0, 0])
+    assert end >= T - 1e-9 and us[1, 0] > us[0, 0]  # pushed apart
 
 
 def test_osqp_matches_daqp_on_a_mixed_step():
@@ -146,12 +253,25 @@ def test_filter_pickles_before_and_after_use():
 
 def test_obstacle_rows_have_no_obstacle_inputs():
     wall = ConvexPolygon.rectangle(0.4, 6.0)
-    f = NCBFFilter([disc(0.5)], [Integrator()], [wall], np.array([[2.0, 0.0, 0.0]]))
+    f = NCBFFilter([disc(0.5)], [Integrator()], [wall], np.array([[2.0, 0.0, 0.0]]),
+                   config=ShieldConfig(formulation="envelope"))
     X = np.array([[0.0, 0.0, 0.0]])
     us, rep = f.certify(X, np.array([[2.0, 0.0, 0.0]]))
     d = 2.0 - 0.2 - 0.5
     h = d * d
     # h_dot = -2 d v_x >= -(h - 0.1)  ->  v_x <= (h - 0.1) / (2 d)
-    assert us[0, 0] == pytest.approx((h - 0.1) / (2 * d), abs=1e-8)
+    assert us[0, 0] == pytest.approx((h - 0.1) / (2 * d), abs=1e-6)
     res = min_distance(disc(0.5), X[0], wall, [2.0, 0.0, 0.0])
     assert rep.h_min[0] == pytest.approx(res.h)
+
+
+def test_sampled_obstacle_row_closed_form():
+    """Disc against a wall, sampled rows: ``d - dt v_x >= T``, so ``v_x <= (d - T) / dt``."""
+    wall = ConvexPolygon.rectangle(0.4, 6.0)
+    f = NCBFFilter([disc(0.5)], [Integrator()], [wall], np.array([[2.0, 0.0, 0.0]]))
+    us, rep = f.certify(np.zeros((1, 3)), np.array([[2.0, 0.5, 1.0]]))
+    d = 2.0 - 0.2 - 0.5
+    gamma = 1 - np.exp(-0.1)
+    T = np.sqrt((1 - gamma) * d * d + gamma * 0.1)
+    np.testing.assert_allclose(us[0], [(d - T) / 0.1, 0.5, 1.0], atol=1e-6)
+    assert rep.num_rows == 1

@@ -6,6 +6,16 @@ period ``dt``; the base class uses RK4 with ``substeps`` sub-steps, and models w
 constant inputs override :meth:`Dynamics.step_batch` with it. Angles are wrapped to ``[-pi, pi)``.
 
 Every method is pure: it neither reads nor writes any state but its arguments.
+
+What the sampled-data shield (:mod:`shields.sampled`) needs of a model held at a constant input ``u`` for
+``tau`` seconds (``../shared/notes/sampled-data.md``), declared by ``held_input_bounds = True``:
+
+* the heading turns at the constant rate ``theta_dot = (f(x) + g(x) u)[2]``;
+* the position leaves its tangent line by at most ``arc_bound * |theta_dot| * tau**2 / 2``:
+  ``|p(t + tau) - p(t) - tau * p_dot(t)| <= arc_bound |theta_dot| tau^2 / 2``;
+* ``|p_dot| <= speed_max`` and ``|theta_dot| <= turn_rate_max`` over the input box;
+* ``stop_input``: an input of the box that holds the pose still (``f + g u = 0``), or ``None`` for a
+  model that cannot stop (the shield rejects those: its fallback must be certified).
 """
 
 from __future__ import annotations
@@ -43,6 +53,9 @@ class Dynamics(ABC):
     input_dim: ClassVar[int]
     pose_independent: ClassVar[bool] = False
     """``f`` and ``g`` are the same at every pose (callers may evaluate them once)."""
+    held_input_bounds: ClassVar[bool] = False
+    """The model meets the held-input contract of the module docstring (``arc_bound``, ``speed_max``,
+    ``turn_rate_max``, ``stop_input``), which the sampled-data shield relies on."""
 
     # --- the model ------------------------------------------------------------------------------
     @abstractmethod
@@ -73,6 +86,27 @@ class Dynamics(ABC):
     def u_high(self) -> Array:
         """Upper input bounds, shape (m,) (read-only)."""
         return self._bounds[1]
+
+    # --- bounds under a held input (module docstring) ----------------------------------------------
+    @property
+    def speed_max(self) -> float:
+        """Largest translational speed ``|p_dot|`` over the input box (m/s)."""
+        raise NotImplementedError(f"{type(self).__name__} does not declare speed_max")
+
+    @property
+    def turn_rate_max(self) -> float:
+        """Largest ``|theta_dot|`` over the input box (rad/s)."""
+        raise NotImplementedError(f"{type(self).__name__} does not declare turn_rate_max")
+
+    @property
+    def arc_bound(self) -> float:
+        """``c`` with ``|p(t + tau) - p(t) - tau p_dot(t)| <= c |theta_dot| tau^2 / 2`` under a held input."""
+        raise NotImplementedError(f"{type(self).__name__} does not declare arc_bound")
+
+    @property
+    def stop_input(self) -> Array | None:
+        """An input in the box that holds the pose still at every pose, or ``None`` if there is none."""
+        return None
 
     def f(self, x: ArrayLike) -> Array:
         """Drift ``f(x)``, shape (3,)."""

@@ -26,6 +26,7 @@ class Integrator(Dynamics):
 
     input_dim: ClassVar[int] = 3
     pose_independent: ClassVar[bool] = True
+    held_input_bounds: ClassVar[bool] = True
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "v_max", _positive(self.v_max, "v_max"))
@@ -34,6 +35,25 @@ class Integrator(Dynamics):
     def _input_box(self) -> tuple[Array, Array]:
         hi = np.array([self.v_max, self.v_max, self.omega_max])
         return -hi, hi
+
+    @property
+    def speed_max(self) -> float:
+        """``sqrt(2) v_max``: both axes at full speed."""
+        return float(np.hypot(self.v_max, self.v_max))
+
+    @property
+    def turn_rate_max(self) -> float:
+        return self.omega_max
+
+    @property
+    def arc_bound(self) -> float:
+        """0: a held velocity moves the centre on a straight line."""
+        return 0.0
+
+    @property
+    def stop_input(self) -> Array:
+        """``u = 0`` (``x_dot = 0``)."""
+        return np.zeros(3)
 
     def f_batch(self, x: Array) -> Array:
         return np.zeros((x.shape[0], 3))

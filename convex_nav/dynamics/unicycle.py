@@ -31,6 +31,7 @@ class Unicycle(Dynamics):
     """Smallest (most negative) speed (m/s); ``None`` means ``-v_max``."""
 
     input_dim: ClassVar[int] = 2
+    held_input_bounds: ClassVar[bool] = True
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "v_max", _positive(self.v_max, "v_max"))
@@ -49,6 +50,26 @@ class Unicycle(Dynamics):
         lo = np.array([vmin, -self.omega_max])
         hi = np.array([self.v_max, self.omega_max])
         return lo, hi
+
+    @property
+    def speed_max(self) -> float:
+        return float(max(self.v_max, abs(self.u_low[0])))
+
+    @property
+    def turn_rate_max(self) -> float:
+        return self.omega_max
+
+    @property
+    def arc_bound(self) -> float:
+        """``max |v|``: the centre runs on an arc, ``|p(tau) - p - tau v e(theta)| <= |v| |omega| tau^2 / 2``
+        (``|e(theta + omega s) - e(theta)| <= |omega| s``)."""
+        return self.speed_max
+
+    @property
+    def stop_input(self) -> Array | None:
+        """``u = 0`` when reversing or standing is allowed (``v_min <= 0``); ``None`` when ``v_min > 0``:
+        such a unicycle cannot stop."""
+        return np.zeros(2) if self.u_low[0] <= 0.0 else None
 
     def f_batch(self, x: Array) -> Array:
         return np.zeros((x.shape[0], 3))
