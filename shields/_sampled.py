@@ -10,7 +10,7 @@ import numpy as np
 from numba import njit
 
 from convex_nav import _kernels as K
-from convex_nav._layout import KIND_POLYGON, MAX_R, POLY_V, RADIUS
+from convex_nav._layout import KIND_POLYGON, KIND_SUPERELLIPSE, MAX_R, POLY_V, RADIUS, SE_A, SE_B, SE_P
 from shields._assembly import _row, pairs_within
 
 MAX_FEATURES = 4
@@ -29,16 +29,65 @@ def _rotate(bx, by, ang):
 
 
 @njit(cache=True)
+def _support_point(kind, cnt, row, bx, by):
+    """Body-frame support point (the support map of :mod:`convex_nav._kernels` without the curvature)."""
+    if kind == KIND_SUPERELLIPSE:
+        a = row[SE_A]
+        b = row[SE_B]
+        p = row[SE_P]
+        ux = a * bx
+        uy = b * by
+        if p == 2.0:
+            nq = np.sqrt(ux * ux + uy * uy)
+            return a * ux / nq, b * uy / nq
+        ax = abs(ux)
+        ay = abs(uy)
+        m = max(ax, ay)
+        ax /= m
+        ay /= m
+        q = p / (p - 1.0)
+        e = 1.0 / (p - 1.0)
+        nq = (ax**q + ay**q) ** (1.0 / q)
+        vx = a * (ax / nq) ** e
+        vy = b * (ay / nq) ** e
+        return (-vx if ux < 0 else vx), (-vy if uy < 0 else vy)
+    vx, vy, _f, _r = K._support_body(kind, cnt, row, bx, by)
+    return vx, vy
+
+
+_T_COS = 2.331122370414209  # argmax of (1 - cos t) / t over t > 0 (t sin t = 1 - cos t)
+_T_SIN = 4.493409457908599  # argmax of (t - sin t) / t over t > 0 (tan t = t)
+
+
+@njit(cache=True)
 def _vertex_remainder(vd, vc, dmax, sgn):
-    """``sup_{0 < t <= dmax} [psi(t) - psi(0) - psi'(0) t] / t`` for one vertex, exactly: with
-    ``psi(t) = vd cos(t) + sgn vc sin(t)`` (``vd = v.d``, ``vc = cross(v, d)``) the two terms of the
-    remainder are monotone in t, so their worst ratios sit at ``t = dmax``."""
+    """An upper bound of ``sup_{0 < t <= dmax} [psi(t) - psi(0) - psi'(0) t] / t`` for one vertex, with
+    ``psi(t) = vd cos(t) + sgn vc sin(t)`` (``vd = v.d``, ``vc = cross(v, d)``): the sum of the suprema of
+    the two terms ``-vd (1 - cos t) / t`` and ``-sgn vc (t - sin t) / t``, each exact: a term with a positive
+    coefficient peaks at ``min(dmax, t*)`` (``(1 - cos t)/t`` rises to its global maximum at t* = 2.33,
+    ``(t - sin t)/t`` to its at t* = 4.49), one with a negative coefficient has supremum 0 (t -> 0)."""
     r = 0.0
     if vd < 0.0:
-        r += -vd * (1.0 - np.cos(dmax)) / dmax
+        t = min(dmax, _T_COS)
+        r += -vd * (1.0 - np.cos(t)) / t
     if sgn * vc < 0.0:
-        r += -sgn * vc * (dmax - np.sin(dmax)) / dmax
+        t = min(dmax, _T_SIN)
+        r += -sgn * vc * (t - np.sin(t)) / t
     return r
+
+
+@njit(cache=True)
+def _ratio_max(n0, beta, gam, t0, h):
+    """``max_{0 <= tau <= h} (n0 + beta tau + gam tau^2) / (t0 + tau)`` for ``t0 > 0``, ``gam >= 0``: at an
+    end or at the root of the derivative, ``gam tau^2 + 2 gam t0 tau + beta t0 - n0 = 0``."""
+    best = max(n0 / t0, (n0 + beta * h + gam * h * h) / (t0 + h))
+    if gam > 0.0:
+        disc = gam * gam * t0 * t0 - gam * (beta * t0 - n0)
+        if disc >= 0.0:
+            tau = (-gam * t0 + np.sqrt(disc)) / gam
+            if 0.0 < tau < h:
+                best = max(best, (n0 + beta * tau + gam * tau * tau) / (t0 + tau))
+    return best
 
 
 @njit(cache=True)
@@ -50,9 +99,9 @@ def remainder(kind, cnt, row, bx, by, ax, ay, dmax, sgn):
     On each of ``SUBDIVIDE`` sub-intervals ``[t0, t1]`` (support point a0 at t0, a1 at t1, chord
     ``D = |a1 - a0|``, which bounds ``|a(t) - a0|`` while the sub-interval turns by less than pi/2):
     ``psi(t) <= a0.v(t) + D (t - t0)`` and ``a0.v(t) <= psi(t0) + psi'(t0)(t - t0) + |a0| (t - t0)^2 / 2``
-    (module :mod:`shields.sampled`), so ``N`` is below a convex quadratic whose maximum over the
-    sub-interval is at an end; dividing by ``t >= t0`` (on the first sub-interval ``N(t) <= D t + |a0| t^2/2``
-    directly) bounds the ratio.
+    (module :mod:`shields.sampled`), so ``N(t) <= N(t0) + (psi'(t0) - psi'(0) + D)(t - t0) + |a0| (t - t0)^2/2``,
+    whose ratio to t is maximised exactly (:func:`_ratio_max`); on the first sub-interval
+    ``N(t) / t <= D + |a0| t / 2`` directly.
     """
     if dmax <= 0.0:
         return 0.0
@@ -67,10 +116,13 @@ def remainder(kind, cnt, row, bx, by, ax, ay, dmax, sgn):
     n_prev = 0.0
     t_prev = 0.0
     slope_prev = d0
+    ch = np.cos(h)
+    sh = -sgn * np.sin(h)  # one sub-interval's turn of the direction, by -sgn h
+    vx, vy = bx, by
     for k in range(1, SUBDIVIDE + 1):
         t = k * h
-        vx, vy = _rotate(bx, by, -sgn * t)
-        qx, qy, _f, _r = K._support_body(kind, cnt, row, vx, vy)
+        vx, vy = ch * vx - sh * vy, sh * vx + ch * vy
+        qx, qy = _support_point(kind, cnt, row, vx, vy)
         if big:
             chord = rad + np.sqrt(pax * pax + pay * pay)
         else:
@@ -79,8 +131,7 @@ def remainder(kind, cnt, row, bx, by, ax, ay, dmax, sgn):
         if k == 1:
             best = max(best, chord + 0.5 * arm * h)
         else:
-            quad_end = n_prev + (slope_prev - d0 + chord) * h + 0.5 * arm * h * h
-            best = max(best, max(0.0, n_prev, quad_end) / t_prev)
+            best = max(best, _ratio_max(n_prev, slope_prev - d0 + chord, 0.5 * arm, t_prev, h))
         psi = qx * vx + qy * vy
         n_prev = psi - psi0 - d0 * t
         slope_prev = sgn * (qx * vy - qy * vx)
@@ -158,12 +209,30 @@ def _target(sd, margin, gamma):
 
 
 @njit(cache=True)
+def period_bounds(indptr, indices, data, v, drift, base, owner, free):
+    """Per pair the certified lower bound of the signed distance over the period at the inputs ``v``:
+    the least row value at the end of the period and at its start (``base``), or ``free`` for pairs
+    without rows."""
+    bound = free.copy()
+    for r in range(owner.shape[0]):
+        s = drift[r] + base[r]
+        for k in range(indptr[r], indptr[r + 1]):
+            s += data[k] * v[indices[k]]
+        q = owner[r]
+        bound[q] = min(bound[q], s, base[r])
+    return bound
+
+
+@njit(cache=True)
 def sampled_step(cand, poses, radii, radius, kinds, counts, rows, warm_tab, margin, gamma, dt, turn, arc,
-                 F, G, offsets, mdims, n):
+                 vmax, F, G, offsets, mdims, n):
     """Broad phase, distances and the sampled-data rows of one step (see :mod:`shields.sampled`).
 
-    ``turn`` (N,) is the largest turn rate of every body (0 for obstacles), ``arc`` (N,) its arc bound.
-    Returns ``pairs, out, h_min, colliding, indptr, indices, data, lo, drift, base, owner, sdist``:
+    ``turn`` (N,) is the largest turn rate of every body (0 for obstacles), ``arc`` (N,) its arc bound,
+    ``vmax`` (N,) the largest speed of any of its points. A pair that cannot reach its target within the
+    period whatever the inputs (``s_k - dt (vmax_i + vmax_j) >= T``) gets no rows; ``free`` is then that
+    certified bound (+inf for pairs with rows).
+    Returns ``pairs, out, h_min, colliding, indptr, indices, data, lo, drift, base, owner, sdist, free``:
     rows ``C u >= lo`` in compressed-row form over the stacked inputs; per row its drift term, its value
     at the sample ``base`` (``g0``) and its pair index ``owner``; per pair the signed distance.
     """
@@ -186,6 +255,7 @@ def sampled_step(cand, poses, radii, radius, kinds, counts, rows, warm_tab, marg
     fb = np.empty((P, MAX_FEATURES, FEAT_W))
     na = np.empty(P, np.int64)
     nb = np.empty(P, np.int64)
+    free = np.full(P, np.inf)
     R = 0
     nnz = 0
     for q in range(P):
@@ -203,6 +273,12 @@ def sampled_step(cand, poses, radii, radius, kinds, counts, rows, warm_tab, marg
             sdist[q] = o[K.O_DIST]
         warm_tab[i, j, 0] = o[K.O_U]
         warm_tab[i, j, 1] = o[K.O_U + 1]
+        reach = sdist[q] - dt * (vmax[i] + vmax[j])  # every point moves at most vmax
+        if reach >= _target(sdist[q], margin, gamma):
+            free[q] = reach
+            na[q] = 0
+            nb[q] = 0
+            continue
         ux = o[K.O_U]
         uy = o[K.O_U + 1]
         na[q] = features(kinds[i], counts[i], rows[i], poses[i], ux, uy, turn[i] * dt, fa[q])
@@ -261,4 +337,4 @@ def sampled_step(cand, poses, radii, radius, kinds, counts, rows, warm_tab, marg
                         owner[r] = q
                         r += 1
                         indptr[r] = p
-    return pairs, out, h_min, colliding, indptr, indices, data, lo, drift, base, owner, sdist
+    return pairs, out, h_min, colliding, indptr, indices, data, lo, drift, base, owner, sdist, free

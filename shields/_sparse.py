@@ -199,23 +199,43 @@ def split_components(indptr, indices, data, rows, n_var):
 
 
 @njit(cache=True)
-def max_violation(indptr, indices, data, v, lo, hi, vlo, vhi):
-    """The largest violation of ``lo <= A v <= hi`` and ``vlo <= v <= vhi``, and the scale
-    ``1 + max |finite lo|`` the post-solve check measures it against; inf when a value or bound is NaN
-    (or a value infinite)."""
-    viol = 0.0
-    scale = 0.0
+def tighten(lo, hi, at_stop, rel):
+    """Inequality rows moved inwards by ``rel (1 + |bound|)`` but never past ``at_stop`` (the rows' value at
+    the stop input, so that stays feasible where it was); equality rows unchanged. Returns
+    ``(lo_t, hi_t, scale)`` with ``scale = 1 + |finite bound|`` per row."""
+    R = lo.shape[0]
+    lo_t = lo.copy()
+    hi_t = hi.copy()
+    scale = np.empty(R)
+    for r in range(R):
+        b = lo[r] if np.isfinite(lo[r]) else (hi[r] if np.isfinite(hi[r]) else 0.0)
+        scale[r] = 1.0 + abs(b)
+        if not lo[r] < hi[r]:
+            continue
+        t = rel * scale[r]
+        if np.isfinite(lo[r]):
+            lo_t[r] = lo[r] + t if at_stop[r] < lo[r] else min(lo[r] + t, at_stop[r])
+        if np.isfinite(hi[r]):
+            hi_t[r] = hi[r] - t if at_stop[r] > hi[r] else max(hi[r] - t, at_stop[r])
+    return lo_t, hi_t, scale
+
+
+@njit(cache=True)
+def excess(indptr, indices, data, v, lo, hi, scale, vlo, vhi, tol):
+    """The largest violation of ``lo <= A v <= hi`` (row r measured against ``tol scale[r]``) and of
+    ``vlo <= v <= vhi`` (against ``tol (1 + |vlo| + |vhi|)``) beyond its tolerance: ``<= 0`` when every
+    row and bound holds to it; inf when a value or bound is NaN (or a value infinite)."""
+    worst = -np.inf
     for r in range(indptr.shape[0] - 1):
         s = 0.0
         for k in range(indptr[r], indptr[r + 1]):
             s += data[k] * v[indices[k]]
         if not (np.isfinite(s) and lo[r] == lo[r] and hi[r] == hi[r]):
-            return np.inf, 1.0  # NaN or inf anywhere fails the check
-        viol = max(viol, lo[r] - s, s - hi[r])
-        if np.isfinite(lo[r]):
-            scale = max(scale, abs(lo[r]))
+            return np.inf  # NaN or inf anywhere fails the check
+        worst = max(worst, lo[r] - s - tol * scale[r], s - hi[r] - tol * scale[r])
     for a in range(v.shape[0]):
         if not (np.isfinite(v[a]) and vlo[a] == vlo[a] and vhi[a] == vhi[a]):
-            return np.inf, 1.0
-        viol = max(viol, vlo[a] - v[a], v[a] - vhi[a])
-    return viol, 1.0 + scale
+            return np.inf
+        t = tol * (1.0 + abs(vlo[a]) + abs(vhi[a]))
+        worst = max(worst, vlo[a] - v[a] - t, v[a] - vhi[a] - t)
+    return worst

@@ -53,7 +53,7 @@ from numpy.typing import ArrayLike, NDArray
 from convex_nav.distance import BatchResult, DistanceBatch
 from convex_nav.geometry import ConvexPolygon, Shape
 from shields._assembly import pairs_within
-from shields._sparse import RowMatrix, split_components
+from shields._sparse import RowMatrix, excess, split_components, tighten
 from shields.formulations import FORMULATIONS, Blocks, Formulation, StepRows, make_formulation
 from shields.qp import QPBackend, make_backend
 
@@ -82,6 +82,9 @@ def _real(value: Any, name: str, *, low: float = 0.0, strict: bool = True, none:
 
 def _row_norms(D: Array) -> Array:
     """Euclidean norm of every row without overflow for finite entries near the float limit."""
+    sq = np.einsum("ij,ij->i", D, D)
+    if np.all(sq < 1e300):
+        return np.sqrt(sq)
     m = np.max(np.abs(D), axis=1)
     safe = np.where(m > 0, m, 1.0)
     with np.errstate(over="ignore"):
@@ -245,6 +248,7 @@ class NCBFFilter:
         self.u_low = np.concatenate([np.asarray(d.u_low, float) for d in self.dynamics])
         self.u_high = np.concatenate([np.asarray(d.u_high, float) for d in self.dynamics])
         self.u_stop = np.concatenate([np.asarray(d.stop_input, float) for d in self.dynamics])
+        self._stop_moves = bool(np.any(self.u_stop))  # a nonzero stop input (rows are linear in u)
         span = self.u_high - self.u_low
         self._u_sat = (self.u_low - _SATURATE * span, self.u_high + _SATURATE * span)
         self._Hd = np.full(self.n_u, 2.0)  # the cost ||u - u_nom||^2 = 1/2 u' (2 I) u - 2 u_nom' u + const
@@ -432,7 +436,7 @@ class NCBFFilter:
             v_stop = np.concatenate([self.u_stop, np.zeros(n_aux)])
         else:
             c, Hd, v_stop = -2.0 * u_nom, self._Hd, self.u_stop
-        at_stop = C @ v_stop
+        at_stop = C @ v_stop if self._stop_moves or n_aux else np.zeros(C.shape[0])
         # disjunctive constraints (the (23g) branches of shields.paper): solve every variant of the bounds,
         # keep the checked solution of least cost
         variants = blocks.branches or [(blocks.aux_lo, blocks.aux_hi, blocks.lo, blocks.hi)]
@@ -470,37 +474,21 @@ class NCBFFilter:
             return np.concatenate([self.u_low, aux_lo]), np.concatenate([self.u_high, aux_hi])
         return self.u_low, self.u_high
 
-    def _tightened(self, lo: Array, hi: Array, at_stop: Array) -> tuple[Array, Array, Array]:
-        """Inequality rows tightened by ``TIGHTEN (1 + |bound|)``, but never past the stop input's value
-        (so that stays feasible where it was); equality rows unchanged. Returns (lo_t, hi_t, check
-        tolerance per row)."""
-        scale = 1.0 + np.abs(np.where(np.isfinite(lo), lo, np.where(np.isfinite(hi), hi, 0.0)))
-        tt = TIGHTEN * scale
-        ineq = lo < hi
-        lo_t = np.where(ineq & np.isfinite(lo), np.where(at_stop < lo, lo + tt, np.minimum(lo + tt, at_stop)), lo)
-        hi_t = np.where(ineq & np.isfinite(hi), np.where(at_stop > hi, hi - tt, np.maximum(hi - tt, at_stop)), hi)
-        return lo_t, hi_t, self.config.check_tol * scale
-
     def _solve_checked(self, Hd: Array, c: Array, C: RowMatrix, lo: Array, hi: Array, vlo: Array, vhi: Array,
                        at_stop: Array) -> tuple[Array | None, str]:
-        """Solve with tightened rows; accept only a solution within the box that meets the tightened rows
-        to the check tolerance (an exact solver meets the untightened rows exactly)."""
+        """Solve with the inequality rows tightened by ``TIGHTEN (1 + |bound|)`` (never past the stop
+        input's value); accept only a solution that meets the tightened rows and the box to
+        ``check_tol (1 + |bound|)`` (an exact solver meets the untightened rows exactly)."""
         if C.shape[0] == 0:
             return np.clip(-c / Hd, vlo, vhi), ""
-        lo_t, hi_t, tol = self._tightened(lo, hi, at_stop)
+        lo_t, hi_t, scale = tighten(lo, hi, at_stop, TIGHTEN)
         sol = self.backend.solve(Hd, c, C, lo_t, hi_t, vlo, vhi)
         if sol.x is None:
             return None, sol.status
-        x = sol.x
-        vals = C @ x
-        btol = self.config.check_tol * (1.0 + np.abs(vlo) + np.abs(vhi))
-        ok = (np.all(vals >= lo_t - tol) and np.all(vals <= hi_t + tol) and np.all(x >= vlo - btol)
-              and np.all(x <= vhi + btol))
-        if not ok:  # also catches NaN
-            viol = np.concatenate([lo_t - tol - vals, vals - hi_t - tol])
-            worst = float(np.max(viol)) if np.all(np.isfinite(viol)) else float("inf")
+        worst = excess(C.indptr, C.indices, C.data, sol.x, lo_t, hi_t, scale, vlo, vhi, self.config.check_tol)
+        if not worst <= 0.0:  # also catches NaN
             return None, f"constraint check failed by {worst:.2e}"
-        return np.clip(x, vlo, vhi), ""
+        return np.clip(sol.x, vlo, vhi), ""
 
     def _relaxed(self, C: RowMatrix, lo: Array, hi: Array, Hd: Array, c: Array, vlo: Array, vhi: Array,
                  at_stop: Array) -> tuple[RowMatrix, Array, Array, Array, Array, Array, Array, Array, int]:

@@ -70,13 +70,18 @@ class DaqpBackend(QPBackend):
     last_groups: int = field(default=0, repr=False)
     """Groups in the last working set, and the variables of the largest (``last_largest``)."""
     last_largest: int = field(default=0, repr=False)
+    _H: Any = field(default=None, repr=False)
+    _H_key: bytes = field(default=b"", repr=False)
 
     def _dense(self, Hd: Array, c: Array, C: Array, lo: Array, hi: Array, vlo: Array, vhi: Array) -> QPSolution:
         import daqp
 
         # daqp reads the first len(v) bounds as simple bounds on v
+        key = Hd.tobytes()
+        if self._H_key != key:  # the cost's Hessian rarely changes between calls
+            self._H, self._H_key = np.diag(Hd), key
         x, _fval, flag, _info = daqp.solve(
-            np.diag(Hd), np.ascontiguousarray(c), np.ascontiguousarray(C),
+            self._H, np.ascontiguousarray(c), np.ascontiguousarray(C),
             np.concatenate([vhi, hi]), np.concatenate([vlo, lo]), primal_tol=self.primal_tol,
         )
         if flag not in (1, 2):  # 1 optimal, 2 soft-optimal

@@ -95,7 +95,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from convex_nav.geometry import DiscIntersection, Ellipse, Shape
-from shields._sampled import sampled_step
+from shields._sampled import period_bounds, sampled_step
 from shields._sparse import RowMatrix
 from shields.formulations import Blocks, Formulation, StepRows
 
@@ -130,15 +130,15 @@ class SampledFormulation(Formulation):
         """Largest turn rate that moves each body's set (0 for obstacles and for discs centred on the
         body's position, which rotation leaves unchanged)."""
         self.arc = np.zeros(n + m)
+        self.vmax = np.zeros(n + m)
+        """Largest speed of any point of each body (0 for obstacles)."""
         for i, (d, shape) in enumerate(zip(filt.dynamics, filt.shapes)):
             self.turn[i] = 0.0 if _rotation_invariant(shape) else float(d.turn_rate_max)
             self.arc[i] = float(d.arc_bound)
-
-    @property
-    def gamma(self) -> float:
+            self.vmax[i] = float(d.speed_max) + self.turn[i] * shape.bounding_radius
+        cfg = filt.config
+        self.gamma = float(-np.expm1(-cfg.alpha * cfg.dt))
         """Decay of the signed squared distance towards the margin per period: ``1 - exp(-alpha dt)``."""
-        cfg = self.filt.config
-        return float(-np.expm1(-cfg.alpha * cfg.dt))
 
     def step(self, X: Array, F: Array, G: Array) -> StepRows:
         f = self.filt
@@ -146,29 +146,26 @@ class SampledFormulation(Formulation):
         P = f._all_poses
         P[: f.n] = X
         b = f._batch
-        (pairs, out, h_min, colliding, indptr, indices, data, lo, drift, base, owner,
-         sdist) = sampled_step(f._cand, P, f.radii, f.radius, b.kinds, b.counts, b.rows, f._warm,
-                               float(cfg.margin), self.gamma, float(cfg.dt), self.turn, self.arc, F, G,
-                               f.u_offsets, f.m_dims, f.n)
+        (pairs, out, h_min, colliding, indptr, indices, data, lo, drift, base, owner, sdist,
+         free) = sampled_step(f._cand, P, f.radii, f.radius, b.kinds, b.counts, b.rows, f._warm,
+                              float(cfg.margin), self.gamma, float(cfg.dt), self.turn, self.arc, self.vmax, F, G,
+                              f.u_offsets, f.m_dims, f.n)
         h = out[:, 1].copy()  # convex_nav._kernels.O_H
         if pairs.shape[0] == 0:
             return StepRows(pairs, h, sdist, h_min, False, None)
         C = RowMatrix(indptr, indices, data, f.n_u)
-        starts = np.flatnonzero(np.concatenate(([True], owner[1:] != owner[:-1])))
-        n_u = f.n_u
         dt = float(cfg.dt)
         hs = sdist * np.abs(sdist)
-        g0_min = np.minimum.reduceat(base, starts)
-
-        def end_bound(v: Array) -> Array:
-            return np.minimum.reduceat(C @ v[:n_u] + drift + base, starts)
-
-        def predicted(v: Array) -> Array:
-            e = end_bound(v)
-            return (e * np.abs(e) - hs) / dt
+        last: list[tuple[Array, Array]] = []  # the report asks for both bounds at the same solution
 
         def period(v: Array) -> Array:
-            return np.minimum(g0_min, end_bound(v))
+            if not (last and last[0][0] is v):
+                last[:] = [(v, period_bounds(indptr, indices, data, v, drift, base, owner, free))]
+            return last[0][1]
+
+        def predicted(v: Array) -> Array:
+            e = period(v)
+            return (e * np.abs(e) - hs) / dt
 
         blocks = Blocks(C=C, lo=lo, hi=np.full(C.shape[0], np.inf), predicted_hdot=predicted, period_bound=period)
         return StepRows(pairs, h, sdist, h_min, bool(colliding), blocks)

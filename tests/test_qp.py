@@ -224,9 +224,12 @@ def test_crowd_step_equals_the_whole_qp():
 
 def test_bad_data_is_never_reported_solved():
     """Found by review: NaN in a row, a NaN or empty variable bound, a row that can never hold: the
-    working set reports them, and the post-solve check (``max_violation``) fails them whatever a
+    working set reports them, and the post-solve check (``excess``) fails them whatever a
     solver returned."""
-    from shields._sparse import max_violation
+    from shields._sparse import excess
+
+    def max_violation(indptr, indices, data, v, lo, hi, vlo, vhi):
+        return (excess(indptr, indices, data, v, lo, hi, np.ones(lo.shape[0]), vlo, vhi, 0.0),)
 
     n = 4
     C = np.array([[1.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 1.0]])
