@@ -9,7 +9,9 @@ All controllers map a world (``env.world`` / :class:`convex_nav.env.World`) to p
   with ``rho = |goal - p|`` and ``a = atan2(goal - p) - theta`` (wrapped), ``v = k_rho rho cos a``,
   ``omega = k_a a + k_rho sin a cos a``; ``V = (rho^2 + a^2)/2`` decreases along the closed loop;
 * :class:`StraightLine`: full speed straight at the goal, through everyone (the adversarial nominal of
-  the safety tests).
+  the safety tests);
+* :class:`Swirl`: another controller aimed to the right of the goal until close to it (breaks the
+  symmetric deadlocks of swaps through a common centre); :class:`ViaPoints`: through via points.
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ from convex_nav.dynamics import Integrator, Unicycle, wrap_angle
 
 Array = NDArray[np.float64]
 
-__all__ = ["Proportional", "StraightLine", "nominal_inputs"]
+__all__ = ["Proportional", "StraightLine", "Swirl", "nominal_inputs"]
 
 
 def _bounds(dyn: Any) -> tuple[Array, Array]:
@@ -128,6 +130,26 @@ class ViaPoints:
                 goals[i] = pts[k]
         view = _GoalView(world, goals)
         return nominal_inputs(view, self.base)
+
+
+@dataclass(frozen=True)
+class Swirl:
+    """``base`` aimed at the goal turned clockwise by ``angle`` (rad) while farther than ``near`` (m) from
+    it: every robot keeps to its right, which breaks the symmetric deadlocks of swaps through a common
+    centre (a CBF-QP only projects; it does not plan around a jam)."""
+
+    base: Proportional = Proportional()
+    angle: float = 0.6
+    near: float = 1.5
+
+    def __call__(self, world: Any) -> Array:
+        goals = np.array(world.goals, dtype=np.float64, copy=True)
+        d = goals - world.poses[:, :2]
+        far = np.linalg.norm(d, axis=1) > self.near
+        c, s = np.cos(-self.angle), np.sin(-self.angle)
+        turned = d @ np.array([[c, s], [-s, c]])
+        goals[far] = world.poses[far, :2] + turned[far]
+        return nominal_inputs(_GoalView(world, goals), self.base)
 
 
 class _GoalView:

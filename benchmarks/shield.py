@@ -14,7 +14,21 @@
   (``<scenario>_step_us_at_reference_states``); ``max_u_error`` the largest difference between the
   two safe inputs over those states;
 * ``<scenario>_paper_formulation_step_us`` and ``_min_h`` -- the same closed loop with the paper's
-  formulation (``formulation="paper"``) beside ``_envelope_min_h`` (the default);
+  formulation (``formulation="paper"``) beside ``_envelope_min_h``;
+* ``<scenario>_sampled_step_us`` / ``_envelope_step_us`` and ``<scenario>_sampled_over_envelope`` -- the
+  sampled-data formulation (the default: safe over the whole held period) against the continuous-time
+  envelope rows on the same closed loop at the environment's dt = 0.1 s, timed in interleaved rounds
+  (``_sampled_over_envelope_rounds``: the per-round ratio of medians; the reported ratio is their median);
+* ``conservatism`` -- per case (``circle_swap`` n = 8 with the paper's nominal controllers and with
+  :class:`agents.nominal.Swirl`; the doorway of ``narrow_gap`` with one elongated robot (the default
+  1.6 m door and a 2 m one, via points on the door's axis; and the 2 m door with two via points only),
+  and the default two-robot crossing) and formulation (``sampled``, ``envelope``, and the
+  bounding-disc baseline ``circle``): over ``--episodes`` seeded closed loops of 600 steps at dt = 0.1 s,
+  the intervention rate (agent-steps with a correction), the success rate (every robot within 0.5 m of
+  its goal), the median steps to the goal of the successful episodes, collisions, and the smallest h at
+  4 points inside every step;
+* the reference comparison below and the scaling series run the continuous-time envelope rows (the
+  reference implements those);
 * ``scaling``: ``{n, step_us, step_p99_us, pairs, us_per_pair, qp_groups, largest_group_vars,
   fallbacks}`` for n = 10, 20, 50, 100 robots at constant density (``crowd``: a jittered grid, 5 m
   apart, mixed shapes and dynamics, each aimed through the crowd) with enforcement radius 4 m, median
@@ -31,7 +45,7 @@ import time
 
 import numpy as np
 
-from agents.nominal import Proportional, StraightLine
+from agents.nominal import Proportional, StraightLine, Swirl, ViaPoints
 from benchmarks import _reference as ref
 from convex_nav.dynamics import Integrator, Unicycle
 from convex_nav.geometry import ConvexPolygon, DiscIntersection, Ellipse, Superellipse
@@ -89,11 +103,78 @@ def reference_step(filt: NCBFFilter, X: np.ndarray, U: np.ndarray) -> np.ndarray
     return np.asarray(res.x)
 
 
+ENVELOPE = ShieldConfig(formulation="envelope", lookahead=0.0)
+
+
+def _sampled_vs_envelope(name: str, steps: int, rounds: int) -> dict:
+    """Step time of the default sampled-data formulation against the continuous-time envelope rows on the
+    same closed loop (dt = 0.1 s), interleaved round by round."""
+    sc = make_scenario(name)
+    times: dict[str, list[float]] = {"sampled": [], "envelope": []}
+    ratios = []
+    for _ in range(rounds):
+        med = {}
+        for form in ("sampled", "envelope"):
+            r = simulate(sc, 0, "ncbf", Proportional(), steps=steps, dt=0.1, timings=True,
+                         config=ShieldConfig(formulation=form))
+            t = np.array(r.step_us)[np.array(r.split_us)[:, 0] > 0]
+            times[form] += t.tolist()
+            med[form] = float(np.median(t))
+        ratios.append(med["sampled"] / med["envelope"])
+    return {f"{name}_sampled_step_us": float(np.median(times["sampled"])),
+            f"{name}_sampled_step_p99_us": float(np.percentile(times["sampled"], 99)),
+            f"{name}_envelope_step_us": float(np.median(times["envelope"])),
+            f"{name}_sampled_over_envelope": float(np.median(ratios)),
+            f"{name}_sampled_over_envelope_rounds": ratios}
+
+
+AXIS = [(-4.0, 0.0), (-2.0, 0.0), (2.0, 0.0), (4.0, 0.0)]  # via points along the doorway's axis
+
+
+def conservatism(episodes: int, steps: int = 600, dt: float = 0.1) -> dict:
+    """Intervention rate, success, steps to goal, collisions and min h of the nominal controllers under
+    each shield (module docstring)."""
+    cases = {
+        # the paper's nominal controllers jam in the centre of a symmetric swap (any shield); Swirl keeps
+        # every robot to its right of the goal until close to it
+        "circle_swap_proportional": (make_scenario("circle_swap", n_agents=8), lambda: Proportional()),
+        "circle_swap_swirl": (make_scenario("circle_swap", n_agents=8), lambda: Swirl()),
+        # the elongated ellipse through a doorway narrower than its bounding disc (3 m): via points on the
+        # door's axis, the default 1.6 m door and a 2 m one; and with only two via points, which leave the
+        # robot to arc into the wall beside the door and jam there (some runs)
+        "doorway": (make_scenario("narrow_gap", n_agents=1), lambda: ViaPoints({0: AXIS})),
+        "doorway_2m": (make_scenario("narrow_gap", n_agents=1, gap=2.0), lambda: ViaPoints({0: AXIS})),
+        "doorway_2m_two_via": (make_scenario("narrow_gap", n_agents=1, gap=2.0),
+                               lambda: ViaPoints({0: [(-4.0, 0.0), (4.0, 0.0)]})),
+        # both robots through the default doorway in opposite directions (they meet in it)
+        "narrow_gap": (make_scenario("narrow_gap"), lambda: ViaPoints({0: AXIS, 1: AXIS[::-1]})),
+    }
+    out: dict = {}
+    for case, (sc, make_ctrl) in cases.items():
+        for shield, form in (("ncbf", "sampled"), ("ncbf", "envelope"), ("circle", "sampled")):
+            inter, succ, to_goal, events, min_h = [], [], [], 0, np.inf
+            for seed in range(episodes):
+                r = simulate(sc, seed, shield, make_ctrl(), steps=steps, dt=dt, config=ShieldConfig(formulation=form),
+                             goal_tol=0.5)
+                inter.append(r.intervention_rate)
+                succ.append(bool(r.reached.all()))
+                if r.reached.all():
+                    to_goal.append(r.steps_to_goal)
+                events += r.collision_events
+                min_h = min(min_h, float(r.min_h.min()))
+            key = f"{case}_{'circle' if shield == 'circle' else form}"
+            out[key] = {"intervention_rate": float(np.mean(inter)), "success_rate": float(np.mean(succ)),
+                        "median_steps_to_goal": float(np.median(to_goal)) if to_goal else None,
+                        "collision_events": int(events), "min_h": min_h, "episodes": episodes}
+    return out
+
+
 def _scenario_run(name: str, steps: int, ref_states: int, rounds: int = 5, repeats: int = 3) -> dict:
     sc = make_scenario(name)
     # the closed loop, run ``repeats`` times (the same states each time) and pooled: one run can fall in a
     # slow spell of this shared machine
-    runs = [simulate(sc, 0, "ncbf", Proportional(), steps=steps, timings=True) for _ in range(repeats)]
+    runs = [simulate(sc, 0, "ncbf", Proportional(), steps=steps, timings=True,
+                     config=ShieldConfig(formulation="envelope")) for _ in range(repeats)]
     run = runs[0]
     split = np.concatenate([np.array(r.split_us) for r in runs])
     timed = split[:, 0] > 0  # steps with at least one pair in range, over all runs
@@ -117,7 +198,7 @@ def _scenario_run(name: str, steps: int, ref_states: int, rounds: int = 5, repea
     # the reference on a subset of the same states, and the agreement of the safe inputs
     shapes = [a.shape for a in sc.agents]
     dyn = [a.dynamics for a in sc.agents]
-    filt = NCBFFilter(shapes, dyn, config=ShieldConfig(lookahead=0.0))
+    filt = NCBFFilter(shapes, dyn, config=ENVELOPE)
     ctrl = Proportional()
     layout = sc.sample(np.random.default_rng(0))
     world = type("W", (), {})()
@@ -142,7 +223,7 @@ def _scenario_run(name: str, steps: int, ref_states: int, rounds: int = 5, repea
     Us = [nominal(run.poses[k]) for k in pick]
     ours_all, ref_all, ratios, err = [], [], [], 0.0
     for rnd in range(rounds):
-        f_r = NCBFFilter(shapes, dyn, config=ShieldConfig(lookahead=0.0))
+        f_r = NCBFFilter(shapes, dyn, config=ENVELOPE)
         if len(pick):
             f_r.certify(run.poses[pick[0] - 1], nominal(run.poses[pick[0] - 1]))  # the step before
         ours_t, uos = [], []
@@ -184,7 +265,7 @@ def crowd(n: int, spacing: float = 5.0, radius: float = 4.0) -> tuple[NCBFFilter
     goals = grid[rng.permutation(n)]
     shapes = [_PALETTE[i % len(_PALETTE)] for i in range(n)]
     dyn = [Integrator() if i % 3 else Unicycle() for i in range(n)]
-    return NCBFFilter(shapes, dyn, config=ShieldConfig(radius=radius)), X, goals
+    return NCBFFilter(shapes, dyn, config=ShieldConfig(radius=radius, dt=0.05)), X, goals
 
 
 def crowd_steps(filt: NCBFFilter, X: np.ndarray, goals: np.ndarray, steps: int, dt: float = 0.05):
@@ -235,15 +316,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scaling-steps", type=int, default=60)
     ap.add_argument("--rounds", type=int, default=5, help="rounds of ours-then-reference timing")
     ap.add_argument("--repeats", type=int, default=3, help="closed-loop runs pooled per scenario")
+    ap.add_argument("--episodes", type=int, default=10, help="seeded closed loops per conservatism case")
     ap.add_argument("--quick", action="store_true", help="small run (a smoke test)")
     a = ap.parse_args(argv)
     if a.quick:
-        a.steps, a.ref_states, a.scaling_steps, a.rounds, a.repeats = 200, 5, 5, 1, 1
+        a.steps, a.ref_states, a.scaling_steps, a.rounds, a.repeats, a.episodes = 200, 5, 5, 1, 1, 1
     t0 = time.perf_counter()
     simulate(make_scenario("paper_convex"), 0, "ncbf", Proportional(), steps=2)  # JIT warm-up / cache load
     out: dict = {"jit_warmup_s": time.perf_counter() - t0}
     for name in ("paper_convex", "paper_polytope"):
+        out.update(_sampled_vs_envelope(name, a.steps, a.rounds))
         out.update(_scenario_run(name, a.steps, a.ref_states, a.rounds, a.repeats))
+    out["conservatism"] = conservatism(a.episodes)
     out["max_u_error"] = max(out["paper_convex_max_u_error"], out["paper_polytope_max_u_error"])
     out["scaling"] = scaling((10, 20, 50, 100), a.scaling_steps)
     out["paper_table_ms"] = PAPER_MS
@@ -257,8 +341,13 @@ def main(argv: list[str] | None = None) -> int:
                   f"{out['reference_' + name + '_step_us']:10.0f}us")
         print(f"{'paper (MATLAB)':22s}{PAPER_MS['distance'] * 1e3:10.0f}us{PAPER_MS['qp'] * 1e3:10.0f}us"
               f"{PAPER_MS['total'] * 1e3:10.0f}us")
+        for name in ("paper_convex", "paper_polytope"):
+            print(f"{name}: sampled {out[name + '_sampled_step_us']:.1f} us, envelope {out[name + '_envelope_step_us']:.1f}"
+                  f" us, ratio {out[name + '_sampled_over_envelope']:.2f}")
         for s in out["scaling"]:
             print(f"n={s['n']:4d}: {s['step_us']:9.1f} us/step, {s['pairs']:.0f} pairs")
+        for k, v in out["conservatism"].items():
+            print(f"{k:24s} {v}")
     return 0
 
 

@@ -14,7 +14,7 @@ with exact values at sub-samples ``t_j``, ``t_{j+1} = t_j + delta``
 :func:`world_period_bound` evaluates ``s`` exactly (the distance core) at ``initial`` sub-samples per
 period for every pair, and bisects only the sub-intervals whose bound is below ``threshold`` (up to
 ``max_depth`` times), so a pair that stays clear costs ``initial + 1`` distance calls and a pair that
-comes close is resolved finely where it comes close. The result is a lower bound whatever the depth;
+comes close is resolved finely where it comes close (about two more calls per level of refinement). The result is a lower bound whatever the depth;
 the depth only decides how tight it is. It is independent of the shield (it uses neither its rows nor
 its bounds), so tests and external audits can check the shield with it.
 
@@ -77,14 +77,17 @@ def _speeds(dynamics: Sequence[Any], poses: Array, inputs: Array) -> tuple[Array
 def world_period_bound(shapes: Sequence[Shape], dynamics: Sequence[Any], poses: ArrayLike, inputs: ArrayLike,
                        dt: float, obstacles: Sequence[ConvexPolygon] = (), obstacle_poses: ArrayLike | None = None,
                        pairs: ArrayLike | None = None, threshold: float = 0.0, initial: int = 8,
-                       max_depth: int = 12) -> PeriodBound:
+                       max_depth: int = 40) -> PeriodBound:
     """Certified lower bounds of the signed distance of ``pairs`` (default: every agent-agent and
     agent-obstacle pair) while every agent holds its input for ``dt`` seconds (module docstring).
 
     ``poses`` (n, 3) at the start of the period, ``inputs`` (n, m_max) zero-padded physical inputs,
     ``dynamics`` the agents' models (their closed-form ``step_batch`` is the environment's step map);
-    obstacles are static. Sub-intervals whose bound is below ``threshold`` are bisected up to
-    ``max_depth`` times.
+    obstacles are static. Sub-intervals whose bound is at most ``threshold`` are bisected (up to
+    ``max_depth`` times) until it is above it, or until one of their exact samples is at most
+    ``threshold`` (then no bound above it exists). With the default ``threshold = 0``, ``lower > 0``
+    certifies that the pair never touches; it is reached unless the pair comes within about
+    ``V dt / (initial 2^max_depth)`` of contact.
     """
     n = len(shapes)
     if len(dynamics) != n:
@@ -154,9 +157,9 @@ def world_period_bound(shapes: Sequence[Shape], dynamics: Sequence[Any], poses: 
     lower = np.full(npair, np.inf)
     for depth in range(max_depth + 1):
         bound = 0.5 * (s0 + s1 - V[q] * (t1 - t0))
-        low = bound < threshold
-        # a sub-interval with an exact sample below the threshold cannot be certified above it: keep it
-        final = ~low | (np.minimum(s0, s1) < threshold) | (depth == max_depth)
+        low = bound <= threshold
+        # a sub-interval with an exact sample at or below the threshold cannot be certified above it
+        final = ~low | (np.minimum(s0, s1) <= threshold) | (depth == max_depth)
         np.minimum.at(lower, q[final], np.minimum(bound[final], np.minimum(s0[final], s1[final])))
         keep = ~final
         if not keep.any():
@@ -175,7 +178,7 @@ def world_period_bound(shapes: Sequence[Shape], dynamics: Sequence[Any], poses: 
 def period_bound(shape_a: Shape, pose_a: ArrayLike, shape_b: Shape, pose_b: ArrayLike, dt: float,
                  dynamics_a: Any = None, u_a: ArrayLike | None = None, dynamics_b: Any = None,
                  u_b: ArrayLike | None = None, threshold: float = 0.0, initial: int = 8,
-                 max_depth: int = 12) -> float:
+                 max_depth: int = 40) -> float:
     """Certified lower bound of the signed distance between ``shape_a`` and ``shape_b`` while each holds
     its input ``u_a`` / ``u_b`` under ``dynamics_a`` / ``dynamics_b`` for ``dt`` seconds (``None``: the
     body is static). See :func:`world_period_bound`."""

@@ -47,6 +47,10 @@ class Rollout:
     steps_in_contact: int
     fallbacks: int
     reached: NDArray[np.bool_]
+    intervention_rate: float = 0.0
+    """Fraction of agent-steps where the filter changed the nominal input."""
+    steps_to_goal: int | None = None
+    """First step after which every robot was within ``goal_tol`` of its goal (None: never)."""
     step_us: list[float] = field(default_factory=list)
     split_us: list[tuple[float, float, float]] = field(default_factory=list)
 
@@ -101,12 +105,15 @@ def simulate(scenario: Scenario, seed: int, shield: str = "ncbf", controller: An
     poses = [X.copy()]
     step_us: list[float] = []
     split: list[tuple[float, float, float]] = []
+    intervened = 0
+    to_goal: int | None = None
     for k in range(steps):
         world.poses = X
         U = controller(world)
         if filt is not None:
             U, rep = filt.certify(X, U)
             fallbacks += int(rep.fallback)
+            intervened += int(rep.intervened.sum())
             if rep.timings is not None:
                 t = rep.timings
                 step_us.append(1e6 * t["total_s"])
@@ -124,8 +131,11 @@ def simulate(scenario: Scenario, seed: int, shield: str = "ncbf", controller: An
             Xn = Xs
         in_contact += int(contact.any())
         X = Xn
+        if to_goal is None and np.all(np.linalg.norm(X[:, :2] - layout.goals, axis=1) <= goal_tol):
+            to_goal = k + 1
         min_h[k] = lowest
         pair_h.append(hs)
         poses.append(X.copy())
     reached = np.linalg.norm(X[:, :2] - layout.goals, axis=1) <= goal_tol
-    return Rollout(min_h, np.array(pair_h), np.array(poses), events, in_contact, fallbacks, reached, step_us, split)
+    return Rollout(min_h, np.array(pair_h), np.array(poses), events, in_contact, fallbacks, reached,
+                   intervened / max(steps * n, 1), to_goal, step_us, split)

@@ -3,6 +3,8 @@
 import contextlib
 import io
 import re
+
+import numpy as np
 from pathlib import Path
 
 
@@ -17,8 +19,10 @@ def test_readme_snippet_runs():
     rep = ns["report"]
     assert rep.status == "solved" and rep.intervened.any()  # the two robots drive at each other
     assert buf.getvalue().startswith("solved")
-    # the filter kept the NCBF condition: predicted h_dot >= -alpha (h - margin)
+    # the filter kept the NCBF condition: predicted h_dot >= -alpha (h - margin) (the secant over the period)
     assert (rep.predicted_hdot >= -(rep.pair_h - 0.1) - 1e-7).all()
+    # and the pair stays above the margin over the whole held period
+    assert (rep.period_bound >= np.minimum(rep.pair_distance, np.sqrt(0.1)) - 1e-9).all()
 
 
 def test_readme_env_snippet_runs():

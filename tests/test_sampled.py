@@ -290,7 +290,7 @@ def test_period_bound_closed_form_head_on_discs():
     d = Integrator()
     lower = period_bound(disc, [0, 0, 0], disc, [3, 0, 0], 0.5, d, [1, 0, 0], d, [-1, 0, 0], threshold=0.5)
     assert lower <= 0.0 + 1e-12
-    assert lower >= -2.0 * 0.5 / 8 / 2 ** 12  # bisected where it is below the threshold
+    assert lower >= -1e-12  # s(t) = 1 - 2t >= 0 on the period, and the bound is exact at the sample t = dt
     # moving apart: the minimum is at the start; no refinement above the threshold 0, so the bound is the
     # first coarse interval's (s0 + s1 - V delta) / 2 with V = (1 + 1 * 3) + (1 + 1 * 2) (turning counts)
     apart = period_bound(disc, [0, 0, 0], disc, [3, 0, 0], 0.5, d, [-1, 0, 3], d, [1, 0, -2])

@@ -61,14 +61,18 @@ def test_paper_fig5_every_pair_above_margin_and_every_robot_arrives():
     assert r.reached.all()
 
 
-def test_doorway_ncbf_passes_where_bounding_discs_cannot():
-    sc = make_scenario("narrow_gap", n_agents=1, gap=2.0)
+@pytest.mark.parametrize("gap, via, dt", [
+    (2.0, [(-4.0, 0.0), (4.0, 0.0)], 0.05),
+    (1.6, [(-4.0, 0.0), (-2.0, 0.0), (2.0, 0.0), (4.0, 0.0)], 0.1),  # the default door at the env's dt
+])
+def test_doorway_ncbf_passes_where_bounding_discs_cannot(gap, via, dt):
+    sc = make_scenario("narrow_gap", n_agents=1, gap=gap)
     shape = sc.agents[0].shape
-    assert 2 * shape.bounding_radius > 2.0 > 2 * 0.4 + 2 * np.sqrt(0.1)  # disc blocked, true width fits
-    via = {0: [(-4.0, 0.0), (4.0, 0.0)]}
-    ours = simulate(sc, 0, "ncbf", ViaPoints(via), steps=1000)
-    disc = simulate(sc, 0, "circle", ViaPoints(via), steps=1000)
-    assert ours.reached.all() and ours.collision_events == 0 and ours.min_h.min() > 0
+    assert 2 * shape.bounding_radius > gap > 2 * 0.4 + 2 * np.sqrt(0.1)  # disc blocked, true width fits
+    steps = int(50 / dt)
+    ours = simulate(sc, 0, "ncbf", ViaPoints({0: via}), steps=steps, dt=dt)
+    disc = simulate(sc, 0, "circle", ViaPoints({0: via}), steps=steps, dt=dt)
+    assert ours.reached.all() and ours.collision_events == 0 and ours.min_h.min() > 0.1 - 1e-9
     assert not disc.reached.any() and disc.collision_events == 0
     assert disc.poses[-1, 0, 0] < 0.0  # still on the start side of the wall
 
