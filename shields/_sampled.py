@@ -197,6 +197,12 @@ def features(kind, cnt, row, pose, dx, dy, dmax, out):
     return 1
 
 
+FLOOR = 1e-9
+"""The decay's floor on the distance, relative to the pair's size ``r_i + r_j``: with ``margin = 0`` a pair
+pushed together every period converges to this (about 2 nm for metre-sized robots, a million times the
+distance core's roundoff) instead of decaying into roundoff."""
+
+
 @njit(cache=True)
 def _target(sd, margin, gamma):
     """End-of-period target on the signed distance: the signed squared distance decays towards the
@@ -274,7 +280,8 @@ def sampled_step(cand, poses, radii, radius, kinds, counts, rows, warm_tab, marg
         warm_tab[i, j, 0] = o[K.O_U]
         warm_tab[i, j, 1] = o[K.O_U + 1]
         reach = sdist[q] - dt * (vmax[i] + vmax[j])  # every point moves at most vmax
-        if reach >= _target(sdist[q], margin, gamma):
+        m_q = max(margin, (FLOOR * (radii[i] + radii[j])) ** 2)
+        if reach >= _target(sdist[q], m_q, gamma):
             free[q] = reach
             na[q] = 0
             nb[q] = 0
@@ -304,7 +311,7 @@ def sampled_step(cand, poses, radii, radius, kinds, counts, rows, warm_tab, marg
         j = pairs[q, 1]
         ux = out[q, K.O_U]
         uy = out[q, K.O_U + 1]
-        T = _target(sdist[q], margin, gamma)
+        T = _target(sdist[q], max(margin, (FLOOR * (radii[i] + radii[j])) ** 2), gamma)
         sa = 2 if turn[i] > 0.0 or arc[i] > 0.0 else 1
         sb = 2 if (j < n) and (turn[j] > 0.0 or arc[j] > 0.0) else 1
         for f in range(na[q]):

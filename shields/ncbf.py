@@ -108,7 +108,9 @@ class ShieldConfig:
     """Gain of the linear class-K function alpha(h - margin) (eq. (7), Rem. 5); the sampled formulation
     decays h towards the margin by ``1 - exp(-alpha dt)`` per period."""
     margin: float = 0.1
-    """epsilon_1^2 of Rem. 5 in m^2: the filter keeps h above it (0 allowed: then pairs never touch)."""
+    """epsilon_1^2 of Rem. 5 in m^2: the filter keeps h above it (0 allowed: then pairs never touch; the
+    sampled formulation then keeps them at least ``1e-9 (r_i + r_j)`` apart, above the distance core's
+    roundoff)."""
     radius: float | None = None
     """Enforcement radius R (m) between bounding discs (Sec. VIII-C.1); None: ``max(6 m, min_safe_radius)``.
     A radius below ``min_safe_radius`` raises ``ValueError``."""

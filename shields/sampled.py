@@ -60,7 +60,9 @@ each of (at most) four sign combinations; every one becomes a row
 
 with the target ``T`` from a discrete decay of the signed squared distance towards the margin:
 ``hs_T = (1 - gamma) hs_k + gamma m``, ``gamma = 1 - exp(-alpha dt)`` (the continuous-time solution of
-``h_dot = -alpha (h - m)`` after one period), ``T = sign(hs_T) sqrt(|hs_T|)``. (The QP is solved with the
+``h_dot = -alpha (h - m)`` after one period), ``T = sign(hs_T) sqrt(|hs_T|)``; ``m`` is at least
+``(1e-9 (r_i + r_j))^2`` (``_sampled.FLOOR``), so that with ``margin = 0`` a pair pushed together converges
+to a few nanometres rather than into the distance core's roundoff. (The QP is solved with the
 rows slightly tightened wherever the stop input allows, so that daqp's answer meets them exactly; see
 :mod:`shields.ncbf`.)
 

@@ -202,6 +202,15 @@ def test_features_support_values_and_rotation_derivative(shape, pose, ang, dmax)
         return  # no rotation within the period: one support vertex stands for its face
     if np.any((gaps > 1e-12 * (1 + abs(sig))) & (gaps < 10 * h * (1 + shape.bounding_radius))):
         return  # a vertex switch within the difference step: the finite difference straddles a kink
+    if not isinstance(shape, ConvexPolygon):
+        # within h of a flat superellipse tip the derivative varies like angle^(1/(p-1)): not resolvable
+        ends = []
+        for sg in (-1.0, 1.0):
+            v = rotation(sg * h) @ d
+            a_s = shape.support(x, v) - x[:2]
+            ends.append(a_s[0] * v[1] - a_s[1] * v[0])
+        if abs(ends[1] - ends[0]) > 1e-4 * (1 + shape.bounding_radius):
+            return
     if tie.sum() > 1:  # a polygon face: one-sided derivatives are the extremes over its vertices (Danskin)
         assert (sp - s0) / h == pytest.approx(crosses[tie].max(), rel=1e-4, abs=tol + 2 * h)
         assert (s0 - sm) / h == pytest.approx(crosses[tie].min(), rel=1e-4, abs=tol + 2 * h)
