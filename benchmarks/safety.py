@@ -95,7 +95,8 @@ def shielded_episodes(name: str, margin: float, dt: float, speed: float, episode
     raw = env.unwrapped
     ctrl = StraightLine()
     out = {"collision_events": 0, "episodes_with_collision": 0, "certified_min": float("inf"),
-           "relaxed_steps": 0, "fallback_steps": 0, "steps": 0}
+           "sampled_min": float("inf"), "shield_bound_min": float("inf"), "relaxed_steps": 0, "fallback_steps": 0,
+           "steps": 0}
     for ep in range(episodes):
         env.reset(seed=ep)
         infos: dict[str, Any] = {}
@@ -111,6 +112,9 @@ def shielded_episodes(name: str, margin: float, dt: float, speed: float, episode
                 us = np.array([infos[a]["shield"]["u_safe"] for a in raw.possible_agents])
                 b = world_period_bound(w.shapes, w.dynamics, X, us, w.dt, w.obstacles, w.obstacle_poses)
                 out["certified_min"] = min(out["certified_min"], float(b.lower.min()))
+                out["sampled_min"] = min(out["sampled_min"], float(b.sampled_min.min()))
+            if rep.period_bound.shape[0]:
+                out["shield_bound_min"] = min(out["shield_bound_min"], float(rep.period_bound.min()))
         events = sum(int(infos[a]["collisions"]) for a in infos)
         out["collision_events"] += events
         out["episodes_with_collision"] += events > 0
@@ -210,6 +214,9 @@ def run(episodes: int, steps: int, unshielded: int, scenarios: list[str], certif
         "episodes": sum(r["episodes"] for r in rows),
         "collision_events": sum(r["collision_events"] for r in rows),
         "certified_min": min(r["certified_min"] for r in rows),
+        "sampled_min": min(r["sampled_min"] for r in rows),
+        "shield_bound_min": min(r["shield_bound_min"] for r in rows),
+        "certified_min_margin_positive": min(r["certified_min"] for r in rows if r["margin"] > 0),
         "relaxed_steps": sum(r["relaxed_steps"] for r in rows),
         "fallback_steps": sum(r["fallback_steps"] for r in rows),
         "steps": sum(r["steps"] for r in rows),

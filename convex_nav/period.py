@@ -77,7 +77,7 @@ def _speeds(dynamics: Sequence[Any], poses: Array, inputs: Array) -> tuple[Array
 def world_period_bound(shapes: Sequence[Shape], dynamics: Sequence[Any], poses: ArrayLike, inputs: ArrayLike,
                        dt: float, obstacles: Sequence[ConvexPolygon] = (), obstacle_poses: ArrayLike | None = None,
                        pairs: ArrayLike | None = None, threshold: float = 0.0, initial: int = 8,
-                       max_depth: int = 40) -> PeriodBound:
+                       max_depth: int = 40, rel: float = 0.0) -> PeriodBound:
     """Certified lower bounds of the signed distance of ``pairs`` (default: every agent-agent and
     agent-obstacle pair) while every agent holds its input for ``dt`` seconds (module docstring).
 
@@ -87,7 +87,8 @@ def world_period_bound(shapes: Sequence[Shape], dynamics: Sequence[Any], poses: 
     ``max_depth`` times) until it is above it, or until one of their exact samples is at most
     ``threshold`` (then no bound above it exists). With the default ``threshold = 0``, ``lower > 0``
     certifies that the pair never touches; it is reached unless the pair comes within about
-    ``V dt / (initial 2^max_depth)`` of contact.
+    ``V dt / (initial 2^max_depth)`` of contact. ``rel > 0`` also refines until each sub-interval's bound
+    is at least ``rel`` times its smaller exact sample (a tight bound, not only a positive one).
     """
     n = len(shapes)
     if len(dynamics) != n:
@@ -105,6 +106,8 @@ def world_period_bound(shapes: Sequence[Shape], dynamics: Sequence[Any], poses: 
         raise ValueError(f"initial: must be an integer >= 1, got {initial!r}")
     if not (isinstance(max_depth, (int, np.integer)) and max_depth >= 0):
         raise ValueError(f"max_depth: must be an integer >= 0, got {max_depth!r}")
+    if not (0.0 <= rel < 1.0):
+        raise ValueError(f"rel: must be in [0, 1), got {rel!r}")
     m = len(obstacles)
     op = np.zeros((m, 3)) if obstacle_poses is None else np.asarray(obstacle_poses, dtype=np.float64).reshape(m, 3)
     if pairs is None:
@@ -157,10 +160,11 @@ def world_period_bound(shapes: Sequence[Shape], dynamics: Sequence[Any], poses: 
     lower = np.full(npair, np.inf)
     for depth in range(max_depth + 1):
         bound = 0.5 * (s0 + s1 - V[q] * (t1 - t0))
-        low = bound <= threshold
+        smin = np.minimum(s0, s1)
+        low = (bound <= threshold) | (bound < rel * smin)
         # a sub-interval with an exact sample at or below the threshold cannot be certified above it
-        final = ~low | (np.minimum(s0, s1) <= threshold) | (depth == max_depth)
-        np.minimum.at(lower, q[final], np.minimum(bound[final], np.minimum(s0[final], s1[final])))
+        final = ~low | (smin <= threshold) | (depth == max_depth)
+        np.minimum.at(lower, q[final], np.minimum(bound[final], smin[final]))
         keep = ~final
         if not keep.any():
             break
