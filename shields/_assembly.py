@@ -107,10 +107,10 @@ def pairs_within(cand, poses, radii, radius):
 
 
 @njit(cache=True)
-def envelope_step(cand, poses, radii, radius, kinds, counts, rows, warm_tab, lookahead, margin, alpha,
-                  F, G, offsets, mdims, n):
-    """One fused step of the envelope formulation: broad phase, every distance, h per agent, warm
-    starts, and the rows ``C u >= lo`` (compressed rows, linear class-K alpha). See :mod:`shields.formulations`."""
+def pair_distances(cand, poses, radii, radius, kinds, counts, rows, warm_tab, lookahead):
+    """Broad phase (:func:`pairs_within`) and one batched distance call for the pairs in range, warm
+    started from ``warm_tab``: ``pairs, out, lam_a, lam_b, con_a, con_b`` (see
+    :func:`convex_nav._kernels.batch_distance`)."""
     pairs = pairs_within(cand, poses, radii, radius)
     P = pairs.shape[0]
     out = np.empty((P, K.NOUT))
@@ -123,6 +123,16 @@ def envelope_step(cand, poses, radii, radius, kinds, counts, rows, warm_tab, loo
         warm[q, 0] = warm_tab[pairs[q, 0], pairs[q, 1], 0]
         warm[q, 1] = warm_tab[pairs[q, 0], pairs[q, 1], 1]
     K.batch_distance(kinds, counts, rows, poses, pairs, warm, lookahead, out, la, lb, cna, cnb)
+    return pairs, out, la, lb, cna, cnb
+
+
+@njit(cache=True)
+def envelope_step(cand, poses, radii, radius, kinds, counts, rows, warm_tab, lookahead, margin, alpha,
+                  F, G, offsets, mdims, n):
+    """One fused step of the envelope formulation: broad phase, every distance, h per agent, warm
+    starts, and the rows ``C u >= lo`` (compressed rows, linear class-K alpha). See :mod:`shields.formulations`."""
+    pairs, out, la, lb, cna, cnb = pair_distances(cand, poses, radii, radius, kinds, counts, rows, warm_tab, lookahead)
+    P = pairs.shape[0]
     h_min = np.full(n, np.inf)
     colliding = False
     nkeep = 0

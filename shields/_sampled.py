@@ -10,8 +10,8 @@ import numpy as np
 from numba import njit
 
 from convex_nav import _kernels as K
-from convex_nav._layout import KIND_POLYGON, KIND_SUPERELLIPSE, MAX_R, POLY_V, RADIUS, SE_A, SE_B, SE_P
-from shields._assembly import _row, pairs_within
+from convex_nav._layout import KIND_POLYGON, KIND_SUPERELLIPSE, POLY_V, RADIUS, SE_A, SE_B, SE_P
+from shields._assembly import _row, pair_distances
 
 MAX_FEATURES = 4
 """Polygon vertices that may become the support point within one period get a row each, up to this
@@ -242,18 +242,8 @@ def sampled_step(cand, poses, radii, radius, kinds, counts, rows, warm_tab, marg
     rows ``C u >= lo`` in compressed-row form over the stacked inputs; per row its drift term, its value
     at the sample ``base`` (``g0``) and its pair index ``owner``; per pair the signed distance.
     """
-    pairs = pairs_within(cand, poses, radii, radius)
+    pairs, out, _la, _lb, _ca, _cb = pair_distances(cand, poses, radii, radius, kinds, counts, rows, warm_tab, 0.0)
     P = pairs.shape[0]
-    out = np.empty((P, K.NOUT))
-    la = np.empty((P, MAX_R))
-    lb = np.empty((P, MAX_R))
-    cna = np.empty((P, MAX_R))
-    cnb = np.empty((P, MAX_R))
-    warm = np.empty((P, 2))
-    for q in range(P):
-        warm[q, 0] = warm_tab[pairs[q, 0], pairs[q, 1], 0]
-        warm[q, 1] = warm_tab[pairs[q, 0], pairs[q, 1], 1]
-    K.batch_distance(kinds, counts, rows, poses, pairs, warm, 0.0, out, la, lb, cna, cnb)
     h_min = np.full(n, np.inf)
     colliding = False
     sdist = np.empty(P)
