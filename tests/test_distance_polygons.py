@@ -12,7 +12,7 @@ import math
 import numpy as np
 import pytest
 from conftest import check_result, convex_polygons, h_of, length_scale, poses
-from hypothesis import assume, given, settings
+from hypothesis import assume, example, given, settings
 from hypothesis import strategies as st
 
 from benchmarks import _reference as ref
@@ -442,7 +442,11 @@ def test_near_parallel_edges(P, xa, data, delta, tau, alpha, sgn):
     assert val == pytest.approx(res.h, abs=1e-8)
 
 
+_TRIANGLE = ConvexPolygon(np.array([[-0.5, -0.75**0.5], [1.0, 0.0], [-0.5, 0.75**0.5]]))
+
+
 @given(convex_polygons(), convex_polygons(), poses(3.0), poses(3.0), st.sampled_from([0.2, 0.5, 1.5]))
+@example(_TRIANGLE, _TRIANGLE, np.zeros(3), np.array([0.0, 2.0, 0.0]), 1.5)  # equal-valued mirror pieces
 @settings(max_examples=60, deadline=None)
 def test_polygon_pieces_are_the_vertex_edge_pairs_within_the_lookahead(A, B, xa, xb, la):
     """The pieces of a separated polygon pair: every vertex-edge distance (a vertex of one, an edge of
@@ -474,8 +478,8 @@ def test_polygon_pieces_are_the_vertex_edge_pairs_within_the_lookahead(A, B, xa,
     got = res.pieces[0, :k]
     np.testing.assert_allclose(np.sqrt(got[:, 0]), [v for v, _ in inside[:k]], atol=1e-9 * L)
     step = 1e-6 * L
-    for row in got:
-        key = min(inside[:k], key=lambda t: abs(t[0] - math.sqrt(row[0])))[1]
+
+    def central(key):
         fd = np.zeros(6)
         for c in range(6):
             dx = np.zeros(3)
@@ -485,4 +489,13 @@ def test_polygon_pieces_are_the_vertex_edge_pairs_within_the_lookahead(A, B, xa,
             else:
                 hp, hm = pieces(xa, xb + dx)[key], pieces(xa, xb - dx)[key]
             fd[c] = (hp ** 2 - hm ** 2) / (2 * dx[c % 3])
-        np.testing.assert_allclose(row[1:7], fd, atol=1e-5 * 2 * max(d, 1e-3 * L) * max(1.0, L))
+        return fd
+
+    tol = 1e-5 * 2 * max(d, 1e-3 * L) * max(1.0, L)
+    for row in got:
+        # matched by value; pairs of equal value (mirror-symmetric bodies) differ in gradient: one must match
+        v = math.sqrt(row[0])
+        best = min(abs(t[0] - v) for t in inside[:k])
+        keys = [key for val, key in inside[:k] if abs(val - v) <= best + 1e-9 * L]
+        errs = [float(np.max(np.abs(row[1:7] - central(key)))) for key in keys]
+        assert min(errs) <= tol, (row, keys, errs)

@@ -24,7 +24,7 @@ from conftest import (
     superellipses,
     unit_vectors,
 )
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from benchmarks import _reference as ref
@@ -391,21 +391,47 @@ def test_inputs_are_copied():
 # ================================================================================================
 
 
-def fd(f, x: np.ndarray, h: float) -> np.ndarray:
-    """Central difference Jacobian of f at x: result[..., m] = d f / d x_m."""
-    cols = []
+@dataclasses.dataclass(frozen=True)
+class FiniteDifference:
+    """A central-difference Jacobian ``value[..., m] = d f / d x_m`` and an absolute bound ``error`` of its
+    own error, per entry. Truncation: the same difference with step ``2 h`` has 4 times the error
+    ``c h^2 f'''(x)``, so ``|D(2h) - D(h)|`` measures 3 times it (it scales with the step squared and the
+    shape's third derivative); rounding: ``~ eps |f| / h``."""
+
+    value: np.ndarray
+    error: np.ndarray
+
+    def transpose(self, axes: tuple[int, ...]) -> FiniteDifference:
+        return FiniteDifference(np.transpose(self.value, axes), np.transpose(self.error, axes))
+
+
+def fd(f, x: np.ndarray, h) -> FiniteDifference:
+    """Central differences of ``f`` at ``x`` with step ``h`` (a number, or one step per component of x)."""
+    steps = np.broadcast_to(np.asarray(h, dtype=float), x.shape)
+    cols, errs = [], []
     for m in range(x.size):
         e = np.zeros_like(x)
-        e[m] = h
-        cols.append((np.asarray(f(x + e)) - np.asarray(f(x - e))) / (2 * h))
-    return np.stack(cols, axis=-1)
+        e[m] = steps[m]
+        fp, fm, f2p, f2m = (np.asarray(f(x + k * e), dtype=float) for k in (1, -1, 2, -2))
+        d1 = (fp - fm) / (2 * steps[m])
+        d2 = (f2p - f2m) / (4 * steps[m])
+        size = np.maximum.reduce([np.abs(fp), np.abs(fm), np.abs(f2p), np.abs(f2m)])
+        cols.append(d1)
+        errs.append(np.abs(d2 - d1) + 16 * np.finfo(float).eps * size / steps[m])
+    return FiniteDifference(np.stack(cols, axis=-1), np.stack(errs, axis=-1))
 
 
-def assert_close(analytic, numeric, rtol=1e-6):
-    analytic, numeric = np.asarray(analytic), np.asarray(numeric)
-    mag = max(1e-300, float(np.max(np.abs(numeric))), float(np.max(np.abs(analytic))))
-    err = float(np.max(np.abs(analytic - numeric)))
-    assert err <= rtol * mag, f"max error {err:.3e} vs magnitude {mag:.3e}"
+def assert_close(analytic, numeric: FiniteDifference, rtol=1e-6):
+    """Every entry of ``analytic`` equals the finite difference to ``rtol`` of the largest entry, or
+    within twice the difference's own error bound: the absolute floor where everything is tiny (at a
+    superellipse's centre the Hessian is 0 and its central difference ``4 h^2 / a^4`` is pure
+    truncation)."""
+    analytic, value = np.asarray(analytic), numeric.value
+    mag = max(float(np.max(np.abs(value))), float(np.max(np.abs(analytic))))
+    err = np.abs(analytic - value)
+    bound = rtol * mag + 2 * numeric.error
+    assert np.all(err <= bound), (f"max error {err.max():.3e} vs magnitude {mag:.3e}; worst entry error "
+                                  f"{err.flat[np.argmax(err - bound)]:.3e} > bound {bound.flat[np.argmax(err - bound)]:.3e}")
 
 
 derivative_shapes = st.one_of(
@@ -419,6 +445,7 @@ derivative_shapes = st.one_of(
 
 
 @given(derivative_shapes, poses(), _fracs)
+@example(Superellipse(1.0, 1.0, 4), np.zeros(3), np.full((3, 2), 0.5))  # z at the centre: H = 0, FD = 4 h^2
 @settings(max_examples=120, deadline=None)
 def test_world_derivatives_match_finite_differences(shape, pose, fracs):
     L = shape_scale(shape)
@@ -437,17 +464,10 @@ def test_world_derivatives_match_finite_differences(shape, pose, fracs):
         assert_close(H, fd(lambda zz: shape.grad_z(pose, zz), z, hz))
         assert np.allclose(H, np.transpose(H, (0, 2, 1)), atol=1e-12 * max(1.0, np.abs(H).max()))
         # pose: mixed units (p in length, theta in radians) -> one step per component
-        def by_pose(f):
-            cols = []
-            for m, h in enumerate((hz, hz, 1e-6)):
-                e = np.zeros(3)
-                e[m] = h
-                cols.append((np.asarray(f(pose + e)) - np.asarray(f(pose - e))) / (2 * h))
-            return np.stack(cols, axis=-1)
-
-        assert_close(gx, by_pose(lambda xx: shape.constraints(xx, z)))
+        hx = (hz, hz, 1e-6)
+        assert_close(gx, fd(lambda xx: shape.constraints(xx, z), pose, hx))
         # grad_x_grad_z[k, m, i] = d/dx_m (grad_z A_k)_i
-        assert_close(gxz, np.transpose(by_pose(lambda xx: shape.grad_z(xx, z)), (0, 2, 1)))
+        assert_close(gxz, fd(lambda xx: shape.grad_z(xx, z), pose, hx).transpose((0, 2, 1)))
 
 
 @given(convex_polygons(scale=None), poses(), _fracs)
@@ -465,20 +485,11 @@ def test_polygon_world_halfspaces_and_derivatives(P, pose, fracs):
     assert np.all(res <= 1e-12 * max(L, np.abs(pose[:2]).max(initial=1.0)))
     assert np.all(np.sum(np.abs(res) <= 1e-9 * max(L, 1.0) * 10, axis=1) >= 2)
     h = (1e-5 * L, 1e-5 * L, 1e-6)
-
-    def by_pose(f):
-        cols = []
-        for m in range(3):
-            e = np.zeros(3)
-            e[m] = h[m]
-            cols.append((f(pose + e) - f(pose - e)) / (2 * h[m]))
-        return np.stack(cols, axis=-1)
-
     dA = P.dA_dx(pose)
     db = P.db_dx(pose)
     assert dA.shape == (P.num_constraints, 2, 3) and db.shape == (P.num_constraints, 3)
-    assert_close(dA, by_pose(P.A))
-    assert_close(db, by_pose(P.b))
+    assert_close(dA, fd(P.A, pose, h))
+    assert_close(db, fd(P.b, pose, h))
 
 
 @given(superellipses(ps=(4, 6)), poses(), st.sampled_from([0, 1]), st.sampled_from([-1.0, 1.0]))
