@@ -54,6 +54,12 @@ Episodes
     ``infos[a]["TimeLimit.truncated"] = True``. Agents are never removed mid-episode; ``agents`` is
     emptied on the final step.
 
+Infos
+    ``cost``, ``collisions``, ``at_goal`` on every step, ``TimeLimit.truncated`` on the truncating step,
+    ``timings`` (a dict) with ``record_timings``. ``reset`` returns every one of these keys with the
+    values of the start (``cost`` 0.0, ``collisions`` 0, the at-goal flag, ``TimeLimit.truncated``
+    False, zero timings), so a client that fixes its info layout at reset (TorchRL) sees them all.
+
 Seeding only through ``reset(seed=...)`` (an ``np.random.Generator``); infos are deterministic
 (timings only with ``record_timings``). ``reset(options=...)`` is accepted and ignored.
 
@@ -78,6 +84,7 @@ from pettingzoo import ParallelEnv
 from convex_nav.dynamics import Dynamics, wrap_angle
 from convex_nav.geometry import ConvexPolygon, Shape
 from convex_nav.scenarios import Scenario, check_layout, make_scenario, scenario_options
+from convex_nav.scenarios._base import option_bool
 
 Array = NDArray[np.float64]
 
@@ -140,7 +147,7 @@ class EnvConfig:
                 raise ValueError(f"{name}: must be an integer >= {low}, got {v!r}")
             object.__setattr__(self, name, int(v))
         for name in ("terminate_on_collision", "record_timings"):
-            object.__setattr__(self, name, bool(getattr(self, name)))
+            object.__setattr__(self, name, option_bool(getattr(self, name), name))
 
 
 _CONFIG_FIELDS = tuple(f.name for f in dataclasses.fields(EnvConfig))
@@ -342,6 +349,12 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
     def reset(
         self, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[str, NDArray[np.float32]], dict[str, dict[str, Any]]]:
+        if seed is not None:
+            if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)) or seed < 0:
+                raise ValueError(f"seed: must be an integer >= 0 or None, got {seed!r}")
+            seed = int(seed)
+        if options is not None and not isinstance(options, dict):
+            raise ValueError(f"options: must be a dict or None, got {type(options).__name__}")  # noqa: TRY004
         if seed is not None or self.np_random is None:
             self.np_random, self.np_random_seed = seeding.np_random(seed)
         layout = self.scenario.sample(self.np_random)
@@ -372,7 +385,14 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
         obs = self._observe()
         if self._renderer is not None:
             self._renderer.reset()
-        infos: dict[str, dict[str, Any]] = {a: {} for a in self.agents}
+        # the keys of a step's infos, with the values of the start (TorchRL builds its info spec from these)
+        infos: dict[str, dict[str, Any]] = {
+            a: {"cost": 0.0, "collisions": 0, "at_goal": g, "TimeLimit.truncated": False}
+            for a, g in zip(self.agents, self._at_goal.tolist())
+        }
+        if self.config.record_timings:
+            for info in infos.values():
+                info["timings"] = {"dynamics_s": 0.0, "geometry_s": 0.0, "step_s": 0.0}
         if self.render_mode == "human":
             self.render()
         return dict(zip(self.agents, obs)), infos

@@ -39,6 +39,7 @@ __all__ = [
     "ellipse_swap",
     "heading_towards",
     "main",
+    "option_bool",
     "option_count",
     "option_nonnegative",
     "option_positive",
@@ -125,12 +126,16 @@ class Scenario(ABC):
         return len(self.agents)
 
 
+def _real(value: object, name: str, what: str) -> float:
+    """``value`` as a float if it is a real number (not a bool, a string or an array), else ``ValueError``."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ValueError(f"{name}: must be {what}, got {value!r} ({type(value).__name__})")
+    return float(value)
+
+
 def option_positive(value: object, name: str) -> float:
     """A positive finite float option, or ``ValueError`` naming it."""
-    try:
-        v = float(value)  # type: ignore[arg-type]
-    except (TypeError, ValueError):
-        raise ValueError(f"{name}: must be a positive finite number, got {value!r}") from None
+    v = _real(value, name, "a positive finite number")
     if not np.isfinite(v) or v <= 0.0:
         raise ValueError(f"{name}: must be a positive finite number, got {value!r}")
     return v
@@ -138,13 +143,18 @@ def option_positive(value: object, name: str) -> float:
 
 def option_nonnegative(value: object, name: str) -> float:
     """A finite float option ``>= 0``, or ``ValueError`` naming it."""
-    try:
-        v = float(value)  # type: ignore[arg-type]
-    except (TypeError, ValueError):
-        raise ValueError(f"{name}: must be a finite number >= 0, got {value!r}") from None
+    v = _real(value, name, "a finite number >= 0")
     if not np.isfinite(v) or v < 0.0:
         raise ValueError(f"{name}: must be a finite number >= 0, got {value!r}")
     return v
+
+
+def option_bool(value: object, name: str) -> bool:
+    """A boolean option (``bool`` or ``numpy.bool_``), or ``ValueError`` naming it: a string such as
+    ``"False"`` is not read as a truth value (command lines parse their strings first)."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise ValueError(f"{name}: must be True or False, got {value!r} ({type(value).__name__})")
+    return bool(value)
 
 
 def option_count(value: object, name: str, low: int, high: int) -> int:

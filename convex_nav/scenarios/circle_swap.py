@@ -21,6 +21,7 @@ from convex_nav.scenarios._base import (
     Scenario,
     ellipse_swap,
     main,
+    option_bool,
     option_count,
     option_positive,
 )
@@ -65,7 +66,7 @@ class CircleSwap(Scenario):
             object.__setattr__(self, "radius", option_positive(self.radius, "radius"))
         for f in ("v_max", "omega_max"):
             object.__setattr__(self, f, option_positive(getattr(self, f), f))
-        object.__setattr__(self, "random_rotation", bool(self.random_rotation))
+        object.__setattr__(self, "random_rotation", option_bool(self.random_rotation, "random_rotation"))
 
     @property
     def circle_radius(self) -> float:

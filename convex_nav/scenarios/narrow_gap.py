@@ -18,7 +18,15 @@ import numpy as np
 
 from convex_nav.dynamics import Integrator, Unicycle
 from convex_nav.geometry import ConvexPolygon, Ellipse
-from convex_nav.scenarios._base import AgentSpec, Layout, Scenario, main, option_count, option_positive
+from convex_nav.scenarios._base import (
+    AgentSpec,
+    Layout,
+    Scenario,
+    main,
+    option_bool,
+    option_count,
+    option_positive,
+)
 
 __all__ = ["NarrowGap"]
 
@@ -50,7 +58,7 @@ class NarrowGap(Scenario):
         for f in ("gap", "wall_thickness", "length", "half_height"):
             object.__setattr__(self, f, option_positive(getattr(self, f), f))
         object.__setattr__(self, "n_agents", option_count(self.n_agents, "n_agents", 1, 2))
-        object.__setattr__(self, "enclosed", bool(self.enclosed))
+        object.__setattr__(self, "enclosed", option_bool(self.enclosed, "enclosed"))
         shapes = [s.shape for s in self.agents]
         widest = max(_WIDTHS[: self.n_agents])
         narrowest_disc = min(2.0 * s.bounding_radius for s in shapes)
