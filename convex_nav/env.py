@@ -354,7 +354,7 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
                 raise ValueError(f"seed: must be an integer >= 0 or None, got {seed!r}")
             seed = int(seed)
         if options is not None and not isinstance(options, dict):
-            raise ValueError(f"options: must be a dict or None, got {type(options).__name__}")  # noqa: TRY004
+            raise ValueError(f"options: must be a dict or None, got {type(options).__name__}")
         if seed is not None or self.np_random is None:
             self.np_random, self.np_random_seed = seeding.np_random(seed)
         layout = self.scenario.sample(self.np_random)

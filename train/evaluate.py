@@ -27,15 +27,22 @@ on which the shield fell back to ``u = 0``), ``shield_step_ms_p50`` / ``_p99`` (
 combinations in one figure (log y, margin line; like the paper's Fig. 5), the per-pair h of each
 combination, and trajectory snapshots (like Fig. 1); ``--animate`` adds a GIF per combination.
 
-Unknown scenarios, shields, options or policies, and unreadable or mismatched models, fail before any
-episode runs.
+Unknown scenarios, shields, options or policies, unreadable or mismatched models, and output paths
+that cannot be written fail before any episode runs, with one ``error:`` line. Outputs are written
+atomically, never through a symbolic link, and an existing file is replaced only with ``--overwrite``.
+
+``ppo:PATH`` loads the policy files ``train.ppo`` writes (``policy.json`` + ``policy.pt``: JSON and
+tensors, nothing is unpickled). A stable-baselines3 ``.zip`` needs ``--trust``: SB3 unpickles its
+``data`` entry, which runs any code a crafted file holds.
 """
 
 from __future__ import annotations
 
 import csv
 import dataclasses
+import io
 import json
+import os
 import sys
 import time
 from dataclasses import dataclass, field
@@ -45,7 +52,17 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from train.config import EnvSpec, format_options, parse_options, write_json
+from train.config import (
+    EnvSpec,
+    check_output,
+    checks_deferred,
+    cli,
+    format_options,
+    parse_options,
+    read_json,
+    write_bytes,
+    write_json,
+)
 
 __all__ = ["KEYS", "EpisodeRecord", "EvalConfig", "PairCheck", "evaluate", "main", "run"]
 
@@ -62,7 +79,8 @@ class EvalConfig:
     """Scenario name (paper_convex, paper_polytope, circle_swap, narrow_gap, random)."""
     policy: tuple[str, ...] = ("nominal",)
     """Policies: nominal (P control / polar CLF), straight (straight line through everyone), random,
-    ppo:PATH (a model.zip or a train.ppo run folder). Several run side by side."""
+    ppo:PATH (a train.ppo run or checkpoint folder, or its policy.json; an SB3 .zip needs --trust).
+    Several run side by side."""
     shield: tuple[str, ...] = ("ncbf",)
     """Shields: none, ncbf, circle (bounding-disc baseline). Several run side by side."""
     episodes: int = 100
@@ -73,7 +91,7 @@ class EvalConfig:
     """Env/scenario options as KEY=VALUE; default: those a ppo:RUN policy was trained with (same
     scenario), else none."""
     shield_options: tuple[str, ...] = ()
-    """ShieldConfig fields as KEY=VALUE for the ncbf / circle shields."""
+    """ShieldConfig fields as KEY=VALUE for the ncbf / circle shields (an error with --shield none alone)."""
     json: Path | None = None
     """Write the results as JSON here."""
     csv: Path | None = None
@@ -82,6 +100,11 @@ class EvalConfig:
     """Folder for the min-h plot, per-combination pairwise-h plots and trajectory snapshots (episode 0)."""
     animate: bool = False
     """Also write a GIF of episode 0 per combination (needs --plots)."""
+    overwrite: bool = False
+    """Replace existing output files (--json, --csv, the plots); without it an existing one is an error."""
+    trust: bool = False
+    """Allow ppo:FILE.zip (a stable-baselines3 zip): loading one unpickles its data entry, which can run
+    arbitrary code. Only for files you made or trust; train.ppo's policy.json + policy.pt need no trust."""
     progress_bar: bool = True
     """Show a progress bar over all episodes."""
     torch_threads: int = 1
@@ -89,12 +112,55 @@ class EvalConfig:
     and spinning threads slow a busy machine down by orders of magnitude)."""
 
     def __post_init__(self) -> None:
+        if checks_deferred():
+            return
         self.policy = tuple(self.policy)
         self.shield = tuple(self.shield)
-        if isinstance(self.episodes, bool) or not isinstance(self.episodes, int) or self.episodes < 1:
-            raise ValueError(f"episodes: must be an integer >= 1, got {self.episodes!r}")
+        for name, low in (("episodes", 1), ("seed", 0), ("torch_threads", 1)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < low:
+                raise ValueError(f"{name}: must be an integer >= {low}, got {v!r}")
         if not self.policy or not self.shield:
             raise ValueError("policy / shield: give at least one of each")
+        if self.animate and self.plots is None:
+            raise ValueError("animate: --animate writes into the --plots folder; give --plots DIR")
+        if self.shield_options and all(s == "none" for s in self.shield):
+            raise ValueError("shield_options: --shield none takes no options (they apply to ncbf / circle)")
+
+    @property
+    def csv_path(self) -> Path | None:
+        """Where the CSV goes: ``csv``, else the JSON path with ``.csv``, else nowhere."""
+        if self.csv is not None:
+            return Path(self.csv)
+        return None if self.json is None else Path(self.json).with_suffix(".csv")
+
+    def outputs(self) -> list[tuple[Path, str]]:
+        """Every file the run will write, with the option it comes from."""
+        files = []
+        if self.json is not None:
+            files.append((Path(self.json), "json"))
+        if self.csv_path is not None:
+            files.append((self.csv_path, "csv"))
+        if self.plots is not None:
+            folder = Path(self.plots)
+            files.append((folder / "min_h.png", "plots"))
+            for shield in self.shield:
+                for name in self.policy:
+                    tag = _file_tag(f"{name}/{shield}")
+                    files += [(folder / f"pairwise_h_{tag}.png", "plots"), (folder / f"snapshots_{tag}.png", "plots")]
+                    if self.animate:
+                        files.append((folder / f"episode_{tag}.gif", "plots"))
+        return files
+
+    def check_outputs(self) -> None:
+        """``ValueError`` unless every output can be written (see :func:`train.config.check_output`)."""
+        seen: dict[Path, str] = {}
+        for path, what in self.outputs():
+            key = Path(os.path.abspath(path))
+            if key in seen:
+                raise ValueError(f"{what}: {path} is also the {seen[key]} output; give distinct paths")
+            seen[key] = what
+            check_output(path, self.overwrite, what)
 
 
 class PairCheck:
@@ -261,18 +327,20 @@ def evaluate(spec: EnvSpec, policy: Any, episodes: int, seed: int = 0, record_fi
 # ---- the command -------------------------------------------------------------------------------
 
 def _run_options(policy: str, scenario: str) -> dict[str, Any] | None:
-    """Env options of a ppo:RUN policy's training run, if it has a config.json for the same scenario."""
+    """Env options a ppo:PATH policy was trained with (its policy.json, else the run's config.json), if
+    trained on the same scenario; an unreadable file is an error naming it."""
     if not policy.startswith("ppo:"):
         return None
     p = Path(policy[4:])
-    cfg = (p if p.is_dir() else p.parent) / "config.json"
-    if not cfg.is_file():
-        return None
-    try:
-        env = json.loads(cfg.read_text())["env"]
-    except (ValueError, KeyError):
-        return None
-    return dict(env["options"]) if env.get("scenario") == scenario else None
+    folder = p if p.is_dir() else p.parent
+    for name in ("policy.json", "config.json"):
+        if (folder / name).is_file():
+            doc = read_json(folder / name, f"policy {policy}")
+            env = doc.get("env") if isinstance(doc, dict) else None
+            if not isinstance(env, dict) or not isinstance(env.get("options", {}), dict):
+                raise ValueError(f"policy {policy}: {folder / name} has no environment spec ('env')")
+            return dict(env.get("options", {})) if env.get("scenario") == scenario else None
+    return None
 
 
 def prepare(cfg: EvalConfig) -> tuple[dict[str, Any], list[tuple[str, str, EnvSpec, Any]]]:
@@ -291,7 +359,7 @@ def prepare(cfg: EvalConfig) -> tuple[dict[str, Any], list[tuple[str, str, EnvSp
     for shield in cfg.shield:
         spec = EnvSpec(cfg.scenario, options, shield, {} if shield == "none" else shield_opts)
         for name in cfg.policy:
-            combos.append((name, shield, spec, make_policy(name, spec.make(), seed=cfg.seed)))
+            combos.append((name, shield, spec, make_policy(name, spec.make(), seed=cfg.seed, trust=cfg.trust)))
     return options, combos
 
 
@@ -317,15 +385,19 @@ def format_table(results: list[dict[str, Any]]) -> str:
 
 
 def write_csv(path: str | Path, results: list[dict[str, Any]]) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "w", newline="") as f:
-        wr = csv.DictWriter(f, fieldnames=list(KEYS))
-        wr.writeheader()
-        for r in results:
-            wr.writerow({k: (json.dumps(r[k]) if isinstance(r[k], dict) else ("" if r[k] is None else r[k]))
-                         for k in KEYS})
-    return path
+    """One row per result (dicts as JSON, None as empty), written atomically."""
+    buf = io.StringIO(newline="")
+    wr = csv.DictWriter(buf, fieldnames=list(KEYS))
+    wr.writeheader()
+    for r in results:
+        wr.writerow({k: (json.dumps(r[k]) if isinstance(r[k], dict) else ("" if r[k] is None else r[k])) for k in KEYS})
+    return write_bytes(path, buf.getvalue().encode())
+
+
+def _file_tag(label: str) -> str:
+    """A file-name part for a ``policy/shield`` label."""
+    tag = label.replace("/", "_").replace(":", "_").replace(" ", "")
+    return "".join(c if c.isalnum() or c in "_-." else "_" for c in tag)
 
 
 def _plots(folder: Path, runs: list[tuple[dict[str, Any], list[EpisodeRecord], EnvSpec]], animate_gif: bool) -> list[Path]:
@@ -342,8 +414,7 @@ def _plots(folder: Path, runs: list[tuple[dict[str, Any], list[EpisodeRecord], E
         env.reset(seed=rec.seed)
         w = env.unwrapped.world
         dt = env.unwrapped.config.dt
-        tag = label.replace("/", "_").replace(":", "_").replace(" ", "")
-        tag = "".join(c if c.isalnum() or c in "_-." else "_" for c in tag)
+        tag = _file_tag(label)
         if rec.pair_h is not None and rec.pair_h.shape[1]:
             curves[label] = (np.arange(rec.pair_h.shape[0]) * dt, rec.pair_h.min(axis=1))
             paths.append(plot_pairwise_h(rec.pair_h, dt, margin, folder / f"pairwise_h_{tag}.png",
@@ -362,6 +433,7 @@ def _plots(folder: Path, runs: list[tuple[dict[str, Any], list[EpisodeRecord], E
 
 def run(cfg: EvalConfig) -> list[dict[str, Any]]:
     """Evaluate every combination of ``cfg``; write JSON / CSV / plots as asked; return the results."""
+    cfg.check_outputs()
     if any(p.startswith("ppo:") for p in cfg.policy):
         import torch
 
@@ -386,9 +458,8 @@ def run(cfg: EvalConfig) -> list[dict[str, Any]]:
             bar.close()
     if cfg.json is not None:
         write_json(cfg.json, results[0] if len(results) == 1 else results)
-    csv_path = cfg.csv if cfg.csv is not None else (None if cfg.json is None else Path(cfg.json).with_suffix(".csv"))
-    if csv_path is not None:
-        write_csv(csv_path, results)
+    if cfg.csv_path is not None:
+        write_csv(cfg.csv_path, results)
     if cfg.plots is not None:
         for p in _plots(Path(cfg.plots), runs, cfg.animate):
             print(f"wrote {p}")
@@ -396,13 +467,11 @@ def run(cfg: EvalConfig) -> list[dict[str, Any]]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    import tyro
-
     t0 = time.perf_counter()
     try:
-        cfg = tyro.cli(EvalConfig, args=argv, description=__doc__)
+        cfg = cli(EvalConfig, argv, __doc__)
         results = run(cfg)
-    except (ValueError, FileNotFoundError) as e:
+    except (ValueError, TypeError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     print(format_table(results))

@@ -1,14 +1,19 @@
 """Plots of closed-loop runs: the paper's Fig. 5 (pairwise h, log scale) and Fig. 1 (snapshots).
 
-matplotlib is imported inside the functions (rendering only when asked for).
+matplotlib is imported inside the functions (rendering only when asked for). Files are written
+atomically and never through a symbolic link (:func:`train.config.write_bytes`); whether an existing
+file may be replaced is the calling command's decision (``--overwrite``).
 """
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from train.config import write_bytes
 
 
 def _pyplot() -> Any:
@@ -22,11 +27,10 @@ def _pyplot() -> Any:
 
 
 def _save(plt: Any, fig: Any, path: str | Path) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
+    buf = io.BytesIO()
+    fig.savefig(buf, dpi=110, format=Path(path).suffix.lstrip(".") or "png")
     plt.close(fig)
-    return path
+    return write_bytes(path, buf.getvalue())
 
 
 def plot_pairwise_h(pair_h: np.ndarray, dt: float, margin: float, path: str | Path, labels: list[str] | None = None,
@@ -121,7 +125,6 @@ def animate(shapes: list[Any], poses: np.ndarray, goals: np.ndarray, path: str |
         fig.canvas.draw()
         frames.append(np.asarray(fig.canvas.buffer_rgba())[:, :, :3].copy())
     plt.close(fig)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    imageio.mimsave(path, frames, duration=1.0 / fps)
-    return path
+    buf = io.BytesIO()
+    imageio.mimsave(buf, frames, format="GIF", duration=1.0 / fps)
+    return write_bytes(path, buf.getvalue())

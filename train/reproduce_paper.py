@@ -12,12 +12,14 @@
 
 The closed loops are those of :func:`shields.simulate.simulate` (``dt = 0.05`` s, seed 0, the paper's
 layout). Timings are wall-clock on this machine (a shared machine makes them noisy).
+
+Every output path is checked before the first run: a symbolic link or a directory in its place is an
+error, and so is an existing file unless ``--overwrite``. Files are written atomically.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -29,9 +31,14 @@ from benchmarks.shield import PAPER_MS  # Table II of the paper (MATLAB, per ste
 from convex_nav.scenarios import make_scenario
 from shields.ncbf import ShieldConfig
 from shields.simulate import simulate
+from train.config import check_output, write_bytes, write_json
 from train.plots import plot_pairwise_h, plot_snapshots
 
-__all__ = ["PAPER_MS", "main", "reproduce"]
+__all__ = ["OUTPUTS", "PAPER_MS", "main", "reproduce"]
+
+OUTPUTS = ("fig1a_snapshots.png", "fig1b_snapshots.png", "fig5_pairwise_h.png", "fig5_pairwise_h_polytope.png",
+           "table2.md", "table2.json")
+"""The files :func:`reproduce` writes into its folder."""
 
 
 def _timings(run) -> dict[str, float]:
@@ -43,9 +50,12 @@ def _timings(run) -> dict[str, float]:
             "steps_timed": int(s.shape[0])}
 
 
-def reproduce(out: str | Path, steps: int = 900, every: int = 60) -> dict:
-    """Run both paper scenarios under the NCBF shield and write the figures and Table II into ``out``."""
+def reproduce(out: str | Path, steps: int = 900, every: int = 60, overwrite: bool = False) -> dict:
+    """Run both paper scenarios under the NCBF shield and write the figures and Table II into ``out``
+    (``ValueError`` before any run if an output cannot be written, or exists without ``overwrite``)."""
     out = Path(out)
+    for name in OUTPUTS:
+        check_output(out / name, overwrite, "out")
     out.mkdir(parents=True, exist_ok=True)
     cfg = ShieldConfig(timings=True)
     simulate(make_scenario("paper_convex"), 0, "ncbf", Proportional(), steps=2, config=cfg)  # compile / load caches
@@ -76,8 +86,8 @@ def reproduce(out: str | Path, steps: int = 900, every: int = 60) -> dict:
                      f"{r['fallbacks']} |")
     lines.append(f"| paper (Table II) | {PAPER_MS['distance']:.2f} | {PAPER_MS['qp']:.2f} | {PAPER_MS['total']:.1f} "
                  "| | | | | |")
-    (out / "table2.md").write_text("\n".join(lines) + "\n")
-    (out / "table2.json").write_text(json.dumps(table, indent=1) + "\n")
+    write_bytes(out / "table2.md", ("\n".join(lines) + "\n").encode())
+    write_json(out / "table2.json", table)
     files += [out / "table2.md", out / "table2.json"]
     table["files"] = [str(f) for f in files]
     return table
@@ -88,10 +98,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default="out/paper", help="output folder (default out/paper)")
     ap.add_argument("--steps", type=int, default=900, help="closed-loop steps of 0.05 s per scenario")
     ap.add_argument("--every", type=int, default=60, help="steps between snapshot outlines")
+    ap.add_argument("--overwrite", action="store_true", help="replace the output files if they exist")
     a = ap.parse_args(argv)
     if a.steps < 2 or a.every < 1:
         ap.error("--steps must be >= 2 and --every >= 1")
-    table = reproduce(a.out, a.steps, a.every)
+    try:
+        table = reproduce(a.out, a.steps, a.every, a.overwrite)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     print((Path(a.out) / "table2.md").read_text(), end="")
     for f in table["files"]:
         print(f"wrote {f}")

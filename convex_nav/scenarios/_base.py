@@ -129,7 +129,7 @@ class Scenario(ABC):
 def _real(value: object, name: str, what: str) -> float:
     """``value`` as a float if it is a real number (not a bool, a string or an array), else ``ValueError``."""
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ValueError(f"{name}: must be {what}, got {value!r} ({type(value).__name__})")
+        raise ValueError(f"{name}: must be {what}, got {value!r} ({type(value).__name__})")  # noqa: TRY004
     return float(value)
 
 
@@ -153,7 +153,7 @@ def option_bool(value: object, name: str) -> bool:
     """A boolean option (``bool`` or ``numpy.bool_``), or ``ValueError`` naming it: a string such as
     ``"False"`` is not read as a truth value (command lines parse their strings first)."""
     if not isinstance(value, (bool, np.bool_)):
-        raise ValueError(f"{name}: must be True or False, got {value!r} ({type(value).__name__})")
+        raise ValueError(f"{name}: must be True or False, got {value!r} ({type(value).__name__})")  # noqa: TRY004
     return bool(value)
 
 
