@@ -10,18 +10,36 @@ is called at the start of every episode.
 * :class:`RandomPolicy` -- uniform actions from its own seeded generator;
 * :class:`SB3Policy` -- a saved stable-baselines3 model acting for every agent with shared parameters
   (deterministic actions); :meth:`SB3Policy.load` checks the model's spaces against the env's.
+
+Saved policies (:func:`save_policy`) are two files that load without running code: ``policy.json``
+(format, spaces, network settings, whatever the trainer adds) and ``policy.pt`` (the state dict,
+read with ``torch.load(..., weights_only=True)``). A stable-baselines3 ``.zip`` is loaded only with
+``trust=True``: SB3 unpickles its ``data`` entry, and a crafted file runs any code it holds then.
 """
 
 from __future__ import annotations
 
+import io
 import zipfile
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["POLICY_NAMES", "Policy", "RandomPolicy", "SB3Policy", "ScriptedPolicy", "make_policy"]
+from train.config import read_json, write_bytes, write_json
+
+__all__ = ["POLICY_FORMAT", "POLICY_NAMES", "Policy", "RandomPolicy", "SB3Policy", "ScriptedPolicy", "make_policy",
+           "policy_kwargs_from_json", "save_policy", "space_from_json", "space_to_json"]
+
+POLICY_FORMAT = "convex_nav/sb3-actor-critic/1"
+"""``format`` of a ``policy.json``: an SB3 ``ActorCriticPolicy`` (PPO's ``MlpPolicy``) in ``policy.pt``."""
+
+_ACTIVATIONS = ("Tanh", "ReLU", "ELU", "LeakyReLU", "GELU", "SiLU")
+_TRUST_HINT = ("loading a stable-baselines3 .zip unpickles its 'data' entry, which runs any code a crafted file "
+               "holds; pass --trust (trust=True) only for a file you made or trust. train.ppo writes policy.json "
+               "+ policy.pt, which load without it")
 
 Obs = dict[str, NDArray[np.float32]]
 
@@ -111,8 +129,79 @@ def check_spaces(model_obs: Any, model_act: Any, env: Any, what: str = "policy")
                     "was it trained on another scenario or with other options (n_neighbours, ...)?")
 
 
+def space_to_json(space: Any) -> dict[str, Any]:
+    """A ``Box`` as JSON (type, shape, dtype, bounds)."""
+    import gymnasium
+
+    if not isinstance(space, gymnasium.spaces.Box):
+        raise ValueError(f"space: only Box spaces are saved, got {type(space).__name__}")  # noqa: TRY004
+    return {"type": "Box", "shape": list(space.shape), "dtype": str(space.dtype),
+            "low": space.low.astype(np.float64).ravel().tolist(), "high": space.high.astype(np.float64).ravel().tolist()}
+
+
+def space_from_json(d: Any) -> Any:
+    """The inverse of :func:`space_to_json` (``ValueError`` on anything else)."""
+    import gymnasium
+
+    if not isinstance(d, Mapping) or d.get("type") != "Box" or d.get("dtype") not in ("float32", "float64"):
+        raise ValueError(f"not a saved Box space: {d!r:.200}")
+    shape = tuple(int(k) for k in d["shape"])
+    low = np.asarray(d["low"], dtype=d["dtype"]).reshape(shape)
+    high = np.asarray(d["high"], dtype=d["dtype"]).reshape(shape)
+    return gymnasium.spaces.Box(low, high, shape, dtype=np.dtype(d["dtype"]))
+
+
+def policy_kwargs_from_json(d: Mapping[str, Any]) -> dict[str, Any]:
+    """SB3 ``policy_kwargs`` from their JSON form (``activation_fn`` by name, one of a few torch.nn
+    activations; ``net_arch`` as lists of ints)."""
+    import torch
+
+    out = dict(d)
+    act = out.get("activation_fn", "Tanh")
+    if act not in _ACTIVATIONS:
+        raise ValueError(f"activation_fn: must be one of {', '.join(_ACTIVATIONS)}, got {act!r}")
+    out["activation_fn"] = getattr(torch.nn, act)
+    return out
+
+
+def save_policy(folder: str | Path, policy: Any, policy_kwargs: Mapping[str, Any], extra: Mapping[str, Any]) -> Path:
+    """Write an SB3 ``ActorCriticPolicy`` as ``folder/policy.pt`` (its state dict) and ``folder/policy.json``
+    (:data:`POLICY_FORMAT`, spaces, the JSON form of ``policy_kwargs``, and ``extra``); returns the folder."""
+    import torch
+
+    folder = Path(folder)
+    buf = io.BytesIO()
+    torch.save({k: v.detach().cpu() for k, v in policy.state_dict().items()}, buf)
+    write_bytes(folder / "policy.pt", buf.getvalue())
+    write_json(folder / "policy.json", {**dict(extra), "format": POLICY_FORMAT, "policy_kwargs": dict(policy_kwargs),
+                                         "observation_space": space_to_json(policy.observation_space),
+                                         "action_space": space_to_json(policy.action_space)})
+    return folder
+
+
+def _load_policy_files(folder: Path) -> Any:
+    """The ``ActorCriticPolicy`` saved by :func:`save_policy` in ``folder`` (nothing is unpickled)."""
+    import torch
+    from stable_baselines3.common.policies import ActorCriticPolicy
+
+    meta = read_json(folder / "policy.json", "policy")
+    if not isinstance(meta, dict) or meta.get("format") != POLICY_FORMAT:
+        raise ValueError(f"policy: {folder / 'policy.json'} is not a saved policy (format {POLICY_FORMAT!r} expected)")
+    try:
+        policy = ActorCriticPolicy(space_from_json(meta["observation_space"]), space_from_json(meta["action_space"]),
+                                   lambda _: 0.0, **policy_kwargs_from_json(meta["policy_kwargs"]))
+        state = torch.load(folder / "policy.pt", map_location="cpu", weights_only=True)
+        policy.load_state_dict(state, strict=True)
+    except FileNotFoundError:
+        raise
+    except Exception as e:  # a wrong shape, a missing key, a pickle that is more than tensors
+        raise ValueError(f"policy: cannot load the policy in {folder} ({type(e).__name__}: {e})") from e
+    policy.set_training_mode(False)
+    return policy
+
+
 class SB3Policy:
-    """A stable-baselines3 model acting for every agent with shared parameters (deterministic)."""
+    """A stable-baselines3 policy (or model) acting for every agent with shared parameters (deterministic)."""
 
     def __init__(self, model: Any, deterministic: bool = True, path: str | Path | None = None):
         self.model = model
@@ -120,24 +209,35 @@ class SB3Policy:
         self.path = None if path is None else Path(path)
 
     @classmethod
-    def load(cls, path: str | Path, env: Any, algo: str = "PPO", deterministic: bool = True) -> SB3Policy:
-        """Load ``path`` (a ``.zip`` saved by SB3, or a run folder holding ``model.zip``) for ``env``.
+    def load(cls, path: str | Path, env: Any, algo: str = "PPO", deterministic: bool = True,
+             trust: bool = False) -> SB3Policy:
+        """Load ``path`` for ``env``: a folder holding ``policy.json`` + ``policy.pt`` (a ``train.ppo`` run
+        or checkpoint) or one of those two files; or, only with ``trust=True``, a ``.zip`` saved by SB3 (or
+        a folder holding ``model.zip``), since SB3's loader unpickles it.
 
-        Raises ``FileNotFoundError`` if there is no such file, ``ValueError`` if it is not a readable SB3
-        model or its spaces do not match the env's -- before anything runs.
+        Raises ``FileNotFoundError`` if there is no such file, ``ValueError`` if it is not a readable
+        policy, its spaces do not match the env's, or it is a zip without ``trust`` -- before anything runs.
         """
-        import stable_baselines3
-
         p = Path(path)
+        if p.is_file() and p.name in ("policy.json", "policy.pt"):
+            p = p.parent
+        if p.is_dir() and (p / "policy.json").is_file():
+            policy = _load_policy_files(p)
+            check_spaces(policy.observation_space, policy.action_space, env, what=f"policy {p}")
+            return cls(policy, deterministic, p)
         if p.is_dir():
             p = p / "model.zip"
         if not p.exists() and p.suffix != ".zip" and p.with_suffix(".zip").exists():
             p = p.with_suffix(".zip")
         if not p.is_file():
-            raise FileNotFoundError(f"policy: no saved model at {path!s} (expected a .zip saved by stable-baselines3 "
-                                    "or a run folder with model.zip)")
+            raise FileNotFoundError(f"policy: no saved policy at {path!s} (expected a folder with policy.json and "
+                                    "policy.pt, as train.ppo writes, or a .zip saved by stable-baselines3)")
         if not zipfile.is_zipfile(p):
             raise ValueError(f"policy: {p} is not a stable-baselines3 model (not a zip archive; corrupt or truncated?)")
+        if not trust:
+            raise ValueError(f"policy: {p} not loaded: {_TRUST_HINT}")
+        import stable_baselines3
+
         algo_cls = getattr(stable_baselines3, algo, None)
         if algo_cls is None:
             raise ValueError(f"policy: unknown stable-baselines3 algorithm {algo!r}")
@@ -167,9 +267,9 @@ class SB3Policy:
 POLICY_NAMES = ("nominal", "straight", "random", "ppo:PATH")
 
 
-def make_policy(name: str, env: Any, seed: int | None = None) -> Any:
+def make_policy(name: str, env: Any, seed: int | None = None, trust: bool = False) -> Any:
     """``nominal`` (P control / polar CLF), ``straight`` (straight line through everyone), ``random``,
-    or ``ppo:PATH`` (an SB3 PPO model); errors name the valid choices."""
+    or ``ppo:PATH`` (see :meth:`SB3Policy.load`; ``trust`` allows SB3 zips); errors name the valid choices."""
     from agents.nominal import Proportional, StraightLine
 
     if name == "nominal":
@@ -179,5 +279,5 @@ def make_policy(name: str, env: Any, seed: int | None = None) -> Any:
     if name == "random":
         return RandomPolicy(seed)
     if name.startswith("ppo:"):
-        return SB3Policy.load(name[len("ppo:"):], env, algo="PPO")
+        return SB3Policy.load(name[len("ppo:"):], env, algo="PPO", trust=trust)
     raise ValueError(f"policy: unknown policy {name!r}; valid: {', '.join(POLICY_NAMES)}")

@@ -117,7 +117,7 @@ def test_side_by_side_and_plots(tmp_path, capsys):
     (["--scenario", "circle_swap", "--shield", "bogus"], "unknown shield 'bogus'"),
     (["--scenario", "circle_swap", "--policy", "greedy"], "unknown policy 'greedy'"),
     (["--scenario", "circle_swap", "--env-options", "n_agentz=3"], "n_agentz"),
-    (["--scenario", "circle_swap", "--policy", "ppo:/nonexistent/run"], "no saved model"),
+    (["--scenario", "circle_swap", "--policy", "ppo:/nonexistent/run"], "no saved policy"),
 ])
 def test_bad_input_fails_before_any_episode(tmp_path, capsys, argv, message):
     path = tmp_path / "e.json"
@@ -134,7 +134,7 @@ def test_mismatched_model_fails_before_any_episode(tmp_path, capsys):
                     batch_size=8, device="cpu")
     model.save(tmp_path / "m.zip")
     code = evaluate.main(["--scenario", "narrow_gap", "--env-options", "n_agents=1", "--policy",
-                          f"ppo:{tmp_path / 'm.zip'}", "--episodes", "1",
+                          f"ppo:{tmp_path / 'm.zip'}", "--trust", "--episodes", "1",
                           "--no-progress-bar"])
     assert code == 2 and "does not match" in capsys.readouterr().err
 

@@ -1,5 +1,6 @@
-"""train.ppo: a short run, its files, exact resume (weights, optimiser, step counter), interruption,
-the time budget, and bad input failing before any work."""
+"""train.ppo: a short run, its files, exact resume (weights, optimiser, step counter; with and without the
+shield), interruption, the time budget, bad input failing before any work, and checkpoints that load
+without unpickling (a planted payload never runs)."""
 
 from __future__ import annotations
 
@@ -12,7 +13,6 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 import torch
-from stable_baselines3 import PPO
 
 from agents.policy import SB3Policy
 from convex_nav.env import parallel_env
@@ -31,10 +31,12 @@ def _cfg(out: Path, total: int = 512, **kw) -> PPOConfig:
     return PPOConfig(**base)
 
 
-def _params(path: Path) -> tuple[dict, dict, int]:
-    m = PPO.load(path, device="cpu")
-    return ({k: v.clone() for k, v in m.policy.state_dict().items()}, m.policy.optimizer.state_dict(),
-            int(m.num_timesteps))
+def _params(folder: Path) -> tuple[dict, dict, int]:
+    """Weights, optimiser state and step counter of a run or checkpoint folder (read as tensors and JSON)."""
+    weights = torch.load(folder / "policy.pt", weights_only=True)
+    step = json.loads((folder / "policy.json").read_text())["num_timesteps"]
+    ck = folder if (folder / "trainer.pt").is_file() else latest_checkpoint(folder)
+    return weights, torch.load(ck / "trainer.pt", weights_only=True)["optimizer"], int(step)
 
 
 def _assert_same_model(a: Path, b: Path) -> None:
@@ -68,8 +70,10 @@ def test_run_folder(reference_run):
     steps = sorted(int(p.name[5:]) for p in (out / "checkpoints").iterdir())
     assert steps == [128, 256, 384, 512]
     for p in (out / "checkpoints").iterdir():
-        assert {f.name for f in p.iterdir()} == {"model.zip", "state.pkl", "meta.json"}
-    _assert_same_model(out / "model.zip", latest_checkpoint(out) / "model.zip")
+        assert {f.name for f in p.iterdir()} == {"policy.pt", "policy.json", "trainer.pt", "trainer.json", "meta.json"}
+    assert {"policy.pt", "policy.json", "config.json"} <= {f.name for f in out.iterdir()}
+    assert not list(out.rglob("*.zip")) and not list(out.rglob("*.pkl"))
+    _assert_same_model(out, latest_checkpoint(out))
     # the saved model is a policy for the scenario, through the shared contract
     env = parallel_env("circle_swap", n_agents=2, max_cycles=40)
     pol = SB3Policy.load(out, env)
@@ -84,7 +88,7 @@ def test_resume_continues_exactly(reference_run, tmp_path):
     assert first.num_timesteps == 256
     second = train(_cfg(out, total=512, resume=True))
     assert second.num_timesteps == 512 and second.stop_reason == "total_timesteps"
-    _assert_same_model(out / "model.zip", reference_run / "model.zip")
+    _assert_same_model(out, reference_run)
     hist = json.loads((out / "config.json").read_text())["history"]
     assert [h["num_timesteps"] for h in hist] == [256, 512] and [h["resumed"] for h in hist] == [False, True]
 
@@ -104,29 +108,33 @@ def test_interrupted_run_loses_nothing_checkpointed(reference_run, tmp_path, mon
     res = train(_cfg(out))
     monkeypatch.undo()
     assert res.stop_reason == "interrupted" and res.num_timesteps == 256
-    _assert_same_model(out / "model.zip", reference_run / "checkpoints" / f"step_{256:012d}" / "model.zip")
+    _assert_same_model(out, reference_run / "checkpoints" / f"step_{256:012d}")
     assert not list((out / "checkpoints").glob(".tmp*"))
     # resume through the CLI: the saved config is the default, only the run length is given
     code = ppo.main(["--out", str(out), "--resume", "--total-timesteps", "512"])
     assert code == 0, capsys.readouterr().err
-    _assert_same_model(out / "model.zip", reference_run / "model.zip")
+    _assert_same_model(out, reference_run)
 
 
-def test_resume_with_the_shield(tmp_path):
-    out = tmp_path / "ncbf"
-    train(_cfg(out, total=128, shield="ncbf", correction_penalty=0.1, off_goal_penalty=0.01))
-    res = train(_cfg(out, total=256, shield="ncbf", correction_penalty=0.1, off_goal_penalty=0.01, resume=True))
-    assert res.num_timesteps == 256
-    vec = __import__("cloudpickle").loads((latest_checkpoint(out) / "state.pkl").read_bytes())["vec_env"]
-    assert vec.correction_penalty == 0.1 and vec.off_goal_penalty == 0.01
-    assert type(vec.envs[0]).__name__ == "NCBFShield"
+def test_resume_with_the_shield_continues_exactly(tmp_path):
+    """Mid-episode checkpoints (max_cycles 40 does not divide 64): the shielded envs are replayed to
+    where they were, with the shield's and the reward penalties' effect on every step."""
+    kw = {"shield": "ncbf", "correction_penalty": 0.1, "off_goal_penalty": 0.01, "checkpoint_every": 64,
+          "n_steps": 32, "batch_size": 32}
+    ref = train(_cfg(tmp_path / "ref", total=192, **kw))
+    train(_cfg(tmp_path / "split", total=64, **kw))
+    trainer = json.loads((latest_checkpoint(tmp_path / "split") / "trainer.json").read_text())
+    assert trainer["vec_env"]["episode_start"][0]["seed"] == 3  # the run's first episode, 32 of 40 steps in
+    res = train(_cfg(tmp_path / "split", total=192, resume=True, **kw))
+    assert res.num_timesteps == ref.num_timesteps == 192
+    _assert_same_model(tmp_path / "split", tmp_path / "ref")
 
 
 def test_time_budget_stops_at_a_rollout_boundary(tmp_path):
     res = train(_cfg(tmp_path / "budget", total=100_000, time_budget_min=0.03))
     assert res.stop_reason == "time_budget"
     assert 0 < res.num_timesteps < 100_000 and res.num_timesteps % 128 == 0
-    assert _params(tmp_path / "budget" / "model.zip")[2] == res.num_timesteps
+    assert _params(tmp_path / "budget")[2] == res.num_timesteps
 
 
 def test_bad_input_fails_before_any_work(reference_run, tmp_path, capsys):
@@ -153,7 +161,7 @@ def test_bad_input_fails_before_any_work(reference_run, tmp_path, capsys):
     out = tmp_path / "corrupt"
     shutil.copytree(reference_run, out)
     ck = latest_checkpoint(out)
-    (ck / "state.pkl").write_bytes(b"not a pickle")
+    (ck / "trainer.pt").write_bytes(b"not a tensor file")
     with pytest.raises(ValueError, match="unreadable"):
         train(_cfg(out, total=1024, resume=True))
 
@@ -178,12 +186,11 @@ def test_config_round_trip():
 
 def test_learning_rate_annealing(tmp_path):
     lr0 = 1e-3
-    train(_cfg(tmp_path / "steps", total=384, anneal_lr=True, learning_rate=lr0))
-    m = PPO.load(tmp_path / "steps" / "model.zip", device="cpu")
-    assert m.policy.optimizer.param_groups[0]["lr"] == pytest.approx(0.0)  # the last update is at progress 1
-    assert m.lr_schedule(0.5) == pytest.approx(0.5 * lr0)
+    cfg = _cfg(tmp_path / "steps", total=384, anneal_lr=True, learning_rate=lr0)
+    train(cfg)
+    assert _params(tmp_path / "steps")[1]["param_groups"][0]["lr"] == pytest.approx(0.0)  # the last update: progress 1
+    assert ppo._learning_rate(cfg)(0.5) == pytest.approx(0.5 * lr0)
     # by time: the budget runs out long before the steps do, so the step size has decayed by then
     res = train(_cfg(tmp_path / "time", total=10**6, anneal_lr=True, learning_rate=lr0, time_budget_min=0.05))
-    m = PPO.load(tmp_path / "time" / "model.zip", device="cpu")
     assert res.stop_reason == "time_budget"
-    assert m.policy.optimizer.param_groups[0]["lr"] < 0.7 * lr0
+    assert _params(tmp_path / "time")[1]["param_groups"][0]["lr"] < 0.7 * lr0

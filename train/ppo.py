@@ -12,22 +12,30 @@ annealing, 10 epochs per rollout, initial policy std exp(-0.5), a 64x64 tanh MLP
 Every agent of ``--copies`` env copies is one sub-environment of one SB3 VecEnv
 (:class:`train.vec_env.SharedPolicyVecEnv`), so one policy acts for everyone. The run folder holds:
 
-* ``model.zip`` -- the final policy (SB3 format; ``python -m train.evaluate --policy ppo:RUN``);
+* ``policy.json`` + ``policy.pt`` -- the final policy (``python -m train.evaluate --policy ppo:RUN``;
+  :func:`agents.policy.save_policy`: the spaces and network settings as JSON, the weights as a torch
+  state dict);
 * ``config.json`` -- this configuration, the environment spec, package versions, git commit, the
   step counter, wall-clock time and why the run stopped;
 * ``checkpoints/step_<N>/`` -- every ``--checkpoint-every`` agent-steps, at a rollout boundary: the
-  model (weights, optimiser, step counter, last observation), the pickled VecEnv (every copy's full
-  episode and generator state) and the torch / numpy / python RNG states. Each is written to a
+  policy files, ``trainer.pt`` (optimiser state, RNG states, last observation, the VecEnv's arrays)
+  and ``trainer.json`` (step counters, episode statistics, how every env copy's current episode began,
+  see :meth:`train.vec_env.SharedPolicyVecEnv.state_dict`), then ``meta.json``. Each is written to a
   temporary folder and renamed, so an interrupted run never leaves a half-written checkpoint;
 * ``tb/`` -- TensorBoard logs (SB3's rollout/train scalars, plus ``safety/*`` and ``shield/*``).
+
+Nothing this command writes or reads is a pickle: tensors are read with ``torch.load(...,
+weights_only=True)`` and the rest is JSON, so a planted or corrupted file is an error, never code
+that runs. (SB3's own ``.zip`` format unpickles its ``data`` entry; it is not used.)
 
 ``--resume`` continues from the newest checkpoint exactly: same weights, optimiser state, step
 counter, environments mid-episode and random streams, so the resumed run computes what the
 uninterrupted run would have (bit for bit on the same machine and thread count). On resume the
 saved configuration is the default and only the run-length fields (``total_timesteps``,
 ``time_budget_min``, ``checkpoint_every``, ``keep_checkpoints``, ``progress_bar``, ``tensorboard``,
-``verbose``, ``torch_threads``) may change. Ctrl-C (or SIGTERM) stops the run; everything up to the
-last checkpoint is kept and ``model.zip`` is that checkpoint's model.
+``verbose``, ``torch_threads``) may change; a newer checkpoint folder without ``meta.json`` (cut off
+while written) is skipped, and the command says so. Ctrl-C (or SIGTERM) stops the run; everything up
+to the last checkpoint is kept and the run's policy files are that checkpoint's policy.
 
 ``--time-budget-min`` stops at the last rollout boundary that fits the wall-clock budget (the next
 iteration's duration is estimated from the last one) and saves a checkpoint there. The budget counts the
@@ -37,9 +45,9 @@ training time of the whole run: a resumed run gets what the earlier parts left (
 from __future__ import annotations
 
 import argparse
+import collections
 import dataclasses
-import json
-import os
+import io
 import random
 import shutil
 import signal
@@ -51,7 +59,17 @@ from typing import Any, Literal, cast
 
 import numpy as np
 
-from train.config import EnvSpec, parse_options, versions, write_json
+from train.config import (
+    EnvSpec,
+    check_output,
+    checks_deferred,
+    cli,
+    parse_options,
+    read_json,
+    versions,
+    write_bytes,
+    write_json,
+)
 
 __all__ = ["PPOConfig", "TrainResult", "latest_checkpoint", "main", "train"]
 
@@ -64,7 +82,7 @@ class PPOConfig:
     """Parameter-shared PPO on a convex_nav scenario (field docstrings are the CLI help)."""
 
     out: Path = Path("runs/ppo")
-    """Run folder: model.zip, config.json, checkpoints/, tb/."""
+    """Run folder: policy.json + policy.pt, config.json, checkpoints/, tb/."""
     scenario: str = "circle_swap"
     """Scenario name (paper_convex, paper_polytope, circle_swap, narrow_gap, random)."""
     env_options: tuple[str, ...] = ()
@@ -134,6 +152,8 @@ class PPOConfig:
     """SB3 verbosity (0 quiet, 1 prints the rollout/train tables)."""
 
     def __post_init__(self) -> None:
+        if checks_deferred():
+            return
         self.out = Path(self.out)
         self.env_options = tuple(self.env_options)
         self.shield_options = tuple(self.shield_options)
@@ -143,7 +163,7 @@ class PPOConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
                 raise ValueError(f"{name}: must be an integer >= 1, got {v!r}")
-        if self.keep_checkpoints < 0:
+        if isinstance(self.keep_checkpoints, bool) or not isinstance(self.keep_checkpoints, int) or self.keep_checkpoints < 0:
             raise ValueError(f"keep_checkpoints: must be >= 0, got {self.keep_checkpoints!r}")
         if self.time_budget_min is not None and not self.time_budget_min > 0:
             raise ValueError(f"time_budget_min: must be > 0, got {self.time_budget_min!r}")
@@ -163,11 +183,26 @@ class PPOConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> PPOConfig:
+        if not isinstance(d, dict):
+            raise ValueError(f"config: expected a JSON object, got {type(d).__name__}")  # noqa: TRY004
         names = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(d) - names)
         if unknown:
             raise ValueError(f"config: unknown field(s) {', '.join(unknown)}")
         return cls(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items()})  # type: ignore[arg-type]
+
+    @classmethod
+    def from_run(cls, folder: Path, **changes: Any) -> PPOConfig:
+        """The configuration saved in ``folder/config.json`` with ``changes`` (``FileNotFoundError`` if there
+        is none, ``ValueError`` naming the file if it is not one)."""
+        path = Path(folder) / "config.json"
+        if not path.is_file():
+            raise FileNotFoundError(f"--resume: {path} not found (is --out the folder of an earlier run?)")
+        doc = read_json(path, "--resume")
+        try:
+            return cls.from_dict({**doc["config"], **changes})
+        except (KeyError, TypeError, ValueError) as e:
+            raise ValueError(f"--resume: {path} is not a train.ppo run configuration ({type(e).__name__}: {e})") from None
 
 
 @dataclass
@@ -183,15 +218,20 @@ class TrainResult:
 
 # ---- checkpoints ---------------------------------------------------------------------------------
 
-def _checkpoint_dirs(out: Path) -> list[tuple[int, Path]]:
+TRAINER_FORMAT = "convex_nav/ppo-trainer/1"
+
+
+def _step_dirs(out: Path) -> list[tuple[int, Path]]:
     root = out / "checkpoints"
     if not root.is_dir():
         return []
-    found = []
-    for p in root.iterdir():
-        if p.is_dir() and p.name.startswith("step_") and p.name[5:].isdigit() and (p / "meta.json").is_file():
-            found.append((int(p.name[5:]), p))
-    return sorted(found)
+    return sorted((int(p.name[5:]), p) for p in root.iterdir()
+                  if p.is_dir() and not p.is_symlink() and p.name.startswith("step_") and p.name[5:].isdigit())
+
+
+def _checkpoint_dirs(out: Path) -> list[tuple[int, Path]]:
+    """The complete checkpoints (with ``meta.json``, written last), oldest first."""
+    return [(k, p) for k, p in _step_dirs(out) if (p / "meta.json").is_file()]
 
 
 def latest_checkpoint(out: str | Path) -> Path:
@@ -203,63 +243,127 @@ def latest_checkpoint(out: str | Path) -> Path:
     return found[-1][1]
 
 
-def _rng_state() -> dict[str, Any]:
+def _resume_point(out: Path) -> Path:
+    """:func:`latest_checkpoint`, saying on stderr which newer, incomplete checkpoint folders it skips."""
+    ck = latest_checkpoint(out)
+    skipped = [p.name for k, p in _step_dirs(out) if k > int(ck.name[5:]) and not (p / "meta.json").is_file()]
+    if skipped:
+        print(f"--resume: skipping {', '.join(skipped)} (no meta.json: cut off while written); resuming from "
+              f"{ck.name}", file=sys.stderr)
+    return ck
+
+
+def _rng_state() -> tuple[dict[str, Any], dict[str, Any]]:
+    """The torch / numpy / python global RNG states as (JSON, tensors)."""
     import torch
 
-    return {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()}
+    name, key, pos, has_gauss, cached = np.random.get_state()
+    version, internal, gauss_next = random.getstate()
+    meta = {"numpy": {"name": name, "pos": int(pos), "has_gauss": int(has_gauss), "cached_gaussian": float(cached)},
+            "python": {"version": version, "state": list(internal), "gauss_next": gauss_next}}
+    return meta, {"torch": torch.get_rng_state(), "numpy_key": torch.from_numpy(key.astype(np.int64))}
 
 
-def _set_rng_state(state: dict[str, Any]) -> None:
+def _set_rng_state(meta: dict[str, Any], tensors: dict[str, Any]) -> None:
     import torch
 
-    torch.set_rng_state(state["torch"])
-    np.random.set_state(state["numpy"])
-    random.setstate(state["python"])
+    torch.set_rng_state(tensors["torch"])
+    n = meta["numpy"]
+    np.random.set_state((n["name"], tensors["numpy_key"].numpy().astype(np.uint32), n["pos"], n["has_gauss"],
+                         n["cached_gaussian"]))
+    p = meta["python"]
+    random.setstate((p["version"], tuple(p["state"]), p["gauss_next"]))
 
 
-def _write_checkpoint(model: Any, out: Path, keep: int, elapsed_s: float) -> Path:
-    import cloudpickle
+def _torch_bytes(obj: Any) -> bytes:
+    import torch
 
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    return buf.getvalue()
+
+
+def _save_policy(model: Any, folder: Path, cfg: PPOConfig) -> None:
+    from agents.policy import save_policy
+
+    save_policy(folder, model.policy, _policy_kwargs_json(cfg),
+                {"algo": "PPO", "env": cfg.env_spec.to_dict(), "num_timesteps": int(model.num_timesteps)})
+
+
+def _write_checkpoint(model: Any, cfg: PPOConfig, elapsed_s: float) -> Path:
+    import torch
+
+    out = cfg.out
     step = int(model.num_timesteps)
     root = out / "checkpoints"
     final = root / f"step_{step:012d}"
     if (final / "meta.json").is_file():
         return final
-    tmp = root / f".tmp_step_{step:012d}_{os.getpid()}"
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir(parents=True)
-    model.save(tmp / "model.zip")
-    with open(tmp / "state.pkl", "wb") as f:
-        cloudpickle.dump({"vec_env": model.get_env(), "rng": _rng_state()}, f)
+    root.mkdir(parents=True, exist_ok=True)
+    tmp = root / f".tmp_step_{step:012d}_{time.time_ns()}"
+    tmp.mkdir()
+    _save_policy(model, tmp, cfg)
+    vec_meta, vec_arrays = model.get_env().state_dict()
+    rng_meta, rng_tensors = _rng_state()
+    tensors = {"optimizer": model.policy.optimizer.state_dict(), "rng": rng_tensors,
+               "last_obs": torch.from_numpy(np.array(model._last_obs)),
+               "last_episode_starts": torch.from_numpy(np.array(model._last_episode_starts)),
+               "vec_env": {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in vec_arrays.items()}}
+    write_bytes(tmp / "trainer.pt", _torch_bytes(tensors))
+    write_json(tmp / "trainer.json", {
+        "format": TRAINER_FORMAT, "num_timesteps": step, "n_updates": int(model._n_updates),
+        "episode_num": int(model._episode_num), "progress_remaining": float(model._current_progress_remaining),
+        "ep_info_buffer": list(model.ep_info_buffer or []),
+        "ep_success_buffer": [bool(x) for x in (model.ep_success_buffer or [])], "rng": rng_meta, "vec_env": vec_meta})
     write_json(tmp / "meta.json", {"num_timesteps": step, "elapsed_s": elapsed_s, "time": time.time()})
     if final.exists():
         shutil.rmtree(final)
     tmp.rename(final)
-    if keep:
-        for _, old in _checkpoint_dirs(out)[:-keep]:
+    if cfg.keep_checkpoints:
+        for _, old in _checkpoint_dirs(out)[: -cfg.keep_checkpoints]:
             shutil.rmtree(old, ignore_errors=True)
     return final
 
 
-def _load_checkpoint(ck: Path, cfg: PPOConfig, algo: Any) -> tuple[Any, dict[str, Any]]:
-    import cloudpickle
+def _load_checkpoint(ck: Path, cfg: PPOConfig, vec: Any) -> tuple[Any, dict[str, Any]]:
+    """A model continuing checkpoint ``ck`` exactly (weights, optimiser, counters, the envs replayed to
+    where they were); nothing is unpickled. Returns (model, state with ``meta`` and the RNG states)."""
+    import torch
 
+    if not (ck / "trainer.json").is_file() and (ck / "state.pkl").exists():
+        raise ValueError(f"--resume: checkpoint {ck} was written by an older train.ppo as pickles (state.pkl, "
+                         "model.zip), which are not loaded since unpickling runs any code a file holds; start a "
+                         "new --out")
     try:
-        meta = json.loads((ck / "meta.json").read_text())
-        with open(ck / "state.pkl", "rb") as f:
-            state = cloudpickle.load(f)
-        vec = state["vec_env"]
-        model = algo.load(ck / "model.zip", env=vec, device="cpu", force_reset=False,
-                         tensorboard_log=str(cfg.out / "tb") if cfg.tensorboard else None, verbose=cfg.verbose)
+        meta = read_json(ck / "meta.json", "--resume")
+        trainer = read_json(ck / "trainer.json", "--resume")
+        if not isinstance(trainer, dict) or trainer.get("format") != TRAINER_FORMAT:
+            raise ValueError(f"trainer.json: format {TRAINER_FORMAT!r} expected")
+        tensors = torch.load(ck / "trainer.pt", map_location="cpu", weights_only=True)
+        weights = torch.load(ck / "policy.pt", map_location="cpu", weights_only=True)
+        model = _new_model(cfg, vec)
+        model.policy.load_state_dict(weights, strict=True)
+        model.policy.optimizer.load_state_dict(tensors["optimizer"])
+        obs = vec.load_state_dict(trainer["vec_env"], {k: v.numpy() for k, v in tensors["vec_env"].items()})
+        last_obs = tensors["last_obs"].numpy()
     except Exception as e:
         raise ValueError(f"--resume: checkpoint {ck} is unreadable ({type(e).__name__}: {e}); delete it to resume "
                          "from the one before") from e
-    vec._reset_seeds()  # PPO.load re-seeds the env for its next reset(); training resumes mid-episode instead
-    if int(model.num_timesteps) != int(meta["num_timesteps"]):
-        raise ValueError(f"--resume: checkpoint {ck} is inconsistent (model at step {model.num_timesteps}, "
+    if obs.shape != last_obs.shape or not np.array_equal(obs, last_obs):
+        raise ValueError(f"--resume: replaying the environments of checkpoint {ck} does not reproduce their saved "
+                         "observations (another version of the environment or shield?); start a new --out")
+    model._last_obs = last_obs
+    model._last_episode_starts = tensors["last_episode_starts"].numpy()
+    model.num_timesteps = int(trainer["num_timesteps"])
+    model._n_updates = int(trainer["n_updates"])
+    model._episode_num = int(trainer["episode_num"])
+    model._current_progress_remaining = float(trainer["progress_remaining"])
+    model.ep_info_buffer = collections.deque(trainer["ep_info_buffer"], maxlen=model._stats_window_size)
+    model.ep_success_buffer = collections.deque(trainer["ep_success_buffer"], maxlen=model._stats_window_size)
+    if model.num_timesteps != int(meta["num_timesteps"]):
+        raise ValueError(f"--resume: checkpoint {ck} is inconsistent (trainer at step {model.num_timesteps}, "
                          f"meta.json says {meta['num_timesteps']})")
-    return model, {**state, "meta": meta}
+    return model, {"meta": meta, "rng": (trainer["rng"], tensors["rng"])}
 
 
 # ---- the callback: checkpoints, budget, progress bar, safety scalars ------------------------------
@@ -302,7 +406,7 @@ def _make_callback(cfg: PPOConfig, t_start: float, elapsed_before: float) -> Any
                 self.stop_reason = "time_budget"
                 self._stop_now = True
             if steps >= self.next_checkpoint or (over_budget and steps > 0):
-                self.last_checkpoint = _write_checkpoint(self.model, cfg.out, cfg.keep_checkpoints, self.elapsed())
+                self.last_checkpoint = _write_checkpoint(self.model, cfg, self.elapsed())
                 self.next_checkpoint = (steps // cfg.checkpoint_every + 1) * cfg.checkpoint_every
             if self._bar is not None:
                 buf = self.model.ep_success_buffer
@@ -360,7 +464,7 @@ def _check_resume_config(saved: PPOConfig, cfg: PPOConfig) -> None:
 
 def _budget_ppo() -> type:
     """SB3's PPO whose progress (for the learning-rate schedule) is the larger of steps / total and
-    elapsed / time budget. Saved models are plain PPO files (``PPO.load`` reads them)."""
+    elapsed / time budget."""
     from stable_baselines3 import PPO
 
     class BudgetPPO(PPO):
@@ -373,9 +477,6 @@ def _budget_ppo() -> type:
                 by_time = 1.0 - self.elapsed_fn() / self.time_budget_s
                 self._current_progress_remaining = max(0.0, min(self._current_progress_remaining, by_time))
 
-        def _excluded_save_params(self) -> list[str]:
-            return [*super()._excluded_save_params(), "time_budget_s", "elapsed_fn"]
-
     return BudgetPPO
 
 
@@ -386,11 +487,22 @@ def _learning_rate(cfg: PPOConfig) -> Any:
     return lambda progress_remaining: lr0 * progress_remaining
 
 
-def _policy_kwargs(cfg: PPOConfig) -> dict[str, Any]:
-    import torch
-
+def _policy_kwargs_json(cfg: PPOConfig) -> dict[str, Any]:
+    """SB3 policy_kwargs in JSON form (saved beside the weights; see agents.policy.policy_kwargs_from_json)."""
     arch = list(cfg.net_arch)
-    return {"net_arch": {"pi": arch, "vf": list(arch)}, "activation_fn": torch.nn.Tanh, "log_std_init": cfg.log_std_init}
+    return {"net_arch": {"pi": arch, "vf": list(arch)}, "activation_fn": "Tanh", "log_std_init": cfg.log_std_init}
+
+
+def _new_model(cfg: PPOConfig, vec: Any) -> Any:
+    """The (untrained) PPO model of ``cfg`` on ``vec``; a resume then loads a checkpoint's state into it."""
+    from agents.policy import policy_kwargs_from_json
+
+    return _budget_ppo()(
+        "MlpPolicy", vec, learning_rate=_learning_rate(cfg), n_steps=cfg.n_steps, batch_size=cfg.batch_size,
+        n_epochs=cfg.n_epochs, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda, clip_range=cfg.clip_range,
+        ent_coef=cfg.ent_coef, vf_coef=cfg.vf_coef, max_grad_norm=cfg.max_grad_norm, target_kl=cfg.target_kl,
+        policy_kwargs=policy_kwargs_from_json(_policy_kwargs_json(cfg)), seed=cfg.seed, device="cpu",
+        tensorboard_log=str(cfg.out / "tb") if cfg.tensorboard else None, verbose=cfg.verbose)
 
 
 def train(cfg: PPOConfig) -> TrainResult:
@@ -399,40 +511,34 @@ def train(cfg: PPOConfig) -> TrainResult:
 
     from train.vec_env import SharedPolicyVecEnv
 
-    algo = _budget_ppo()
-
     out = cfg.out
     spec = cfg.env_spec  # validates scenario, shield and options before any work
     torch.set_num_threads(cfg.torch_threads)
     cfg_path = out / "config.json"
+    for name in ("config.json", "policy.json", "policy.pt"):
+        check_output(out / name, overwrite=True, what="out")
     elapsed_before = 0.0
+    history: list[Any] = []
+    vec = SharedPolicyVecEnv([spec.make] * cfg.copies, correction_penalty=cfg.correction_penalty,
+                             off_goal_penalty=cfg.off_goal_penalty)
     if cfg.resume:
-        if not cfg_path.is_file():
-            raise FileNotFoundError(f"--resume: {cfg_path} not found (is --out the folder of an earlier run?)")
-        saved = PPOConfig.from_dict(json.loads(cfg_path.read_text())["config"])
-        _check_resume_config(saved, cfg)
-        model, state = _load_checkpoint(latest_checkpoint(out), cfg, algo)
+        _check_resume_config(PPOConfig.from_run(out), cfg)
+        history = list(read_json(cfg_path, "--resume").get("history", []))
+        model, state = _load_checkpoint(_resume_point(out), cfg, vec)
         elapsed_before = float(state["meta"].get("elapsed_s", 0.0))
-        _set_rng_state(state["rng"])  # after PPO.load, which reseeds the global generators
+        _set_rng_state(*state["rng"])  # after building the model, which seeds the global generators
     else:
-        if _checkpoint_dirs(out) or (out / "model.zip").exists():
+        if _step_dirs(out) or any((out / f).exists() for f in ("config.json", "policy.json", "model.zip")):
             raise FileExistsError(f"--out {out} already holds a run; pass --resume to continue it or choose a new --out")
-        if cfg.n_steps * cfg.copies * len(spec.make().possible_agents) < cfg.batch_size:
+        if cfg.n_steps * cfg.copies * len(vec.agents) < cfg.batch_size:
             raise ValueError(f"batch_size {cfg.batch_size} exceeds the rollout size "
                              f"(n_steps x copies x agents); lower it or raise n_steps / copies")
-        vec = SharedPolicyVecEnv([spec.make] * cfg.copies, correction_penalty=cfg.correction_penalty,
-                                 off_goal_penalty=cfg.off_goal_penalty)
-        model = algo("MlpPolicy", vec, learning_rate=_learning_rate(cfg), n_steps=cfg.n_steps, batch_size=cfg.batch_size,
-                    n_epochs=cfg.n_epochs, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda, clip_range=cfg.clip_range,
-                    ent_coef=cfg.ent_coef, vf_coef=cfg.vf_coef, max_grad_norm=cfg.max_grad_norm,
-                    target_kl=cfg.target_kl, policy_kwargs=_policy_kwargs(cfg), seed=cfg.seed, device="cpu",
-                    tensorboard_log=str(out / "tb") if cfg.tensorboard else None, verbose=cfg.verbose)
+        model = _new_model(cfg, vec)
     out.mkdir(parents=True, exist_ok=True)
     record: dict[str, Any] = {"config": cfg.to_dict(), "env": spec.to_dict(), "versions": versions(),
                               "observation_space": str(model.observation_space), "action_space": str(model.action_space),
-                              "n_envs": model.n_envs, "status": "running", "num_timesteps": int(model.num_timesteps)}
-    if cfg_path.is_file():
-        record["history"] = json.loads(cfg_path.read_text()).get("history", [])
+                              "n_envs": model.n_envs, "status": "running", "num_timesteps": int(model.num_timesteps),
+                              "history": history}
     write_json(cfg_path, record)
 
     t_start = time.perf_counter()
@@ -460,7 +566,7 @@ def train(cfg: PPOConfig) -> TrainResult:
             stop_reason = "time_budget"
             ck = callback.last_checkpoint
         else:
-            ck = _write_checkpoint(model, out, cfg.keep_checkpoints, callback.elapsed())
+            ck = _write_checkpoint(model, cfg, callback.elapsed())
     except KeyboardInterrupt:
         stop_reason = "interrupted"
         found = _checkpoint_dirs(out)
@@ -474,10 +580,10 @@ def train(cfg: PPOConfig) -> TrainResult:
             except ValueError:
                 pass
     if ck is not None:
-        shutil.copyfile(ck / "model.zip", out / ".model.zip.tmp")
-        os.replace(out / ".model.zip.tmp", out / "model.zip")
-        steps = int(json.loads((ck / "meta.json").read_text())["num_timesteps"])
-        elapsed = float(json.loads((ck / "meta.json").read_text())["elapsed_s"])
+        for name in ("policy.pt", "policy.json"):  # the run's policy is its last checkpoint's
+            write_bytes(out / name, (ck / name).read_bytes())
+        meta = read_json(ck / "meta.json", "checkpoint")
+        steps, elapsed = int(meta["num_timesteps"]), float(meta["elapsed_s"])
     else:
         steps, elapsed = 0, callback.elapsed()
     record.update(status=stop_reason, num_timesteps=steps, elapsed_s=elapsed,
@@ -490,8 +596,6 @@ def train(cfg: PPOConfig) -> TrainResult:
 
 
 def _parse(argv: list[str] | None) -> PPOConfig:
-    import tyro
-
     argv = list(sys.argv[1:] if argv is None else argv)
     pre = argparse.ArgumentParser(add_help=False)
     pre.add_argument("--out", type=Path, default=PPOConfig.out)
@@ -499,11 +603,8 @@ def _parse(argv: list[str] | None) -> PPOConfig:
     known, _ = pre.parse_known_args(argv)
     default = None
     if known.resume and "-h" not in argv and "--help" not in argv:
-        cfg_path = known.out / "config.json"
-        if not cfg_path.is_file():
-            raise FileNotFoundError(f"--resume: {cfg_path} not found (is --out the folder of an earlier run?)")
-        default = PPOConfig.from_dict({**json.loads(cfg_path.read_text())["config"], "out": str(known.out)})
-    return cast(PPOConfig, tyro.cli(PPOConfig, args=argv, default=default, description=__doc__))
+        default = PPOConfig.from_run(known.out, out=str(known.out))
+    return cast(PPOConfig, cli(PPOConfig, argv, __doc__, default=default))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -515,7 +616,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     where = f"; checkpoint {res.checkpoint}" if res.checkpoint else ""
     print(f"{res.stop_reason}: {res.num_timesteps} agent-steps in {res.elapsed_s / 60:.1f} min{where}; "
-          f"model {res.out / 'model.zip'}")
+          f"policy {res.out / 'policy.json'}")
     if res.stop_reason == "interrupted":
         print(f"resume with: python -m train.ppo --out {res.out} --resume")
         return 130

@@ -15,7 +15,11 @@ for every agent (parameter sharing). It replaces SuperSuit's ``pettingzoo_env_to
 * **fresh arrays**: every step returns new observation / reward / done arrays (SB3 keeps a reference
   to the last observation while the next step runs);
 * **copies**: built from factories; the adapter pickles (cloudpickle / pickle) with the envs' full
-  state, and unpickled copies are independent of the original.
+  state, and unpickled copies are independent of the original;
+* **checkpoints without pickles**: :meth:`SharedPolicyVecEnv.state_dict` is JSON plus arrays -- per
+  copy, how its current episode began (the reset seed, or the generator state before an unseeded
+  reset) and the actions since -- and :meth:`SharedPolicyVecEnv.load_state_dict` replays them on fresh
+  copies (the envs are deterministic, so the replayed state is the saved one bit for bit).
 
 Each final step also carries ``infos[slot]["episode"] = {"r", "l", "t"}`` (what SB3's ``Monitor`` would
 add: the agent's undiscounted return and the episode length) and ``infos[slot]["is_success"]``:
@@ -32,21 +36,31 @@ Two optional training-side reward terms (the env's own reward is unchanged):
   either, so there is no incentive to keep the episode going.
 
 :class:`AgentEnv` is one agent of a parallel env as a plain ``gymnasium.Env`` (the others follow a
-:class:`agents.policy.Policy`, holding still by default). It shares this module's conventions and is
-what SB3's ``check_env`` can check.
+:class:`agents.policy.Policy`, holding still by default). It shares this module's conventions, renders
+as the parallel env does (its ``render_mode``), and is what SB3's and Gymnasium's ``check_env`` check.
+Importing this module registers it with Gymnasium as ``convex_nav/SingleAgent-v0`` (default: the
+one-robot doorway, ``narrow_gap`` with ``n_agents=1``)::
+
+    gymnasium.make("convex_nav/SingleAgent-v0", scenario="circle_swap", n_agents=3, shield="ncbf",
+                   render_mode="rgb_array")
 """
 
 from __future__ import annotations
 
+import copy
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import gymnasium
 import numpy as np
+from gymnasium.utils import seeding
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvStepReturn
 
-__all__ = ["AgentEnv", "SharedPolicyVecEnv", "episode_success"]
+__all__ = ["SINGLE_AGENT_ID", "AgentEnv", "SharedPolicyVecEnv", "episode_success", "single_agent_env"]
+
+SINGLE_AGENT_ID = "convex_nav/SingleAgent-v0"
+"""Gymnasium id of :func:`single_agent_env` (registered on import of this module)."""
 
 
 def episode_success(infos: dict[str, dict[str, Any]], terminated: dict[str, bool], truncated: dict[str, bool]) -> bool:
@@ -94,16 +108,38 @@ class SharedPolicyVecEnv(VecEnv):
         self._returns = np.zeros(self.num_envs)
         self._lengths = np.zeros(self.n_copies, dtype=np.int64)
         self._t0 = time.time()
+        self._episode_start: list[dict[str, Any] | None] = [None] * self.n_copies
+        self._episode_actions: list[list[np.ndarray]] = [[] for _ in range(self.n_copies)]
+
+    def _reset_copy(self, c: int, seed: int | None, options: dict[str, Any] | None,
+                    start: Mapping[str, Any] | None = None) -> dict[str, np.ndarray]:
+        """Reset copy ``c`` and record how (``start``: replay a recorded start instead)."""
+        env, raw = self.envs[c], self.envs[c].unwrapped
+        if start is None:
+            start = {"seed": None if seed is None else int(seed), "options": options}
+            if seed is None:
+                if raw.np_random is None:  # an unseeded first reset: draw its generator here, to know its state
+                    raw.np_random, raw.np_random_seed = seeding.np_random(None)
+                start.update(bit_generator=raw.np_random.bit_generator.state, np_random_seed=raw.np_random_seed)
+        elif start["seed"] is None:
+            raw.np_random = _generator(start["bit_generator"])
+            raw.np_random_seed = start["np_random_seed"]
+        o, infos = env.reset(seed=start["seed"], options=start["options"])
+        self._episode_start[c] = copy.deepcopy(dict(start))
+        self._episode_actions[c] = []
+        n = self.n_agents
+        for i, a in enumerate(self.agents):
+            self.reset_infos[c * n + i] = dict(infos.get(a, {}))
+        return o
 
     # --- the VecEnv contract -------------------------------------------------------------------------
     def reset(self) -> np.ndarray:
         obs = np.empty((self.num_envs, *self._obs_shape), dtype=self._obs_dtype)
         n = self.n_agents
-        for c, env in enumerate(self.envs):
-            o, infos = env.reset(seed=self._seeds[c * n], options=self._options[c * n] or None)
+        for c in range(self.n_copies):
+            o = self._reset_copy(c, self._seeds[c * n], self._options[c * n] or None)
             for i, a in enumerate(self.agents):
                 obs[c * n + i] = o[a]
-                self.reset_infos[c * n + i] = dict(infos.get(a, {}))
         self._reset_seeds()
         self._reset_options()
         self._returns[:] = 0.0
@@ -127,6 +163,7 @@ class SharedPolicyVecEnv(VecEnv):
         for c, env in enumerate(self.envs):
             base = c * n
             o, r, term, trunc, infos = env.step({a: A[base + i] for i, a in enumerate(agents)})
+            self._episode_actions[c].append(A[base : base + n].copy())
             self._lengths[c] += 1
             finished = [bool(term[a] or trunc[a]) for a in agents]
             for i, a in enumerate(agents):
@@ -147,7 +184,7 @@ class SharedPolicyVecEnv(VecEnv):
                                        "the adapter needs episodes that end for all agents together")
                 success = episode_success(infos, term, trunc)
                 length = int(self._lengths[c])
-                ro, rinfos = env.reset()  # auto-reset: the env's own generator (seeds apply to reset() only)
+                ro = self._reset_copy(c, None, None)  # auto-reset: the env's own generator (seeds apply to reset())
                 for i, a in enumerate(agents):
                     k = base + i
                     info = out_infos[k]
@@ -157,7 +194,6 @@ class SharedPolicyVecEnv(VecEnv):
                     info["is_success"] = success
                     dones[k] = True
                     obs[k] = ro[a]
-                    self.reset_infos[k] = dict(rinfos.get(a, {}))
                     self._returns[k] = 0.0
                 self._lengths[c] = 0
         return obs, rewards, dones, out_infos
@@ -193,14 +229,70 @@ class SharedPolicyVecEnv(VecEnv):
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
 
+    # --- checkpoints: JSON and arrays, replayed (no pickles) -----------------------------------------
+    def state_dict(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+        """This VecEnv's state as (a JSON-able dict, arrays): per copy how its episode began and the
+        actions since, the running returns and lengths, the pending seeds and options."""
+        if any(s is None for s in self._episode_start):
+            raise RuntimeError("state_dict: reset() the VecEnv first")
+        meta = {"agents": self.agents, "n_copies": self.n_copies, "episode_start": copy.deepcopy(self._episode_start),
+                "seeds": list(self._seeds), "options": copy.deepcopy(list(self._options)),
+                "elapsed_s": time.time() - self._t0}
+        dim = int(np.prod(self.action_space.shape))
+        arrays = {"returns": self._returns.copy(), "lengths": self._lengths.copy()}
+        for c, acts in enumerate(self._episode_actions):
+            arrays[f"actions_{c}"] = (np.stack(acts) if acts
+                                      else np.zeros((0, self.n_agents, dim), dtype=self.action_space.dtype))
+        return meta, arrays
+
+    def load_state_dict(self, meta: Mapping[str, Any], arrays: Mapping[str, np.ndarray]) -> np.ndarray:
+        """Rebuild the state of :meth:`state_dict` on this VecEnv's (fresh) copies by replaying every
+        copy's episode; returns the current observations (what SB3 holds as its last observation)."""
+        if list(meta["agents"]) != self.agents or int(meta["n_copies"]) != self.n_copies:
+            raise ValueError(f"state: saved for {meta['n_copies']} copies of {meta['agents']}, "
+                             f"this VecEnv has {self.n_copies} of {self.agents}")
+        n = self.n_agents
+        obs = np.empty((self.num_envs, *self._obs_shape), dtype=self._obs_dtype)
+        for c, env in enumerate(self.envs):
+            o = self._reset_copy(c, None, None, start=meta["episode_start"][c])
+            acts = np.asarray(arrays[f"actions_{c}"])
+            for A in acts:
+                o, *_ = env.step({a: A[i] for i, a in enumerate(self.agents)})
+                self._episode_actions[c].append(A.copy())
+            if not env.agents and len(acts):
+                raise ValueError(f"state: copy {c}'s replayed episode ended; the saved actions do not match its start")
+            for i, a in enumerate(self.agents):
+                obs[c * n + i] = o[a]
+        self._returns[:] = np.asarray(arrays["returns"], dtype=float)
+        self._lengths[:] = np.asarray(arrays["lengths"], dtype=np.int64)
+        if any(int(self._lengths[c]) != len(self._episode_actions[c]) for c in range(self.n_copies)):
+            raise ValueError("state: episode lengths do not match the saved actions")
+        self._seeds = list(meta["seeds"])
+        self._options = copy.deepcopy(list(meta["options"]))
+        self._t0 = time.time() - float(meta["elapsed_s"])
+        return obs
+
+
+_BIT_GENERATORS = ("PCG64", "PCG64DXSM", "MT19937", "Philox", "SFC64")
+
+
+def _generator(state: Mapping[str, Any]) -> np.random.Generator:
+    """A ``np.random.Generator`` in the saved ``bit_generator.state``."""
+    name = state.get("bit_generator")
+    if name not in _BIT_GENERATORS:
+        raise ValueError(f"state: unknown bit generator {name!r}")
+    g = np.random.Generator(getattr(np.random, name)())
+    g.bit_generator.state = dict(state)
+    return g
+
 
 class AgentEnv(gymnasium.Env):  # type: ignore[type-arg]
     """Agent ``agent`` of the parallel env ``env`` as a ``gymnasium.Env``; the others act by ``others``
     (a :class:`agents.policy.Policy`; ``None`` holds them still with zero actions). Episodes end for
     everyone together, so ``terminated`` / ``truncated`` are the env's; ``info`` is the agent's info
-    plus ``is_success`` on the final step."""
+    plus ``is_success`` on the final step. ``render_mode`` and the render modes are the parallel env's."""
 
-    metadata: dict[str, Any] = {"render_modes": ["rgb_array"]}  # noqa: RUF012 (gymnasium declares it per instance)
+    metadata: dict[str, Any] = {"render_modes": ["human", "rgb_array"]}  # noqa: RUF012 (set per instance below)
 
     def __init__(self, env: Any, agent: str | None = None, others: Any = None, correction_penalty: float = 0.0,
                  off_goal_penalty: float = 0.0):
@@ -210,6 +302,8 @@ class AgentEnv(gymnasium.Env):  # type: ignore[type-arg]
             raise ValueError(f"agent: unknown agent {self.agent!r}; agents are {', '.join(env.possible_agents)}")
         self.observation_space = env.observation_space(self.agent)
         self.action_space = env.action_space(self.agent)
+        self.metadata = {**type(self).metadata, **{k: v for k, v in env.metadata.items() if k.startswith("render")}}
+        self.render_mode = env.render_mode
         self._act_shape: tuple[int, ...] = tuple(self.action_space.shape or ())
         self.others = others
         self.correction_penalty = float(correction_penalty)
@@ -245,3 +339,19 @@ class AgentEnv(gymnasium.Env):  # type: ignore[type-arg]
 
     def close(self) -> None:
         self.env.close()
+
+
+def single_agent_env(scenario: str = "narrow_gap", shield: str = "none", agent: str | None = None,
+                     render_mode: str | None = None, shield_options: Mapping[str, Any] | None = None,
+                     **options: Any) -> AgentEnv:
+    """:class:`AgentEnv` of ``agent`` (default the first) in ``scenario`` with ``options`` under ``shield``
+    (the entry point of :data:`SINGLE_AGENT_ID`)."""
+    from train.config import EnvSpec
+
+    spec = EnvSpec(scenario, dict(options), shield, dict(shield_options or {}))
+    return AgentEnv(spec.make(render_mode=render_mode), agent)
+
+
+if SINGLE_AGENT_ID not in gymnasium.registry:
+    gymnasium.register(SINGLE_AGENT_ID, entry_point=f"{__name__}:single_agent_env",
+                       kwargs={"scenario": "narrow_gap", "n_agents": 1})
