@@ -11,7 +11,7 @@ $(VENV)/.installed: pyproject.toml
 	# torch first, pinned: the CPU build of 2.13.0 lies on this machine's disk (a bare requirement would
 	# pull a multi-GB CUDA build)
 	$(PY) -m pip install -q torch==2.13.0
-	$(PY) -m pip install -q -e ".[dev,render,train,rllib]"
+	$(PY) -m pip install -q -e ".[dev,render,train,rllib,torchrl]"
 	touch $@
 
 install: $(VENV)/.installed

@@ -193,14 +193,15 @@ class PPOConfig:
 
     @classmethod
     def from_run(cls, folder: Path, **changes: Any) -> PPOConfig:
-        """The configuration saved in ``folder/config.json`` with ``changes`` (``FileNotFoundError`` if there
-        is none, ``ValueError`` naming the file if it is not one)."""
+        """The configuration saved in ``folder/config.json``, with ``out = folder`` (the run may have moved)
+        and ``changes`` (``FileNotFoundError`` if there is none, ``ValueError`` naming the file if it is
+        not one)."""
         path = Path(folder) / "config.json"
         if not path.is_file():
             raise FileNotFoundError(f"--resume: {path} not found (is --out the folder of an earlier run?)")
         doc = read_json(path, "--resume")
         try:
-            return cls.from_dict({**doc["config"], **changes})
+            return cls.from_dict({**doc["config"], "out": str(folder), **changes})
         except (KeyError, TypeError, ValueError) as e:
             raise ValueError(f"--resume: {path} is not a train.ppo run configuration ({type(e).__name__}: {e})") from None
 
@@ -603,7 +604,7 @@ def _parse(argv: list[str] | None) -> PPOConfig:
     known, _ = pre.parse_known_args(argv)
     default = None
     if known.resume and "-h" not in argv and "--help" not in argv:
-        default = PPOConfig.from_run(known.out, out=str(known.out))
+        default = PPOConfig.from_run(known.out)
     return cast(PPOConfig, cli(PPOConfig, argv, __doc__, default=default))
 
 

@@ -14,7 +14,9 @@ driver process.
 RLlib is an optional extra (``pip install "ray[rllib]"``); it is imported only when this module runs.
 Note: ray 2.60 pins ``gymnasium==1.2.2``, so install it in its own virtual environment if other tools
 need a newer gymnasium. ``--out`` gets an RLlib checkpoint (``Algorithm.save_to_path``) and
-``progress.json`` (one line of metrics per iteration).
+``progress.json`` (one line of metrics per iteration); the outputs are checked before Ray starts (an
+existing one needs ``--overwrite``, a symbolic link is refused). RLlib's checkpoints are RLlib's own
+format, which pickles: restore only checkpoints you made.
 """
 
 from __future__ import annotations
@@ -26,7 +28,16 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
-from train.config import EnvSpec, parse_options, versions, write_json
+from train.config import (
+    EnvSpec,
+    check_output,
+    checks_deferred,
+    cli,
+    parse_options,
+    versions,
+    write_bytes,
+    write_json,
+)
 
 __all__ = ["ENV_NAME", "SHARED_POLICY", "RLlibConfig", "build_algorithm_config", "main", "train"]
 
@@ -49,7 +60,9 @@ class RLlibConfig:
     iterations: int = 10
     """Training iterations (each samples train_batch_size env-steps)."""
     out: Path | None = None
-    """Folder for the final checkpoint and progress.json."""
+    """Folder for the final checkpoint, config.json and progress.json."""
+    overwrite: bool = False
+    """Replace the outputs in --out if they exist."""
     train_batch_size: int = 4000
     """Env-steps sampled per iteration (RLlib's train_batch_size_per_learner; x agents agent-steps)."""
     minibatch_size: int = 500
@@ -78,6 +91,8 @@ class RLlibConfig:
     """Seed of the algorithm and the env runners."""
 
     def __post_init__(self) -> None:
+        if checks_deferred():
+            return
         for name in ("iterations", "train_batch_size", "minibatch_size", "num_epochs"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
@@ -143,6 +158,13 @@ def _metrics(result: dict[str, Any]) -> dict[str, Any]:
 def train(cfg: RLlibConfig) -> list[dict[str, Any]]:
     """Run ``cfg.iterations`` RLlib PPO iterations; returns one metrics dict per iteration."""
     spec = cfg.env_spec  # validate before starting Ray
+    if cfg.out is not None:
+        for name in ("checkpoint", "config.json", "progress.json"):
+            path = Path(cfg.out) / name
+            if path.is_symlink() or not path.is_dir():
+                check_output(path, cfg.overwrite, "out")
+            elif not cfg.overwrite:  # RLlib's checkpoint folder (save_to_path replaces it)
+                raise ValueError(f"out: {path} exists; pass --overwrite to replace it")
     try:
         import ray
     except ImportError as e:  # pragma: no cover - depends on the optional extra
@@ -168,7 +190,7 @@ def train(cfg: RLlibConfig) -> list[dict[str, Any]]:
                 write_json(out / "config.json", {"config": {k: (str(v) if isinstance(v, Path) else v)
                                                             for k, v in vars(cfg).items()},
                                                  "env": spec.to_dict(), "versions": versions()})
-                (out / "progress.json").write_text("".join(json.dumps(h) + "\n" for h in history))
+                write_bytes(out / "progress.json", "".join(json.dumps(h) + "\n" for h in history).encode())
         finally:
             algo.stop()
     finally:
@@ -178,10 +200,8 @@ def train(cfg: RLlibConfig) -> list[dict[str, Any]]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    import tyro
-
     try:
-        cfg = tyro.cli(RLlibConfig, args=argv, description=__doc__)
+        cfg = cli(RLlibConfig, argv, __doc__)
         history = train(cfg)
     except (ValueError, ImportError) as e:
         print(f"error: {e}", file=sys.stderr)
