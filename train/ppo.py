@@ -165,11 +165,25 @@ class PPOConfig:
                 raise ValueError(f"{name}: must be an integer >= 1, got {v!r}")
         if isinstance(self.keep_checkpoints, bool) or not isinstance(self.keep_checkpoints, int) or self.keep_checkpoints < 0:
             raise ValueError(f"keep_checkpoints: must be >= 0, got {self.keep_checkpoints!r}")
-        if self.time_budget_min is not None and not self.time_budget_min > 0:
+        if self.time_budget_min is not None and not (np.isfinite(self.time_budget_min) and self.time_budget_min > 0):
             raise ValueError(f"time_budget_min: must be > 0, got {self.time_budget_min!r}")
-        for name in ("correction_penalty", "off_goal_penalty"):
-            if not getattr(self, name) >= 0:
-                raise ValueError(f"{name}: must be >= 0, got {getattr(self, name)!r}")
+        for name, low, high, closed in (("correction_penalty", 0.0, np.inf, True), ("off_goal_penalty", 0.0, np.inf, True),
+                                        ("learning_rate", 0.0, np.inf, False), ("gamma", 0.0, 1.0, False),
+                                        ("gae_lambda", 0.0, 1.0, True), ("clip_range", 0.0, np.inf, False),
+                                        ("ent_coef", 0.0, np.inf, True), ("vf_coef", 0.0, np.inf, True),
+                                        ("max_grad_norm", 0.0, np.inf, False)):
+            v = getattr(self, name)
+            ok = (not isinstance(v, bool) and isinstance(v, (int, float, np.integer, np.floating)) and np.isfinite(v)
+                  and (v >= low if closed else v > low) and v <= high)
+            if not ok:
+                raise ValueError(f"{name}: must be a finite number {'>=' if closed else '>'} {low:g}"
+                                 f"{f' and <= {high:g}' if np.isfinite(high) else ''}, got {v!r}")
+        if self.target_kl is not None and not (np.isfinite(self.target_kl) and self.target_kl > 0):
+            raise ValueError(f"target_kl: must be a finite number > 0 or None, got {self.target_kl!r}")
+        if not np.isfinite(self.log_std_init):
+            raise ValueError(f"log_std_init: must be finite, got {self.log_std_init!r}")
+        if not self.net_arch or any(h < 1 for h in self.net_arch):
+            raise ValueError(f"net_arch: hidden layer sizes must be integers >= 1, got {self.net_arch!r}")
 
     @property
     def env_spec(self) -> EnvSpec:

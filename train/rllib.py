@@ -97,6 +97,18 @@ class RLlibConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"{name}: must be an integer >= 1, got {v!r}")
+        for name, v in (("lr", self.lr), ("gamma", self.gamma)):
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0 < v < float("inf")):
+                raise ValueError(f"{name}: must be a finite number > 0, got {v!r}")
+        if self.gamma > 1:
+            raise ValueError(f"gamma: must be <= 1, got {self.gamma!r}")
+        for name in ("num_env_runners", "num_envs_per_env_runner", "num_learners"):
+            v = getattr(self, name)
+            low = 1 if name == "num_envs_per_env_runner" else 0
+            if isinstance(v, bool) or not isinstance(v, int) or v < low:
+                raise ValueError(f"{name}: must be an integer >= {low}, got {v!r}")
+        if not self.hidden or any(h < 1 for h in self.hidden):
+            raise ValueError(f"hidden: layer sizes must be integers >= 1, got {self.hidden!r}")
         self.env_options = tuple(self.env_options)
         self.shield_options = tuple(self.shield_options)
 
