@@ -31,7 +31,7 @@ import convex_nav
 from convex_nav.dynamics import Integrator, Unicycle
 from convex_nav.env import _CONFIG_FIELDS
 from convex_nav.geometry import ConvexPolygon, DiscIntersection, Ellipse, Superellipse
-from convex_nav.scenarios import SCENARIOS, scenario_options
+from convex_nav.scenarios import SCENARIOS
 from shields import NCBFFilter, ShieldConfig, make_shield
 
 FUZZ = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
