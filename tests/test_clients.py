@@ -155,3 +155,19 @@ def test_torchrl_rollout_matches_the_env_stepped_directly(shield):
         collided |= any(infos[a]["collisions"] for a in infos)
     if shield == "none":
         assert collided  # random actions of 3 robots on a circle of radius 2 m: the infos count something
+
+
+def test_shield_info_reads_flat_keys_first_then_the_nested_dict():
+    from train.config import shield_info
+
+    nested = {"cost": 0.0, "shield": {"correction": 0.5, "intervened": True}}
+    assert shield_info(nested, "correction") == 0.5 and shield_info(nested, "intervened") is True
+    flat = {**nested, "shield_correction": 0.25}
+    assert shield_info(flat, "correction") == 0.25 and shield_info(flat, "intervened") is True
+    assert shield_info({"cost": 0.0}, "correction") is None and shield_info({}, "correction", 0.0) == 0.0
+    # what the wrappers of this branch write is read
+    env = make_shield(convex_nav.parallel_env("circle_swap", n_agents=2), "ncbf")
+    env.reset(seed=0)
+    _, _, _, _, infos = env.step({a: np.ones(3, np.float32) for a in env.agents})
+    assert shield_info(infos["agent_0"], "correction") is not None
+    assert isinstance(bool(shield_info(infos["agent_0"], "fallback")), bool)

@@ -35,7 +35,7 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 __all__ = ["EnvSpec", "check_output", "checks_deferred", "cli", "format_options", "parse_options", "read_json",
-           "versions", "write_bytes", "write_json"]
+           "shield_info", "versions", "write_bytes", "write_json"]
 
 T = TypeVar("T")
 
@@ -103,6 +103,16 @@ class EnvSpec:
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> EnvSpec:
         return cls(d["scenario"], dict(d.get("options", {})), d.get("shield", "none"), dict(d.get("shield_options", {})))
+
+
+def shield_info(info: Mapping[str, Any], key: str, default: Any = None) -> Any:
+    """The shield's ``key`` (``correction``, ``intervened``, ``h_min``, ``fallback``) in an agent's
+    info: the flat ``shield_<key>`` entry, else ``info["shield"][key]``, else ``default`` (no shield)."""
+    flat = info.get(f"shield_{key}")
+    if flat is not None:
+        return flat
+    nested = info.get("shield")
+    return nested.get(key, default) if isinstance(nested, Mapping) else default
 
 
 def _version(dist: str) -> str | None:

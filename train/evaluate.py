@@ -60,6 +60,7 @@ from train.config import (
     format_options,
     parse_options,
     read_json,
+    shield_info,
     write_bytes,
     write_json,
 )
@@ -252,15 +253,15 @@ def run_episode(env: Any, policy: Any, seed: int, check: PairCheck | None = None
             min_h = min(min_h, float(h.min()))
         events += int(np.count_nonzero(now & ~contact))
         contact = now
-        sh0 = infos[raw.possible_agents[0]].get("shield")
-        if sh0 is not None:
-            fallbacks += int(bool(sh0["fallback"]))
-            if "timings" in sh0:
-                shield_ms.append(1e3 * sh0["timings"]["total_s"])
+        info0 = infos[raw.possible_agents[0]]
+        if shield_info(info0, "fallback") is not None:
+            fallbacks += int(bool(shield_info(info0, "fallback")))
+            timings = info0.get("shield", {}).get("timings")
+            if timings is not None:
+                shield_ms.append(1e3 * timings["total_s"])
             for a in raw.possible_agents:
-                s = infos[a]["shield"]
-                interventions += int(bool(s["intervened"]))
-                correction += float(s["correction"])
+                interventions += int(bool(shield_info(infos[a], "intervened")))
+                correction += float(shield_info(infos[a], "correction"))
         if record:
             poses.append(raw.world.poses)
             pair_h.append(h)

@@ -66,6 +66,7 @@ from train.config import (
     cli,
     parse_options,
     read_json,
+    shield_info,
     versions,
     write_bytes,
     write_json,
@@ -438,10 +439,9 @@ def _make_callback(cfg: PPOConfig, t_start: float, elapsed_before: float) -> Any
             s = self._stats
             s[0] += len(infos)
             for info, done in zip(infos, dones):
-                sh = info.get("shield")
-                if sh is not None:
-                    s[1] += sh["intervened"]
-                    s[2] += sh["correction"]
+                if shield_info(info, "correction") is not None:
+                    s[1] += bool(shield_info(info, "intervened"))
+                    s[2] += float(shield_info(info, "correction"))
                 if done:
                     s[3] += info.get("collisions", 0)
                     self._episodes += 1

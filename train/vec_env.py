@@ -27,8 +27,8 @@ every agent at its goal before truncation with zero collision events (see ``trai
 
 Two optional training-side reward terms (the env's own reward is unchanged):
 
-* ``correction_penalty`` subtracts ``w * infos[agent]["shield"]["correction"]`` (the shield's
-  correction in physical input units) -- a penalty on the shield's work;
+* ``correction_penalty`` subtracts ``w`` times the shield's correction (``infos[agent]["shield_correction"]``,
+  or ``infos[agent]["shield"]["correction"]``; physical input units) -- a penalty on the shield's work;
 * ``off_goal_penalty`` subtracts ``c`` on every step an agent is not at its goal. The env's progress
   reward is potential-based (leaving the goal and coming back nets zero) and its goal bonus is paid
   once, so without this an agent that has arrived has no reason to stay while the others arrive;
@@ -56,6 +56,8 @@ import gymnasium
 import numpy as np
 from gymnasium.utils import seeding
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvStepReturn
+
+from train.config import EnvSpec, shield_info
 
 __all__ = ["SINGLE_AGENT_ID", "AgentEnv", "SharedPolicyVecEnv", "episode_success", "single_agent_env"]
 
@@ -171,7 +173,7 @@ class SharedPolicyVecEnv(VecEnv):
                 info = dict(infos[a])
                 rew = float(r[a])
                 if w:
-                    rew -= w * float(info.get("shield", {}).get("correction", 0.0))
+                    rew -= w * float(shield_info(info, "correction", 0.0))
                 if c_off and not info.get("at_goal", False):
                     rew -= c_off
                 rewards[k] = rew
@@ -326,7 +328,7 @@ class AgentEnv(gymnasium.Env):  # type: ignore[type-arg]
         acts[self.agent] = np.asarray(action)
         self._obs, r, term, trunc, infos = self.env.step(acts)
         info = dict(infos[self.agent])
-        rew = float(r[self.agent]) - self.correction_penalty * float(info.get("shield", {}).get("correction", 0.0))
+        rew = float(r[self.agent]) - self.correction_penalty * float(shield_info(info, "correction", 0.0))
         if self.off_goal_penalty and not info.get("at_goal", False):
             rew -= self.off_goal_penalty
         te, tr = bool(term[self.agent]), bool(trunc[self.agent])
@@ -346,8 +348,6 @@ def single_agent_env(scenario: str = "narrow_gap", shield: str = "none", agent: 
                      **options: Any) -> AgentEnv:
     """:class:`AgentEnv` of ``agent`` (default the first) in ``scenario`` with ``options`` under ``shield``
     (the entry point of :data:`SINGLE_AGENT_ID`)."""
-    from train.config import EnvSpec
-
     spec = EnvSpec(scenario, dict(options), shield, dict(shield_options or {}))
     return AgentEnv(spec.make(render_mode=render_mode), agent)
 
