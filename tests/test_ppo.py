@@ -117,14 +117,18 @@ def test_interrupted_run_loses_nothing_checkpointed(reference_run, tmp_path, mon
 
 
 def test_resume_with_the_shield_continues_exactly(tmp_path):
-    """Mid-episode checkpoints (max_cycles 40 does not divide 64): the shielded envs are replayed to
-    where they were, with the shield's and the reward penalties' effect on every step."""
+    """A checkpoint 12 steps into the second episode (max_cycles 20, 32 steps per rollout): the shielded
+    env is replayed from the generator state its unseeded auto-reset started from, with the shield's
+    and the reward penalties' effect on every step."""
     kw = {"shield": "ncbf", "correction_penalty": 0.1, "off_goal_penalty": 0.01, "checkpoint_every": 64,
-          "n_steps": 32, "batch_size": 32}
+          "n_steps": 32, "batch_size": 32, "env_options": ("n_agents=2", "max_cycles=20")}
     ref = train(_cfg(tmp_path / "ref", total=192, **kw))
     train(_cfg(tmp_path / "split", total=64, **kw))
-    trainer = json.loads((latest_checkpoint(tmp_path / "split") / "trainer.json").read_text())
-    assert trainer["vec_env"]["episode_start"][0]["seed"] == 3  # the run's first episode, 32 of 40 steps in
+    ck = latest_checkpoint(tmp_path / "split")
+    trainer = json.loads((ck / "trainer.json").read_text())
+    start = trainer["vec_env"]["episode_start"][0]
+    assert start["seed"] is None and start["bit_generator"]["bit_generator"] == "PCG64"
+    assert torch.load(ck / "trainer.pt", weights_only=True)["vec_env"]["actions_0"].shape == (12, 2, 3)
     res = train(_cfg(tmp_path / "split", total=192, resume=True, **kw))
     assert res.num_timesteps == ref.num_timesteps == 192
     _assert_same_model(tmp_path / "split", tmp_path / "ref")
