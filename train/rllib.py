@@ -14,7 +14,9 @@ driver process.
 RLlib is an optional extra (``pip install "ray[rllib]"``); it is imported only when this module runs.
 Note: ray 2.60 pins ``gymnasium==1.2.2``, so install it in its own virtual environment if other tools
 need a newer gymnasium. ``--out`` gets an RLlib checkpoint (``Algorithm.save_to_path``) and
-``progress.json`` (one line of metrics per iteration).
+``progress.json`` (one line of metrics per iteration); the outputs are checked before Ray starts (an
+existing one needs ``--overwrite``, a symbolic link is refused). RLlib's checkpoints are RLlib's own
+format, which pickles: restore only checkpoints you made.
 """
 
 from __future__ import annotations
@@ -26,7 +28,16 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
-from train.config import EnvSpec, parse_options, versions, write_json
+from train.config import (
+    EnvSpec,
+    check_output,
+    checks_deferred,
+    cli,
+    parse_options,
+    versions,
+    write_bytes,
+    write_json,
+)
 
 __all__ = ["ENV_NAME", "SHARED_POLICY", "RLlibConfig", "build_algorithm_config", "main", "train"]
 
@@ -49,7 +60,9 @@ class RLlibConfig:
     iterations: int = 10
     """Training iterations (each samples train_batch_size env-steps)."""
     out: Path | None = None
-    """Folder for the final checkpoint and progress.json."""
+    """Folder for the final checkpoint, config.json and progress.json."""
+    overwrite: bool = False
+    """Replace the outputs in --out if they exist."""
     train_batch_size: int = 4000
     """Env-steps sampled per iteration (RLlib's train_batch_size_per_learner; x agents agent-steps)."""
     minibatch_size: int = 500
@@ -78,10 +91,24 @@ class RLlibConfig:
     """Seed of the algorithm and the env runners."""
 
     def __post_init__(self) -> None:
+        if checks_deferred():
+            return
         for name in ("iterations", "train_batch_size", "minibatch_size", "num_epochs"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"{name}: must be an integer >= 1, got {v!r}")
+        for name, v in (("lr", self.lr), ("gamma", self.gamma)):
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0 < v < float("inf")):
+                raise ValueError(f"{name}: must be a finite number > 0, got {v!r}")
+        if self.gamma > 1:
+            raise ValueError(f"gamma: must be <= 1, got {self.gamma!r}")
+        for name in ("num_env_runners", "num_envs_per_env_runner", "num_learners"):
+            v = getattr(self, name)
+            low = 1 if name == "num_envs_per_env_runner" else 0
+            if isinstance(v, bool) or not isinstance(v, int) or v < low:
+                raise ValueError(f"{name}: must be an integer >= {low}, got {v!r}")
+        if not self.hidden or any(h < 1 for h in self.hidden):
+            raise ValueError(f"hidden: layer sizes must be integers >= 1, got {self.hidden!r}")
         self.env_options = tuple(self.env_options)
         self.shield_options = tuple(self.shield_options)
 
@@ -143,6 +170,13 @@ def _metrics(result: dict[str, Any]) -> dict[str, Any]:
 def train(cfg: RLlibConfig) -> list[dict[str, Any]]:
     """Run ``cfg.iterations`` RLlib PPO iterations; returns one metrics dict per iteration."""
     spec = cfg.env_spec  # validate before starting Ray
+    if cfg.out is not None:
+        for name in ("checkpoint", "config.json", "progress.json"):
+            path = Path(cfg.out) / name
+            if path.is_symlink() or not path.is_dir():
+                check_output(path, cfg.overwrite, "out")
+            elif not cfg.overwrite:  # RLlib's checkpoint folder (save_to_path replaces it)
+                raise ValueError(f"out: {path} exists; pass --overwrite to replace it")
     try:
         import ray
     except ImportError as e:  # pragma: no cover - depends on the optional extra
@@ -168,7 +202,7 @@ def train(cfg: RLlibConfig) -> list[dict[str, Any]]:
                 write_json(out / "config.json", {"config": {k: (str(v) if isinstance(v, Path) else v)
                                                             for k, v in vars(cfg).items()},
                                                  "env": spec.to_dict(), "versions": versions()})
-                (out / "progress.json").write_text("".join(json.dumps(h) + "\n" for h in history))
+                write_bytes(out / "progress.json", "".join(json.dumps(h) + "\n" for h in history).encode())
         finally:
             algo.stop()
     finally:
@@ -178,10 +212,8 @@ def train(cfg: RLlibConfig) -> list[dict[str, Any]]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    import tyro
-
     try:
-        cfg = tyro.cli(RLlibConfig, args=argv, description=__doc__)
+        cfg = cli(RLlibConfig, argv, __doc__)
         history = train(cfg)
     except (ValueError, ImportError) as e:
         print(f"error: {e}", file=sys.stderr)
