@@ -338,6 +338,8 @@ class NCBFFilter:
                 and u_nominal.dtype == np.float64 and np.isfinite(poses).all()
                 and np.isfinite(u_nominal[self._mask]).all()):
             return poses, u_nominal  # fast path: well-formed input (the checks below name the culprit)
+        if np.iscomplexobj(poses) or np.iscomplexobj(u_nominal if not isinstance(u_nominal, dict) else 0.0):
+            raise ValueError("state, u_nominal: complex values are not poses or inputs")
         try:
             X = np.asarray(poses, dtype=np.float64)
         except (TypeError, ValueError):
@@ -354,6 +356,8 @@ class NCBFFilter:
                 raise ValueError(f"u_nominal: missing agents {missing}, unknown agents {extra}")
             rows = []
             for i, a in enumerate(self.names):
+                if np.iscomplexobj(u_nominal[a]):
+                    raise ValueError(f"u_nominal: agent {a!r}: complex values are not inputs")
                 try:
                     ui = np.asarray(u_nominal[a], dtype=np.float64).reshape(-1)
                 except (TypeError, ValueError):
@@ -544,7 +548,7 @@ class NCBFFilter:
                 slack: float, held: NDArray[np.bool_] | None, t0: float,
                 timings: dict[str, float]) -> tuple[Array, ShieldReport]:
         u_safe = self._unstack(u)
-        corr = _row_norms(u_safe - U * self._mask)
+        corr = _row_norms(u_safe - np.where(self._mask, U, 0.0))  # (padding entries are ignored, NaN or not)
         if blocks is not None and v is not None:
             pred = blocks.predicted_hdot(v) if blocks.predicted_hdot is not None else np.zeros(0)
             period = blocks.period_bound(v) if blocks.period_bound is not None else np.zeros(0)

@@ -5,10 +5,9 @@ Every case ends in a result -- finite, inside the declared spaces -- or one ``Va
 ``TypeError`` naming the argument; never NaN, an exception from inside a kernel, or a changed state: a
 rejected ``reset`` / ``step`` / ``certify`` leaves the object behaving exactly as an untouched copy.
 
-Magnitudes stay within 1e-3 .. 1e3 (ranges a user meets); extreme magnitudes (1e300) are the
-subject of their own checks in the distance core and the shield. Left out here until the shield's
-input checks cover them: ``step`` of a shielded env with a non-dict, ``certify`` with a string, a
-complex array, a finite 1e308 or a NaN in the padding entry of an agent with fewer inputs.
+Magnitudes stay within 1e-3 .. 1e3 (ranges a user meets), except for ``certify``'s nominal inputs,
+which also take finite values up to 1e308 (they are projected); extreme shapes and poses are the subject
+of their own checks in the distance core.
 """
 
 from __future__ import annotations
@@ -240,11 +239,13 @@ def test_step_action_dicts(shield, data):
         _check_step_output(env, obs, rew, infos)
 
 
+@pytest.mark.parametrize("shield", ["raw", "none", "ncbf"])
 @given(st.one_of(JUNK.filter(lambda x: not isinstance(x, dict)), st.lists(st.floats(-1, 1)), st.integers(),
                  st.text(max_size=3)))
 @FUZZ
-def test_raw_step_rejects_non_dicts(actions):
-    env = convex_nav.parallel_env("circle_swap", n_agents=2, max_cycles=5)
+def test_step_rejects_non_dicts(shield, actions):
+    raw = convex_nav.parallel_env("circle_swap", n_agents=2, max_cycles=5)
+    env = raw if shield == "raw" else make_shield(raw, shield)
     env.reset(seed=0)
     twin = copy.deepcopy(env)
     with pytest.raises(ValueError, match="actions: expected a dict"):
@@ -356,6 +357,11 @@ def certify_input(draw):
             st.sampled_from([np.nan, np.inf, -np.inf]))
     elif which == 4:
         U = draw(st.sampled_from([None, [], [[1.0, 2.0, 3.0]], U.tolist(), U.astype(np.float32), U.astype(int)]))
+    elif which == 5:
+        padded = U.copy()
+        padded[1, 2] = draw(st.sampled_from([np.nan, np.inf, 1e308]))  # the unicycle's padding entry
+        U = draw(st.sampled_from([padded, U.astype(complex), np.full((3, 3), "x"), U * 1e300,
+                                  np.full((3, 3), 1.7e308), "u"]))
     return X, U
 
 
@@ -366,7 +372,9 @@ def test_certify_inputs(case):
     filt = copy.deepcopy(FILTER)
     twin = copy.deepcopy(filt)
     try:
-        u_safe, rep = filt.certify(X, U)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # (no silent ComplexWarning or overflow either)
+            u_safe, rep = filt.certify(X, U)
     except (ValueError, TypeError) as e:
         assert any(n in str(e) for n in ("state", "u_nominal")), e
         good_X = np.array([[0.0, 0.0, 0.0], [4.0, 0.2, np.pi], [-3.0, 2.5, 0.3]])

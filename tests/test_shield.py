@@ -275,3 +275,18 @@ def test_sampled_obstacle_row_closed_form():
     T = np.sqrt((1 - gamma) * d * d + gamma * 0.1)
     np.testing.assert_allclose(us[0], [(d - T) / 0.1, 0.5, 1.0], atol=1e-6)
     assert rep.num_rows == 1
+
+
+def test_padding_entries_are_ignored_and_odd_dtypes_rejected():
+    """A unicycle's padded third entry is not an input: NaN there neither fails nor reaches the report;
+    complex or text inputs are rejected naming the argument."""
+    f = NCBFFilter([disc(1.0), disc(1.0)], [Integrator(), Unicycle()])
+    X = np.array([[0.0, 0.0, 0.0], [3.0, 0.0, np.pi]])
+    us, rep = f.certify(X, np.array([[1.0, 0.0, 0.0], [1.0, 0.2, np.nan]]))
+    assert np.all(np.isfinite(rep.correction)) and np.all(np.isfinite(us)) and us[1, 2] == 0.0
+    with pytest.raises(ValueError, match="complex"):
+        f.certify(X, np.zeros((2, 3), dtype=complex))
+    with pytest.raises(ValueError, match="u_nominal"):
+        f.certify(X, np.array([["a", "b", "c"], ["d", "e", "f"]]))
+    with pytest.raises(ValueError, match="state"):
+        f.certify("poses", np.zeros((2, 3)))
