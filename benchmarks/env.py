@@ -5,7 +5,8 @@
 
 Measured side by side in one run (round-robin over the environments, so background load hits all of
 them alike): ``paper_convex`` (5 robots), ``circle_swap`` with n = 10 and 30, the other scenarios at
-their defaults, and PettingZoo MPE's ``simple_spread`` (package ``mpe2``, continuous actions) with
+their defaults, and PettingZoo MPE's ``simple_spread`` (package ``mpe2``: ``simple_spread_v4``, or ``_v3`` before mpe2 1.2;
+continuous actions) with
 N = 3, 10 and 30. One step is one ``env.step(actions)`` call of the whole team, everything included
 (validation, dynamics, all pair distances, observations, rewards, infos, dict building). Actions are
 sampled beforehand from each env's seeded action spaces; episodes are made long (``max_cycles``
@@ -37,11 +38,22 @@ def _ours(name: str, **kw: Any) -> Callable[[], Any]:
 
 def _simple_spread(n: int) -> Callable[[], Any]:
     def make() -> Any:
-        from mpe2 import simple_spread_v3
-
-        return simple_spread_v3.parallel_env(N=n, max_cycles=LONG, continuous_actions=True)
+        return simple_spread_module().parallel_env(N=n, max_cycles=LONG, continuous_actions=True)
 
     return make
+
+
+def simple_spread_module() -> Any:
+    """mpe2's simple_spread module: ``simple_spread_v4`` since mpe2 1.2, ``simple_spread_v3`` before (mpe2 1.2
+    renamed it). Raises ImportError naming both when neither exists."""
+    import importlib
+
+    for name in ("simple_spread_v4", "simple_spread_v3"):
+        try:
+            return importlib.import_module(f"mpe2.{name}")
+        except ImportError:
+            continue
+    raise ImportError("mpe2 has neither simple_spread_v4 nor simple_spread_v3 (pip install 'mpe2>=1.0')")
 
 
 def _prepare(make: Callable[[], Any], seed: int) -> tuple[Any, list[dict[str, Any]]]:

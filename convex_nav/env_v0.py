@@ -12,6 +12,7 @@ PettingZoo's parallel and AEC registries: ``pettingzoo.make("parallel", "convex_
 
 from __future__ import annotations
 
+import warnings
 from typing import Any
 
 from pettingzoo import AECEnv
@@ -42,14 +43,31 @@ def env(scenario: Any = "paper_convex", render_mode: str | None = None, **option
     return raw_env(scenario, render_mode=render_mode, **options)
 
 
-def register_envs() -> None:
-    """Register :data:`ENV_IDS` in PettingZoo's registries (idempotent)."""
-    from pettingzoo import aec_registry, parallel_registry, register
+def register_envs() -> bool:
+    """Register :data:`ENV_IDS` in PettingZoo's registries (idempotent).
 
-    for env_id in ENV_IDS:
-        name = env_id.split("/", 1)[1].rsplit("-v", 1)[0]
-        kwargs = {} if name == "ConvexNav" else {"scenario": name}
-        if env_id not in parallel_registry:
-            register("parallel", env_id, entry_point=f"{__name__}:parallel_env", kwargs=kwargs)
-        if env_id not in aec_registry:
-            register("aec", env_id, entry_point=f"{__name__}:env", kwargs=kwargs)
+    PettingZoo's registry (``pettingzoo.register``, ``parallel_registry``, ``aec_registry``) appeared in
+    1.27; with an older PettingZoo, or a registry whose API changed, nothing is registered, a
+    ``RuntimeWarning`` says why, and ``False`` is returned: ``import convex_nav`` never fails over it
+    (``convex_nav.parallel_env`` works either way).
+    """
+    try:
+        from pettingzoo import aec_registry, parallel_registry, register
+    except ImportError as exc:
+        warnings.warn(f"convex_nav: PettingZoo's environment registry is not available ({exc}); "
+                      "the convex_nav/... ids are not registered (use convex_nav.parallel_env)",
+                      RuntimeWarning, stacklevel=2)
+        return False
+    try:
+        for env_id in ENV_IDS:
+            name = env_id.split("/", 1)[1].rsplit("-v", 1)[0]
+            kwargs = {} if name == "ConvexNav" else {"scenario": name}
+            if env_id not in parallel_registry:
+                register("parallel", env_id, entry_point=f"{__name__}:parallel_env", kwargs=kwargs)
+            if env_id not in aec_registry:
+                register("aec", env_id, entry_point=f"{__name__}:env", kwargs=kwargs)
+    except Exception as exc:  # an incompatible registry must not break the import
+        warnings.warn(f"convex_nav: registering the convex_nav/... ids with PettingZoo failed "
+                      f"({type(exc).__name__}: {exc}); use convex_nav.parallel_env", RuntimeWarning, stacklevel=2)
+        return False
+    return True

@@ -1,0 +1,125 @@
+"""Cold start: what a fresh install pays before its first shielded step, and what a warm process pays.
+
+    python -m benchmarks.cold_start            # a table
+    python -m benchmarks.cold_start --json     # one JSON object
+
+Two fresh interpreters run the same script, one after the other, with ``NUMBA_CACHE_DIR`` pointing at
+a new empty temporary directory:
+
+* ``cold``: the cache is empty, so every compiled kernel is compiled (the number a new user, a fresh CI
+  machine or a first ``make demo`` pays when the cache was not warmed at install);
+* ``warm``: the second process finds the first one's cache (the number every later run pays).
+
+Each reports ``import_s`` (``import convex_nav, shields``), ``reset_s`` (building
+``shields.NCBFShield(convex_nav.parallel_env(scenario))`` and ``reset(seed=0)``), ``first_step_s`` (one
+``step`` with actions sampled from the seeded action spaces) and ``total_s``, their sum. Whatever the
+shield is, this measures it: the step goes through ``NCBFShield`` as a user calls it.
+
+``--profile`` also lists, for the cold process, each compiled function's compile time (numba's
+``numba:compile`` events; ``self_s`` excludes the functions it compiled on the way, ``total_s``
+includes them) and its number of compiled specialisations, the largest first.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+from typing import Any
+
+_CHILD = r"""
+import json, sys, time
+profile = sys.argv[2] == "1"
+rec = {}
+if profile:
+    import numba.core.event as ev
+
+    stack = []
+
+    class _Timer(ev.Listener):
+        def on_start(self, event):
+            stack.append([time.perf_counter(), 0.0])
+
+        def on_end(self, event):
+            t0, inner = stack.pop()
+            dt = time.perf_counter() - t0
+            if stack:
+                stack[-1][1] += dt
+            d = event.data["dispatcher"]
+            key = f"{d.py_func.__module__}.{d.py_func.__qualname__}"
+            r = rec.setdefault(key, {"self_s": 0.0, "total_s": 0.0, "compiles": 0})
+            r["self_s"] += dt - inner
+            r["total_s"] += dt
+            r["compiles"] += 1
+
+    ev.register("numba:compile", _Timer())
+t0 = time.perf_counter()
+import numpy as np
+import convex_nav
+import shields
+t1 = time.perf_counter()
+env = shields.NCBFShield(convex_nav.parallel_env(sys.argv[1]))
+env.reset(seed=0)
+for k, a in enumerate(env.agents):
+    env.action_space(a).seed(k)
+actions = {a: env.action_space(a).sample() for a in env.agents}
+t2 = time.perf_counter()
+env.step(actions)
+t3 = time.perf_counter()
+print(json.dumps({"import_s": t1 - t0, "reset_s": t2 - t1, "first_step_s": t3 - t2, "total_s": t3 - t0,
+                  "compiled": rec}))
+"""
+
+
+def _run(cache_dir: str, scenario: str, profile: bool, timeout: float) -> dict[str, Any]:
+    env = dict(os.environ)
+    env["NUMBA_CACHE_DIR"] = cache_dir
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
+    res = subprocess.run([sys.executable, "-c", _CHILD, scenario, "1" if profile else "0"], capture_output=True,
+                         text=True, timeout=timeout, env=env, cwd=root)
+    if res.returncode != 0:
+        raise RuntimeError(f"cold-start subprocess failed:\n{res.stderr}")
+    return json.loads(res.stdout.strip().splitlines()[-1])
+
+
+def run(scenario: str = "paper_convex", profile: bool = False, timeout: float = 1800.0) -> dict[str, Any]:
+    with tempfile.TemporaryDirectory(prefix="convex_nav_numba_") as cache:
+        cold = _run(cache, scenario, profile, timeout)
+        warm = _run(cache, scenario, False, timeout)
+    compiled = cold.pop("compiled")
+    warm.pop("compiled")
+    out: dict[str, Any] = {"scenario": scenario, "cold": cold, "warm": warm,
+                           "cold_total_s": cold["total_s"], "warm_total_s": warm["total_s"]}
+    if profile:
+        out["compile_profile"] = dict(sorted(compiled.items(), key=lambda kv: -kv[1]["self_s"]))
+    return out
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    ap = argparse.ArgumentParser(description=(__doc__ or "").split("\n\n")[0])
+    ap.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
+    ap.add_argument("--scenario", default="paper_convex", help="registered scenario to build (default paper_convex)")
+    ap.add_argument("--profile", action="store_true", help="per-function compile times of the cold process")
+    args = ap.parse_args(argv)
+    out = run(args.scenario, args.profile)
+    if args.json:
+        print(json.dumps(out, indent=1))
+        return out
+    print(f"cold start, scenario {out['scenario']} (seconds)")
+    print(f"{'process':<8}{'import':>9}{'reset':>9}{'1st step':>10}{'total':>9}")
+    for k in ("cold", "warm"):
+        r = out[k]
+        print(f"{k:<8}{r['import_s']:>9.2f}{r['reset_s']:>9.2f}{r['first_step_s']:>10.2f}{r['total_s']:>9.2f}")
+    if args.profile:
+        print(f"\n{'compiled function':<60}{'self s':>8}{'total s':>9}{'specs':>7}")
+        for name, r in out["compile_profile"].items():
+            print(f"{name:<60}{r['self_s']:>8.2f}{r['total_s']:>9.2f}{r['compiles']:>7d}")
+    return out
+
+
+if __name__ == "__main__":
+    main()
