@@ -24,11 +24,17 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit
+from numba import types as nt
 
 from convex_nav._layout import (
+    DI_ARC_OWN,
+    DI_BIG,
     DI_C,
     DI_CORNER,
+    DI_NARC,
     DI_NCORNER,
+    DI_NE,
+    DI_NS,
     DI_OWNER,
     DI_R,
     KIND_DISCS,
@@ -42,6 +48,22 @@ from convex_nav._layout import (
     SE_B,
     SE_P,
 )
+
+# Every kernel has one explicit signature (compiled once, at import or from numba's cache): a call with
+# literal arguments or other int widths is cast to it instead of compiling another specialisation.
+# Arrays are C-contiguous and writable (a read-only or strided array is a typing error, not a recompile).
+f8, i8, b1 = nt.float64, nt.int64, nt.boolean
+A1 = nt.float64[::1]
+A2 = nt.float64[:, ::1]
+I1 = nt.int64[::1]
+I2 = nt.int64[:, ::1]
+SHAPE = (i8, i8, A1)  # kind, count, packed row
+POSED = (i8, i8, A1, A1, f8, f8)  # kind, count, row, pose (3,), cos, sin
+
+
+def _jit(restype, *argtypes):
+    return njit(restype(*argtypes), cache=True)
+
 
 # output columns of the float result matrix
 O_DIST, O_H, O_PEN, O_INT = 0, 1, 2, 3
@@ -60,18 +82,31 @@ STATUS_OK = 0
 STATUS_MAXITER = 1
 
 _INF = np.inf
-_NSAMPLE = 64
+_NDIR = 96  # directions the penetration search may sample
 
 
 # --------------------------------------------------------------------------------------------------
 # support maps
 # --------------------------------------------------------------------------------------------------
-@njit(cache=True)
+@_jit(f8, f8, i8)
+def _ipow(x, n):
+    """x ** n for an integer n >= 0 (binary exponentiation: exact signs, no libm pow)."""
+    r = 1.0
+    while n > 0:
+        if n & 1:
+            r *= x
+        x *= x
+        n >>= 1
+    return r
+
+
+@_jit(nt.Tuple((f8, f8, i8, f8)), *SHAPE, f8, f8)
 def _support_body(kind, cnt, row, bx, by):
     """Body-frame support point for direction (bx, by): returns (vx, vy, feature, rho).
 
-    feature: polygon vertex index; 0 for superellipses; disc index k (on arc k) or 100 + corner index.
-    rho: radius of curvature of the boundary at the point (0 at corners / vertices, inf where flat).
+    feature: polygon vertex index; 0 for superellipses; disc index k (on an arc of disc k) or 100 + corner
+    index. rho: radius of curvature of the boundary at the point (0 at corners / vertices, inf where flat).
+    Cost: linear in the polygon's vertices or the disc intersection's arcs.
     """
     m0 = max(abs(bx), abs(by))
     if m0 > 0.0:
@@ -98,35 +133,34 @@ def _support_body(kind, cnt, row, bx, by):
         vy = 0.0
         feat = -1
         rho = 0.0
-        rmax = 0.0
-        for k in range(cnt):
-            if row[DI_R + k] > rmax:
-                rmax = row[DI_R + k]
-        tol = 1e-12 * rmax
-        for k in range(cnt):
+        # an arc holds the support point when u lies between the outward normals at its two ends
+        for m in range(int(row[DI_NARC])):
+            big = row[DI_BIG + m]
+            if big < 1.5:
+                sx = row[DI_NS + 2 * m]
+                sy = row[DI_NS + 2 * m + 1]
+                ex = row[DI_NE + 2 * m]
+                ey = row[DI_NE + 2 * m + 1]
+                c1 = sx * uy - sy * ux  # cross(n_start, u)
+                c2 = ux * ey - uy * ex  # cross(u, n_end)
+                if big < 0.5:
+                    inside = c1 >= 0.0 and c2 >= 0.0
+                else:  # the arc turns by more than pi: outside only in the (convex) complement
+                    inside = not (c1 < 0.0 and c2 < 0.0)
+                if not inside:
+                    continue
+            k = int(row[DI_ARC_OWN + m])
             r = row[DI_R + k]
             px = row[DI_C + 2 * k] + r * ux
             py = row[DI_C + 2 * k + 1] + r * uy
-            ok = True
-            for j in range(cnt):
-                if j == k:
-                    continue
-                dx = px - row[DI_C + 2 * j]
-                dy = py - row[DI_C + 2 * j + 1]
-                rj = row[DI_R + j]
-                if np.sqrt(dx * dx + dy * dy) > rj + tol:
-                    ok = False
-                    break
-            if ok:
-                val = px * ux + py * uy
-                if val > best:
-                    best = val
-                    vx = px
-                    vy = py
-                    feat = k
-                    rho = r
-        nc = int(row[DI_NCORNER])
-        for m in range(nc):
+            val = px * ux + py * uy
+            if val > best:
+                best = val
+                vx = px
+                vy = py
+                feat = k
+                rho = r
+        for m in range(int(row[DI_NCORNER])):
             px = row[DI_CORNER + 2 * m]
             py = row[DI_CORNER + 2 * m + 1]
             val = px * ux + py * uy
@@ -141,9 +175,10 @@ def _support_body(kind, cnt, row, bx, by):
         a = row[SE_A]
         b = row[SE_B]
         p = row[SE_P]
+        ip = int(p)
         ux = a * bx
         uy = b * by
-        if p == 2.0:
+        if ip == 2:
             nq = np.sqrt(ux * ux + uy * uy)
             vx = a * ux / nq
             vy = b * uy / nq
@@ -163,10 +198,10 @@ def _support_body(kind, cnt, row, bx, by):
             if uy < 0:
                 vy = -vy
         # radius of curvature of phi = (x/a)^p + (y/b)^p - 1 = 0 at (vx, vy)
-        gx = p * (vx / a) ** (p - 1.0) / a
-        gy = p * (vy / b) ** (p - 1.0) / b
-        hxx = p * (p - 1.0) * (vx / a) ** (p - 2.0) / (a * a)
-        hyy = p * (p - 1.0) * (vy / b) ** (p - 2.0) / (b * b)
+        gx = p * _ipow(vx / a, ip - 1) / a
+        gy = p * _ipow(vy / b, ip - 1) / b
+        hxx = p * (p - 1.0) * _ipow(vx / a, ip - 2) / (a * a)
+        hyy = p * (p - 1.0) * _ipow(vy / b, ip - 2) / (b * b)
         den = hxx * gy * gy + hyy * gx * gx
         g2 = gx * gx + gy * gy
         if den <= 0.0:
@@ -176,7 +211,7 @@ def _support_body(kind, cnt, row, bx, by):
         return vx, vy, 0, rho
 
 
-@njit(cache=True)
+@_jit(nt.Tuple((f8, f8, i8, f8)), *SHAPE, f8, f8, f8, f8, f8, f8)
 def _support(kind, cnt, row, px, py, c, s, dx, dy):
     """World support point of a shape at pose (px, py, angle with cos c, sin s) for direction d."""
     bx = c * dx + s * dy
@@ -185,7 +220,7 @@ def _support(kind, cnt, row, px, py, c, s, dx, dy):
     return px + c * vx - s * vy, py + s * vx + c * vy, feat, rho
 
 
-@njit(cache=True)
+@_jit(nt.Tuple((f8, f8, f8, f8, f8, f8, f8, i8, i8)), f8, *POSED, *POSED)
 def _eval(psi, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb):
     """f(psi), f'(psi), curvature term, witness points and features (see module docstring)."""
     ux = np.cos(psi)
@@ -202,7 +237,7 @@ def _eval(psi, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb):
 # --------------------------------------------------------------------------------------------------
 # 1-D optimisation over the direction angle
 # --------------------------------------------------------------------------------------------------
-@njit(cache=True)
+@_jit(nt.Tuple((f8, f8, f8, i8, b1)), f8, f8, f8, *POSED, *POSED)
 def _refine(psi0, step0, scale, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb):
     """Root of f'(psi) (a local maximum of f) near psi0 by bracketing + safeguarded Newton.
 
@@ -279,51 +314,37 @@ def _refine(psi0, step0, scale, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb):
     return lo, hi, best, iters, converged
 
 
-@njit(cache=True)
-def _golden_max(lo, hi, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb):
-    """Maximum of f on [lo, hi] by golden-section search (used for penetration depth)."""
-    gr = 0.6180339887498949
-    m1 = hi - gr * (hi - lo)
-    m2 = lo + gr * (hi - lo)
-    f1, _, _, _, _, _, _, _, _ = _eval(m1, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
-    f2, _, _, _, _, _, _, _, _ = _eval(m2, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
-    for _ in range(90):
-        if f1 > f2:
-            hi = m2
-            m2 = m1
-            f2 = f1
-            m1 = hi - gr * (hi - lo)
-            f1, _, _, _, _, _, _, _, _ = _eval(m1, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
-        else:
-            lo = m1
-            m1 = m2
-            f1 = f2
-            m2 = lo + gr * (hi - lo)
-            f2, _, _, _, _, _, _, _, _ = _eval(m2, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
-        if hi - lo < 1e-15:
-            break
-    return 0.5 * (lo + hi)
-
-
 # --------------------------------------------------------------------------------------------------
 # GJK on the support maps of K = A - B (intersection test and a separating start direction)
 # --------------------------------------------------------------------------------------------------
-@njit(cache=True)
+@_jit(nt.UniTuple(f8, 2), f8, f8, f8, f8)
+def _closest_on_segment(px, py, qx, qy):
+    """The point p + t (q - p), t in [0, 1], of segment [p, q] nearest the origin: (t, squared distance)."""
+    ex = qx - px
+    ey = qy - py
+    ee = ex * ex + ey * ey
+    t = 0.0 if ee == 0 else -(px * ex + py * ey) / ee
+    t = min(max(t, 0.0), 1.0)
+    cx = px + t * ex
+    cy = py + t * ey
+    return t, cx * cx + cy * cy
+
+
+@_jit(nt.Tuple((i8, f8, f8, f8, f8, f8, f8)), f8, f8, f8, *POSED, *POSED)
 def _gjk(d0x, d0y, scale, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb):
     """Returns (status, vx, vy, zax, zay, zbx, zby): status 1 separated (direction -v has f > 0),
-    2 intersecting/touching (z_a = z_b is a common point), 0 undecided."""
-    W = np.zeros((3, 2))
-    WA = np.zeros((3, 2))
-    WB = np.zeros((3, 2))
-    lam = np.zeros(3)
+    2 intersecting/touching (z_a = z_b is a common point), 0 undecided.
+
+    The simplex (at most three points w_k = a_k - b_k of the difference A - B, with their a_k and b_k)
+    lives in scalars: 2-D Johnson reduction to the feature nearest the origin."""
     ax, ay, _, _ = _support(ka, na, ra, pa[0], pa[1], ca, sa, d0x, d0y)
     bx, by, _, _ = _support(kb, nb, rb, pb[0], pb[1], cb, sb, -d0x, -d0y)
-    W[0, 0] = ax - bx
-    W[0, 1] = ay - by
-    WA[0, 0], WA[0, 1], WB[0, 0], WB[0, 1] = ax, ay, bx, by
-    lam[0] = 1.0
+    w0x, w0y, a0x, a0y, b0x, b0y = ax - bx, ay - by, ax, ay, bx, by
+    w1x = w1y = a1x = a1y = b1x = b1y = 0.0
+    l0 = 1.0
+    l1 = 0.0
     n = 1
-    vx, vy = W[0, 0], W[0, 1]
+    vx, vy = w0x, w0y
     abstol = 1e-13 * scale
     for _ in range(128):
         vv = vx * vx + vy * vy
@@ -338,82 +359,60 @@ def _gjk(d0x, d0y, scale, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb):
             return 1, vx, vy, 0.0, 0.0, 0.0, 0.0
         if vv - vw <= 1e-14 * vv:
             break
-        W[n, 0], W[n, 1] = wx, wy
-        WA[n, 0], WA[n, 1], WB[n, 0], WB[n, 1] = ax, ay, bx, by
-        n += 1
-        # closest point of conv(W[:n]) to the origin, reduce the simplex (Johnson, 2-D)
-        if n == 2:
-            ex = W[1, 0] - W[0, 0]
-            ey = W[1, 1] - W[0, 1]
-            ee = ex * ex + ey * ey
-            t = 0.0 if ee == 0 else -(W[0, 0] * ex + W[0, 1] * ey) / ee
-            if t <= 0.0:
-                W[0], WA[0], WB[0] = W[0].copy(), WA[0].copy(), WB[0].copy()
-                n = 1
-                lam[0] = 1.0
-            elif t >= 1.0:
-                W[0], WA[0], WB[0] = W[1].copy(), WA[1].copy(), WB[1].copy()
-                n = 1
-                lam[0] = 1.0
-            else:
-                lam[0] = 1.0 - t
-                lam[1] = t
+        if n == 1:
+            t, _ = _closest_on_segment(w0x, w0y, wx, wy)
+            if t >= 1.0:
+                w0x, w0y, a0x, a0y, b0x, b0y = wx, wy, ax, ay, bx, by
+                l0 = 1.0
+            elif t > 0.0:
+                w1x, w1y, a1x, a1y, b1x, b1y = wx, wy, ax, ay, bx, by
+                l0 = 1.0 - t
+                l1 = t
+                n = 2
         else:
+            w2x, w2y, a2x, a2y, b2x, b2y = wx, wy, ax, ay, bx, by
             # triangle: origin inside?
-            c0 = (W[1, 0] - W[0, 0]) * (-W[0, 1]) - (W[1, 1] - W[0, 1]) * (-W[0, 0])
-            c1 = (W[2, 0] - W[1, 0]) * (-W[1, 1]) - (W[2, 1] - W[1, 1]) * (-W[1, 0])
-            c2 = (W[0, 0] - W[2, 0]) * (-W[2, 1]) - (W[0, 1] - W[2, 1]) * (-W[2, 0])
+            c0 = (w1x - w0x) * (-w0y) - (w1y - w0y) * (-w0x)
+            c1 = (w2x - w1x) * (-w1y) - (w2y - w1y) * (-w1x)
+            c2 = (w0x - w2x) * (-w2y) - (w0y - w2y) * (-w2x)
             if (c0 >= 0 and c1 >= 0 and c2 >= 0) or (c0 <= 0 and c1 <= 0 and c2 <= 0):
-                # barycentric coordinates of the origin
-                area = (W[1, 0] - W[0, 0]) * (W[2, 1] - W[0, 1]) - (W[1, 1] - W[0, 1]) * (W[2, 0] - W[0, 0])
+                area = (w1x - w0x) * (w2y - w0y) - (w1y - w0y) * (w2x - w0x)
                 if area == 0.0:
-                    l0, l1, l2 = 1.0 / 3.0, 1.0 / 3.0, 1.0 / 3.0
+                    g0 = g1 = g2 = 1.0 / 3.0
                 else:
-                    l0 = c1 / area
-                    l1 = c2 / area
-                    l2 = c0 / area
-                zax = l0 * WA[0, 0] + l1 * WA[1, 0] + l2 * WA[2, 0]
-                zay = l0 * WA[0, 1] + l1 * WA[1, 1] + l2 * WA[2, 1]
+                    g0 = c1 / area
+                    g1 = c2 / area
+                    g2 = c0 / area
+                zax = g0 * a0x + g1 * a1x + g2 * a2x
+                zay = g0 * a0y + g1 * a1y + g2 * a2y
                 return 2, 0.0, 0.0, zax, zay, zax, zay
-            bestd = _INF
-            bi = 0
-            bj = 1
-            bt = 0.0
-            for e in range(3):
-                i = e
-                j = (e + 1) % 3
-                ex = W[j, 0] - W[i, 0]
-                ey = W[j, 1] - W[i, 1]
-                ee = ex * ex + ey * ey
-                t = 0.0 if ee == 0 else -(W[i, 0] * ex + W[i, 1] * ey) / ee
-                t = min(max(t, 0.0), 1.0)
-                qx = W[i, 0] + t * ex
-                qy = W[i, 1] + t * ey
-                dq = qx * qx + qy * qy
-                if dq < bestd:
-                    bestd = dq
-                    bi, bj, bt = i, j, t
-            Wi, WAi, WBi = W[bi].copy(), WA[bi].copy(), WB[bi].copy()
-            Wj, WAj, WBj = W[bj].copy(), WA[bj].copy(), WB[bj].copy()
-            W[0], WA[0], WB[0] = Wi, WAi, WBi
-            W[1], WA[1], WB[1] = Wj, WAj, WBj
-            n = 2
-            lam[0] = 1.0 - bt
-            lam[1] = bt
-        vx = 0.0
-        vy = 0.0
-        for i in range(n):
-            vx += lam[i] * W[i, 0]
-            vy += lam[i] * W[i, 1]
-    zax = 0.0
-    zay = 0.0
-    zbx = 0.0
-    zby = 0.0
-    for i in range(n):
-        zax += lam[i] * WA[i, 0]
-        zay += lam[i] * WA[i, 1]
-        zbx += lam[i] * WB[i, 0]
-        zby += lam[i] * WB[i, 1]
+            # the nearest of the three edges becomes the new segment
+            t01, q01 = _closest_on_segment(w0x, w0y, w1x, w1y)
+            t12, q12 = _closest_on_segment(w1x, w1y, w2x, w2y)
+            t20, q20 = _closest_on_segment(w2x, w2y, w0x, w0y)
+            if q01 <= q12 and q01 <= q20:
+                t = t01
+            elif q12 <= q20:
+                t = t12
+                w0x, w0y, a0x, a0y, b0x, b0y = w1x, w1y, a1x, a1y, b1x, b1y
+                w1x, w1y, a1x, a1y, b1x, b1y = w2x, w2y, a2x, a2y, b2x, b2y
+            else:
+                t = t20
+                w1x, w1y, a1x, a1y, b1x, b1y = w0x, w0y, a0x, a0y, b0x, b0y
+                w0x, w0y, a0x, a0y, b0x, b0y = w2x, w2y, a2x, a2y, b2x, b2y
+            l0 = 1.0 - t
+            l1 = t
+        vx = l0 * w0x + (l1 * w1x if n == 2 else 0.0)
+        vy = l0 * w0y + (l1 * w1y if n == 2 else 0.0)
+    zax = l0 * a0x
+    zay = l0 * a0y
+    zbx = l0 * b0x
+    zby = l0 * b0y
+    if n == 2:
+        zax += l1 * a1x
+        zay += l1 * a1y
+        zbx += l1 * b1x
+        zby += l1 * b1y
     if vx * vx + vy * vy <= (1e-11 * scale) ** 2:
         return 2, vx, vy, zax, zay, zbx, zby
     return 0, vx, vy, zax, zay, zbx, zby
@@ -422,7 +421,7 @@ def _gjk(d0x, d0y, scale, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb):
 # --------------------------------------------------------------------------------------------------
 # multipliers (stationarity (14a) / (28a) on the active rows)
 # --------------------------------------------------------------------------------------------------
-@njit(cache=True)
+@_jit(nt.UniTuple(f8, 2), f8, f8, f8, f8, f8, f8)
 def _solve2(a11, a12, a21, a22, r1, r2):
     det = a11 * a22 - a12 * a21
     if det == 0.0:  # only for the two opposite rows of a segment piece, whose multipliers are unused
@@ -430,7 +429,7 @@ def _solve2(a11, a12, a21, a22, r1, r2):
     return (r1 * a22 - a12 * r2) / det, (a11 * r2 - a21 * r1) / det
 
 
-@njit(cache=True)
+@_jit(nt.UniTuple(f8, 2), *SHAPE, f8, f8, f8, f8, i8)
 def _world_grad(kind, cnt, row, c, s, bx, by, k):
     """World gradient nabla_z A_k = R grad phi_k(b)."""
     if kind == KIND_POLYGON:
@@ -443,12 +442,12 @@ def _world_grad(kind, cnt, row, c, s, bx, by, k):
         a = row[SE_A]
         b = row[SE_B]
         p = row[SE_P]
-        gx = p * (bx / a) ** (p - 1.0) / a
-        gy = p * (by / b) ** (p - 1.0) / b
+        gx = p * _ipow(bx / a, int(p) - 1) / a
+        gy = p * _ipow(by / b, int(p) - 1) / b
     return c * gx - s * gy, s * gx + c * gy
 
 
-@njit(cache=True)
+@_jit(nt.UniTuple(f8, 2), *SHAPE, f8, f8, f8, f8, f8, f8, A1)
 def _constraints(kind, cnt, row, px, py, c, s, zx, zy, out):
     """A_k(x, z) for every row k."""
     dx = zx - px
@@ -464,11 +463,12 @@ def _constraints(kind, cnt, row, px, py, c, s, zx, zy, out):
             ey = by - row[DI_C + 2 * k + 1]
             out[k] = ex * ex + ey * ey - row[DI_R + k] ** 2
     else:
-        out[0] = (bx / row[SE_A]) ** row[SE_P] + (by / row[SE_B]) ** row[SE_P] - 1.0
+        ip = int(row[SE_P])
+        out[0] = _ipow(bx / row[SE_A], ip) + _ipow(by / row[SE_B], ip) - 1.0
     return bx, by
 
 
-@njit(cache=True)
+@_jit(nt.none, *SHAPE, f8, f8, f8, f8, i8, i8, f8, f8, A1)
 def _multipliers(kind, cnt, row, c, s, bx, by, feat, edge, tx, ty, out):
     """Multipliers with sum_k lambda_k nabla_z A_k = (tx, ty) on the active rows.
 
@@ -510,7 +510,7 @@ def _multipliers(kind, cnt, row, c, s, bx, by, feat, edge, tx, ty, out):
 # --------------------------------------------------------------------------------------------------
 # polygon - polygon
 # --------------------------------------------------------------------------------------------------
-@njit(cache=True)
+@_jit(nt.none, i8, A1, f8, f8, f8, f8, A2, A2, A1)
 def _world_poly(cnt, row, px, py, c, s, V, N, off):
     for i in range(cnt):
         vx = row[POLY_V + 2 * i]
@@ -525,7 +525,7 @@ def _world_poly(cnt, row, px, py, c, s, V, N, off):
         off[i] = N[i, 0] * V[i, 0] + N[i, 1] * V[i, 1]
 
 
-@njit(cache=True)
+@_jit(nt.UniTuple(f8, 3), f8, f8, f8, f8, f8, f8)
 def _point_segment(qx, qy, ax, ay, bx, by):
     ex = bx - ax
     ey = by - ay
@@ -540,42 +540,113 @@ def _point_segment(qx, qy, ax, ay, bx, by):
     return (qx - cx) ** 2 + (qy - cy) ** 2, cx, cy
 
 
-@njit(cache=True)
+@_jit(nt.Tuple((f8, i8)), i8, A2, A1, i8, A2)
 def _best_axis(n, N, O, m, W):
     """Separating-axis test over one polygon's n edge normals N (offsets O) against the other's m world
-    vertices W: the largest separation min_W n.w - o and its edge (the first on ties)."""
-    best = -_INF
+    vertices W: the largest separation min_W n.w - o and its edge (the first on ties).
+
+    O(n + m): both vertex lists run counter-clockwise, so the vertex of W minimising n_k . w turns
+    counter-clockwise with k; it is followed by a local descent from the previous edge's."""
+    j = 0
+    v = _INF
+    for t in range(m):
+        val = N[0, 0] * W[t, 0] + N[0, 1] * W[t, 1]
+        if val < v:
+            v = val
+            j = t
+    best = v - O[0]
     kbest = 0
-    for k in range(n):
-        mn = _INF
-        for j in range(m):
-            v = N[k, 0] * W[j, 0] + N[k, 1] * W[j, 1]
-            if v < mn:
-                mn = v
-        sep = mn - O[k]
+    for k in range(1, n):
+        v = N[k, 0] * W[j, 0] + N[k, 1] * W[j, 1]
+        for _ in range(m):
+            j2 = j + 1 if j + 1 < m else 0
+            v2 = N[k, 0] * W[j2, 0] + N[k, 1] * W[j2, 1]
+            if v2 < v:
+                j = j2
+                v = v2
+            else:
+                break
+        sep = v - O[k]
         if sep > best:
             best = sep
             kbest = k
     return best, kbest
 
 
-@njit(cache=True)
-def _nearest_vertex_edge(n, V, m, W):
-    """The nearest pair of a vertex of V (n vertices) and a point on an edge of W (m vertices):
-    squared distance, the vertex, the edge point (the first on ties)."""
-    d2 = _INF
-    vx = vy = wx = wy = 0.0
-    for i in range(n):
-        for j in range(m):
-            j2 = (j + 1) % m
-            q, cx, cy = _point_segment(V[i, 0], V[i, 1], W[j, 0], W[j, 1], W[j2, 0], W[j2, 1])
-            if q < d2:
-                d2 = q
-                vx, vy, wx, wy = V[i, 0], V[i, 1], cx, cy
-    return d2, vx, vy, wx, wy
+@_jit(nt.none, f8, f8, f8, f8, f8, A1, A2, i8, i8)
+def _keep_smallest(q, wax, way, wbx, wby, tq, tw, k, kmax):
+    """Insert a candidate (q, witness pair) into the first k entries of (tq, tw), kept sorted by q
+    (stable: a later equal q goes after), at most kmax long."""
+    if k == kmax and q >= tq[k - 1]:
+        return
+    t = k if k < kmax else kmax - 1
+    while t > 0 and tq[t - 1] > q:
+        if t < kmax:
+            tq[t] = tq[t - 1]
+            tw[t, 0], tw[t, 1], tw[t, 2], tw[t, 3] = tw[t - 1, 0], tw[t - 1, 1], tw[t - 1, 2], tw[t - 1, 3]
+        t -= 1
+    tq[t] = q
+    tw[t, 0], tw[t, 1], tw[t, 2], tw[t, 3] = wax, way, wbx, wby
 
 
-@njit(cache=True)
+@_jit(i8, i8, A2, i8, A2, f8, f8, f8, b1, A1, A2, I1, I1)
+def _vertex_edge_pairs(na, VA, nb, VB, ux, uy, lim, positive, tq, tw, cv, ce):
+    """The vertex-segment pairs (a vertex of one polygon, an edge of the other) at distance <= lim,
+    nearest first: the first ``len(tq)`` of them go to ``tq`` (squared distances) and ``tw`` (rows
+    z_a, z_b); returns how many were found (``positive``: only pairs at a positive distance).
+
+    Only candidates are tried: for any unit u and points a, b, |b - a| >= u.b - u.a, so a vertex a with
+    min_B u.b - u.a > lim, or an edge e with min_e u.b - max_A u.a > lim, is farther than lim from the
+    other polygon (and likewise from B's side): with u the pair's direction this leaves the vertices
+    and edges in two thin slabs. ``cv``, ``ce``: scratch index arrays (at least max(na, nb) long)."""
+    kmax = tq.shape[0]
+    lim2 = lim * lim
+    amax = -_INF
+    for i in range(na):
+        amax = max(amax, ux * VA[i, 0] + uy * VA[i, 1])
+    bmin = _INF
+    for j in range(nb):
+        bmin = min(bmin, ux * VB[j, 0] + uy * VB[j, 1])
+    k = 0
+    for side in range(2):
+        nv = na if side == 0 else nb
+        ne = nb if side == 0 else na
+        V = VA if side == 0 else VB
+        W = VB if side == 0 else VA
+        # candidate vertices of V and edges of W (projections measured towards the other set)
+        ncv = 0
+        for i in range(nv):
+            pv = ux * V[i, 0] + uy * V[i, 1]
+            gap = bmin - pv if side == 0 else pv - amax
+            if gap <= lim:
+                cv[ncv] = i
+                ncv += 1
+        nce = 0
+        for j in range(ne):
+            j2 = j + 1 if j + 1 < ne else 0
+            p0 = ux * W[j, 0] + uy * W[j, 1]
+            p1 = ux * W[j2, 0] + uy * W[j2, 1]
+            gap = min(p0, p1) - amax if side == 0 else bmin - max(p0, p1)
+            if gap <= lim:
+                ce[nce] = j
+                nce += 1
+        for a in range(ncv):
+            i = cv[a]
+            for b in range(nce):
+                j = ce[b]
+                j2 = j + 1 if j + 1 < ne else 0
+                q, cx, cy = _point_segment(V[i, 0], V[i, 1], W[j, 0], W[j, 1], W[j2, 0], W[j2, 1])
+                if q > lim2 or (positive and q <= 0.0):
+                    continue
+                if side == 0:
+                    _keep_smallest(q, V[i, 0], V[i, 1], cx, cy, tq, tw, min(k, kmax), kmax)
+                else:
+                    _keep_smallest(q, cx, cy, V[i, 0], V[i, 1], tq, tw, min(k, kmax), kmax)
+                k += 1
+    return k
+
+
+@_jit(nt.Tuple((b1, f8, f8)), i8, A2, i8, A2, A1, f8)
 def _vertex_inside(n, V, m, N, O, tol):
     """The first of V's n vertices inside the polygon with m half-planes N . z <= O (within tol)."""
     for i in range(n):
@@ -589,7 +660,59 @@ def _vertex_inside(n, V, m, N, O, tol):
     return False, 0.0, 0.0
 
 
-@njit(cache=True)
+@_jit(nt.Tuple((f8, f8)), i8, A2, i8, A2, A2, A1, A2, A1, f8)
+def _common_point(na, VA, nb, VB, NA, OA, NB, OB, tol):
+    """A point in both (intersecting) polygons: a vertex of one inside the other, else an edge-edge
+    crossing. O(na nb): only when GJK left the overlap undecided (touching to roundoff)."""
+    found, zx, zy = _vertex_inside(na, VA, nb, NB, OB, tol)
+    if not found:
+        found, zx, zy = _vertex_inside(nb, VB, na, NA, OA, tol)
+    if found:
+        return zx, zy
+    for i in range(na):
+        i2 = (i + 1) % na
+        for j in range(nb):
+            j2 = (j + 1) % nb
+            rx = VA[i2, 0] - VA[i, 0]
+            ry = VA[i2, 1] - VA[i, 1]
+            qx = VB[j2, 0] - VB[j, 0]
+            qy = VB[j2, 1] - VB[j, 1]
+            den = rx * qy - ry * qx
+            if den == 0.0:
+                continue
+            wx = VB[j, 0] - VA[i, 0]
+            wy = VB[j, 1] - VA[i, 1]
+            t = (wx * qy - wy * qx) / den
+            sp = (wx * ry - wy * rx) / den
+            if t >= -1e-12 and t <= 1 + 1e-12 and sp >= -1e-12 and sp <= 1 + 1e-12:
+                return VA[i, 0] + t * rx, VA[i, 1] + t * ry
+    return 0.5 * (VA[0, 0] + VB[0, 0]), 0.5 * (VA[0, 1] + VB[0, 1])
+
+
+@_jit(nt.none, i8, A2, A2, A1, f8, f8, i8, f8, f8, f8, A1)
+def _poly_lambda(n, V, N, OFF, zx, zy, edge, tol, tx, ty, out):
+    """sum_k lambda_k n_k = (tx, ty) over the rows active at z (an edge, or the two at a vertex)."""
+    if edge < 0:
+        act0 = -1
+        act1 = -1
+        for k in range(n):
+            if abs(N[k, 0] * zx + N[k, 1] * zy - OFF[k]) <= tol:
+                if act0 < 0:
+                    act0 = k
+                elif act1 < 0:
+                    act1 = k
+        if act1 < 0:
+            edge = act0
+        else:
+            l1, l2 = _solve2(N[act0, 0], N[act1, 0], N[act0, 1], N[act1, 1], tx, ty)
+            out[act0] = max(l1, 0.0)
+            out[act1] = max(l2, 0.0)
+            return
+    if edge >= 0:
+        out[edge] = max(N[edge, 0] * tx + N[edge, 1] * ty, 0.0)
+
+
+@_jit(nt.none, i8, A1, A1, f8, f8, i8, A1, A1, f8, f8, f8, f8, A1, A1, A1)
 def _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, lb):
     VA = np.empty((na, 2))
     NA = np.empty((na, 2))
@@ -610,86 +733,65 @@ def _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, 
         la[k] = 0.0
         lb[k] = 0.0
     tol = 1e-10 * scale
+    tq = np.empty(MAX_PIECES)
+    tw = np.empty((MAX_PIECES, 4))
+    cv = np.empty(max(na, nb), np.int64)
+    ce = np.empty(max(na, nb), np.int64)
     # exact distance over vertex-edge pairs when the separating axis says apart (a distance of 0 then
-    # means touching by roundoff)
+    # means touching by roundoff); candidates within an upper bound: the best axis' two support vertices
+    # against the other polygon's two edges at its support vertex
     d2 = _INF
     zax = 0.0
     zay = 0.0
     zbx = 0.0
     zby = 0.0
     if best > 0.0:
-        d2, zax, zay, zbx, zby = _nearest_vertex_edge(na, VA, nb, VB)
-        q, zbx2, zby2, zax2, zay2 = _nearest_vertex_edge(nb, VB, na, VA)
-        if q < d2:
-            d2, zax, zay, zbx, zby = q, zax2, zay2, zbx2, zby2
+        ia = 0
+        for i in range(na):
+            if bux * VA[i, 0] + buy * VA[i, 1] > bux * VA[ia, 0] + buy * VA[ia, 1]:
+                ia = i
+        jb = 0
+        for j in range(nb):
+            if bux * VB[j, 0] + buy * VB[j, 1] < bux * VB[jb, 0] + buy * VB[jb, 1]:
+                jb = j
+        up = _INF
+        for e in range(2):
+            j = (jb - 1 + e + nb) % nb
+            q, _, _ = _point_segment(VA[ia, 0], VA[ia, 1], VB[j, 0], VB[j, 1], VB[(j + 1) % nb, 0], VB[(j + 1) % nb, 1])
+            up = min(up, q)
+            i = (ia - 1 + e + na) % na
+            q, _, _ = _point_segment(VB[jb, 0], VB[jb, 1], VA[i, 0], VA[i, 1], VA[(i + 1) % na, 0], VA[(i + 1) % na, 1])
+            up = min(up, q)
+        lim = np.sqrt(up) * (1.0 + 1e-9) + 1e-12 * scale
+        if _vertex_edge_pairs(na, VA, nb, VB, bux, buy, lim, False, tq, tw, cv, ce) > 0:
+            d2, zax, zay, zbx, zby = tq[0], tw[0, 0], tw[0, 1], tw[0, 2], tw[0, 3]
         if d2 <= (1e-15 * scale) ** 2:
             best = 0.0
     if best <= 0.0:
-        # intersecting (touching included): a common point
+        # intersecting (touching included): the penetration depth is the SAT's, and a common point
         o[O_INT] = 1.0
         o[O_PEN] = -best
         o[O_U], o[O_U + 1] = bux, buy
-        found, zx, zy = _vertex_inside(na, VA, nb, NB, OB, tol)
-        if not found:
-            found, zx, zy = _vertex_inside(nb, VB, na, NA, OA, tol)
-        if not found:
-            # an edge-edge crossing
-            for i in range(na):
-                i2 = (i + 1) % na
-                for j in range(nb):
-                    j2 = (j + 1) % nb
-                    rx = VA[i2, 0] - VA[i, 0]
-                    ry = VA[i2, 1] - VA[i, 1]
-                    qx = VB[j2, 0] - VB[j, 0]
-                    qy = VB[j2, 1] - VB[j, 1]
-                    den = rx * qy - ry * qx
-                    if den == 0.0:
-                        continue
-                    wx = VB[j, 0] - VA[i, 0]
-                    wy = VB[j, 1] - VA[i, 1]
-                    t = (wx * qy - wy * qx) / den
-                    sp = (wx * ry - wy * rx) / den
-                    if t >= -1e-12 and t <= 1 + 1e-12 and sp >= -1e-12 and sp <= 1 + 1e-12:
-                        zx = VA[i, 0] + t * rx
-                        zy = VA[i, 1] + t * ry
-                        found = True
-                        break
-                if found:
-                    break
+        st, _, _, gax, gay, gbx, gby = _gjk(bux, buy, scale, KIND_POLYGON, na, ra, pa, ca, sa, KIND_POLYGON, nb, rb,
+                                           pb, cb, sb)
+        if st == 2:
+            zx = 0.5 * (gax + gbx)
+            zy = 0.5 * (gay + gby)
+        else:
+            zx, zy = _common_point(na, VA, nb, VB, NA, OA, NB, OB, tol)
         o[O_PA], o[O_PA + 1], o[O_PB], o[O_PB + 1] = zx, zy, zx, zy
         o[O_NWIT] = 1.0
         o[O_W0A], o[O_W0A + 1], o[O_W0B], o[O_W0B + 1] = zx, zy, zx, zy
         return
     d = np.sqrt(d2)
+    ux = (zbx - zax) / d
+    uy = (zby - zay) / d
     # almost-active pieces: h = min over vertex-segment pairs of their squared distance, each C^1 in the
-    # poses; those within d + lookahead are returned with their own value and envelope gradient
-    lim = (d + lookahead + tol) ** 2
-    # collect every candidate, then keep the MAX_PIECES closest (the active pieces always among them)
-    ncand = 0
-    cq = np.empty(2 * na * nb)
-    cw = np.empty((2 * na * nb, 4))
-    for side in range(2):
-        nv = na if side == 0 else nb
-        ne = nb if side == 0 else na
-        for i in range(nv):
-            for j in range(ne):
-                j2 = (j + 1) % ne
-                if side == 0:
-                    q, cx, cy = _point_segment(VA[i, 0], VA[i, 1], VB[j, 0], VB[j, 1], VB[j2, 0], VB[j2, 1])
-                    wax, way, wbx, wby = VA[i, 0], VA[i, 1], cx, cy
-                else:
-                    q, cx, cy = _point_segment(VB[i, 0], VB[i, 1], VA[j, 0], VA[j, 1], VA[j2, 0], VA[j2, 1])
-                    wax, way, wbx, wby = cx, cy, VB[i, 0], VB[i, 1]
-                if q <= lim and q > 0.0:
-                    cq[ncand] = q
-                    cw[ncand, 0], cw[ncand, 1], cw[ncand, 2], cw[ncand, 3] = wax, way, wbx, wby
-                    ncand += 1
-    order = np.argsort(cq[:ncand])
-    npc = min(ncand, MAX_PIECES)
+    # poses; the MAX_PIECES nearest within d + lookahead are returned with their own value and gradient
+    npc = min(_vertex_edge_pairs(na, VA, nb, VB, ux, uy, d + lookahead + tol, True, tq, tw, cv, ce), MAX_PIECES)
     for t in range(npc):
-        c = order[t]
-        q = cq[c]
-        wax, way, wbx, wby = cw[c, 0], cw[c, 1], cw[c, 2], cw[c, 3]
+        q = tq[t]
+        wax, way, wbx, wby = tw[t, 0], tw[t, 1], tw[t, 2], tw[t, 3]
         dk = np.sqrt(q)
         kx = (wbx - wax) / dk
         ky = (wby - way) / dk
@@ -702,8 +804,6 @@ def _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, 
         o[base + 5] = 2.0 * dk * ky
         o[base + 6] = -2.0 * dk * (kx * (wby - pb[1]) - ky * (wbx - pb[0]))
     o[O_NPIECE] = npc
-    ux = (zbx - zax) / d
-    uy = (zby - zay) / d
     tx = -uy
     ty = ux
     # support faces: A's vertices maximising u.a, B's minimising u.b
@@ -775,33 +875,10 @@ def _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, 
     _poly_lambda(nb, VB, NB, OB, zbx, zby, edge_b, tol, -2.0 * d * ux, -2.0 * d * uy, lb)
 
 
-@njit(cache=True)
-def _poly_lambda(n, V, N, OFF, zx, zy, edge, tol, tx, ty, out):
-    """sum_k lambda_k n_k = (tx, ty) over the rows active at z (an edge, or the two at a vertex)."""
-    if edge < 0:
-        act0 = -1
-        act1 = -1
-        for k in range(n):
-            if abs(N[k, 0] * zx + N[k, 1] * zy - OFF[k]) <= tol:
-                if act0 < 0:
-                    act0 = k
-                elif act1 < 0:
-                    act1 = k
-        if act1 < 0:
-            edge = act0
-        else:
-            l1, l2 = _solve2(N[act0, 0], N[act1, 0], N[act0, 1], N[act1, 1], tx, ty)
-            out[act0] = max(l1, 0.0)
-            out[act1] = max(l2, 0.0)
-            return
-    if edge >= 0:
-        out[edge] = max(N[edge, 0] * tx + N[edge, 1] * ty, 0.0)
-
-
 # --------------------------------------------------------------------------------------------------
 # pairs with a strictly convex shape
 # --------------------------------------------------------------------------------------------------
-@njit(cache=True)
+@_jit(i8, *SHAPE, f8, f8, i8, i8)
 def _kink_edge(kind, cnt, row, c, s, f_lo, f_hi):
     """Index of the polygon edge between support vertices f_lo and f_hi (adjacent), else -1."""
     if kind != KIND_POLYGON or f_lo == f_hi:
@@ -813,7 +890,7 @@ def _kink_edge(kind, cnt, row, c, s, f_lo, f_hi):
     return -1
 
 
-@njit(cache=True)
+@_jit(nt.Tuple((i8, f8, f8)), *SHAPE, f8, f8, f8, f8)
 def _edge_toward(kind, cnt, row, c, s, ux, uy):
     """The polygon edge whose world outward normal is closest to (ux, uy), and that normal's angle."""
     best = -_INF
@@ -831,7 +908,7 @@ def _edge_toward(kind, cnt, row, c, s, ux, uy):
 KINK_DPSI = 1e-8
 
 
-@njit(cache=True)
+@_jit(nt.Tuple((b1, f8)), f8, *POSED, *POSED)
 def _kink_certificate(psi0, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb):
     """Is the maximum of f at the polygon edge kink next to psi0 (a polygon edge faces the other set)?
 
@@ -878,7 +955,139 @@ def _kink_certificate(psi0, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb):
     return False, psi0
 
 
-@njit(cache=True)
+@_jit(f8, A2, A2, i8, i8)
+def _arc_bound(U, Q, i, j):
+    """Lower bound of H(u) = h_{A-B}(u) for u on the arc from U[i] to U[j] (counter-clockwise, < pi/2),
+    given the support points Q of A - B there: H(u) >= max(u.q_i, u.q_j) on the arc (both points lie in
+    A - B), and that maximum of two sinusoids is least at an end or where they cross (u normal to
+    q_j - q_i); neither has its own minimum inside such an arc (u.q_i >= 0 at its end)."""
+    u1x, u1y, u2x, u2y = U[i, 0], U[i, 1], U[j, 0], U[j, 1]
+    p1x, p1y, p2x, p2y = Q[i, 0], Q[i, 1], Q[j, 0], Q[j, 1]
+    lb = min(max(u1x * p1x + u1y * p1y, u1x * p2x + u1y * p2y), max(u2x * p1x + u2y * p1y, u2x * p2x + u2y * p2y))
+    ex = p2x - p1x
+    ey = p2y - p1y
+    en = np.sqrt(ex * ex + ey * ey)
+    if en > 0.0:
+        nx = ey / en
+        ny = -ex / en
+        if nx * (u1x + u2x) + ny * (u1y + u2y) < 0.0:
+            nx, ny = -nx, -ny
+        if u1x * ny - u1y * nx >= 0.0 and nx * u2y - ny * u2x >= 0.0:
+            lb = min(lb, nx * p1x + ny * p1y)
+    return lb
+
+
+@_jit(nt.none, A2, A2, A1, i8, f8, f8, *POSED, *POSED)
+def _probe(U, Q, H, i, ux, uy, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb):
+    """Support point of A - B in direction u and H(u) = u . q, stored at index i."""
+    ax, ay, _, _ = _support(ka, na, ra, pa[0], pa[1], ca, sa, ux, uy)
+    bx, by, _, _ = _support(kb, nb, rb, pb[0], pb[1], cb, sb, -ux, -uy)
+    U[i, 0] = ux
+    U[i, 1] = uy
+    Q[i, 0] = ax - bx
+    Q[i, 1] = ay - by
+    H[i] = ux * (ax - bx) + uy * (ay - by)
+
+
+_C8 = np.cos(2.0 * np.pi * np.arange(8) / 8)
+_S8 = np.sin(2.0 * np.pi * np.arange(8) / 8)
+
+
+@_jit(nt.Tuple((f8, f8, f8, b1)), *POSED, *POSED, f8)
+def _penetration(ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb, scale):
+    """Penetration depth min_u H(u), H(u) = h_A(u) + h_B(-u) (the support function of A - B, whose
+    boundary the origin's nearest point lies on): (depth, u, certified).
+
+    Branch and bound over directions (the 2-D EPA): arcs between sampled directions carry the lower
+    bound of :func:`_arc_bound`; the arc with the least bound is split at its chord's normal (the
+    bound's minimiser) until the best sampled H is within 1e-12 x the size of the least bound -- a
+    certificate of the global minimum. The best direction is then polished by the safeguarded Newton
+    iteration of :func:`_refine` on f = -H (its local maximum), which settles the last digits."""
+    U = np.empty((_NDIR, 2))
+    Q = np.empty((_NDIR, 2))
+    H = np.empty(_NDIR)
+    LB = np.empty(_NDIR)
+    n = 8
+    for i in range(n):
+        _probe(U, Q, H, i, _C8[i], _S8[i], ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
+    for i in range(n):
+        LB[i] = _arc_bound(U, Q, i, (i + 1) % n)
+    tol = 1e-12 * scale
+    certified = False
+    ib = 0
+    while True:
+        ib = 0
+        il = 0
+        for k in range(n):
+            if H[k] < H[ib]:
+                ib = k
+            if LB[k] < LB[il]:
+                il = k
+        if H[ib] - LB[il] <= tol:
+            certified = True
+            break
+        if n == _NDIR:
+            break
+        j = il + 1 if il + 1 < n else 0
+        u1x, u1y, u2x, u2y = U[il, 0], U[il, 1], U[j, 0], U[j, 1]
+        ex = Q[j, 0] - Q[il, 0]
+        ey = Q[j, 1] - Q[il, 1]
+        en = np.sqrt(ex * ex + ey * ey)
+        split = False
+        nx = ny = 0.0
+        if en > 0.0:
+            nx = ey / en
+            ny = -ex / en
+            if nx * (u1x + u2x) + ny * (u1y + u2y) < 0.0:
+                nx, ny = -nx, -ny
+            split = u1x * ny - u1y * nx > 1e-15 and nx * u2y - ny * u2x > 1e-15
+        if not split:
+            nx = u1x + u2x
+            ny = u1y + u2y
+            nn = np.sqrt(nx * nx + ny * ny)
+            nx /= nn
+            ny /= nn
+            if u1x * ny - u1y * nx <= 1e-15 or nx * u2y - ny * u2x <= 1e-15:
+                LB[il] = min(H[il], H[j])  # the arc is too narrow to split: its ends decide
+                continue
+        for k in range(n, il + 1, -1):  # insert the new direction after il
+            U[k, 0], U[k, 1], Q[k, 0], Q[k, 1], H[k], LB[k] = U[k - 1, 0], U[k - 1, 1], Q[k - 1, 0], Q[k - 1, 1], H[k - 1], LB[k - 1]
+        n += 1
+        _probe(U, Q, H, il + 1, nx, ny, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
+        LB[il] = _arc_bound(U, Q, il, il + 1)
+        LB[il + 1] = _arc_bound(U, Q, il + 1, il + 2 if il + 2 < n else 0)
+    ux, uy, depth = U[ib, 0], U[ib, 1], H[ib]
+    psi0 = np.arctan2(uy, ux)
+    _, _, best, _, _ = _refine(psi0, 1e-6, scale, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
+    f, _, _, _, _, _, _, _, _ = _eval(best, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
+    if -f < depth:
+        depth = -f
+        ux = np.cos(best)
+        uy = np.sin(best)
+    return max(depth, 0.0), ux, uy, certified
+
+
+@_jit(nt.none, *POSED, *POSED, f8, f8, f8, f8, A1)
+def _intersecting(ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb, zax, zay, zbx, zby, o):
+    """Overlap (touching included): h = 0, a common point, and the penetration depth (exact, see
+    :func:`_penetration`) with its direction in ``O_U``."""
+    scale = ra[RADIUS] + rb[RADIUS]
+    pen, ux, uy, certified = _penetration(ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb, scale)
+    o[O_DIST] = 0.0
+    o[O_H] = 0.0
+    o[O_INT] = 1.0
+    o[O_PEN] = pen
+    o[O_U], o[O_U + 1] = ux, uy
+    if not certified:
+        o[O_STATUS] = STATUS_MAXITER
+    mx = 0.5 * (zax + zbx)
+    my = 0.5 * (zay + zby)
+    o[O_PA], o[O_PA + 1], o[O_PB], o[O_PB + 1] = mx, my, mx, my
+    o[O_NWIT] = 1.0
+    o[O_W0A], o[O_W0A + 1], o[O_W0B], o[O_W0B + 1] = mx, my, mx, my
+
+
+@_jit(nt.none, *SHAPE, A1, *SHAPE, A1, f8, A1, A1, A1, A1, A1, A1)
 def _convex_pair(ka, na, ra, pa, kb, nb, rb, pb, scale, warm, o, la, lb, ca_, cb_):
     ca = np.cos(pa[2])
     sa = np.sin(pa[2])
@@ -1026,43 +1235,10 @@ def _convex_pair(ka, na, ra, pa, kb, nb, rb, pb, scale, warm, o, la, lb, ca_, cb
     _multipliers(kb, nb, rb, cb, sb, bbx, bby, fb, edge_b, 2.0 * sx, 2.0 * sy, lb)
 
 
-@njit(cache=True)
-def _intersecting(ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb, zax, zay, zbx, zby, o):
-    """Overlap (touching included): h = 0, a common point, and the penetration depth
-    min_u (h_A(u) + h_B(-u)): every local maximum of f among 64 sampled directions is polished by
-    golden section and the best one is kept."""
-    fs = np.empty(_NSAMPLE)
-    h = 2.0 * np.pi / _NSAMPLE
-    for i in range(_NSAMPLE):
-        fs[i], _, _, _, _, _, _, _, _ = _eval(h * i, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
-    f = -_INF
-    psi = 0.0
-    for i in range(_NSAMPLE):
-        if fs[i] >= fs[(i - 1) % _NSAMPLE] and fs[i] >= fs[(i + 1) % _NSAMPLE]:
-            cand = _golden_max(i * h - h, i * h + h, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
-            fc, _, _, _, _, _, _, _, _ = _eval(cand, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
-            if fs[i] > fc:
-                fc = fs[i]
-                cand = i * h
-            if fc > f:
-                f = fc
-                psi = cand
-    o[O_DIST] = 0.0
-    o[O_H] = 0.0
-    o[O_INT] = 1.0
-    o[O_PEN] = max(-f, 0.0)
-    o[O_U], o[O_U + 1] = np.cos(psi), np.sin(psi)
-    mx = 0.5 * (zax + zbx)
-    my = 0.5 * (zay + zby)
-    o[O_PA], o[O_PA + 1], o[O_PB], o[O_PB + 1] = mx, my, mx, my
-    o[O_NWIT] = 1.0
-    o[O_W0A], o[O_W0A + 1], o[O_W0B], o[O_W0B + 1] = mx, my, mx, my
-
-
 # --------------------------------------------------------------------------------------------------
 # batch driver
 # --------------------------------------------------------------------------------------------------
-@njit(cache=True)
+@_jit(nt.none, A1, A1, A1)
 def _grad_rows(o, pa, pb):
     """Envelope gradients of h (Danskin): grad_{x_a} h = sum_k lambda_k grad_x A_k(x_a, z_a*)
     = (-2 d u, 2 d cross(u, z_a - p_a)) and likewise for b, per witness pair."""
@@ -1089,7 +1265,26 @@ def _grad_rows(o, pa, pb):
         o[base + 5] = -2.0 * d * (ux * rby - uy * rbx)
 
 
-@njit(cache=True)
+@_jit(i8, A1, i8, A1)
+def _insert_piece(o, m, tmp):
+    """Insert the piece (h_k = tmp[O_H], gradients tmp[O_GRAD : O_GRAD + 6]) into the first m pieces of
+    o, kept sorted by h_k (a later equal one after) and at most MAX_PIECES long; returns the new count."""
+    q = tmp[O_H]
+    if m == MAX_PIECES and q >= o[O_PIECE + PIECE_W * (m - 1)]:
+        return m
+    t = m if m < MAX_PIECES else MAX_PIECES - 1
+    while t > 0 and o[O_PIECE + PIECE_W * (t - 1)] > q:
+        for r in range(PIECE_W):
+            o[O_PIECE + PIECE_W * t + r] = o[O_PIECE + PIECE_W * (t - 1) + r]
+        t -= 1
+    base = O_PIECE + PIECE_W * t
+    o[base] = q
+    for r in range(6):
+        o[base + 1 + r] = tmp[O_GRAD + r]
+    return min(m + 1, MAX_PIECES)
+
+
+@_jit(nt.none, *SHAPE, A1, *SHAPE, A1, b1, f8, f8, A1)
 def _mixed_pieces(kp, np_, rp, pp, kc, nc, rc, pc, poly_is_a, scale, lookahead, o):
     """Almost-active pieces of a polygon / strictly convex pair: h = min over the polygon's edges of
     the squared distance from the convex shape to that edge (a segment), each piece C^1 in the poses
@@ -1117,8 +1312,6 @@ def _mixed_pieces(kp, np_, rp, pp, kc, nc, rc, pc, poly_is_a, scale, lookahead, 
     zc = ux * qx + uy * qy  # min over the convex shape (B) of u . b, or max over it (A) of u . a
     rc_r = rc[RADIUS]
     npc = 0
-    cand_q = np.empty(np_)
-    cand_g = np.empty((np_, 6))
     for e in range(np_):
         e2 = (e + 1) % np_
         v0x = rp[POLY_V + 2 * e]
@@ -1167,58 +1360,127 @@ def _mixed_pieces(kp, np_, rp, pp, kc, nc, rc, pc, poly_is_a, scale, lookahead, 
             _grad_rows(tmp, pc, pp)
         if tmp[O_INT] > 0.5 or tmp[O_DIST] > d + lookahead:
             continue
-        cand_q[npc] = tmp[O_H]
-        for k in range(6):
-            cand_g[npc, k] = tmp[O_GRAD + k]
-        npc += 1
-    order = np.argsort(cand_q[:npc])
-    m = min(npc, MAX_PIECES)
-    for t in range(m):
-        k = order[t]
-        base = O_PIECE + PIECE_W * t
-        o[base] = cand_q[k]
-        for r in range(6):
-            o[base + 1 + r] = cand_g[k, r]
-    o[O_NPIECE] = m
+        npc = _insert_piece(o, npc, tmp)
+    o[O_NPIECE] = npc
 
 
-@njit(cache=True)
+@_jit(nt.none, *SHAPE, A1, *SHAPE, A1, A1, f8, A1, A1, A1, A1, A1, A2)
+def _pair(ka, na, ra, xa, kb, nb, rb, xb, warm, lookahead, o, la, lb, con_a, con_b, loc):
+    """One pair into its output row ``o`` (NOUT), multipliers and constraint values (MAX_R each).
+
+    The computation runs in a frame translated to A's position (``loc``: a (2, 3) scratch for the two
+    local poses), so the result keeps its digits however far from the origin the pair is; witness
+    points are translated back at the end."""
+    for k in range(NOUT):
+        o[k] = 0.0
+    for k in range(MAX_R):
+        con_a[k] = 0.0
+        con_b[k] = 0.0
+    ox = xa[0]
+    oy = xa[1]
+    loc[0, 0] = 0.0
+    loc[0, 1] = 0.0
+    loc[0, 2] = xa[2]
+    loc[1, 0] = xb[0] - ox
+    loc[1, 1] = xb[1] - oy
+    loc[1, 2] = xb[2]
+    pa = loc[0]
+    pb = loc[1]
+    ca = np.cos(pa[2])
+    sa = np.sin(pa[2])
+    cb = np.cos(pb[2])
+    sb = np.sin(pb[2])
+    scale = ra[RADIUS] + rb[RADIUS]
+    if ka == KIND_POLYGON and kb == KIND_POLYGON:
+        _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, lb)
+        _constraints(ka, na, ra, pa[0], pa[1], ca, sa, o[O_PA], o[O_PA + 1], con_a)
+        _constraints(kb, nb, rb, pb[0], pb[1], cb, sb, o[O_PB], o[O_PB + 1], con_b)
+    else:
+        _convex_pair(ka, na, ra, pa, kb, nb, rb, pb, scale, warm, o, la, lb, con_a, con_b)
+        if o[O_INT] > 0.5:
+            for k in range(MAX_R):
+                la[k] = 0.0
+                lb[k] = 0.0
+            _constraints(ka, na, ra, pa[0], pa[1], ca, sa, o[O_PA], o[O_PA + 1], con_a)
+            _constraints(kb, nb, rb, pb[0], pb[1], cb, sb, o[O_PB], o[O_PB + 1], con_b)
+    _grad_rows(o, pa, pb)
+    if lookahead > 0.0 and o[O_INT] < 0.5 and (ka == KIND_POLYGON) != (kb == KIND_POLYGON):
+        if ka == KIND_POLYGON:
+            _mixed_pieces(ka, na, ra, pa, kb, nb, rb, pb, True, scale, lookahead, o)
+        else:
+            _mixed_pieces(kb, nb, rb, pb, ka, na, ra, pa, False, scale, lookahead, o)
+    # back to the world frame: the points (gradients, pieces and constraint values are relative)
+    nw = 2 if o[O_NWIT] > 1.5 else 1
+    for c in (O_PA, O_PB, O_W0A, O_W0B):
+        o[c] += ox
+        o[c + 1] += oy
+    if nw == 2:
+        for c in (O_W1A, O_W1B):
+            o[c] += ox
+            o[c + 1] += oy
+
+
+@_jit(nt.none, I1, I1, A2, A2, I2, A2, f8, A2, A2, A2, A2, A2)
 def batch_distance(kinds, counts, rows, poses, pairs, warm, lookahead, out, lam_a, lam_b, con_a, con_b):
     """Minimum distance for every pair (i, j) of ``pairs`` among the packed shapes.
 
     out (P, NOUT) float, lam_*/con_* (P, MAX_R): multipliers and constraint values at z*.
     """
+    loc = np.empty((2, 3))
     for q in range(pairs.shape[0]):
         i = pairs[q, 0]
         j = pairs[q, 1]
-        o = out[q]
-        for k in range(NOUT):
-            o[k] = 0.0
-        ka = kinds[i]
-        kb = kinds[j]
-        pa = poses[i]
-        pb = poses[j]
-        scale = rows[i, RADIUS] + rows[j, RADIUS]
-        for k in range(MAX_R):
-            con_a[q, k] = 0.0
-            con_b[q, k] = 0.0
-        if ka == KIND_POLYGON and kb == KIND_POLYGON:
-            _poly_poly(counts[i], rows[i], pa, np.cos(pa[2]), np.sin(pa[2]),
-                       counts[j], rows[j], pb, np.cos(pb[2]), np.sin(pb[2]), scale, lookahead, o, lam_a[q], lam_b[q])
-            _constraints(ka, counts[i], rows[i], pa[0], pa[1], np.cos(pa[2]), np.sin(pa[2]), o[O_PA], o[O_PA + 1], con_a[q])
-            _constraints(kb, counts[j], rows[j], pb[0], pb[1], np.cos(pb[2]), np.sin(pb[2]), o[O_PB], o[O_PB + 1], con_b[q])
-        else:
-            _convex_pair(ka, counts[i], rows[i], pa, kb, counts[j], rows[j], pb, scale, warm[q], o,
-                         lam_a[q], lam_b[q], con_a[q], con_b[q])
-            if o[O_INT] > 0.5:
-                for k in range(MAX_R):
-                    lam_a[q, k] = 0.0
-                    lam_b[q, k] = 0.0
-                _constraints(ka, counts[i], rows[i], pa[0], pa[1], np.cos(pa[2]), np.sin(pa[2]), o[O_PA], o[O_PA + 1], con_a[q])
-                _constraints(kb, counts[j], rows[j], pb[0], pb[1], np.cos(pb[2]), np.sin(pb[2]), o[O_PB], o[O_PB + 1], con_b[q])
-        _grad_rows(o, pa, pb)
-        if lookahead > 0.0 and o[O_INT] < 0.5 and (ka == KIND_POLYGON) != (kb == KIND_POLYGON):
-            if ka == KIND_POLYGON:
-                _mixed_pieces(ka, counts[i], rows[i], pa, kb, counts[j], rows[j], pb, True, scale, lookahead, o)
-            else:
-                _mixed_pieces(kb, counts[j], rows[j], pb, ka, counts[i], rows[i], pa, False, scale, lookahead, o)
+        _pair(kinds[i], counts[i], rows[i], poses[i], kinds[j], counts[j], rows[j], poses[j], warm[q], lookahead,
+              out[q], lam_a[q], lam_b[q], con_a[q], con_b[q], loc)
+
+
+COORD_MAX = 1e9  # m: the supported |px|, |py| (convex_nav.geometry.COORD_MAX)
+
+# error codes of the checking entry points (the Python side turns them into ValueErrors)
+E_OK, E_POSE_NAN, E_POSE_RANGE, E_WARM_NAN, E_PAIR_RANGE, E_PAIR_SELF = 0, 1, 2, 3, 4, 5
+
+
+@_jit(i8, A1)
+def _check_pose(x):
+    if not (np.isfinite(x[0]) and np.isfinite(x[1]) and np.isfinite(x[2])):
+        return E_POSE_NAN
+    if abs(x[0]) > COORD_MAX or abs(x[1]) > COORD_MAX:
+        return E_POSE_RANGE
+    return E_OK
+
+
+@_jit(i8, *SHAPE, A1, *SHAPE, A1, f8, f8, f8, A2)
+def pair_distance(ka, na, ra, xa, kb, nb, rb, xb, wx, wy, lookahead, buf):
+    """One pair, checked: returns 0, or ``10 * which + code`` (which: 1 pose_a, 2 pose_b, 3 warm start;
+    code E_*) without computing. ``buf`` (5, NOUT): rows out, multipliers a, b, constraints a, b."""
+    e = _check_pose(xa)
+    if e != E_OK:
+        return 10 + e
+    e = _check_pose(xb)
+    if e != E_OK:
+        return 20 + e
+    if not (np.isfinite(wx) and np.isfinite(wy)):
+        return 30 + E_WARM_NAN
+    warm = np.empty(2)
+    warm[0] = wx
+    warm[1] = wy
+    loc = np.empty((2, 3))
+    _pair(ka, na, ra, xa, kb, nb, rb, xb, warm, lookahead, buf[0], buf[1], buf[2], buf[3], buf[4], loc)
+    return E_OK
+
+
+@_jit(nt.UniTuple(i8, 2), A2, I2, i8)
+def check_batch(poses, pairs, n):
+    """(code, index) of the first bad pose (E_POSE_*) or pair (E_PAIR_*), else (E_OK, 0)."""
+    for i in range(poses.shape[0]):
+        e = _check_pose(poses[i])
+        if e != E_OK:
+            return e, i
+    for q in range(pairs.shape[0]):
+        i = pairs[q, 0]
+        j = pairs[q, 1]
+        if i < 0 or i >= n or j < 0 or j >= n:
+            return E_PAIR_RANGE, q
+        if i == j:
+            return E_PAIR_SELF, q
+    return E_OK, 0

@@ -15,6 +15,14 @@ polygons the affine rows ``N b <= c`` of eq. (24)). For a pose ``x = (px, py, th
 Shapes are immutable and validated at construction; bad input raises ``ValueError`` naming the
 argument. All derivatives are analytic (the tests check them against central finite differences).
 
+Supported range (checked at construction and for every pose; outside it a ``ValueError`` names the
+argument): every length that defines a shape -- polygon vertex coordinates and extent, superellipse
+axes, disc radii and centres -- lies in ``[LENGTH_MIN, LENGTH_MAX] = [1e-6, 1e6]`` m (a polygon's extent
+about its centroid and every radius and axis at least ``LENGTH_MIN``, every body-frame coordinate at
+most ``LENGTH_MAX`` in magnitude), and pose positions satisfy ``|px|, |py| <= COORD_MAX = 1e9`` m (angles:
+any finite number). The distance kernels work in a frame translated to the first shape's position, so
+two robots 1e9 m from the origin are as exact as two at the origin.
+
 Kernel packing: each shape also exposes :meth:`Shape.packed` -- a kind code, a count and a fixed-width
 float row -- which the compiled distance kernels in :mod:`convex_nav._kernels` read.
 """
@@ -42,7 +50,17 @@ __all__ = [
     "DiscIntersection",
     "rotation",
     "as_pose",
+    "LENGTH_MIN",
+    "LENGTH_MAX",
+    "COORD_MAX",
 ]
+
+LENGTH_MIN = 1e-6
+"""Smallest supported size of a shape (m): polygon extent, axis, radius."""
+LENGTH_MAX = 1e6
+"""Largest supported body-frame length or coordinate of a shape (m)."""
+COORD_MAX = 1e9
+"""Largest supported |px|, |py| of a pose (m)."""
 
 _J = np.array([[0.0, -1.0], [1.0, 0.0]])
 
@@ -77,9 +95,35 @@ def _positive(value: float, name: str) -> float:
     return v
 
 
+def _length(value: float, name: str) -> float:
+    """A positive length within the supported range [LENGTH_MIN, LENGTH_MAX]."""
+    v = _positive(value, name)
+    _check_lengths(np.array([v]), name, "")
+    return v
+
+
+def _check_lengths(v: Array, name: str, what: str = "every value ") -> None:
+    lo, hi = float(np.min(v)), float(np.max(v))
+    if lo < LENGTH_MIN or hi > LENGTH_MAX:
+        bad = lo if lo < LENGTH_MIN else hi
+        raise ValueError(f"{name}: {what}must lie in the supported range [{LENGTH_MIN:g}, {LENGTH_MAX:g}] m, "
+                         f"got {bad!r}")
+
+
+def _check_coordinates(v: Array, name: str) -> None:
+    m = float(np.max(np.abs(v))) if v.size else 0.0
+    if m > LENGTH_MAX:
+        raise ValueError(f"{name}: body-frame coordinates must satisfy |x| <= {LENGTH_MAX:g} m (the supported "
+                         f"range; place the shape with its pose instead), got {m!r}")
+
+
 def as_pose(pose: ArrayLike, name: str = "pose") -> Array:
-    """Validate a pose ``(px, py, theta)``: shape (3,), finite."""
-    return _finite_array(pose, name, (3,))
+    """Validate a pose ``(px, py, theta)``: shape (3,), finite, ``|px|, |py| <= COORD_MAX``."""
+    x = _finite_array(pose, name, (3,))
+    if abs(x[0]) > COORD_MAX or abs(x[1]) > COORD_MAX:
+        raise ValueError(f"{name}: positions must satisfy |px|, |py| <= {COORD_MAX:g} m (the supported range), "
+                         f"got ({x[0]!r}, {x[1]!r})")
+    return x
 
 
 def _cross(a: Array, b: Array) -> float:
@@ -129,8 +173,21 @@ class Shape(ABC):
         """Radius of a disc about the body origin containing the shape (broad phase)."""
 
     @abstractmethod
+    def _pack(self) -> tuple[int, int, Array]:
+        """``(kind, count, row)`` for the compiled kernels (see ``convex_nav._layout``)."""
+
+    @cached_property
+    def _kernel(self) -> tuple[int, int, Array]:
+        """The packed row, built once; private and writable (the kernels' signatures take writable
+        arrays), never handed out: :meth:`packed` returns a read-only view."""
+        return self._pack()
+
     def packed(self) -> tuple[int, int, Array]:
-        """``(kind, count, params)`` row read by the compiled kernels (see ``convex_nav._layout``)."""
+        """``(kind, count, params)`` row read by the compiled kernels (see ``convex_nav._layout``), read-only."""
+        kind, count, row = self._kernel
+        view = row.view()
+        view.setflags(write=False)
+        return kind, count, view
 
     @property
     def area(self) -> float:
@@ -232,17 +289,23 @@ class ConvexPolygon(Shape):
             raise ValueError(f"vertices: a polygon needs at least 3 vertices, got {n}")
         if n > L.MAX_VERTS:
             raise ValueError(f"vertices: at most {L.MAX_VERTS} vertices are supported, got {n}")
-        scale = float(np.max(np.abs(v - v.mean(axis=0)))) or 1.0
+        _check_coordinates(v, "vertices")
+        # every check in the frame of the vertices' mean (exact for any offset of the polygon)
+        c = v.mean(axis=0)
+        w = v - c
+        scale = float(np.max(np.abs(w)))
+        if scale < LENGTH_MIN:
+            raise ValueError(f"vertices: the polygon's extent {scale!r} m is below the supported minimum "
+                             f"{LENGTH_MIN:g} m (or all vertices coincide)")
         tol = 1e-9 * scale
-        d = np.linalg.norm(v[:, None, :] - v[None, :, :], axis=2)
+        d = np.linalg.norm(w[:, None, :] - w[None, :, :], axis=2)
         d[np.diag_indices(n)] = np.inf
         if np.min(d) <= tol:
             raise ValueError("vertices: duplicate vertices")
-        # order counter-clockwise around the centroid of the points
-        c = v.mean(axis=0)
-        order = np.argsort(np.arctan2(v[:, 1] - c[1], v[:, 0] - c[0]))
-        v = v[order]
-        e = np.roll(v, -1, axis=0) - v
+        # order counter-clockwise around the mean of the points
+        order = np.argsort(np.arctan2(w[:, 1], w[:, 0]))
+        v, w = v[order], w[order]
+        e = np.roll(w, -1, axis=0) - w
         crosses = e[:, 0] * np.roll(e, -1, axis=0)[:, 1] - e[:, 1] * np.roll(e, -1, axis=0)[:, 0]
         lens = np.linalg.norm(e, axis=1)
         rel = crosses / (lens * np.roll(lens, -1))
@@ -250,7 +313,7 @@ class ConvexPolygon(Shape):
             raise ValueError("vertices: collinear vertices (three consecutive vertices on a line)")
         if np.any(rel < 0):
             raise ValueError("vertices: the polygon is not convex")
-        area = 0.5 * float(np.sum(v[:, 0] * np.roll(v[:, 1], -1) - v[:, 1] * np.roll(v[:, 0], -1)))
+        area = 0.5 * float(np.sum(w[:, 0] * np.roll(w[:, 1], -1) - w[:, 1] * np.roll(w[:, 0], -1)))
         if area <= 1e-12 * scale * scale:
             raise ValueError("vertices: the polygon has zero area")
         normals = np.stack([e[:, 1], -e[:, 0]], axis=1) / lens[:, None]
@@ -317,7 +380,7 @@ class ConvexPolygon(Shape):
     @classmethod
     def rectangle(cls, width: float, height: float) -> ConvexPolygon:
         """Axis-aligned rectangle centred on the body origin."""
-        w, h = _positive(width, "width") / 2, _positive(height, "height") / 2
+        w, h = _length(width, "width") / 2, _length(height, "height") / 2
         return cls(np.array([[-w, -h], [w, -h], [w, h], [-w, h]]))
 
     @classmethod
@@ -325,7 +388,7 @@ class ConvexPolygon(Shape):
         """Regular n-gon with circumradius ``radius`` centred on the body origin."""
         if not isinstance(n, (int, np.integer)) or n < 3:
             raise ValueError(f"n: a regular polygon needs an integer n >= 3, got {n!r}")
-        r = _positive(radius, "radius")
+        r = _length(radius, "radius")
         t = float(phase) + 2 * np.pi * np.arange(n) / n
         return cls(r * np.stack([np.cos(t), np.sin(t)], axis=1))
 
@@ -388,19 +451,14 @@ class ConvexPolygon(Shape):
         v = self.vertices
         return 0.5 * float(np.sum(v[:, 0] * np.roll(v[:, 1], -1) - v[:, 1] * np.roll(v[:, 0], -1)))
 
-    @cached_property
-    def _packed(self) -> tuple[int, int, Array]:
+    def _pack(self) -> tuple[int, int, Array]:
         row = np.zeros(L.ROW)
         n = self.num_constraints
         row[L.POLY_V : L.POLY_V + 2 * n] = self.vertices.ravel()
         row[L.POLY_N : L.POLY_N + 2 * n] = self.normals.ravel()
         row[L.POLY_C : L.POLY_C + n] = self.offsets
         row[L.RADIUS] = self._radius
-        row.setflags(write=False)
         return self.kind, n, row
-
-    def packed(self) -> tuple[int, int, Array]:
-        return self._packed
 
 
 # ================================================================================================
@@ -430,8 +488,8 @@ class Superellipse(StrictlyConvexShape):
     _min_p: ClassVar[int] = 4
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "a", _positive(self.a, "a"))
-        object.__setattr__(self, "b", _positive(self.b, "b"))
+        object.__setattr__(self, "a", _length(self.a, "a"))
+        object.__setattr__(self, "b", _length(self.b, "b"))
         self._check_p()
 
     def _check_p(self) -> None:
@@ -502,16 +560,11 @@ class Superellipse(StrictlyConvexShape):
     def bounding_radius(self) -> float:
         return self._radius
 
-    @cached_property
-    def _packed(self) -> tuple[int, int, Array]:
+    def _pack(self) -> tuple[int, int, Array]:
         row = np.zeros(L.ROW)
         row[L.SE_A], row[L.SE_B], row[L.SE_P] = self.a, self.b, float(self.p)
         row[L.RADIUS] = self._radius
-        row.setflags(write=False)
         return self.kind, 1, row
-
-    def packed(self) -> tuple[int, int, Array]:
-        return self._packed
 
 
 @dataclass(frozen=True, eq=False)
@@ -535,15 +588,21 @@ class Ellipse(Superellipse):
 class DiscIntersection(StrictlyConvexShape):
     """Intersection of discs ``{b : |b - c_k|^2 - r_k^2 <= 0}`` (paper Robots 2 and 3).
 
-    ``centers`` (k, 2) and ``radii`` (k,), body frame. Empty or zero-area intersections and discs that
-    never touch the boundary (redundant: they would carry a constraint that is never active) are
-    rejected. Corners -- points where two circles meet on the boundary -- are precomputed.
+    ``centers`` (k, 2) and ``radii`` (k,), body frame, at most ``MAX_DISCS`` (16) discs. Empty or
+    zero-area intersections are rejected. A redundant disc -- one containing the intersection of the
+    others, so that it owns no arc of the boundary (its constraint could never be active) -- is dropped:
+    ``centers`` and ``radii`` hold the discs kept (in their given order) and ``dropped`` the input indices
+    of the others. The boundary is precomputed as arcs in counter-clockwise order; ``corners`` (m, 2) are
+    the points where two arcs meet (``corner_discs`` (m, 2): the discs of the arc ending and of the arc
+    starting there), in the same order.
     """
 
     centers: Array
     radii: Array
     corners: Array = field(init=False, repr=False)
     corner_discs: NDArray[np.int64] = field(init=False, repr=False)
+    dropped: tuple[int, ...] = field(init=False, repr=False)
+    arcs: NDArray[np.float64] = field(init=False, repr=False)
 
     kind: ClassVar[int] = L.KIND_DISCS
 
@@ -557,50 +616,53 @@ class DiscIntersection(StrictlyConvexShape):
             raise ValueError(f"centers: at most {L.MAX_DISCS} discs are supported, got {k}")
         if np.any(r <= 0):
             raise ValueError("radii: every radius must be positive")
+        _check_lengths(r, "radii")
+        _check_coordinates(c, "centers")
         scale = float(np.max(r))
         tol = 1e-9 * scale
-        dd = np.linalg.norm(c[:, None] - c[None, :], axis=2)
-        for i in range(k):
-            for j in range(i + 1, k):
-                if dd[i, j] <= tol and abs(r[i] - r[j]) <= tol:
-                    raise ValueError(f"centers: discs {i} and {j} are the same disc")
         # interior: Chebyshev-like centre maximising min_k (r_k - |b - c_k|)
         depth, _ = self._deepest(c, r)
         if depth <= 1e-9 * scale:
             raise ValueError("centers, radii: the discs' intersection is empty or has zero area")
-        corners, owners = [], []
-        for i in range(k):
-            for j in range(i + 1, k):
-                for p in _circle_circle(c[i], r[i], c[j], r[j]):
-                    if np.all(np.linalg.norm(p - c, axis=1) <= r + tol):
-                        corners.append(p)
-                        owners.append((i, j))
-        # redundancy: every disc must own part of the boundary (an arc or a corner)
-        for i in range(k):
-            on_arc = False
-            if k == 1:
-                on_arc = True
-            else:
-                for t in np.linspace(0, 2 * np.pi, 721, endpoint=False):
-                    p = c[i] + r[i] * np.array([np.cos(t), np.sin(t)])
-                    if np.all(np.linalg.norm(p - c, axis=1) <= r + tol):
-                        on_arc = True
-                        break
-                if not on_arc and any(i in o for o in owners):
-                    on_arc = True
-            if not on_arc:
-                raise ValueError(f"centers, radii: disc {i} is redundant (contains the others' intersection)")
-        for p in corners:
-            on = np.abs(np.linalg.norm(p - c, axis=1) - r) <= tol
-            if np.sum(on) > 2:
-                raise ValueError(
-                    f"centers, radii: discs {[int(k) for k in np.flatnonzero(on)]} meet at one corner {p.tolist()}: their "
-                    "gradients there are linearly dependent (LICQ, Assumption 3.c)")
+        # the arcs of the boundary: on circle i, the angles inside every other disc; a disc with none of
+        # positive length contains the others' intersection and is dropped. Equal discs: the first is kept.
+        arcs_by_disc = [_circle_arcs(c, r, i, tol) for i in range(k)]
+        keep = [i for i in range(k) if arcs_by_disc[i]]
+        dropped = tuple(i for i in range(k) if not arcs_by_disc[i])
+        if dropped:
+            c, r = c[keep], r[keep]
+            arcs_by_disc = [_circle_arcs(c, r, i, tol) for i in range(len(keep))]
+        arcs = sorted((lo % (2 * np.pi), hi - lo, i) for i, iv in enumerate(arcs_by_disc) for lo, hi in iv)
+        m = len(arcs)
+        if m > L.MAX_CORNERS:  # cannot happen (at most 2k - 2 arcs); kept as a guard for the packed row
+            raise ValueError(f"centers, radii: the boundary has {m} arcs, more than the {L.MAX_CORNERS} supported")
+        corners, owners, table = [], [], []
+        if m == 1:  # one arc: the whole circle of the one disc left (an arc cannot end where it starts)
+            arcs = [(0.0, 2 * np.pi, arcs[0][2])]
+        else:
+            for q, (t0, span, i) in enumerate(arcs):
+                start = c[i] + r[i] * np.array([np.cos(t0), np.sin(t0)])
+                prev = arcs[q - 1]
+                end_prev = c[prev[2]] + r[prev[2]] * np.array([np.cos(prev[0] + prev[1]), np.sin(prev[0] + prev[1])])
+                if np.linalg.norm(start - end_prev) > 1e-6 * scale:  # arcs must chain into a closed curve
+                    raise ValueError("centers, radii: could not trace the boundary of the intersection "
+                                     "(nearly tangent discs?)")
+                corners.append(start)
+                owners.append((prev[2], i))
+                on = np.abs(np.linalg.norm(start - c, axis=1) - r) <= tol
+                if np.sum(on) > 2:
+                    raise ValueError(
+                        f"centers, radii: discs {[int(j) for j in np.flatnonzero(on)]} meet at one corner "
+                        f"{start.tolist()}: their gradients there are linearly dependent (LICQ, Assumption 3.c)")
+        for t0, span, i in arcs:
+            table.append((i, t0, span))
         cr = np.array(corners, dtype=float).reshape(-1, 2)
         co = np.array(owners, dtype=np.int64).reshape(-1, 2)
-        for name, arr in (("centers", c), ("radii", r), ("corners", cr), ("corner_discs", co)):
+        at = np.array(table, dtype=float).reshape(-1, 3)
+        for name, arr in (("centers", c), ("radii", r), ("corners", cr), ("corner_discs", co), ("arcs", at)):
             arr.setflags(write=False)
             object.__setattr__(self, name, arr)
+        object.__setattr__(self, "dropped", dropped)
 
     @staticmethod
     def _deepest(c: Array, r: Array) -> tuple[float, Array]:
@@ -673,22 +735,64 @@ class DiscIntersection(StrictlyConvexShape):
     def bounding_radius(self) -> float:
         return self._radius
 
-    @cached_property
-    def _packed(self) -> tuple[int, int, Array]:
+    def _pack(self) -> tuple[int, int, Array]:
         row = np.zeros(L.ROW)
         k = self.num_constraints
         row[L.DI_C : L.DI_C + 2 * k] = self.centers.ravel()
         row[L.DI_R : L.DI_R + k] = self.radii
         nc = self.corners.shape[0]
         row[L.DI_NCORNER] = nc
+        row[L.DI_NARC] = self.arcs.shape[0]
         row[L.DI_CORNER : L.DI_CORNER + 2 * nc] = self.corners.ravel()
         row[L.DI_OWNER : L.DI_OWNER + 2 * nc] = self.corner_discs.ravel()
+        for m, (i, t0, span) in enumerate(self.arcs):
+            row[L.DI_ARC_OWN + m] = i
+            row[L.DI_NS + 2 * m], row[L.DI_NS + 2 * m + 1] = np.cos(t0), np.sin(t0)
+            row[L.DI_NE + 2 * m], row[L.DI_NE + 2 * m + 1] = np.cos(t0 + span), np.sin(t0 + span)
+            row[L.DI_BIG + m] = 2.0 if nc == 0 else (1.0 if span > np.pi else 0.0)
         row[L.RADIUS] = self._radius
-        row.setflags(write=False)
         return self.kind, k, row
 
-    def packed(self) -> tuple[int, int, Array]:
-        return self._packed
+
+def _circle_arcs(c: Array, r: Array, i: int, tol: float) -> list[tuple[float, float]]:
+    """The arcs of circle i inside every other disc, as angle intervals (lo, hi) with lo in [0, 2 pi),
+    each longer than ``tol`` (a length); the whole circle is ``[(0, 2 pi)]``."""
+    two_pi = 2 * np.pi
+    iv = [(0.0, two_pi)]
+    for j in range(len(r)):
+        if j == i:
+            continue
+        d = float(np.linalg.norm(c[j] - c[i]))
+        if d <= tol and abs(r[i] - r[j]) <= tol:  # the same disc twice: the first one keeps the arcs
+            if j < i:
+                return []
+            continue
+        if d + r[i] <= r[j]:
+            continue  # circle i inside disc j: no cut
+        if d + r[j] <= r[i] or d >= r[i] + r[j]:
+            return []  # disc j inside disc i (circle i outside it), or the discs apart
+        a = (r[i] ** 2 - r[j] ** 2 + d * d) / (2 * d)  # circle i meets circle j at angle +-alpha from c_j's direction
+        alpha = float(np.arctan2(np.sqrt(max(r[i] ** 2 - a * a, 0.0)), a))
+        phi = float(np.arctan2(c[j, 1] - c[i, 1], c[j, 0] - c[i, 0])) % two_pi
+        lo = phi - alpha
+        pieces = [(lo % two_pi, lo % two_pi + 2 * alpha)]
+        if pieces[0][1] > two_pi:
+            pieces = [(pieces[0][0], two_pi), (0.0, pieces[0][1] - two_pi)]
+        out = []
+        for a0, a1 in iv:
+            for b0, b1 in pieces:
+                lo2, hi2 = max(a0, b0), min(a1, b1)
+                if hi2 > lo2:
+                    out.append((lo2, hi2))
+        iv = out
+        if not iv:
+            return []
+    # join the two halves of an arc cut at angle 0
+    iv.sort()
+    if len(iv) >= 2 and iv[0][0] == 0.0 and iv[-1][1] == two_pi:
+        first, last = iv.pop(0), iv.pop()
+        iv.append((last[0], first[1] + two_pi))
+    return [(lo, hi) for lo, hi in iv if (hi - lo) * r[i] > tol]
 
 
 def _circle_circle(c1: Array, r1: float, c2: Array, r2: float) -> list[Array]:

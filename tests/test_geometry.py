@@ -122,7 +122,7 @@ SQUARE = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
         pytest.param(np.zeros((2, 3, 2)), id="3-D"),
         pytest.param([["a", "b"], ["c", "d"], ["e", "f"]], id="not numbers"),
         pytest.param(
-            [[np.cos(t), np.sin(t)] for t in np.linspace(0, 2 * np.pi, 40, endpoint=False)], id="too many"
+            [[np.cos(t), np.sin(t)] for t in np.linspace(0, 2 * np.pi, 65, endpoint=False)], id="too many"
         ),
     ],
 )
@@ -284,18 +284,6 @@ _c3 = -0.6 * np.array([[np.cos(t), np.sin(t)] for t in np.pi / 2 + 2 * np.pi * n
         pytest.param([[0, 0], [5, 0]], [1, 1], "centers", id="empty"),
         pytest.param([[0, 0], [2, 0]], [1, 1], "centers", id="zero area (tangent)"),
         pytest.param([[0, 0], [2 - 1e-12, 0]], [1, 1], "centers", id="zero area (almost tangent)"),
-        pytest.param([[0, 0], [0.1, 0]], [1, 3], "centers", id="redundant big disc"),
-        pytest.param([[0, 0], [0, 0]], [1, 1], "centers", id="same disc twice"),
-        pytest.param(np.vstack([_c3, [[0, 0]]]), [1.3, 1.3, 1.3, 5.0], "centers", id="redundant 4th disc"),
-        pytest.param(
-            # the third disc passes exactly through the lens' two corners and contains the lens: it
-            # touches the set at its corners only (redundant, and three active gradients in the plane
-            # violate LICQ, Assumption 3.c)
-            [[-0.5, 0], [0.5, 0], [0, 0]],
-            [1, 1, math.sqrt(0.75)],
-            "centers",
-            id="redundant disc touching at corners only",
-        ),
         pytest.param([[0, 0], [1, 0]], [1, -1], "radii", id="negative radius"),
         pytest.param([[0, 0], [1, 0]], [1, 0], "radii", id="zero radius"),
         pytest.param([[0, 0], [1, 0]], [1, 1, 1], "radii", id="radii too long"),
@@ -303,12 +291,60 @@ _c3 = -0.6 * np.array([[np.cos(t), np.sin(t)] for t in np.pi / 2 + 2 * np.pi * n
         pytest.param([[0, 0], [np.inf, 0]], [1, 1], "centers", id="center inf"),
         pytest.param([[0, 0, 0], [1, 0, 0]], [1, 1], "centers", id="centers wrong width"),
         pytest.param(np.zeros((0, 2)), np.zeros(0), "centers", id="no discs"),
-        pytest.param(np.zeros((7, 2)) + np.arange(7)[:, None] * 1e-3, np.ones(7), "centers", id="too many"),
+        pytest.param(np.zeros((17, 2)) + np.arange(17)[:, None] * 1e-3, np.ones(17), "centers", id="too many"),
     ],
 )
 def test_disc_intersection_validate(centers, radii, name):
     with raises_naming(name):
         DiscIntersection(np.asarray(centers, dtype=float), np.asarray(radii, dtype=float))
+
+
+@pytest.mark.parametrize(
+    "centers, radii, kept",
+    [
+        pytest.param([[0, 0], [0.1, 0]], [1, 2], [0], id="the issue's example: a bigger disc around the first"),
+        pytest.param([[0, 0], [0.1, 0]], [1, 3], [0], id="redundant big disc"),
+        pytest.param([[0, 0.3], [0, 0.3], [0, -0.3]], [1, 1, 1], [0, 2], id="same disc twice"),
+        pytest.param(np.vstack([_c3, [[0, 0]]]), [1.3, 1.3, 1.3, 5.0], [0, 1, 2], id="redundant 4th disc"),
+        pytest.param(
+            # the third disc passes exactly through the lens' two corners and contains the lens: it touches
+            # the set at its corners only (it owns no arc)
+            [[-0.5, 0], [0.5, 0], [0, 0]], [1, 1, math.sqrt(0.75)], [0, 1], id="redundant disc touching at corners only"),
+        pytest.param([[5, 0], [0, 0], [0.2, 0.1]], [6, 1, 3], [1], id="first and last redundant"),
+    ],
+)
+def test_redundant_discs_are_dropped(centers, radii, kept):
+    """A disc containing the intersection of the others is accepted and dropped: the shape is the
+    intersection of the others (same support function everywhere, same distances)."""
+    c, r = np.asarray(centers, dtype=float), np.asarray(radii, dtype=float)
+    D = DiscIntersection(c, r)
+    ref = DiscIntersection(c[kept], r[kept])
+    assert D.dropped == tuple(i for i in range(len(r)) if i not in kept)
+    assert np.array_equal(D.centers, c[kept]) and np.array_equal(D.radii, r[kept]) and D.num_constraints == len(kept)
+    for t in np.linspace(-np.pi, np.pi, 97):
+        u = np.array([np.cos(t), np.sin(t)])
+        np.testing.assert_allclose(D.support_body(u), ref.support_body(u), atol=1e-12)
+    from convex_nav.distance import min_distance
+
+    E = Ellipse(0.4, 0.2)
+    for t in np.linspace(-np.pi, np.pi, 13):
+        x = np.array([4 * np.cos(t), 4 * np.sin(t), t])
+        a, b = min_distance(D, np.zeros(3), E, x), min_distance(ref, np.zeros(3), E, x)
+        assert a.distance == b.distance and np.array_equal(a.multipliers_a, b.multipliers_a)
+
+
+def test_limits_64_vertices_16_discs():
+    """The packed rows hold polygons of up to 64 vertices and intersections of up to 16 discs."""
+    P = ConvexPolygon.regular(64, 1.0)
+    assert P.num_constraints == 64 and P.packed()[1] == 64
+    t = 2 * np.pi * np.arange(16) / 16
+    D = DiscIntersection(-0.9 * np.stack([np.cos(t), np.sin(t)], axis=1), np.ones(16))
+    assert D.num_constraints == 16 and D.dropped == () and D.corners.shape == (16, 2)
+    # every corner on its two circles, in counter-clockwise order
+    for (i, j), p in zip(D.corner_discs, D.corners):
+        assert abs(np.linalg.norm(p - D.centers[i]) - 1.0) <= 1e-12 and abs(np.linalg.norm(p - D.centers[j]) - 1.0) <= 1e-12
+    ang = np.unwrap(np.arctan2(D.corners[:, 1], D.corners[:, 0]))
+    assert np.all(np.diff(ang) > 0)
 
 
 def test_as_pose_validates():
@@ -401,9 +437,11 @@ def fd(f, x: np.ndarray, h: float) -> np.ndarray:
     return np.stack(cols, axis=-1)
 
 
-def assert_close(analytic, numeric, rtol=1e-6):
+def assert_close(analytic, numeric, rtol=1e-6, floor=1e-300):
+    """Within rtol of the larger magnitude (at least ``floor``: where the exact value is 0, as a
+    superellipse's Hessian at its centre, central differences leave their O(h^2) truncation)."""
     analytic, numeric = np.asarray(analytic), np.asarray(numeric)
-    mag = max(1e-300, float(np.max(np.abs(numeric))), float(np.max(np.abs(analytic))))
+    mag = max(floor, float(np.max(np.abs(numeric))), float(np.max(np.abs(analytic))))
     err = float(np.max(np.abs(analytic - numeric)))
     assert err <= rtol * mag, f"max error {err:.3e} vs magnitude {mag:.3e}"
 
@@ -434,7 +472,7 @@ def test_world_derivatives_match_finite_differences(shape, pose, fracs):
         gxz = shape.grad_x_grad_z(pose, z)
         assert g.shape == (r, 2) and H.shape == (r, 2, 2) and gx.shape == (r, 3) and gxz.shape == (r, 3, 2)
         assert_close(g, fd(lambda zz: shape.constraints(pose, zz), z, hz))
-        assert_close(H, fd(lambda zz: shape.grad_z(pose, zz), z, hz))
+        assert_close(H, fd(lambda zz: shape.grad_z(pose, zz), z, hz), floor=1.0 / L**2)
         assert np.allclose(H, np.transpose(H, (0, 2, 1)), atol=1e-12 * max(1.0, np.abs(H).max()))
         # pose: mixed units (p in length, theta in radians) -> one step per component
         def by_pose(f):
