@@ -545,3 +545,118 @@ def penetration(shape_a, pose_a, shape_b, pose_b, samples: int = 2048) -> float:
         r = minimize_scalar(g, bounds=(ts[i] - h, ts[i] + h), method="bounded", options={"xatol": 1e-13})
         best = min(best, float(r.fun))
     return max(0.0, best)
+
+
+# ------------------------------------------------------------------------------------------------
+# exact signed distance from the support functions (any pair), and its high-precision check
+# ------------------------------------------------------------------------------------------------
+def _sep_and_slope(shape_a, pose_a, shape_b, pose_b, t: float) -> tuple[float, float]:
+    """f(psi) = min_B u.b - max_A u.a and f'(psi) = t.(s_B(-u) - s_A(u)) (u = (cos, sin) psi, t its
+    normal), from the re-derived support functions."""
+    u = np.array([math.cos(t), math.sin(t)])
+    a = support(shape_a, pose_a, u)
+    b = support(shape_b, pose_b, -u)
+    d = b - a
+    return float(u @ d), float(-u[1] * d[0] + u[0] * d[1])
+
+
+def signed_distance(shape_a, pose_a, shape_b, pose_b, grid: int = 720) -> tuple[float, float]:
+    """(max_psi f(psi), psi*): the distance when the sets are apart, minus the penetration depth when
+    they overlap (f is the separation along u; sup over directions = signed distance for convex sets).
+
+    Every local maximum of f among ``grid`` directions is bracketed and the root of f' (or its jump, at
+    a polygon edge) found by Brent's method; f is evaluated there. f' is continuous except at polygon
+    kinks, where a sign change is the maximum itself, so the root solve is exact to roundoff in psi and
+    f, flat at its maximum, to roundoff in value."""
+    from scipy.optimize import brentq
+
+    ts = np.linspace(-math.pi, math.pi, grid, endpoint=False)
+    h = ts[1] - ts[0]
+    vals = np.array([_sep_and_slope(shape_a, pose_a, shape_b, pose_b, t)[0] for t in ts])
+    best, best_t = -math.inf, 0.0
+    for i in np.flatnonzero((vals >= np.roll(vals, 1)) & (vals >= np.roll(vals, -1))):
+        lo, hi = ts[i] - h, ts[i] + h
+        g = lambda t: _sep_and_slope(shape_a, pose_a, shape_b, pose_b, t)[1]  # noqa: E731
+        glo, ghi = g(lo), g(hi)
+        cands = [ts[i]]
+        if glo > 0 > ghi:
+            cands.append(brentq(g, lo, hi, xtol=1e-16, rtol=4.5e-16, maxiter=200))
+        for t in cands:
+            f = _sep_and_slope(shape_a, pose_a, shape_b, pose_b, t)[0]
+            if f > best:
+                best, best_t = f, float(t)
+    return best, best_t
+
+
+def signed_distance_mp(shape_a, pose_a, shape_b, pose_b, psi0: float, dps: int = 50) -> float:
+    """max_psi f(psi) near psi0 in ``dps``-digit arithmetic (mpmath): the shapes' defining data are
+    taken as exact binary numbers, supports re-derived in high precision (disc corners recomputed), and
+    the maximum polished by a golden-section search in a window of 1e-6 rad around psi0 (exact for a
+    smooth maximum and for a kink alike)."""
+    import mpmath as mp
+
+    mp.mp.dps = dps
+
+    def sup_body(shape, d):
+        k = _kind(shape)
+        if k == "polygon":
+            vs = [(mp.mpf(float(x)), mp.mpf(float(y))) for x, y in np.asarray(shape.vertices)]
+            return max(vs, key=lambda v: v[0] * d[0] + v[1] * d[1])
+        if k == "superellipse":
+            p, a, b = int(shape.p), mp.mpf(float(shape.a)), mp.mpf(float(shape.b))
+            ux, uy = a * d[0], b * d[1]
+            q = mp.mpf(p) / (p - 1)
+            nq = (abs(ux) ** q + abs(uy) ** q) ** (1 / q)
+            e = mp.mpf(1) / (p - 1)
+            return (a * mp.sign(ux) * (abs(ux) / nq) ** e, b * mp.sign(uy) * (abs(uy) / nq) ** e)
+        cs = [(mp.mpf(float(x)), mp.mpf(float(y))) for x, y in np.asarray(shape.centers)]
+        rs = [mp.mpf(float(r)) for r in np.asarray(shape.radii)]
+        n = mp.sqrt(d[0] ** 2 + d[1] ** 2)
+        u = (d[0] / n, d[1] / n)
+        tol = mp.mpf(10) ** (-dps + 10) * max(rs)
+        cand = []
+        for (cx, cy), r in zip(cs, rs):
+            p = (cx + r * u[0], cy + r * u[1])
+            if all(mp.sqrt((p[0] - x) ** 2 + (p[1] - y) ** 2) <= rr + tol for (x, y), rr in zip(cs, rs)):
+                cand.append(p)
+        for i in range(len(rs)):
+            for j in range(i + 1, len(rs)):
+                (x1, y1), (x2, y2) = cs[i], cs[j]
+                dd = mp.sqrt((x2 - x1) ** 2 + (y2 - y1) ** 2)
+                if dd == 0 or dd > rs[i] + rs[j] or dd < abs(rs[i] - rs[j]):
+                    continue
+                a = (rs[i] ** 2 - rs[j] ** 2 + dd * dd) / (2 * dd)
+                hh = mp.sqrt(max(rs[i] ** 2 - a * a, 0))
+                ex, ey = (x2 - x1) / dd, (y2 - y1) / dd
+                for sgn in (1, -1):
+                    p = (x1 + a * ex - sgn * hh * ey, y1 + a * ey + sgn * hh * ex)
+                    if all(mp.sqrt((p[0] - x) ** 2 + (p[1] - y) ** 2) <= rr + tol for (x, y), rr in zip(cs, rs)):
+                        cand.append(p)
+        return max(cand, key=lambda v: v[0] * u[0] + v[1] * u[1])
+
+    def sup(shape, pose, d):
+        px, py, th = (mp.mpf(float(v)) for v in pose)
+        c, s = mp.cos(th), mp.sin(th)
+        bx, by = sup_body(shape, (c * d[0] + s * d[1], -s * d[0] + c * d[1]))
+        return (px + c * bx - s * by, py + s * bx + c * by)
+
+    def f(t):
+        u = (mp.cos(t), mp.sin(t))
+        a = sup(shape_a, pose_a, u)
+        b = sup(shape_b, pose_b, (-u[0], -u[1]))
+        return u[0] * (b[0] - a[0]) + u[1] * (b[1] - a[1])
+
+    lo, hi = mp.mpf(psi0) - mp.mpf("1e-6"), mp.mpf(psi0) + mp.mpf("1e-6")
+    g = (mp.sqrt(5) - 1) / 2
+    m1, m2 = hi - g * (hi - lo), lo + g * (hi - lo)
+    f1, f2 = f(m1), f(m2)
+    for _ in range(160):
+        if f1 > f2:
+            hi, m2, f2 = m2, m1, f1
+            m1 = hi - g * (hi - lo)
+            f1 = f(m1)
+        else:
+            lo, m1, f1 = m1, m2, f2
+            m2 = lo + g * (hi - lo)
+            f2 = f(m2)
+    return float(max(f1, f2, f(mp.mpf(psi0))))

@@ -1437,7 +1437,7 @@ def batch_distance(kinds, counts, rows, poses, pairs, warm, lookahead, out, lam_
 COORD_MAX = 1e9  # m: the supported |px|, |py| (convex_nav.geometry.COORD_MAX)
 
 # error codes of the checking entry points (the Python side turns them into ValueErrors)
-E_OK, E_POSE_NAN, E_POSE_RANGE, E_WARM_NAN, E_PAIR_RANGE, E_PAIR_SELF = 0, 1, 2, 3, 4, 5
+E_OK, E_POSE_NAN, E_POSE_RANGE, E_PAIR_RANGE, E_PAIR_SELF = 0, 1, 2, 3, 4
 
 
 @_jit(i8, A1)
@@ -1451,19 +1451,19 @@ def _check_pose(x):
 
 @_jit(i8, *SHAPE, A1, *SHAPE, A1, f8, f8, f8, A2)
 def pair_distance(ka, na, ra, xa, kb, nb, rb, xb, wx, wy, lookahead, buf):
-    """One pair, checked: returns 0, or ``10 * which + code`` (which: 1 pose_a, 2 pose_b, 3 warm start;
-    code E_*) without computing. ``buf`` (5, NOUT): rows out, multipliers a, b, constraints a, b."""
+    """One pair, checked: returns 0, or ``10 * which + code`` (which: 1 pose_a, 2 pose_b; code E_*)
+    without computing. A non-finite warm start (wx, wy) is ignored. ``buf`` (5, NOUT): rows out,
+    multipliers a, b, constraints a, b (the first MAX_R columns)."""
     e = _check_pose(xa)
     if e != E_OK:
         return 10 + e
     e = _check_pose(xb)
     if e != E_OK:
         return 20 + e
-    if not (np.isfinite(wx) and np.isfinite(wy)):
-        return 30 + E_WARM_NAN
-    warm = np.empty(2)
-    warm[0] = wx
-    warm[1] = wy
+    warm = np.zeros(2)
+    if np.isfinite(wx) and np.isfinite(wy):  # else no warm start (as in batches)
+        warm[0] = wx
+        warm[1] = wy
     loc = np.empty((2, 3))
     _pair(ka, na, ra, xa, kb, nb, rb, xb, warm, lookahead, buf[0], buf[1], buf[2], buf[3], buf[4], loc)
     return E_OK

@@ -23,7 +23,12 @@ For every pair class the result carries:
   For a non-unique polygon pair the directional derivative is the minimum over the witness rows.
 
 :class:`DistanceBatch` packs shapes once and computes many pairs in one compiled call (the env and the
-shield use it); :func:`min_distance` is the single-pair convenience built on it.
+shield use it); :func:`min_distance` is the single-pair call: one compiled call that also checks the
+poses, with each shape's packed row built once per shape. A :class:`DistanceResult` reads its fields
+lazily from the kernel's output (read-only arrays).
+
+Inputs outside the supported range (``convex_nav.geometry``: shapes of 1e-6 .. 1e6 m, positions within
+1e9 m of the origin) are rejected with a ``ValueError`` naming the argument.
 """
 
 from __future__ import annotations
@@ -37,38 +42,120 @@ from numpy.typing import ArrayLike, NDArray
 
 from convex_nav import _kernels as K
 from convex_nav import _layout as L
-from convex_nav.geometry import Shape, as_pose
+from convex_nav.geometry import COORD_MAX, Shape, as_pose
 
 __all__ = ["DistanceResult", "DistanceBatch", "BatchResult", "min_distance"]
 
 Array = NDArray[np.float64]
 
+_NCOL = max(K.NOUT, L.MAX_R)
 
-@dataclass(frozen=True)
+
 class DistanceResult:
-    """Minimum distance between two shapes at given poses (see the module docstring)."""
+    """Minimum distance between two shapes at given poses (see the module docstring).
 
-    distance: float
-    h: float
-    point_a: Array
-    point_b: Array
-    multipliers_a: Array
-    multipliers_b: Array
-    intersecting: bool
-    penetration: float
-    direction: Array
-    witness_pairs: Array
-    constraints_a: Array
-    constraints_b: Array
-    grad_h_a: Array
-    grad_h_b: Array
-    status: str
-    iterations: int
+    Fields (read-only; arrays are read-only views of one buffer): ``distance``, ``h``, ``point_a``,
+    ``point_b``, ``multipliers_a``, ``multipliers_b``, ``intersecting``, ``penetration``, ``direction``,
+    ``witness_pairs`` (k, 2, 2), ``constraints_a``, ``constraints_b``, ``grad_h_a``, ``grad_h_b``
+    (k, 3), ``status`` ("ok" or "max_iter"), ``iterations``.
+    """
+
+    __slots__ = ("_buf", "_na", "_nb")
+
+    def __init__(self, buf: Array, na: int, nb: int):
+        """``buf`` (5, >= NOUT): the kernel's output row, multipliers a, b, constraint values a, b."""
+        buf.setflags(write=False)
+        object.__setattr__(self, "_buf", buf)
+        object.__setattr__(self, "_na", na)
+        object.__setattr__(self, "_nb", nb)
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        raise AttributeError(f"DistanceResult is immutable (cannot set {name!r})")
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return (DistanceResult, (np.array(self._buf), self._na, self._nb))
+
+    def __repr__(self) -> str:
+        return (f"DistanceResult(distance={self.distance!r}, intersecting={self.intersecting!r}, "
+                f"penetration={self.penetration!r}, point_a={self.point_a.tolist()}, point_b={self.point_b.tolist()}, "
+                f"status={self.status!r})")
+
+    @property
+    def distance(self) -> float:
+        return float(self._buf[0, K.O_DIST])
+
+    @property
+    def h(self) -> float:
+        return float(self._buf[0, K.O_H])
+
+    @property
+    def penetration(self) -> float:
+        return float(self._buf[0, K.O_PEN])
+
+    @property
+    def intersecting(self) -> bool:
+        return bool(self._buf[0, K.O_INT] > 0.5)
+
+    @property
+    def point_a(self) -> Array:
+        return self._buf[0, K.O_PA : K.O_PA + 2]
+
+    @property
+    def point_b(self) -> Array:
+        return self._buf[0, K.O_PB : K.O_PB + 2]
+
+    @property
+    def direction(self) -> Array:
+        return self._buf[0, K.O_U : K.O_U + 2]
+
+    @property
+    def multipliers_a(self) -> Array:
+        return self._buf[1, : self._na]
+
+    @property
+    def multipliers_b(self) -> Array:
+        return self._buf[2, : self._nb]
+
+    @property
+    def constraints_a(self) -> Array:
+        return self._buf[3, : self._na]
+
+    @property
+    def constraints_b(self) -> Array:
+        return self._buf[4, : self._nb]
+
+    @property
+    def _k(self) -> int:
+        return 2 if self._buf[0, K.O_NWIT] > 1.5 else 1
+
+    @property
+    def witness_pairs(self) -> Array:
+        """(k, 2, 2): the extreme optimal pairs (z_a, z_b) of Z* (k = 1 when z* is unique)."""
+        k = self._k
+        return self._buf[0, K.O_W0A : K.O_W0A + 4 * k].reshape(k, 2, 2)
+
+    @property
+    def grad_h_a(self) -> Array:
+        k = self._k
+        return self._buf[0, K.O_GRAD : K.O_GRAD + 6 * k].reshape(k, 6)[:, :3]
+
+    @property
+    def grad_h_b(self) -> Array:
+        k = self._k
+        return self._buf[0, K.O_GRAD : K.O_GRAD + 6 * k].reshape(k, 6)[:, 3:]
+
+    @property
+    def status(self) -> str:
+        return "ok" if self._buf[0, K.O_STATUS] == K.STATUS_OK else "max_iter"
+
+    @property
+    def iterations(self) -> int:
+        return int(self._buf[0, K.O_ITERS])
 
     @property
     def unique(self) -> bool:
         """Whether the optimal pair z* is unique (False: polygon edges parallel face to face)."""
-        return self.witness_pairs.shape[0] == 1
+        return self._k == 1
 
     def _sel(self, which: str) -> tuple[Array, Array]:
         if which == "a":
@@ -179,36 +266,20 @@ class BatchResult:
     def result(self, q: int) -> DistanceResult:
         """The pair ``q`` as a :class:`DistanceResult`."""
         i, j = int(self.pairs[q, 0]), int(self.pairs[q, 1])
-        ra, rb = int(self.counts[i]), int(self.counts[j])
-        o = self.raw[q]
-        nw = int(o[K.O_NWIT])
-        wit = np.stack([self.witness_a[q, :nw], self.witness_b[q, :nw]], axis=1)
-        return DistanceResult(
-            distance=float(o[K.O_DIST]),
-            h=float(o[K.O_H]),
-            point_a=o[K.O_PA : K.O_PA + 2].copy(),
-            point_b=o[K.O_PB : K.O_PB + 2].copy(),
-            multipliers_a=self.multipliers_a[q, :ra].copy(),
-            multipliers_b=self.multipliers_b[q, :rb].copy(),
-            intersecting=bool(o[K.O_INT] > 0.5),
-            penetration=float(o[K.O_PEN]),
-            direction=o[K.O_U : K.O_U + 2].copy(),
-            witness_pairs=wit,
-            constraints_a=self.constraints_a[q, :ra].copy(),
-            constraints_b=self.constraints_b[q, :rb].copy(),
-            grad_h_a=self.grad_a[q, :nw].copy(),
-            grad_h_b=self.grad_b[q, :nw].copy(),
-            status="ok" if o[K.O_STATUS] == K.STATUS_OK else "max_iter",
-            iterations=int(o[K.O_ITERS]),
-        )
+        buf = np.zeros((5, _NCOL))
+        buf[0, : K.NOUT] = self.raw[q]
+        for r, arr in enumerate((self.multipliers_a, self.multipliers_b, self.constraints_a, self.constraints_b)):
+            buf[r + 1, : L.MAX_R] = arr[q]
+        return DistanceResult(buf, int(self.counts[i]), int(self.counts[j]))
 
 
 class DistanceBatch:
     """A fixed list of shapes packed once for the compiled kernels.
 
-    ``compute(poses, pairs)`` evaluates all pairs in one call. Output buffers are reused between calls
-    of the same size (the arrays of a returned :class:`BatchResult` are overwritten by the next call
-    unless ``copy=True``).
+    ``compute(poses, pairs)`` evaluates all pairs in one call. Output buffers grow to the largest pair
+    count seen and are reused (each call returns views of their first P rows): the arrays of a returned
+    :class:`BatchResult` are overwritten by the next call unless ``copy=True``, and memory stays bounded
+    by the largest batch, however the pair count varies from call to call.
     """
 
     def __init__(self, shapes: Sequence[Shape]):
@@ -224,65 +295,112 @@ class DistanceBatch:
         self.counts = np.empty(n, np.int64)
         self.rows = np.empty((n, L.ROW))
         for k, s in enumerate(shapes):
-            kind, cnt, row = s.packed()
+            kind, cnt, row = s._kernel
             self.kinds[k], self.counts[k], self.rows[k] = kind, cnt, row
-        self._buf: dict[int, tuple[Array, ...]] = {}
+        self._capacity = 0
+        self._buf: tuple[Array, ...] = ()
 
     def __len__(self) -> int:
         return len(self.shapes)
 
+    @property
+    def buffer_capacity(self) -> int:
+        """Pairs the reusable output buffers hold now (the largest batch so far, rounded up)."""
+        return self._capacity
+
     def _buffers(self, p: int) -> tuple[Array, ...]:
-        b = self._buf.get(p)
-        if b is None:
-            b = (np.empty((p, K.NOUT)), np.empty((p, L.MAX_R)), np.empty((p, L.MAX_R)),
-                 np.empty((p, L.MAX_R)), np.empty((p, L.MAX_R)))
-            self._buf[p] = b
-        return b
+        if p > self._capacity:
+            cap = max(p, 2 * self._capacity, 8)
+            self._buf = (np.empty((cap, K.NOUT)), np.empty((cap, L.MAX_R)), np.empty((cap, L.MAX_R)),
+                         np.empty((cap, L.MAX_R)), np.empty((cap, L.MAX_R)), np.zeros((cap, 2)))
+            self._capacity = cap
+        return tuple(b[:p] for b in self._buf)
 
     def compute(self, poses: ArrayLike, pairs: ArrayLike, warm_start: ArrayLike | None = None,
                 copy: bool = False, validate: bool = True, lookahead: float = 0.0) -> BatchResult:
         """Distances for ``pairs`` (P, 2) of shape indices at ``poses`` (N, 3).
 
         ``warm_start``: (P, 2) previous ``direction`` per pair (rows of NaN or zeros are ignored).
-        ``validate=False`` skips the argument checks (hot loops that built the arrays themselves).
-        ``lookahead`` (m): pairs with a polygon also return their almost-active pieces
-        (``BatchResult.pieces``): polygon pairs every vertex-edge piece, polygon / strictly convex
-        pairs every polygon edge, whose distance is within ``distance + lookahead`` (the pair's h is
-        the minimum of the pieces' h_k), for shields working in discrete time.
+        ``validate=False`` skips the argument checks (hot loops that built the arrays themselves:
+        float64 / int64, C-contiguous, writable). ``lookahead`` (m): pairs with a polygon also return their
+        almost-active pieces (``BatchResult.pieces``): polygon pairs every vertex-edge piece, polygon /
+        strictly convex pairs every polygon edge, whose distance is within ``distance + lookahead`` (the
+        pair's h is the minimum of the pieces' h_k), for shields working in discrete time.
         """
         n = len(self.shapes)
         if validate:
-            X = np.asarray(poses, dtype=np.float64)
-            if X.shape != (n, 3):
-                raise ValueError(f"poses: expected shape ({n}, 3), got {X.shape}")
-            if not np.all(np.isfinite(X)):
-                raise ValueError("poses: contains NaN or inf")
-            P = np.asarray(pairs)
-            if P.ndim != 2 or P.shape[1] != 2:
-                raise ValueError(f"pairs: expected shape (P, 2), got {P.shape}")
-            if P.size and (not np.issubdtype(P.dtype, np.integer) or P.min() < 0 or P.max() >= n):
-                raise ValueError(f"pairs: must be integer indices in [0, {n})")
-            if P.size and np.any(P[:, 0] == P[:, 1]):
-                raise ValueError("pairs: a shape cannot be paired with itself")
-            P = np.ascontiguousarray(P, dtype=np.int64)
-            X = np.ascontiguousarray(X)
+            X = _float_array(poses, "poses", (n, 3))
+            P = _index_pairs(pairs)
+            code, at = K.check_batch(X, P, n)
+            if code != K.E_OK:
+                raise ValueError(_batch_error(code, int(at), n, X))
+            if not np.isfinite(lookahead) or lookahead < 0:
+                raise ValueError(f"lookahead: must be a finite number >= 0, got {lookahead!r}")
         else:
             X = poses  # type: ignore[assignment]
             P = pairs  # type: ignore[assignment]
-        if validate and (not np.isfinite(lookahead) or lookahead < 0):
-            raise ValueError(f"lookahead: must be a finite number >= 0, got {lookahead!r}")
         p = P.shape[0]
+        out, la, lb, cna, cnb, zeros = self._buffers(p)
         if warm_start is None:
-            W = np.zeros((p, 2))
+            W = zeros
         else:
             W = np.ascontiguousarray(warm_start, dtype=np.float64)
             if W.shape != (p, 2):
                 raise ValueError(f"warm_start: expected shape ({p}, 2), got {W.shape}")
-        out, la, lb, cna, cnb = self._buffers(p)
+            if not W.flags.writeable:
+                W = W.copy()
         K.batch_distance(self.kinds, self.counts, self.rows, X, P, W, float(lookahead), out, la, lb, cna, cnb)
         if copy:
             out, la, lb, cna, cnb = out.copy(), la.copy(), lb.copy(), cna.copy(), cnb.copy()
         return BatchResult(P, out, la, lb, cna, cnb, self.counts, X)
+
+
+def _float_array(value: ArrayLike, name: str, shape: tuple[int, ...]) -> Array:
+    """``value`` as a C-contiguous writable float64 array of ``shape`` (no copy when it already is one)."""
+    if (type(value) is np.ndarray and value.dtype == np.float64 and value.shape == shape
+            and value.flags.c_contiguous and value.flags.writeable):
+        return value
+    try:
+        arr = np.array(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name}: cannot be read as a float array ({exc})") from None
+    if arr.shape != shape:
+        raise ValueError(f"{name}: expected shape {shape}, got {arr.shape}")
+    return arr
+
+
+def _index_pairs(pairs: ArrayLike) -> NDArray[np.int64]:
+    if type(pairs) is np.ndarray and pairs.dtype == np.int64 and pairs.ndim == 2 and pairs.shape[1] == 2 \
+            and pairs.flags.c_contiguous and pairs.flags.writeable:
+        return pairs
+    P = np.asarray(pairs)
+    if P.ndim != 2 or P.shape[1] != 2:
+        raise ValueError(f"pairs: expected shape (P, 2), got {P.shape}")
+    if P.size and not np.issubdtype(P.dtype, np.integer):
+        raise ValueError(f"pairs: must be integer indices, got dtype {P.dtype}")
+    return np.array(P, dtype=np.int64, order="C")
+
+
+def _pose_error(code: int, name: str, x: Array) -> str:
+    if code == K.E_POSE_NAN:
+        return f"{name}: contains NaN or inf"
+    return (f"{name}: positions must satisfy |px|, |py| <= {COORD_MAX:g} m (the supported range), "
+            f"got ({x[0]!r}, {x[1]!r})")
+
+
+def _batch_error(code: int, at: int, n: int, X: Array) -> str:
+    if code in (K.E_POSE_NAN, K.E_POSE_RANGE):
+        return _pose_error(code, "poses", X[at]).replace("poses:", f"poses: row {at}:")
+    if code == K.E_PAIR_RANGE:
+        return f"pairs: must be integer indices in [0, {n}) (row {at})"
+    return f"pairs: a shape cannot be paired with itself (row {at})"
+
+
+def _pose(value: ArrayLike, name: str) -> Array:
+    if (type(value) is np.ndarray and value.dtype == np.float64 and value.shape == (3,)
+            and value.flags.c_contiguous and value.flags.writeable):
+        return value
+    return as_pose(value, name)
 
 
 def min_distance(shape_a: Shape, pose_a: ArrayLike, shape_b: Shape, pose_b: ArrayLike,
@@ -290,25 +408,26 @@ def min_distance(shape_a: Shape, pose_a: ArrayLike, shape_b: Shape, pose_b: Arra
     """Minimum distance, witness points and multipliers between ``shape_a`` at ``pose_a`` and
     ``shape_b`` at ``pose_b`` (poses ``(px, py, theta)``). ``warm_start``: a previous result (or its
     ``direction``) for the same pair."""
-    for name, s in (("shape_a", shape_a), ("shape_b", shape_b)):
-        if not isinstance(s, Shape):
-            raise ValueError(f"{name}: expected a convex_nav.geometry.Shape, got {type(s).__name__}")
-    xa = as_pose(pose_a, "pose_a")
-    xb = as_pose(pose_b, "pose_b")
-    w: Any = None
+    if not isinstance(shape_a, Shape):
+        raise ValueError(f"shape_a: expected a convex_nav.geometry.Shape, got {type(shape_a).__name__}")
+    if not isinstance(shape_b, Shape):
+        raise ValueError(f"shape_b: expected a convex_nav.geometry.Shape, got {type(shape_b).__name__}")
+    xa = _pose(pose_a, "pose_a")
+    xb = _pose(pose_b, "pose_b")
+    wx = wy = 0.0
     if warm_start is not None:
-        d = warm_start.direction if isinstance(warm_start, DistanceResult) else warm_start
-        dd = np.asarray(d, dtype=np.float64)
-        if dd.shape != (2,):
-            raise ValueError(f"warm_start: expected a DistanceResult or a direction of shape (2,), got {dd.shape}")
-        w = dd[None, :]
-    batch = _pair_batch(shape_a, shape_b)
-    res = batch.compute(np.stack([xa, xb]), _PAIR01, warm_start=w, validate=False)
-    return res.result(0)
-
-
-_PAIR01 = np.array([[0, 1]], dtype=np.int64)
-
-
-def _pair_batch(a: Shape, b: Shape) -> DistanceBatch:
-    return DistanceBatch([a, b])
+        if isinstance(warm_start, DistanceResult):
+            d = warm_start._buf[0, K.O_U : K.O_U + 2]
+        else:
+            d = np.asarray(warm_start, dtype=np.float64)
+            if d.shape != (2,):
+                raise ValueError(f"warm_start: expected a DistanceResult or a direction of shape (2,), got {d.shape}")
+        wx, wy = float(d[0]), float(d[1])
+    ka, na, ra = shape_a._kernel
+    kb, nb, rb = shape_b._kernel
+    buf = np.empty((5, _NCOL))
+    code = K.pair_distance(ka, na, ra, xa, kb, nb, rb, xb, wx, wy, 0.0, buf)
+    if code:
+        name, x = ("pose_a", xa) if code < 20 else ("pose_b", xb)
+        raise ValueError(_pose_error(code % 10, name, x))
+    return DistanceResult(buf, na, nb)

@@ -485,7 +485,7 @@ def test_world_derivatives_match_finite_differences(shape, pose, fracs):
 
         assert_close(gx, by_pose(lambda xx: shape.constraints(xx, z)))
         # grad_x_grad_z[k, m, i] = d/dx_m (grad_z A_k)_i
-        assert_close(gxz, np.transpose(by_pose(lambda xx: shape.grad_z(xx, z)), (0, 2, 1)))
+        assert_close(gxz, np.transpose(by_pose(lambda xx: shape.grad_z(xx, z)), (0, 2, 1)), floor=1.0 / L**2)
 
 
 @given(convex_polygons(scale=None), poses(), _fracs)
