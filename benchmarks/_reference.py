@@ -580,7 +580,7 @@ def signed_distance(shape_a, pose_a, shape_b, pose_b, grid: int = 720) -> tuple[
         glo, ghi = g(lo), g(hi)
         cands = [ts[i]]
         if glo > 0 > ghi:
-            cands.append(brentq(g, lo, hi, xtol=1e-16, rtol=4.5e-16, maxiter=200))
+            cands.append(brentq(g, lo, hi, xtol=1e-16, rtol=4 * np.finfo(float).eps, maxiter=200))
         for t in cands:
             f = _sep_and_slope(shape_a, pose_a, shape_b, pose_b, t)[0]
             if f > best:
