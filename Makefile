@@ -3,7 +3,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 PYTHON ?= python3
 
-.PHONY: demo test bench install clean
+.PHONY: demo test bench install warm compat clean
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -12,9 +12,16 @@ $(VENV)/.installed: pyproject.toml
 	# pull a multi-GB CUDA build)
 	$(PY) -m pip install -q torch==2.13.0
 	$(PY) -m pip install -q -e ".[dev,render,train,rllib]"
+	# compile the numba kernels into their on-disk cache now (the first shielded step of a cold cache
+	# compiles them: see README, "Cold start")
+	$(PY) -m benchmarks.cold_start --warm-only
 	touch $@
 
 install: $(VENV)/.installed
+
+# re-warm the kernel cache (after editing a kernel, or with another NUMBA_CACHE_DIR)
+warm: $(VENV)/.installed
+	$(PY) -m benchmarks.cold_start --warm-only
 
 demo: $(VENV)/.installed
 	$(PY) -m train.demo
@@ -23,9 +30,30 @@ test: $(VENV)/.installed
 	$(PY) -m pytest -q -n 2
 
 bench: $(VENV)/.installed
+	$(PY) -m pip install -q -e ".[bench]"
 	$(PY) -m benchmarks.distance --json
+	$(PY) -m benchmarks.cold_start --json
 	$(PY) -m benchmarks.env --json
 	$(PY) -m benchmarks.shield --json
 
+# The oldest and newest PettingZoo / Gymnasium (and numba / numpy) the pins in pyproject.toml allow, each
+# in its own small venv, through the PettingZoo API tests and the registration tests (not the whole suite;
+# PettingZoo 1.24 has no environment registry, so the oldest job skips the test that uses one).
+COMPAT_OLDEST := "pettingzoo==1.24.3" "gymnasium==1.0.0" "numba==0.60.0" "numpy==1.26.4"
+COMPAT_NEWEST := "pettingzoo==1.28.0" "gymnasium==1.4.0"
+COMPAT_TESTS := tests/test_env.py tests/test_shield_env.py tests/test_packaging.py
+COMPAT_DEPS := "pytest>=8" "hypothesis>=6.100" "pytest-xdist>=3" "cloudpickle>=3"
+
+compat:
+	for which in oldest newest; do \
+	  if [ $$which = oldest ]; then pins='$(COMPAT_OLDEST)'; else pins='$(COMPAT_NEWEST)'; fi; \
+	  v=.venv-compat-$$which; \
+	  $(PYTHON) -m venv $$v && $$v/bin/python -m pip install -q --upgrade pip && \
+	  eval $$v/bin/python -m pip install -q -e . $(COMPAT_DEPS) $$pins && \
+	  $$v/bin/python -c "import numba, numpy, pettingzoo, gymnasium; print('compat $$which:', 'pettingzoo', pettingzoo.__version__, 'gymnasium', gymnasium.__version__, 'numba', numba.__version__, 'numpy', numpy.__version__)" && \
+	  if [ $$which = oldest ]; then skip="--deselect tests/test_env.py::test_aec_module_and_registry"; else skip=""; fi; \
+	  NUMBA_CACHE_DIR=$$v/numba-cache $$v/bin/python -m pytest -q -n 2 -p no:cacheprovider $$skip $(COMPAT_TESTS) || exit 1; \
+	done
+
 clean:
-	rm -rf $(VENV)
+	rm -rf $(VENV) .venv-compat-oldest .venv-compat-newest

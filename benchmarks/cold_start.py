@@ -15,6 +15,10 @@ Each reports ``import_s`` (``import convex_nav, shields``), ``reset_s`` (buildin
 ``step`` with actions sampled from the seeded action spaces) and ``total_s``, their sum. Whatever the
 shield is, this measures it: the step goes through ``NCBFShield`` as a user calls it.
 
+``--warm-only`` runs the script once with the current cache (``NUMBA_CACHE_DIR`` or numba's default,
+next to the sources), filling it: ``make install`` does this, so that a fresh install's first run loads
+instead of compiling.
+
 ``--profile`` also lists, for the cold process, each compiled function's compile time (numba's
 ``numba:compile`` events; ``self_s`` excludes the functions it compiled on the way, ``total_s``
 includes them) and its number of compiled specialisations, the largest first.
@@ -74,9 +78,10 @@ print(json.dumps({"import_s": t1 - t0, "reset_s": t2 - t1, "first_step_s": t3 - 
 """
 
 
-def _run(cache_dir: str, scenario: str, profile: bool, timeout: float) -> dict[str, Any]:
+def _run(cache_dir: str | None, scenario: str, profile: bool, timeout: float) -> dict[str, Any]:
     env = dict(os.environ)
-    env["NUMBA_CACHE_DIR"] = cache_dir
+    if cache_dir is not None:
+        env["NUMBA_CACHE_DIR"] = cache_dir
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
     res = subprocess.run([sys.executable, "-c", _CHILD, scenario, "1" if profile else "0"], capture_output=True,
@@ -104,7 +109,13 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     ap.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     ap.add_argument("--scenario", default="paper_convex", help="registered scenario to build (default paper_convex)")
     ap.add_argument("--profile", action="store_true", help="per-function compile times of the cold process")
+    ap.add_argument("--warm-only", action="store_true", help="fill the current numba cache (one run, no temp dir)")
     args = ap.parse_args(argv)
+    if args.warm_only:
+        r = _run(None, args.scenario, False, 1800.0)
+        print(f"numba cache warmed: first shielded step of {args.scenario} after {r['total_s']:.1f} s "
+              f"(import {r['import_s']:.1f} s, reset {r['reset_s']:.1f} s, step {r['first_step_s']:.1f} s)")
+        return r
     out = run(args.scenario, args.profile)
     if args.json:
         print(json.dumps(out, indent=1))

@@ -49,9 +49,12 @@ from convex_nav._layout import (
     SE_P,
 )
 
-# Every kernel has one explicit signature (compiled once, at import or from numba's cache): a call with
-# literal arguments or other int widths is cast to it instead of compiling another specialisation.
-# Arrays are C-contiguous and writable (a read-only or strided array is a typing error, not a recompile).
+# The entry points (batch_distance, pair_distance, check_batch) have one explicit signature each
+# (compiled once, at import or from numba's cache; arguments are cast to it): arrays C-contiguous and
+# writable. The kernels inside are compiled into them lazily -- only their entry points are loaded from
+# the cache -- and are only called with int64 / float64 / bool / C-contiguous arguments (np.int64(...)
+# and np.bool_(...) where a constant is passed: a literal-typed argument would compile another
+# specialisation of the whole call tree below it). A test checks one specialisation per kernel.
 f8, i8, b1 = nt.float64, nt.int64, nt.boolean
 A1 = nt.float64[::1]
 A2 = nt.float64[:, ::1]
@@ -59,6 +62,10 @@ I1 = nt.int64[::1]
 I2 = nt.int64[:, ::1]
 SHAPE = (i8, i8, A1)  # kind, count, packed row
 POSED = (i8, i8, A1, A1, f8, f8)  # kind, count, row, pose (3,), cos, sin
+
+
+# kernels called only from other kernels: no CPython wrapper to generate (compile time)
+_inner = njit(cache=True, no_cpython_wrapper=True)
 
 
 def _jit(restype, *argtypes):
@@ -88,7 +95,7 @@ _NDIR = 96  # directions the penetration search may sample
 # --------------------------------------------------------------------------------------------------
 # support maps
 # --------------------------------------------------------------------------------------------------
-@_jit(f8, f8, i8)
+@_inner
 def _ipow(x, n):
     """x ** n for an integer n >= 0 (binary exponentiation: exact signs, no libm pow)."""
     r = 1.0
@@ -100,7 +107,7 @@ def _ipow(x, n):
     return r
 
 
-@_jit(nt.Tuple((f8, f8, i8, f8)), *SHAPE, f8, f8)
+@njit(cache=True)
 def _support_body(kind, cnt, row, bx, by):
     """Body-frame support point for direction (bx, by): returns (vx, vy, feature, rho).
 
@@ -211,7 +218,7 @@ def _support_body(kind, cnt, row, bx, by):
         return vx, vy, 0, rho
 
 
-@_jit(nt.Tuple((f8, f8, i8, f8)), *SHAPE, f8, f8, f8, f8, f8, f8)
+@njit(cache=True)
 def _support(kind, cnt, row, px, py, c, s, dx, dy):
     """World support point of a shape at pose (px, py, angle with cos c, sin s) for direction d."""
     bx = c * dx + s * dy
@@ -220,7 +227,7 @@ def _support(kind, cnt, row, px, py, c, s, dx, dy):
     return px + c * vx - s * vy, py + s * vx + c * vy, feat, rho
 
 
-@_jit(nt.Tuple((f8, f8, f8, f8, f8, f8, f8, i8, i8)), f8, *POSED, *POSED)
+@_inner
 def _eval(psi, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb):
     """f(psi), f'(psi), curvature term, witness points and features (see module docstring)."""
     ux = np.cos(psi)
@@ -237,7 +244,7 @@ def _eval(psi, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb):
 # --------------------------------------------------------------------------------------------------
 # 1-D optimisation over the direction angle
 # --------------------------------------------------------------------------------------------------
-@_jit(nt.Tuple((f8, f8, f8, i8, b1)), f8, f8, f8, *POSED, *POSED)
+@_inner
 def _refine(psi0, step0, scale, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb):
     """Root of f'(psi) (a local maximum of f) near psi0 by bracketing + safeguarded Newton.
 
@@ -317,7 +324,7 @@ def _refine(psi0, step0, scale, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb):
 # --------------------------------------------------------------------------------------------------
 # GJK on the support maps of K = A - B (intersection test and a separating start direction)
 # --------------------------------------------------------------------------------------------------
-@_jit(nt.UniTuple(f8, 2), f8, f8, f8, f8)
+@_inner
 def _closest_on_segment(px, py, qx, qy):
     """The point p + t (q - p), t in [0, 1], of segment [p, q] nearest the origin: (t, squared distance)."""
     ex = qx - px
@@ -330,7 +337,7 @@ def _closest_on_segment(px, py, qx, qy):
     return t, cx * cx + cy * cy
 
 
-@_jit(nt.Tuple((i8, f8, f8, f8, f8, f8, f8)), f8, f8, f8, *POSED, *POSED)
+@_inner
 def _gjk(d0x, d0y, scale, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb):
     """Returns (status, vx, vy, zax, zay, zbx, zby): status 1 separated (direction -v has f > 0),
     2 intersecting/touching (z_a = z_b is a common point), 0 undecided.
@@ -421,7 +428,7 @@ def _gjk(d0x, d0y, scale, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb):
 # --------------------------------------------------------------------------------------------------
 # multipliers (stationarity (14a) / (28a) on the active rows)
 # --------------------------------------------------------------------------------------------------
-@_jit(nt.UniTuple(f8, 2), f8, f8, f8, f8, f8, f8)
+@_inner
 def _solve2(a11, a12, a21, a22, r1, r2):
     det = a11 * a22 - a12 * a21
     if det == 0.0:  # only for the two opposite rows of a segment piece, whose multipliers are unused
@@ -429,7 +436,7 @@ def _solve2(a11, a12, a21, a22, r1, r2):
     return (r1 * a22 - a12 * r2) / det, (a11 * r2 - a21 * r1) / det
 
 
-@_jit(nt.UniTuple(f8, 2), *SHAPE, f8, f8, f8, f8, i8)
+@_inner
 def _world_grad(kind, cnt, row, c, s, bx, by, k):
     """World gradient nabla_z A_k = R grad phi_k(b)."""
     if kind == KIND_POLYGON:
@@ -447,7 +454,7 @@ def _world_grad(kind, cnt, row, c, s, bx, by, k):
     return c * gx - s * gy, s * gx + c * gy
 
 
-@_jit(nt.UniTuple(f8, 2), *SHAPE, f8, f8, f8, f8, f8, f8, A1)
+@_inner
 def _constraints(kind, cnt, row, px, py, c, s, zx, zy, out):
     """A_k(x, z) for every row k."""
     dx = zx - px
@@ -468,7 +475,7 @@ def _constraints(kind, cnt, row, px, py, c, s, zx, zy, out):
     return bx, by
 
 
-@_jit(nt.none, *SHAPE, f8, f8, f8, f8, i8, i8, f8, f8, A1)
+@_inner
 def _multipliers(kind, cnt, row, c, s, bx, by, feat, edge, tx, ty, out):
     """Multipliers with sum_k lambda_k nabla_z A_k = (tx, ty) on the active rows.
 
@@ -503,14 +510,14 @@ def _multipliers(kind, cnt, row, c, s, bx, by, feat, edge, tx, ty, out):
             out[k1] = max(l1, 0.0)
             out[k2] = max(l2, 0.0)
     else:
-        gx, gy = _world_grad(kind, cnt, row, c, s, bx, by, 0)
+        gx, gy = _world_grad(kind, cnt, row, c, s, bx, by, np.int64(0))
         out[0] = max((gx * tx + gy * ty) / (gx * gx + gy * gy), 0.0)
 
 
 # --------------------------------------------------------------------------------------------------
 # polygon - polygon
 # --------------------------------------------------------------------------------------------------
-@_jit(nt.none, i8, A1, f8, f8, f8, f8, A2, A2, A1)
+@_inner
 def _world_poly(cnt, row, px, py, c, s, V, N, off):
     for i in range(cnt):
         vx = row[POLY_V + 2 * i]
@@ -525,7 +532,7 @@ def _world_poly(cnt, row, px, py, c, s, V, N, off):
         off[i] = N[i, 0] * V[i, 0] + N[i, 1] * V[i, 1]
 
 
-@_jit(nt.UniTuple(f8, 3), f8, f8, f8, f8, f8, f8)
+@_inner
 def _point_segment(qx, qy, ax, ay, bx, by):
     ex = bx - ax
     ey = by - ay
@@ -540,7 +547,7 @@ def _point_segment(qx, qy, ax, ay, bx, by):
     return (qx - cx) ** 2 + (qy - cy) ** 2, cx, cy
 
 
-@_jit(nt.Tuple((f8, i8)), i8, A2, A1, i8, A2)
+@_inner
 def _best_axis(n, N, O, m, W):
     """Separating-axis test over one polygon's n edge normals N (offsets O) against the other's m world
     vertices W: the largest separation min_W n.w - o and its edge (the first on ties).
@@ -573,7 +580,7 @@ def _best_axis(n, N, O, m, W):
     return best, kbest
 
 
-@_jit(nt.none, f8, f8, f8, f8, f8, A1, A2, i8, i8)
+@_inner
 def _keep_smallest(q, wax, way, wbx, wby, tq, tw, k, kmax):
     """Insert a candidate (q, witness pair) into the first k entries of (tq, tw), kept sorted by q
     (stable: a later equal q goes after), at most kmax long."""
@@ -589,7 +596,7 @@ def _keep_smallest(q, wax, way, wbx, wby, tq, tw, k, kmax):
     tw[t, 0], tw[t, 1], tw[t, 2], tw[t, 3] = wax, way, wbx, wby
 
 
-@_jit(i8, i8, A2, i8, A2, f8, f8, f8, b1, A1, A2, I1, I1)
+@_inner
 def _vertex_edge_pairs(na, VA, nb, VB, ux, uy, lim, positive, tq, tw, cv, ce):
     """The vertex-segment pairs (a vertex of one polygon, an edge of the other) at distance <= lim,
     nearest first: the first ``len(tq)`` of them go to ``tq`` (squared distances) and ``tw`` (rows
@@ -646,7 +653,7 @@ def _vertex_edge_pairs(na, VA, nb, VB, ux, uy, lim, positive, tq, tw, cv, ce):
     return k
 
 
-@_jit(nt.Tuple((b1, f8, f8)), i8, A2, i8, A2, A1, f8)
+@_inner
 def _vertex_inside(n, V, m, N, O, tol):
     """The first of V's n vertices inside the polygon with m half-planes N . z <= O (within tol)."""
     for i in range(n):
@@ -660,10 +667,10 @@ def _vertex_inside(n, V, m, N, O, tol):
     return False, 0.0, 0.0
 
 
-@_jit(nt.Tuple((f8, f8)), i8, A2, i8, A2, A2, A1, A2, A1, f8)
+@_inner
 def _common_point(na, VA, nb, VB, NA, OA, NB, OB, tol):
     """A point in both (intersecting) polygons: a vertex of one inside the other, else an edge-edge
-    crossing. O(na nb): only when GJK left the overlap undecided (touching to roundoff)."""
+    crossing (O(na nb) in the worst case; the first vertex found inside ends it)."""
     found, zx, zy = _vertex_inside(na, VA, nb, NB, OB, tol)
     if not found:
         found, zx, zy = _vertex_inside(nb, VB, na, NA, OA, tol)
@@ -689,7 +696,7 @@ def _common_point(na, VA, nb, VB, NA, OA, NB, OB, tol):
     return 0.5 * (VA[0, 0] + VB[0, 0]), 0.5 * (VA[0, 1] + VB[0, 1])
 
 
-@_jit(nt.none, i8, A2, A2, A1, f8, f8, i8, f8, f8, f8, A1)
+@_inner
 def _poly_lambda(n, V, N, OFF, zx, zy, edge, tol, tx, ty, out):
     """sum_k lambda_k n_k = (tx, ty) over the rows active at z (an edge, or the two at a vertex)."""
     if edge < 0:
@@ -712,7 +719,7 @@ def _poly_lambda(n, V, N, OFF, zx, zy, edge, tol, tx, ty, out):
         out[edge] = max(N[edge, 0] * tx + N[edge, 1] * ty, 0.0)
 
 
-@_jit(nt.none, i8, A1, A1, f8, f8, i8, A1, A1, f8, f8, f8, f8, A1, A1, A1)
+@_inner
 def _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, lb):
     VA = np.empty((na, 2))
     NA = np.empty((na, 2))
@@ -763,7 +770,7 @@ def _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, 
             q, _, _ = _point_segment(VB[jb, 0], VB[jb, 1], VA[i, 0], VA[i, 1], VA[(i + 1) % na, 0], VA[(i + 1) % na, 1])
             up = min(up, q)
         lim = np.sqrt(up) * (1.0 + 1e-9) + 1e-12 * scale
-        if _vertex_edge_pairs(na, VA, nb, VB, bux, buy, lim, False, tq, tw, cv, ce) > 0:
+        if _vertex_edge_pairs(na, VA, nb, VB, bux, buy, lim, np.bool_(False), tq, tw, cv, ce) > 0:
             d2, zax, zay, zbx, zby = tq[0], tw[0, 0], tw[0, 1], tw[0, 2], tw[0, 3]
         if d2 <= (1e-15 * scale) ** 2:
             best = 0.0
@@ -772,13 +779,7 @@ def _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, 
         o[O_INT] = 1.0
         o[O_PEN] = -best
         o[O_U], o[O_U + 1] = bux, buy
-        st, _, _, gax, gay, gbx, gby = _gjk(bux, buy, scale, KIND_POLYGON, na, ra, pa, ca, sa, KIND_POLYGON, nb, rb,
-                                           pb, cb, sb)
-        if st == 2:
-            zx = 0.5 * (gax + gbx)
-            zy = 0.5 * (gay + gby)
-        else:
-            zx, zy = _common_point(na, VA, nb, VB, NA, OA, NB, OB, tol)
+        zx, zy = _common_point(na, VA, nb, VB, NA, OA, NB, OB, tol)
         o[O_PA], o[O_PA + 1], o[O_PB], o[O_PB + 1] = zx, zy, zx, zy
         o[O_NWIT] = 1.0
         o[O_W0A], o[O_W0A + 1], o[O_W0B], o[O_W0B + 1] = zx, zy, zx, zy
@@ -788,7 +789,7 @@ def _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, 
     uy = (zby - zay) / d
     # almost-active pieces: h = min over vertex-segment pairs of their squared distance, each C^1 in the
     # poses; the MAX_PIECES nearest within d + lookahead are returned with their own value and gradient
-    npc = min(_vertex_edge_pairs(na, VA, nb, VB, ux, uy, d + lookahead + tol, True, tq, tw, cv, ce), MAX_PIECES)
+    npc = min(_vertex_edge_pairs(na, VA, nb, VB, ux, uy, d + lookahead + tol, np.bool_(True), tq, tw, cv, ce), MAX_PIECES)
     for t in range(npc):
         q = tq[t]
         wax, way, wbx, wby = tw[t, 0], tw[t, 1], tw[t, 2], tw[t, 3]
@@ -878,7 +879,7 @@ def _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, 
 # --------------------------------------------------------------------------------------------------
 # pairs with a strictly convex shape
 # --------------------------------------------------------------------------------------------------
-@_jit(i8, *SHAPE, f8, f8, i8, i8)
+@_inner
 def _kink_edge(kind, cnt, row, c, s, f_lo, f_hi):
     """Index of the polygon edge between support vertices f_lo and f_hi (adjacent), else -1."""
     if kind != KIND_POLYGON or f_lo == f_hi:
@@ -890,7 +891,7 @@ def _kink_edge(kind, cnt, row, c, s, f_lo, f_hi):
     return -1
 
 
-@_jit(nt.Tuple((i8, f8, f8)), *SHAPE, f8, f8, f8, f8)
+@_inner
 def _edge_toward(kind, cnt, row, c, s, ux, uy):
     """The polygon edge whose world outward normal is closest to (ux, uy), and that normal's angle."""
     best = -_INF
@@ -908,7 +909,7 @@ def _edge_toward(kind, cnt, row, c, s, ux, uy):
 KINK_DPSI = 1e-8
 
 
-@_jit(nt.Tuple((b1, f8)), f8, *POSED, *POSED)
+@_inner
 def _kink_certificate(psi0, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb):
     """Is the maximum of f at the polygon edge kink next to psi0 (a polygon edge faces the other set)?
 
@@ -955,7 +956,7 @@ def _kink_certificate(psi0, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb):
     return False, psi0
 
 
-@_jit(f8, A2, A2, i8, i8)
+@_inner
 def _arc_bound(U, Q, i, j):
     """Lower bound of H(u) = h_{A-B}(u) for u on the arc from U[i] to U[j] (counter-clockwise, < pi/2),
     given the support points Q of A - B there: H(u) >= max(u.q_i, u.q_j) on the arc (both points lie in
@@ -977,7 +978,7 @@ def _arc_bound(U, Q, i, j):
     return lb
 
 
-@_jit(nt.none, A2, A2, A1, i8, f8, f8, *POSED, *POSED)
+@_inner
 def _probe(U, Q, H, i, ux, uy, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb):
     """Support point of A - B in direction u and H(u) = u . q, stored at index i."""
     ax, ay, _, _ = _support(ka, na, ra, pa[0], pa[1], ca, sa, ux, uy)
@@ -989,11 +990,12 @@ def _probe(U, Q, H, i, ux, uy, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb):
     H[i] = ux * (ax - bx) + uy * (ay - by)
 
 
+_PEN_TOL = 1e-12  # branch and bound gap (x size) before the Newton polish
 _C8 = np.cos(2.0 * np.pi * np.arange(8) / 8)
 _S8 = np.sin(2.0 * np.pi * np.arange(8) / 8)
 
 
-@_jit(nt.Tuple((f8, f8, f8, b1)), *POSED, *POSED, f8)
+@_inner
 def _penetration(ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb, scale):
     """Penetration depth min_u H(u), H(u) = h_A(u) + h_B(-u) (the support function of A - B, whose
     boundary the origin's nearest point lies on): (depth, u, certified).
@@ -1007,17 +1009,17 @@ def _penetration(ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb, scale):
     Q = np.empty((_NDIR, 2))
     H = np.empty(_NDIR)
     LB = np.empty(_NDIR)
-    n = 8
+    n = np.int64(8)  # (np.int64: not a literal-typed index into _arc_bound)
     for i in range(n):
         _probe(U, Q, H, i, _C8[i], _S8[i], ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
     for i in range(n):
         LB[i] = _arc_bound(U, Q, i, (i + 1) % n)
-    tol = 1e-12 * scale
+    tol = _PEN_TOL * scale
     certified = False
-    ib = 0
+    ib = np.int64(0)
     while True:
-        ib = 0
-        il = 0
+        ib = np.int64(0)
+        il = np.int64(0)
         for k in range(n):
             if H[k] < H[ib]:
                 ib = k
@@ -1058,21 +1060,27 @@ def _penetration(ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb, scale):
         LB[il + 1] = _arc_bound(U, Q, il + 1, il + 2 if il + 2 < n else 0)
     ux, uy, depth = U[ib, 0], U[ib, 1], H[ib]
     psi0 = np.arctan2(uy, ux)
-    _, _, best, _, _ = _refine(psi0, 1e-6, scale, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
+    # the polish starts with a step of a quarter of the narrower neighbouring arc (the minimum lies
+    # within one of them)
+    step = _INF
+    for k in (ib - 1 if ib > 0 else n - 1, ib + 1 if ib + 1 < n else 0):
+        step = min(step, abs(np.arctan2(ux * U[k, 1] - uy * U[k, 0], ux * U[k, 0] + uy * U[k, 1])))
+    _, _, best, it, _ = _refine(psi0, max(0.25 * step, 1e-12), scale, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
     f, _, _, _, _, _, _, _, _ = _eval(best, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
     if -f < depth:
         depth = -f
         ux = np.cos(best)
         uy = np.sin(best)
-    return max(depth, 0.0), ux, uy, certified
+    return max(depth, 0.0), ux, uy, certified, n + it
 
 
-@_jit(nt.none, *POSED, *POSED, f8, f8, f8, f8, A1)
+@_inner
 def _intersecting(ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb, zax, zay, zbx, zby, o):
     """Overlap (touching included): h = 0, a common point, and the penetration depth (exact, see
     :func:`_penetration`) with its direction in ``O_U``."""
     scale = ra[RADIUS] + rb[RADIUS]
-    pen, ux, uy, certified = _penetration(ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb, scale)
+    pen, ux, uy, certified, evals = _penetration(ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb, scale)
+    o[O_ITERS] = evals
     o[O_DIST] = 0.0
     o[O_H] = 0.0
     o[O_INT] = 1.0
@@ -1087,8 +1095,11 @@ def _intersecting(ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb, zax, zay, zbx,
     o[O_W0A], o[O_W0A + 1], o[O_W0B], o[O_W0B + 1] = mx, my, mx, my
 
 
-@_jit(nt.none, *SHAPE, A1, *SHAPE, A1, f8, A1, A1, A1, A1, A1, A1)
+@_inner
 def _convex_pair(ka, na, ra, pa, kb, nb, rb, pb, scale, warm, o, la, lb, ca_, cb_):
+    """A pair with a strictly convex shape (module docstring): the separated result into o, la, lb and
+    the constraint values ca_, cb_; or, when the sets touch or overlap, only (True, a common point as
+    z_a, z_b) for :func:`_intersecting` (called once, by the caller)."""
     ca = np.cos(pa[2])
     sa = np.sin(pa[2])
     cb = np.cos(pb[2])
@@ -1125,8 +1136,7 @@ def _convex_pair(ka, na, ra, pa, kb, nb, rb, pb, scale, warm, o, la, lb, ca_, cb
             have = True
             step0 = 0.02
         elif status == 2:
-            _intersecting(ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb, zax, zay, zbx, zby, o)
-            return
+            return True, zax, zay, zbx, zby
         else:
             # undecided (extremely close): refine from -v and decide by the sign of the maximum
             psi0 = np.arctan2(-vy, -vx)
@@ -1200,11 +1210,9 @@ def _convex_pair(ka, na, ra, pa, kb, nb, rb, pb, scale, warm, o, la, lb, ca_, cb
         if status != 0 or f <= 0.0:
             st, vx, vy, zax, zay, zbx, zby = _gjk(np.cos(best), np.sin(best), scale, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
             if st != 1:
-                _intersecting(ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb, zax, zay, zbx, zby, o)
-                return
+                return True, zax, zay, zbx, zby
         if f <= 0.0:
-            _intersecting(ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb, ax, ay, ax, ay, o)
-            return
+            return True, ax, ay, ax, ay
     ux = np.cos(best)
     uy = np.sin(best)
     if edge_a >= 0 or edge_b >= 0 or edge_a == -2:
@@ -1233,12 +1241,13 @@ def _convex_pair(ka, na, ra, pa, kb, nb, rb, pb, scale, warm, o, la, lb, ca_, cb
         edge_a = -1
     _multipliers(ka, na, ra, ca, sa, bax, bay, fa, edge_a, -2.0 * sx, -2.0 * sy, la)
     _multipliers(kb, nb, rb, cb, sb, bbx, bby, fb, edge_b, 2.0 * sx, 2.0 * sy, lb)
+    return False, 0.0, 0.0, 0.0, 0.0
 
 
 # --------------------------------------------------------------------------------------------------
 # batch driver
 # --------------------------------------------------------------------------------------------------
-@_jit(nt.none, A1, A1, A1)
+@_inner
 def _grad_rows(o, pa, pb):
     """Envelope gradients of h (Danskin): grad_{x_a} h = sum_k lambda_k grad_x A_k(x_a, z_a*)
     = (-2 d u, 2 d cross(u, z_a - p_a)) and likewise for b, per witness pair."""
@@ -1265,7 +1274,7 @@ def _grad_rows(o, pa, pb):
         o[base + 5] = -2.0 * d * (ux * rby - uy * rbx)
 
 
-@_jit(i8, A1, i8, A1)
+@_inner
 def _insert_piece(o, m, tmp):
     """Insert the piece (h_k = tmp[O_H], gradients tmp[O_GRAD : O_GRAD + 6]) into the first m pieces of
     o, kept sorted by h_k (a later equal one after) and at most MAX_PIECES long; returns the new count."""
@@ -1284,7 +1293,7 @@ def _insert_piece(o, m, tmp):
     return min(m + 1, MAX_PIECES)
 
 
-@_jit(nt.none, *SHAPE, A1, *SHAPE, A1, b1, f8, f8, A1)
+@_inner
 def _mixed_pieces(kp, np_, rp, pp, kc, nc, rc, pc, poly_is_a, scale, lookahead, o):
     """Almost-active pieces of a polygon / strictly convex pair: h = min over the polygon's edges of
     the squared distance from the convex shape to that edge (a segment), each piece C^1 in the poses
@@ -1293,6 +1302,8 @@ def _mixed_pieces(kp, np_, rp, pp, kc, nc, rc, pc, poly_is_a, scale, lookahead, 
     d = o[O_DIST]
     c = np.cos(pp[2])
     s = np.sin(pp[2])
+    kpoly = np.int64(KIND_POLYGON)  # (np.int64: no literal-typed specialisation of _convex_pair)
+    two = np.int64(2)
     seg = np.zeros(rp.shape[0])
     tmp = np.zeros(NOUT)
     la = np.zeros(MAX_R)
@@ -1311,7 +1322,7 @@ def _mixed_pieces(kp, np_, rp, pp, kc, nc, rc, pc, poly_is_a, scale, lookahead, 
         qx, qy = o[O_PA], o[O_PA + 1]
     zc = ux * qx + uy * qy  # min over the convex shape (B) of u . b, or max over it (A) of u . a
     rc_r = rc[RADIUS]
-    npc = 0
+    npc = np.int64(0)
     for e in range(np_):
         e2 = (e + 1) % np_
         v0x = rp[POLY_V + 2 * e]
@@ -1353,18 +1364,20 @@ def _mixed_pieces(kp, np_, rp, pp, kc, nc, rc, pc, poly_is_a, scale, lookahead, 
         if warm[0] == 0.0 and warm[1] == 0.0:
             warm[0], warm[1] = ux, uy
         if poly_is_a:
-            _convex_pair(KIND_POLYGON, 2, seg, pp, kc, nc, rc, pc, scale, warm, tmp, la, lb, cn, cm)
+            inter, _, _, _, _ = _convex_pair(kpoly, two, seg, pp, kc, nc, rc, pc, scale, warm, tmp, la, lb, cn, cm)
+        else:
+            inter, _, _, _, _ = _convex_pair(kc, nc, rc, pc, kpoly, two, seg, pp, scale, warm, tmp, la, lb, cn, cm)
+        if inter or tmp[O_DIST] > d + lookahead:
+            continue
+        if poly_is_a:
             _grad_rows(tmp, pp, pc)
         else:
-            _convex_pair(kc, nc, rc, pc, KIND_POLYGON, 2, seg, pp, scale, warm, tmp, la, lb, cn, cm)
             _grad_rows(tmp, pc, pp)
-        if tmp[O_INT] > 0.5 or tmp[O_DIST] > d + lookahead:
-            continue
         npc = _insert_piece(o, npc, tmp)
     o[O_NPIECE] = npc
 
 
-@_jit(nt.none, *SHAPE, A1, *SHAPE, A1, A1, f8, A1, A1, A1, A1, A1, A2)
+@_inner
 def _pair(ka, na, ra, xa, kb, nb, rb, xb, warm, lookahead, o, la, lb, con_a, con_b, loc):
     """One pair into its output row ``o`` (NOUT), multipliers and constraint values (MAX_R each).
 
@@ -1396,8 +1409,9 @@ def _pair(ka, na, ra, xa, kb, nb, rb, xb, warm, lookahead, o, la, lb, con_a, con
         _constraints(ka, na, ra, pa[0], pa[1], ca, sa, o[O_PA], o[O_PA + 1], con_a)
         _constraints(kb, nb, rb, pb[0], pb[1], cb, sb, o[O_PB], o[O_PB + 1], con_b)
     else:
-        _convex_pair(ka, na, ra, pa, kb, nb, rb, pb, scale, warm, o, la, lb, con_a, con_b)
-        if o[O_INT] > 0.5:
+        inter, zax, zay, zbx, zby = _convex_pair(ka, na, ra, pa, kb, nb, rb, pb, scale, warm, o, la, lb, con_a, con_b)
+        if inter:
+            _intersecting(ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb, zax, zay, zbx, zby, o)
             for k in range(MAX_R):
                 la[k] = 0.0
                 lb[k] = 0.0
@@ -1406,9 +1420,9 @@ def _pair(ka, na, ra, xa, kb, nb, rb, xb, warm, lookahead, o, la, lb, con_a, con
     _grad_rows(o, pa, pb)
     if lookahead > 0.0 and o[O_INT] < 0.5 and (ka == KIND_POLYGON) != (kb == KIND_POLYGON):
         if ka == KIND_POLYGON:
-            _mixed_pieces(ka, na, ra, pa, kb, nb, rb, pb, True, scale, lookahead, o)
+            _mixed_pieces(ka, na, ra, pa, kb, nb, rb, pb, np.bool_(True), scale, lookahead, o)
         else:
-            _mixed_pieces(kb, nb, rb, pb, ka, na, ra, pa, False, scale, lookahead, o)
+            _mixed_pieces(kb, nb, rb, pb, ka, na, ra, pa, np.bool_(False), scale, lookahead, o)
     # back to the world frame: the points (gradients, pieces and constraint values are relative)
     nw = 2 if o[O_NWIT] > 1.5 else 1
     for c in (O_PA, O_PB, O_W0A, O_W0B):
@@ -1440,7 +1454,7 @@ COORD_MAX = 1e9  # m: the supported |px|, |py| (convex_nav.geometry.COORD_MAX)
 E_OK, E_POSE_NAN, E_POSE_RANGE, E_PAIR_RANGE, E_PAIR_SELF = 0, 1, 2, 3, 4
 
 
-@_jit(i8, A1)
+@_inner
 def _check_pose(x):
     if not (np.isfinite(x[0]) and np.isfinite(x[1]) and np.isfinite(x[2])):
         return E_POSE_NAN

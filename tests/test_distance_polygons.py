@@ -474,8 +474,8 @@ def test_polygon_pieces_are_the_vertex_edge_pairs_within_the_lookahead(A, B, xa,
     got = res.pieces[0, :k]
     np.testing.assert_allclose(np.sqrt(got[:, 0]), [v for v, _ in inside[:k]], atol=1e-9 * L)
     step = 1e-6 * L
-    for row in got:
-        key = min(inside[:k], key=lambda t: abs(t[0] - math.sqrt(row[0])))[1]
+
+    def central(key):
         fd = np.zeros(6)
         for c in range(6):
             dx = np.zeros(3)
@@ -485,4 +485,13 @@ def test_polygon_pieces_are_the_vertex_edge_pairs_within_the_lookahead(A, B, xa,
             else:
                 hp, hm = pieces(xa, xb + dx)[key], pieces(xa, xb - dx)[key]
             fd[c] = (hp ** 2 - hm ** 2) / (2 * dx[c % 3])
-        np.testing.assert_allclose(row[1:7], fd, atol=1e-5 * 2 * max(d, 1e-3 * L) * max(1.0, L))
+        return fd
+
+    tol = 1e-5 * 2 * max(d, 1e-3 * L) * max(1.0, L)
+    for row in got:
+        # the pairs at this row's value (equal values -- parallel edges -- belong to different pairs,
+        # with different gradients): the row's gradient must be one of theirs
+        near = min(abs(v - math.sqrt(row[0])) for v, _ in inside[:k])
+        keys = [key for v, key in inside[:k] if abs(v - math.sqrt(row[0])) <= near + 1e-9 * L]
+        errs = [np.max(np.abs(row[1:7] - central(key))) for key in keys]
+        assert min(errs) <= tol, (row, errs)
