@@ -39,17 +39,17 @@ bench: $(VENV)/.installed
 # The oldest and newest PettingZoo / Gymnasium (and numba / numpy) the pins in pyproject.toml allow, each
 # in its own small venv, through the PettingZoo API tests and the registration tests (not the whole suite;
 # PettingZoo 1.24 has no environment registry, so the oldest job skips the test that uses one).
-COMPAT_OLDEST := "pettingzoo==1.24.3" "gymnasium==1.0.0" "numba==0.60.0" "numpy==1.26.4"
-COMPAT_NEWEST := "pettingzoo==1.28.0" "gymnasium==1.4.0"
+COMPAT_OLDEST := pettingzoo==1.24.3 gymnasium==1.0.0 numba==0.60.0 numpy==1.26.4
+COMPAT_NEWEST := pettingzoo==1.28.0 gymnasium==1.4.0
 COMPAT_TESTS := tests/test_env.py tests/test_shield_env.py tests/test_packaging.py
-COMPAT_DEPS := "pytest>=8" "hypothesis>=6.100" "pytest-xdist>=3" "cloudpickle>=3"
+COMPAT_DEPS := 'pytest>=8' 'hypothesis>=6.100' 'pytest-xdist>=3' 'cloudpickle>=3'
 
 compat:
 	for which in oldest newest; do \
 	  if [ $$which = oldest ]; then pins='$(COMPAT_OLDEST)'; else pins='$(COMPAT_NEWEST)'; fi; \
 	  v=.venv-compat-$$which; \
 	  $(PYTHON) -m venv $$v && $$v/bin/python -m pip install -q --upgrade pip && \
-	  eval $$v/bin/python -m pip install -q -e . $(COMPAT_DEPS) $$pins && \
+	  $$v/bin/python -m pip install -q -e . $(COMPAT_DEPS) $$pins && \
 	  $$v/bin/python -c "import numba, numpy, pettingzoo, gymnasium; print('compat $$which:', 'pettingzoo', pettingzoo.__version__, 'gymnasium', gymnasium.__version__, 'numba', numba.__version__, 'numpy', numpy.__version__)" && \
 	  if [ $$which = oldest ]; then skip="--deselect tests/test_env.py::test_aec_module_and_registry"; else skip=""; fi; \
 	  NUMBA_CACHE_DIR=$$v/numba-cache $$v/bin/python -m pytest -q -n 2 -p no:cacheprovider $$skip $(COMPAT_TESTS) || exit 1; \

@@ -14,7 +14,7 @@ from convex_nav import env_v0
 
 def test_missing_registry_is_skipped_with_a_warning(monkeypatch):
     """PettingZoo < 1.27 has no ``pettingzoo.register``: a warning, False, nothing raised."""
-    monkeypatch.delattr(pettingzoo, "register")
+    monkeypatch.delattr(pettingzoo, "register", raising=False)
     with pytest.warns(RuntimeWarning, match="registry is not available"):
         assert env_v0.register_envs() is False
 
@@ -23,8 +23,9 @@ def test_incompatible_registry_is_skipped_with_a_warning(monkeypatch):
     def broken(*args, **kwargs):
         raise TypeError("register() got an unexpected keyword argument 'kwargs'")
 
-    monkeypatch.setattr(pettingzoo, "register", broken)
-    monkeypatch.setattr(pettingzoo, "parallel_registry", {})
+    monkeypatch.setattr(pettingzoo, "register", broken, raising=False)
+    monkeypatch.setattr(pettingzoo, "parallel_registry", {}, raising=False)
+    monkeypatch.setattr(pettingzoo, "aec_registry", {}, raising=False)
     with pytest.warns(RuntimeWarning, match="registering the convex_nav"):
         assert env_v0.register_envs() is False
 
@@ -33,7 +34,8 @@ def test_import_without_a_registry_in_a_fresh_process():
     """``import convex_nav`` with a PettingZoo that lacks the registry (as 1.26.1, which AgileRL pins)."""
     code = (
         "import warnings, pettingzoo\n"
-        "del pettingzoo.register\n"
+        "if hasattr(pettingzoo, 'register'):\n"
+        "    del pettingzoo.register\n"
         "with warnings.catch_warnings(record=True) as w:\n"
         "    warnings.simplefilter('always')\n"
         "    import convex_nav\n"
