@@ -564,23 +564,21 @@ def signed_distance(shape_a, pose_a, shape_b, pose_b, grid: int = 720) -> tuple[
     """(max_psi f(psi), psi*): the distance when the sets are apart, minus the penetration depth when
     they overlap (f is the separation along u; sup over directions = signed distance for convex sets).
 
-    Every local maximum of f among ``grid`` directions is bracketed and the root of f' (or its jump, at
-    a polygon edge) found by Brent's method; f is evaluated there. f' is continuous except at polygon
-    kinks, where a sign change is the maximum itself, so the root solve is exact to roundoff in psi and
-    f, flat at its maximum, to roundoff in value."""
+    f' is evaluated on ``grid`` directions and every down-crossing of f' (a local maximum of f between
+    two neighbours) is solved by Brent's method; f is evaluated there. f' is continuous except at
+    polygon kinks, where its jump from + to - is the maximum itself, so the root solve is exact to
+    roundoff in psi and f, flat at its maximum, to roundoff in value."""
     from scipy.optimize import brentq
 
-    ts = np.linspace(-math.pi, math.pi, grid, endpoint=False)
-    h = ts[1] - ts[0]
-    vals = np.array([_sep_and_slope(shape_a, pose_a, shape_b, pose_b, t)[0] for t in ts])
+    ts = np.linspace(-math.pi, math.pi, grid + 1)
+    fg = [_sep_and_slope(shape_a, pose_a, shape_b, pose_b, t) for t in ts]
+    g = lambda t: _sep_and_slope(shape_a, pose_a, shape_b, pose_b, t)[1]  # noqa: E731
     best, best_t = -math.inf, 0.0
-    for i in np.flatnonzero((vals >= np.roll(vals, 1)) & (vals >= np.roll(vals, -1))):
-        lo, hi = ts[i] - h, ts[i] + h
-        g = lambda t: _sep_and_slope(shape_a, pose_a, shape_b, pose_b, t)[1]  # noqa: E731
-        glo, ghi = g(lo), g(hi)
+    for i in range(grid):
         cands = [ts[i]]
-        if glo > 0 > ghi:
-            cands.append(brentq(g, lo, hi, xtol=1e-16, rtol=4 * np.finfo(float).eps, maxiter=200))
+        if fg[i][1] > 0 >= fg[i + 1][1]:
+            cands.append(ts[i + 1] if fg[i + 1][1] == 0 else
+                         brentq(g, ts[i], ts[i + 1], xtol=1e-16, rtol=4 * np.finfo(float).eps, maxiter=200))
         for t in cands:
             f = _sep_and_slope(shape_a, pose_a, shape_b, pose_b, t)[0]
             if f > best:

@@ -538,12 +538,13 @@ def _point_segment(qx, qy, ax, ay, bx, by):
     ey = by - ay
     ee = ex * ex + ey * ey
     t = ((qx - ax) * ex + (qy - ay) * ey) / ee
-    if t < 0.0:
-        t = 0.0
-    elif t > 1.0:
-        t = 1.0
-    cx = ax + t * ex
-    cy = ay + t * ey
+    if t <= 0.0:
+        cx, cy = ax, ay
+    elif t >= 1.0:
+        cx, cy = bx, by  # the end point itself (ax + (bx - ax) may round off it)
+    else:
+        cx = ax + t * ex
+        cy = ay + t * ey
     return (qx - cx) ** 2 + (qy - cy) ** 2, cx, cy
 
 
@@ -651,6 +652,14 @@ def _vertex_edge_pairs(na, VA, nb, VB, ux, uy, lim, positive, tq, tw, cv, ce):
                     _keep_smallest(q, cx, cy, V[i, 0], V[i, 1], tq, tw, min(k, kmax), kmax)
                 k += 1
     return k
+
+
+@_inner
+def _is_vertex(n, V, x, y):
+    for i in range(n):
+        if V[i, 0] == x and V[i, 1] == y:
+            return True
+    return False
 
 
 @_inner
@@ -770,8 +779,19 @@ def _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, 
             q, _, _ = _point_segment(VB[jb, 0], VB[jb, 1], VA[i, 0], VA[i, 1], VA[(i + 1) % na, 0], VA[(i + 1) % na, 1])
             up = min(up, q)
         lim = np.sqrt(up) * (1.0 + 1e-9) + 1e-12 * scale
-        if _vertex_edge_pairs(na, VA, nb, VB, bux, buy, lim, np.bool_(False), tq, tw, cv, ce) > 0:
-            d2, zax, zay, zbx, zby = tq[0], tw[0, 0], tw[0, 1], tw[0, 2], tw[0, 3]
+        nfound = _vertex_edge_pairs(na, VA, nb, VB, bux, buy, lim, np.bool_(False), tq, tw, cv, ce)
+        if nfound > 0:
+            # a vertex-vertex nearest pair tied (to roundoff) with a vertex-edge pair whose foot is inside
+            # the edge: the latter, whose direction is that edge's normal exactly (stationarity holds there)
+            t0 = 0
+            if _is_vertex(na, VA, tw[0, 0], tw[0, 1]) and _is_vertex(nb, VB, tw[0, 2], tw[0, 3]):
+                for t in range(1, min(nfound, MAX_PIECES)):
+                    if tq[t] > tq[0] * (1.0 + 1e-12):
+                        break
+                    if not (_is_vertex(na, VA, tw[t, 0], tw[t, 1]) and _is_vertex(nb, VB, tw[t, 2], tw[t, 3])):
+                        t0 = t
+                        break
+            d2, zax, zay, zbx, zby = tq[t0], tw[t0, 0], tw[t0, 1], tw[t0, 2], tw[t0, 3]
         if d2 <= (1e-15 * scale) ** 2:
             best = 0.0
     if best <= 0.0:

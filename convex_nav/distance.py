@@ -397,10 +397,16 @@ def _batch_error(code: int, at: int, n: int, X: Array) -> str:
 
 
 def _pose(value: ArrayLike, name: str) -> Array:
-    if (type(value) is np.ndarray and value.dtype == np.float64 and value.shape == (3,)
-            and value.flags.c_contiguous and value.flags.writeable):
-        return value
+    if type(value) is np.ndarray and value.dtype == np.float64 and value.shape == (3,):
+        return value  # (a strided or read-only one is copied on the TypeError of the kernel's signature)
     return as_pose(value, name)
+
+
+def _shape_row(shape: Any, name: str) -> tuple[int, int, Array]:
+    try:
+        return shape._kernel  # every Shape has one (built once); anything else has not
+    except AttributeError:
+        raise ValueError(f"{name}: expected a convex_nav.geometry.Shape, got {type(shape).__name__}") from None
 
 
 def min_distance(shape_a: Shape, pose_a: ArrayLike, shape_b: Shape, pose_b: ArrayLike,
@@ -408,10 +414,8 @@ def min_distance(shape_a: Shape, pose_a: ArrayLike, shape_b: Shape, pose_b: Arra
     """Minimum distance, witness points and multipliers between ``shape_a`` at ``pose_a`` and
     ``shape_b`` at ``pose_b`` (poses ``(px, py, theta)``). ``warm_start``: a previous result (or its
     ``direction``) for the same pair."""
-    if not isinstance(shape_a, Shape):
-        raise ValueError(f"shape_a: expected a convex_nav.geometry.Shape, got {type(shape_a).__name__}")
-    if not isinstance(shape_b, Shape):
-        raise ValueError(f"shape_b: expected a convex_nav.geometry.Shape, got {type(shape_b).__name__}")
+    ka, na, ra = _shape_row(shape_a, "shape_a")
+    kb, nb, rb = _shape_row(shape_b, "shape_b")
     xa = _pose(pose_a, "pose_a")
     xb = _pose(pose_b, "pose_b")
     wx = wy = 0.0
@@ -423,10 +427,12 @@ def min_distance(shape_a: Shape, pose_a: ArrayLike, shape_b: Shape, pose_b: Arra
             if d.shape != (2,):
                 raise ValueError(f"warm_start: expected a DistanceResult or a direction of shape (2,), got {d.shape}")
         wx, wy = float(d[0]), float(d[1])
-    ka, na, ra = shape_a._kernel
-    kb, nb, rb = shape_b._kernel
     buf = np.empty((5, _NCOL))
-    code = K.pair_distance(ka, na, ra, xa, kb, nb, rb, xb, wx, wy, 0.0, buf)
+    try:
+        code = K.pair_distance(ka, na, ra, xa, kb, nb, rb, xb, wx, wy, 0.0, buf)
+    except TypeError:  # a non-contiguous or read-only pose array: the signature takes C-contiguous, writable
+        xa, xb = np.array(xa), np.array(xb)
+        code = K.pair_distance(ka, na, ra, xa, kb, nb, rb, xb, wx, wy, 0.0, buf)
     if code:
         name, x = ("pose_a", xa) if code < 20 else ("pose_b", xb)
         raise ValueError(_pose_error(code % 10, name, x))

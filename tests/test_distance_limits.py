@@ -259,3 +259,24 @@ def test_polygon_vertices_helper_is_convex_at_64():
     v = polygon_vertices(64, np.full(64, 2 * np.pi / 64), 1.0, 3.0, 0.2, np.zeros(2))
     assert ConvexPolygon(v).num_constraints == 64
     assume(True)
+
+
+def test_readme_distances_snippet_runs():
+    """The README's "Distances" snippet: the redundant disc is dropped, the answers match the references."""
+    import contextlib
+    import io
+    import re
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    block = next(b for b in re.findall(r"```python\n(.*?)```", text, re.S) if "DiscIntersection(" in b)
+    ns: dict = {}
+    with contextlib.redirect_stdout(io.StringIO()):
+        exec(compile(block, "README.md", "exec"), ns)
+    assert ns["ring"].dropped == (1,) and ns["ring"].num_constraints == 1
+    P = ConvexPolygon.regular(64, 1.0)
+    exact = ref.signed_distance(P, np.array([0.0, 0.0, 0.1]), ns["ring"], np.array([3.0, 0.5, 0.0]))[0]
+    assert ns["res"].distance == pytest.approx(exact, abs=1e-13)
+    ov = ns["overlap"]
+    assert ov.intersecting and ov.penetration == pytest.approx(
+        ref.penetration(Ellipse(1.2, 0.7), np.zeros(3), Ellipse(1.5, 1.0), np.array([1.0, 0.3, 0.4])), rel=1e-9)
