@@ -1091,6 +1091,21 @@ def _penetration(ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb, scale):
         depth = -f
         ux = np.cos(best)
         uy = np.sin(best)
+    # a minimum at a kink of H (a polygon's edge normal: the overlap is least along it) is that normal
+    # exactly: probe the polygons' edge normals nearest the best direction
+    for side in range(2):
+        if side == 0 and ka == KIND_POLYGON:
+            _, nx, ny = _edge_toward(ka, na, ra, ca, sa, ux, uy)
+        elif side == 1 and kb == KIND_POLYGON:
+            _, nx, ny = _edge_toward(kb, nb, rb, cb, sb, -ux, -uy)
+            nx, ny = -nx, -ny
+        else:
+            continue
+        ax, ay, _, _ = _support(ka, na, ra, pa[0], pa[1], ca, sa, nx, ny)
+        bx, by, _, _ = _support(kb, nb, rb, pb[0], pb[1], cb, sb, -nx, -ny)
+        h = nx * (ax - bx) + ny * (ay - by)
+        if h < depth:
+            depth, ux, uy = h, nx, ny
     return max(depth, 0.0), ux, uy, certified, n + it
 
 

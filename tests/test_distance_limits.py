@@ -12,8 +12,14 @@ import tracemalloc
 
 import numpy as np
 import pytest
-from conftest import check_result, convex_polygons, length_scale, poses, polygon_vertices
-from hypothesis import assume, given, settings
+from conftest import (
+    check_result,
+    convex_polygons,
+    length_scale,
+    polygon_vertices,
+    poses,
+)
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from benchmarks import _reference as ref
@@ -258,7 +264,6 @@ def test_polygon_vertices_helper_is_convex_at_64():
     """The conftest generator makes valid 64-gons (a guard for the strategies above)."""
     v = polygon_vertices(64, np.full(64, 2 * np.pi / 64), 1.0, 3.0, 0.2, np.zeros(2))
     assert ConvexPolygon(v).num_constraints == 64
-    assume(True)
 
 
 def test_readme_distances_snippet_runs():
