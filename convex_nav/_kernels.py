@@ -64,6 +64,9 @@ SHAPE = (i8, i8, A1)  # kind, count, packed row
 POSED = (i8, i8, A1, A1, f8, f8)  # kind, count, row, pose (3,), cos, sin
 
 
+# array sizes pass through np.int64 (a literal size is a specialisation of numpy's allocation code of its own)
+_i8 = np.int64
+
 # kernels called only from other kernels: no CPython wrapper to generate (compile time)
 _inner = njit(cache=True, no_cpython_wrapper=True)
 
@@ -730,11 +733,11 @@ def _poly_lambda(n, V, N, OFF, zx, zy, edge, tol, tx, ty, out):
 
 @_inner
 def _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, lb):
-    VA = np.empty((na, 2))
-    NA = np.empty((na, 2))
+    VA = np.empty((na, _i8(2)))
+    NA = np.empty((na, _i8(2)))
     OA = np.empty(na)
-    VB = np.empty((nb, 2))
-    NB = np.empty((nb, 2))
+    VB = np.empty((nb, _i8(2)))
+    NB = np.empty((nb, _i8(2)))
     OB = np.empty(nb)
     _world_poly(na, ra, pa[0], pa[1], ca, sa, VA, NA, OA)
     _world_poly(nb, rb, pb[0], pb[1], cb, sb, VB, NB, OB)
@@ -749,8 +752,8 @@ def _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, 
         la[k] = 0.0
         lb[k] = 0.0
     tol = 1e-10 * scale
-    tq = np.empty(MAX_PIECES)
-    tw = np.empty((MAX_PIECES, 4))
+    tq = np.empty(_i8(MAX_PIECES))
+    tw = np.empty((_i8(MAX_PIECES), _i8(4)))
     cv = np.empty(max(na, nb), np.int64)
     ce = np.empty(max(na, nb), np.int64)
     # exact distance over vertex-edge pairs when the separating axis says apart (a distance of 0 then
@@ -838,13 +841,13 @@ def _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, 
         v = ux * VB[j, 0] + uy * VB[j, 1]
         if v < bmin:
             bmin = v
-    fa = np.empty(2, np.int64)
+    fa = np.empty(_i8(2), np.int64)
     nfa = 0
     for i in range(na):
         if ux * VA[i, 0] + uy * VA[i, 1] >= amax - tol and nfa < 2:
             fa[nfa] = i
             nfa += 1
-    fb = np.empty(2, np.int64)
+    fb = np.empty(_i8(2), np.int64)
     nfb = 0
     for j in range(nb):
         if ux * VB[j, 0] + uy * VB[j, 1] <= bmin + tol and nfb < 2:
@@ -1025,10 +1028,10 @@ def _penetration(ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb, scale):
     bound's minimiser) until the best sampled H is within 1e-12 x the size of the least bound -- a
     certificate of the global minimum. The best direction is then polished by the safeguarded Newton
     iteration of :func:`_refine` on f = -H (its local maximum), which settles the last digits."""
-    U = np.empty((_NDIR, 2))
-    Q = np.empty((_NDIR, 2))
-    H = np.empty(_NDIR)
-    LB = np.empty(_NDIR)
+    U = np.empty((_i8(_NDIR), _i8(2)))
+    Q = np.empty((_i8(_NDIR), _i8(2)))
+    H = np.empty(_i8(_NDIR))
+    LB = np.empty(_i8(_NDIR))
     n = np.int64(8)  # (np.int64: not a literal-typed index into _arc_bound)
     for i in range(n):
         _probe(U, Q, H, i, _C8[i], _S8[i], ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
@@ -1340,17 +1343,17 @@ def _mixed_pieces(kp, np_, rp, pp, kc, nc, rc, pc, poly_is_a, scale, lookahead, 
     kpoly = np.int64(KIND_POLYGON)  # (np.int64: no literal-typed specialisation of _convex_pair)
     two = np.int64(2)
     seg = np.zeros(rp.shape[0])
-    tmp = np.zeros(NOUT)
-    la = np.zeros(MAX_R)
-    lb = np.zeros(MAX_R)
-    cn = np.zeros(MAX_R)
-    cm = np.zeros(MAX_R)
+    tmp = np.zeros(_i8(NOUT))
+    la = np.zeros(_i8(MAX_R))
+    lb = np.zeros(_i8(MAX_R))
+    cn = np.zeros(_i8(MAX_R))
+    cm = np.zeros(_i8(MAX_R))
     # the pair's own direction (A to B) and the convex shape's witness point: the separation of an edge
     # and the convex shape along that direction is a lower bound on their distance (distance is the
     # largest separation over directions), and the direction is a good start for the segment pair
     ux = o[O_U]
     uy = o[O_U + 1]
-    warm = np.zeros(2)
+    warm = np.zeros(_i8(2))
     if poly_is_a:
         qx, qy = o[O_PB], o[O_PB + 1]  # the convex shape's witness point
     else:
@@ -1475,7 +1478,7 @@ def batch_distance(kinds, counts, rows, poses, pairs, warm, lookahead, out, lam_
 
     out (P, NOUT) float, lam_*/con_* (P, MAX_R): multipliers and constraint values at z*.
     """
-    loc = np.empty((2, 3))
+    loc = np.empty((_i8(2), _i8(3)))
     for q in range(pairs.shape[0]):
         i = pairs[q, 0]
         j = pairs[q, 1]
@@ -1509,11 +1512,11 @@ def pair_distance(ka, na, ra, xa, kb, nb, rb, xb, wx, wy, lookahead, buf):
     e = _check_pose(xb)
     if e != E_OK:
         return 20 + e
-    warm = np.zeros(2)
+    warm = np.zeros(_i8(2))
     if np.isfinite(wx) and np.isfinite(wy):  # else no warm start (as in batches)
         warm[0] = wx
         warm[1] = wy
-    loc = np.empty((2, 3))
+    loc = np.empty((_i8(2), _i8(3)))
     _pair(ka, na, ra, xa, kb, nb, rb, xb, warm, lookahead, buf[0], buf[1], buf[2], buf[3], buf[4], loc)
     return E_OK
 
