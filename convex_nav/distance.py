@@ -385,7 +385,7 @@ def _pose_error(code: int, name: str, x: Array) -> str:
     if code == K.E_POSE_NAN:
         return f"{name}: contains NaN or inf"
     return (f"{name}: positions must satisfy |px|, |py| <= {COORD_MAX:g} m (the supported range), "
-            f"got ({x[0]!r}, {x[1]!r})")
+            f"got ({float(x[0])!r}, {float(x[1])!r})")
 
 
 def _batch_error(code: int, at: int, n: int, X: Array) -> str:

@@ -122,7 +122,7 @@ def as_pose(pose: ArrayLike, name: str = "pose") -> Array:
     x = _finite_array(pose, name, (3,))
     if abs(x[0]) > COORD_MAX or abs(x[1]) > COORD_MAX:
         raise ValueError(f"{name}: positions must satisfy |px|, |py| <= {COORD_MAX:g} m (the supported range), "
-                         f"got ({x[0]!r}, {x[1]!r})")
+                         f"got ({float(x[0])!r}, {float(x[1])!r})")
     return x
 
 
