@@ -77,7 +77,7 @@ import gymnasium
 import numpy as np
 from gymnasium import spaces
 from gymnasium.utils import seeding
-from numba import njit
+from convex_nav._jit import njit
 from numpy.typing import ArrayLike, NDArray
 from pettingzoo import ParallelEnv
 

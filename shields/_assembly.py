@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from convex_nav._jit import njit
 
 from convex_nav import _kernels as K
 from convex_nav._layout import MAX_R
@@ -106,32 +106,26 @@ def pairs_within(cand, poses, radii, radius):
     return out
 
 
-@njit(cache=True)
 def pair_distances(cand, poses, radii, radius, kinds, counts, rows, warm_tab, lookahead):
     """Broad phase (:func:`pairs_within`) and one batched distance call for the pairs in range, warm
-    started from ``warm_tab``: ``pairs, out, lam_a, lam_b, con_a, con_b`` (see
-    :func:`convex_nav._kernels.batch_distance`)."""
+    started from ``warm_tab``: ``pairs, out`` (see :func:`convex_nav._kernels.batch_distance`). Called from
+    Python, so the distance core stays one compiled entry point (it is not compiled again into every
+    kernel that uses it)."""
     pairs = pairs_within(cand, poses, radii, radius)
     P = pairs.shape[0]
     out = np.empty((P, K.NOUT))
     la = np.empty((P, MAX_R))
     lb = np.empty((P, MAX_R))
-    cna = np.empty((P, MAX_R))
-    cnb = np.empty((P, MAX_R))
-    warm = np.empty((P, 2))
-    for q in range(P):
-        warm[q, 0] = warm_tab[pairs[q, 0], pairs[q, 1], 0]
-        warm[q, 1] = warm_tab[pairs[q, 0], pairs[q, 1], 1]
-    K.batch_distance(kinds, counts, rows, poses, pairs, warm, lookahead, out, la, lb, cna, cnb)
-    return pairs, out, la, lb, cna, cnb
+    warm = np.ascontiguousarray(warm_tab[pairs[:, 0], pairs[:, 1]])
+    K.batch_distance(kinds, counts, rows, poses, pairs, warm, float(lookahead), out, la, lb, np.empty((P, MAX_R)),
+                     np.empty((P, MAX_R)))
+    return pairs, out
 
 
 @njit(cache=True)
-def envelope_step(cand, poses, radii, radius, kinds, counts, rows, warm_tab, lookahead, margin, alpha,
-                  F, G, offsets, mdims, n):
-    """One fused step of the envelope formulation: broad phase, every distance, h per agent, warm
-    starts, and the rows ``C u >= lo`` (compressed rows, linear class-K alpha). See :mod:`shields.formulations`."""
-    pairs, out, la, lb, cna, cnb = pair_distances(cand, poses, radii, radius, kinds, counts, rows, warm_tab, lookahead)
+def envelope_step(pairs, out, warm_tab, margin, alpha, F, G, offsets, mdims, n):
+    """The envelope formulation's step after :func:`pair_distances`: h per agent, warm starts, and the
+    rows ``C u >= lo`` (compressed rows, linear class-K alpha). See :mod:`shields.formulations`."""
     P = pairs.shape[0]
     h_min = np.full(n, np.inf)
     colliding = False
@@ -179,4 +173,4 @@ def envelope_step(cand, poses, radii, radius, kinds, counts, rows, warm_tab, loo
     starts = np.empty(nkeep, np.int64)
     for r in range(owner.shape[0] - 1, -1, -1):
         starts[owner[r]] = r
-    return pairs, out, la, lb, cna, cnb, h_min, colliding, keep, indptr, indices, data, lo, drift, starts
+    return h_min, colliding, keep, indptr, indices, data, lo, drift, starts

@@ -7,11 +7,11 @@ pair's separation along the direction fixed at the sample, at the end of the hel
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from convex_nav._jit import njit
 
 from convex_nav import _kernels as K
 from convex_nav._layout import KIND_POLYGON, KIND_SUPERELLIPSE, POLY_V, RADIUS, SE_A, SE_B, SE_P
-from shields._assembly import _row, pair_distances
+from shields._assembly import _row
 
 MAX_FEATURES = 4
 """Polygon vertices that may become the support point within one period get a row each, up to this
@@ -230,19 +230,19 @@ def period_bounds(indptr, indices, data, v, drift, base, owner, free):
 
 
 @njit(cache=True)
-def sampled_step(cand, poses, radii, radius, kinds, counts, rows, warm_tab, margin, gamma, dt, turn, arc,
-                 vmax, F, G, offsets, mdims, n):
-    """Broad phase, distances and the sampled-data rows of one step (see :mod:`shields.sampled`).
+def sampled_step(pairs, out, poses, radii, kinds, counts, rows, warm_tab, margin, gamma, dt, turn, arc, vmax,
+                 F, G, offsets, mdims, n):
+    """The sampled-data rows of one step after :func:`shields._assembly.pair_distances` (see
+    :mod:`shields.sampled`).
 
     ``turn`` (N,) is the largest turn rate of every body (0 for obstacles), ``arc`` (N,) its arc bound,
     ``vmax`` (N,) the largest speed of any of its points. A pair that cannot reach its target within the
     period whatever the inputs (``s_k - dt (vmax_i + vmax_j) >= T``) gets no rows; ``free`` is then that
     certified bound (+inf for pairs with rows).
-    Returns ``pairs, out, h_min, colliding, indptr, indices, data, lo, drift, base, owner, sdist, free``:
-    rows ``C u >= lo`` in compressed-row form over the stacked inputs; per row its drift term, its value
-    at the sample ``base`` (``g0``) and its pair index ``owner``; per pair the signed distance.
+    Returns ``h_min, colliding, indptr, indices, data, lo, drift, base, owner, sdist, free``: rows
+    ``C u >= lo`` in compressed-row form over the stacked inputs; per row its drift term, its value at the
+    sample ``base`` (``g0``) and its pair index ``owner``; per pair the signed distance.
     """
-    pairs, out, _la, _lb, _ca, _cb = pair_distances(cand, poses, radii, radius, kinds, counts, rows, warm_tab, 0.0)
     P = pairs.shape[0]
     h_min = np.full(n, np.inf)
     colliding = False
@@ -334,4 +334,4 @@ def sampled_step(cand, poses, radii, radius, kinds, counts, rows, warm_tab, marg
                         owner[r] = q
                         r += 1
                         indptr[r] = p
-    return pairs, out, h_min, colliding, indptr, indices, data, lo, drift, base, owner, sdist, free
+    return h_min, colliding, indptr, indices, data, lo, drift, base, owner, sdist, free

@@ -11,7 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
+from convex_nav._jit import njit
 from numpy.typing import NDArray
 
 Array = NDArray[np.float64]

@@ -48,7 +48,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from convex_nav.distance import BatchResult
-from shields._assembly import envelope_rows, envelope_step
+from shields._assembly import envelope_rows, envelope_step, pair_distances
 from shields._sparse import RowMatrix
 
 if TYPE_CHECKING:
@@ -156,9 +156,9 @@ class EnvelopeFormulation(Formulation):
         P = f._all_poses
         P[: f.n] = X
         b = f._batch
-        (pairs, out, _la, _lb, _ca, _cb, h_min, colliding, _keep, indptr, indices, data, lo, drift,
-         starts) = envelope_step(f._cand, P, f.radii, f.radius, b.kinds, b.counts, b.rows, f._warm,
-                                 float(cfg.lookahead), float(cfg.margin), float(cfg.alpha), F, G, f.u_offsets,
+        pairs, out = pair_distances(f._cand, P, f.radii, f.radius, b.kinds, b.counts, b.rows, f._warm, cfg.lookahead)
+        (h_min, colliding, _keep, indptr, indices, data, lo, drift,
+         starts) = envelope_step(pairs, out, f._warm, float(cfg.margin), float(cfg.alpha), F, G, f.u_offsets,
                                  f.m_dims, f.n)
         h = out[:, 1]  # convex_nav._kernels.O_H
         dist = np.where(out[:, 3] > 0.5, -out[:, 2], out[:, 0])  # O_INT, O_PEN, O_DIST

@@ -166,7 +166,8 @@ class ShieldReport:
     """Some agents got their stop input because a solver failed (``held`` says which)."""
     intervened: NDArray[np.bool_]
     correction: Array
-    """||u_safe - u_nominal|| per agent (physical units)."""
+    """||u_safe - u_nominal|| per agent (physical units; nominal entries beyond 1e6 input ranges from the
+    box count as saturated there, see the module docstring)."""
     h_min: Array
     """Smallest h of each agent over all its pairs (robots and obstacles; inf if none in range)."""
     colliding: bool
@@ -423,17 +424,16 @@ class NCBFFilter:
         if st.blocks is None:
             u = np.clip(u_nom, self.u_low, self.u_high)
             zero = {"distance_s": 0.0, "assembly_s": 0.0, "qp_s": 0.0}
-            return self._finish(U, u, "unconstrained", st, None, None, 0.0, None, t0, zero)
+            return self._finish(u_nom, u, "unconstrained", st, None, None, 0.0, None, t0, zero)
         blocks = st.blocks
         v, status, slack, held = self._solve(blocks, u_nom)
         t3 = time.perf_counter() if cfg.timings else 0.0
         timings = {"distance_s": t1 - t0, "assembly_s": 0.0, "qp_s": t3 - t1} if cfg.timings else {}
-        return self._finish(U, v[: self.n_u].copy(), status, st, blocks, v, slack, held, t0, timings)
+        return self._finish(u_nom, v[: self.n_u].copy(), status, st, blocks, v, slack, held, t0, timings)
 
     # --- the QP stages of the module docstring -------------------------------------------------
     def _solve(self, blocks: Blocks, u_nom: Array) -> tuple[Array, str, float, NDArray[np.bool_] | None]:
         """(solution vector, status, largest slack, held agents or None)."""
-        cfg = self.config
         n_aux = blocks.n_aux
         C = blocks.C if isinstance(blocks.C, RowMatrix) else RowMatrix.from_dense(blocks.C)
         if n_aux:
@@ -544,11 +544,12 @@ class NCBFFilter:
                 x[vi] = xg
         return x, (np.concatenate(held) if held else np.zeros(0, np.int64))
 
-    def _finish(self, U: Array, u: Array, status: str, st: StepRows, blocks: Blocks | None, v: Array | None,
+    def _finish(self, u_nom: Array, u: Array, status: str, st: StepRows, blocks: Blocks | None, v: Array | None,
                 slack: float, held: NDArray[np.bool_] | None, t0: float,
                 timings: dict[str, float]) -> tuple[Array, ShieldReport]:
         u_safe = self._unstack(u)
-        corr = _row_norms(u_safe - np.where(self._mask, U, 0.0))  # (padding entries are ignored, NaN or not)
+        # against the (saturated) stacked nominal: padding entries play no part, and the norm stays finite
+        corr = _row_norms(u_safe - self._unstack(u_nom))
         if blocks is not None and v is not None:
             pred = blocks.predicted_hdot(v) if blocks.predicted_hdot is not None else np.zeros(0)
             period = blocks.period_bound(v) if blocks.period_bound is not None else np.zeros(0)

@@ -97,6 +97,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from convex_nav.geometry import DiscIntersection, Ellipse, Shape
+from shields._assembly import pair_distances
 from shields._sampled import period_bounds, sampled_step
 from shields._sparse import RowMatrix
 from shields.formulations import Blocks, Formulation, StepRows
@@ -148,10 +149,11 @@ class SampledFormulation(Formulation):
         P = f._all_poses
         P[: f.n] = X
         b = f._batch
-        (pairs, out, h_min, colliding, indptr, indices, data, lo, drift, base, owner, sdist,
-         free) = sampled_step(f._cand, P, f.radii, f.radius, b.kinds, b.counts, b.rows, f._warm,
-                              float(cfg.margin), self.gamma, float(cfg.dt), self.turn, self.arc, self.vmax, F, G,
-                              f.u_offsets, f.m_dims, f.n)
+        pairs, out = pair_distances(f._cand, P, f.radii, f.radius, b.kinds, b.counts, b.rows, f._warm, 0.0)
+        (h_min, colliding, indptr, indices, data, lo, drift, base, owner, sdist,
+         free) = sampled_step(pairs, out, P, f.radii, b.kinds, b.counts, b.rows, f._warm, float(cfg.margin),
+                              self.gamma, float(cfg.dt), self.turn, self.arc, self.vmax, F, G, f.u_offsets,
+                              f.m_dims, f.n)
         h = out[:, 1].copy()  # convex_nav._kernels.O_H
         if pairs.shape[0] == 0:
             return StepRows(pairs, h, sdist, h_min, False, None)

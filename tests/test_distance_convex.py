@@ -318,7 +318,9 @@ def test_touching(A, B, xb):
        st.floats(0.0, 0.3), st.floats(-np.pi, np.pi))
 @REF
 def test_deep_overlap(A, B, xa, off, turn):
-    """B's centre near A's: intersecting, h = 0, multipliers zero, finite positive penetration."""
+    """B's centre near A's: intersecting, h = 0, multipliers zero, finite positive penetration (B's body
+    origin inside B: the polygon strategy can put it outside, with one angular gap above pi)."""
+    assume(B.contains(np.zeros(3), np.zeros(2), tol=-1e-9))
     xb = xa + np.array([off, -off / 2, turn])
     res = min_distance(A, xa, B, xb)
     assert res.intersecting and res.h == 0.0 and res.distance == 0.0

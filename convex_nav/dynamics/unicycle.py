@@ -6,7 +6,7 @@ from dataclasses import dataclass
 from typing import ClassVar
 
 import numpy as np
-from numba import njit
+from convex_nav._jit import njit
 
 from convex_nav.dynamics.base import Array, Dynamics, _positive
 
