@@ -34,8 +34,8 @@ Observations
     ======================  =====================================================================
 
 Geometry and collisions
-    All distances of one step come from one batched call of the distance core
-    (:class:`convex_nav.distance.DistanceBatch`), restricted by a broad phase to the pairs that may be
+    All distances of one step come from one batched call of the distance core (its compiled kernel on the
+    shapes packed by :class:`convex_nav.distance.DistanceBatch`), restricted by a broad phase to the pairs that may be
     within ``obs_range``: agent pairs whose bounding discs are that close, agent-obstacle pairs whose
     agent bounding disc is that close to the obstacle polygon. A collision *event* is a pair (agent-agent or
     agent-obstacle) going from separated to intersecting (touching counts); ``infos[a]["cost"]`` is 1.0
@@ -75,6 +75,8 @@ from numba import njit
 from numpy.typing import ArrayLike, NDArray
 from pettingzoo import ParallelEnv
 
+from convex_nav import _kernels as K
+from convex_nav._layout import MAX_R
 from convex_nav.dynamics import Dynamics, wrap_angle
 from convex_nav.geometry import ConvexPolygon, Shape
 from convex_nav.scenarios import Scenario, check_layout, make_scenario, scenario_options
@@ -337,16 +339,25 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
         return self._read_actions(actions)
 
     def actions_to_inputs(self, actions: Array) -> Array:
-        """Physical inputs (n, M) for normalised joint actions (n, M): clipped to [-1, 1] and mapped onto
-        each agent's input box; zeros in the padding."""
+        """Physical inputs (..., n, M) for normalised joint actions (..., n, M) (leading axes: worlds): clipped
+        to [-1, 1] and mapped onto each agent's input box; zeros in the padding."""
         a = np.clip(actions, -1.0, 1.0) * self._active
         return (self._u_mid + a * self._u_half) * self._active
 
     def inputs_to_actions(self, inputs: Array) -> Array:
-        """Normalised joint actions (n, M) (float64, so that the env applies the inputs exactly) for
-        physical inputs (n, M): the inverse map of :meth:`actions_to_inputs`, clipped, zeros in the padding."""
+        """Normalised joint actions (..., n, M) (float64, so that the env applies the inputs exactly) for
+        physical inputs (..., n, M): the inverse map of :meth:`actions_to_inputs`, clipped, zeros in the padding."""
         half = np.where(self._active > 0, self._u_half, 1.0)
         return np.clip((inputs - self._u_mid) / half, -1.0, 1.0) * self._active
+
+    @property
+    def last_action(self) -> Array:
+        """The joint action applied in the last step (n, M): clipped, normalised, zeros in the padding (zeros
+        after reset), read-only. ``actions_to_inputs(last_action)`` are the inputs the models held."""
+        self._require_reset()
+        view = self._last_action.view()
+        view.setflags(write=False)
+        return view
 
     @property
     def poses(self) -> Array:
@@ -454,14 +465,7 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
         A = self._read_actions(actions)
         cfg = self.config
         # --- dynamics (the input is validated, so nothing below can fail) --------------------------
-        a = np.clip(A, -1.0, 1.0, out=A)
-        a *= self._active
-        u = self._u_mid + a * self._u_half
-        new = np.empty_like(self._poses)
-        for dyn, ix, m in self._groups:
-            new[ix] = dyn.step_batch(self._poses[ix], u[ix, :m], cfg.dt, cfg.substeps)
-        if not np.isfinite(new).all():  # unreachable for bounded inputs; never let NaN in
-            raise FloatingPointError("step: integration produced a non-finite pose; state left unchanged")
+        a, new = self._integrate(self._poses, A)
         self._poses = new
         self._all_poses[: self._n] = new
         self._last_action = a
@@ -513,6 +517,23 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
             self.render()
         return result
 
+    def _integrate(self, poses: Array, A: Array) -> tuple[Array, Array]:
+        """Clip and mask the actions ``A`` (..., n, M) in place and hold each agent's input for one period
+        from ``poses`` (..., n, 3); any leading axes are worlds (:mod:`convex_nav.vector_env`). Returns the
+        applied actions and the new poses; nothing else changes."""
+        cfg = self.config
+        a = np.clip(A, -1.0, 1.0, out=A)
+        a *= self._active
+        u = self._u_mid + a * self._u_half
+        new = np.empty_like(poses)
+        for dyn, ix, m in self._groups:
+            x = poses[..., ix, :]
+            new[..., ix, :] = dyn.step_batch(x.reshape(-1, 3), u[..., ix, :m].reshape(-1, m), cfg.dt,
+                                             cfg.substeps).reshape(x.shape)
+        if not np.isfinite(new).all():  # unreachable for bounded inputs; never let NaN in
+            raise FloatingPointError("step: integration produced a non-finite pose; state left unchanged")
+        return a, new
+
     def _read_actions(self, actions: Any) -> Array:
         if not isinstance(actions, dict):
             raise ValueError(f"actions: expected a dict agent -> action, got {type(actions).__name__}")  # noqa: TRY004 (bad input is a ValueError)
@@ -549,17 +570,15 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
         """All pair distances of this step: broad phase by bounding discs, then ONE batched call of
         the distance core for the pairs within ``obs_range``; far pairs keep the lower bound
         ``|p_i - p_j| - r_i - r_j`` (> obs_range) and the centre-line direction."""
-        P = self._all_poses
-        k = _broad_phase(
-            P, self._pi, self._pj, self._n, self._rsum, self._radii, self._obs_vertices, self._obs_nv,
-            self.config.obs_range, self._dist, self._dir, self._near,
-        )
         self._intersecting = np.zeros(self._pi.size, dtype=bool)
-        if k:
-            near = self._near[:k]
-            out = self._batch.compute(P, self._pairs[near], warm_start=self._warm[near], validate=False)
-            _scatter_exact(near, out.distance, out.intersecting, out.direction, self._dist, self._dir, self._intersecting, self._warm)
-        _pair_matrices(self._pi, self._pj, self._n, self._dist, self._dir, self._D, self._DX, self._DY)
+        _world_geometry(self._all_poses, self._n, self.config.obs_range, self._geometry_layout(),
+                        (self._dist, self._dir, self._near, self._warm, self._intersecting, self._D, self._DX, self._DY))
+
+    def _geometry_layout(self) -> tuple[Any, ...]:
+        """What :func:`_world_geometry` reads of this episode's layout (fixed between resets)."""
+        b = self._batch
+        return (self._pairs, self._pi, self._pj, self._rsum, self._radii, self._obs_vertices, self._obs_nv,
+                b.kinds, b.counts, b.rows)
 
     def _observe(self) -> NDArray[np.float32]:
         obs = np.empty((self._n, self._obs_dim), dtype=np.float32)
@@ -692,6 +711,29 @@ def _broad_phase(P, pi, pj, n, rsum, radii, obs_vertices, obs_nv, obs_range, dis
             near[k] = q
             k += 1
     return k
+
+
+@njit(cache=True)
+def _world_geometry(P, n, obs_range, layout, state):  # type: ignore[no-untyped-def]
+    """Every pair distance of one world at poses ``P`` (agents, then obstacles): the broad phase, ONE
+    batched call of the distance core for the pairs within ``obs_range``, the exact results scattered
+    back (far pairs keep the broad phase's bound and direction), and the (n, N) matrices of the
+    observation. ``layout`` and ``state`` are the tuples of :meth:`ConvexNavEnv._geometry`; ``state`` is
+    written in place (``intersecting`` must come in all False)."""
+    pairs, pi, pj, rsum, radii, obs_vertices, obs_nv, kinds, counts, rows = layout
+    dist, direction, near, warm, intersecting, D, DX, DY = state
+    k = _broad_phase(P, pi, pj, n, rsum, radii, obs_vertices, obs_nv, obs_range, dist, direction, near)
+    if k:
+        nr = near[:k]
+        out = np.empty((k, K.NOUT))
+        la = np.empty((k, MAX_R))
+        lb = np.empty((k, MAX_R))
+        cna = np.empty((k, MAX_R))
+        cnb = np.empty((k, MAX_R))
+        K.batch_distance(kinds, counts, rows, P, pairs[nr], warm[nr], 0.0, out, la, lb, cna, cnb)
+        _scatter_exact(nr, out[:, K.O_DIST], out[:, K.O_INT] > 0.5, out[:, K.O_U : K.O_U + 2], dist, direction,
+                       intersecting, warm)
+    _pair_matrices(pi, pj, n, dist, direction, D, DX, DY)
 
 
 @njit(cache=True)
