@@ -338,3 +338,81 @@ def sampled_step(cand, poses, radii, radius, kinds, counts, rows, warm_tab, marg
                         r += 1
                         indptr[r] = p
     return pairs, out, h_min, colliding, indptr, indices, data, lo, drift, base, owner, sdist, free
+
+
+@njit(cache=True)
+def sampled_step_batch(packed, X, warm, warm_ptr, radius, margin, gamma, dt, per_body, F, G, offsets, mdims, n):
+    """:func:`sampled_step` for every world of a :class:`shields.batch.FilterBatch` in one call.
+
+    ``packed = (cand, cand_ptr, poses, body_ptr, radii, kinds, counts, rows)`` holds the worlds' candidate
+    pairs and bodies end to end (world w's bodies are ``body_ptr[w]:body_ptr[w + 1]``, agents first; its
+    agent poses are overwritten by ``X[w]``), ``warm`` their warm-start tables flattened (``warm_ptr``), and
+    ``per_body = (turn, arc, vmax)`` the per-body bounds. World w's results are the slices ``pair_ptr[w]``
+    (pairs, h, sdist, free), ``row_ptr[w]`` (lo, drift, base, owner; its ``indptr`` starts at
+    ``row_ptr[w] + w``, local to the world) and ``nnz_ptr[w]`` (indices, data) of the returned arrays.
+    """
+    cand, cand_ptr, poses, body_ptr, radii, kinds, counts, rows = packed
+    turn, arc, vmax = per_body
+    B = X.shape[0]
+    res = []
+    for w in range(B):
+        b0 = body_ptr[w]
+        b1 = body_ptr[w + 1]
+        N = b1 - b0
+        P = poses[b0:b1]
+        for i in range(n):
+            for c in range(3):
+                P[i, c] = X[w, i, c]
+        table = warm[warm_ptr[w]: warm_ptr[w + 1]].reshape((N, N, 2))
+        res.append(sampled_step(cand[cand_ptr[w]: cand_ptr[w + 1]], P, radii[b0:b1], radius, kinds[b0:b1],
+                                counts[b0:b1], rows[b0:b1], table, margin, gamma, dt, turn[b0:b1], arc[b0:b1],
+                                vmax[b0:b1], F[w], G[w], offsets, mdims, n))
+    pair_ptr = np.zeros(B + 1, np.int64)
+    row_ptr = np.zeros(B + 1, np.int64)
+    nnz_ptr = np.zeros(B + 1, np.int64)
+    for w in range(B):
+        r = res[w]
+        pair_ptr[w + 1] = pair_ptr[w] + r[0].shape[0]
+        row_ptr[w + 1] = row_ptr[w] + r[7].shape[0]
+        nnz_ptr[w + 1] = nnz_ptr[w] + r[5].shape[0]
+    Pn = pair_ptr[B]
+    Rn = row_ptr[B]
+    Zn = nnz_ptr[B]
+    pairs = np.empty((Pn, 2), np.int64)
+    h = np.empty(Pn)
+    sdist = np.empty(Pn)
+    free = np.empty(Pn)
+    h_min = np.empty((B, n))
+    colliding = np.zeros(B, np.bool_)
+    indptr = np.empty(Rn + B, np.int64)
+    indices = np.empty(Zn, np.int64)
+    data = np.empty(Zn)
+    lo = np.empty(Rn)
+    drift = np.empty(Rn)
+    base = np.empty(Rn)
+    owner = np.empty(Rn, np.int64)
+    for w in range(B):
+        (wp, out, wh, wc, wi, wind, wdat, wlo, wdr, wba, wow, wsd, wfr) = res[w]
+        p0 = pair_ptr[w]
+        for q in range(wp.shape[0]):
+            pairs[p0 + q, 0] = wp[q, 0]
+            pairs[p0 + q, 1] = wp[q, 1]
+            h[p0 + q] = out[q, K.O_H]
+            sdist[p0 + q] = wsd[q]
+            free[p0 + q] = wfr[q]
+        h_min[w] = wh
+        colliding[w] = wc
+        r0 = row_ptr[w]
+        for r in range(wlo.shape[0]):
+            lo[r0 + r] = wlo[r]
+            drift[r0 + r] = wdr[r]
+            base[r0 + r] = wba[r]
+            owner[r0 + r] = wow[r]
+        for r in range(wi.shape[0]):
+            indptr[r0 + w + r] = wi[r]
+        z0 = nnz_ptr[w]
+        for k in range(wind.shape[0]):
+            indices[z0 + k] = wind[k]
+            data[z0 + k] = wdat[k]
+    return (pair_ptr, pairs, h, sdist, free, h_min, colliding, row_ptr, nnz_ptr, indptr, indices, data, lo, drift,
+            base, owner)

@@ -52,6 +52,7 @@ from shields._assembly import envelope_rows, envelope_step
 from shields._sparse import RowMatrix
 
 if TYPE_CHECKING:
+    from shields.batch import FilterBatch
     from shields.ncbf import NCBFFilter
 
 Array = NDArray[np.float64]
@@ -119,6 +120,12 @@ class Formulation:
 
     def build(self, ctx: PairContext) -> Blocks:
         raise NotImplementedError
+
+    def step_batch(self, batch: FilterBatch, X: Array, F: Array, G: Array) -> list[StepRows]:
+        """:meth:`step` of every world of ``batch`` at its poses ``X[b]`` (``F[b]``, ``G[b]``); this formulation
+        is world 0's. By default world by world; a formulation with a compiled step may do all in one call,
+        with the same result per world."""
+        return [f.formulation.step(X[b], F[b], G[b]) for b, f in enumerate(batch.filters)]
 
     def step(self, X: Array, F: Array, G: Array) -> StepRows:
         """Pairs, distances and rows at poses X (drift F, input matrices G): broad phase, one batched

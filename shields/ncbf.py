@@ -59,7 +59,7 @@ from shields.qp import QPBackend, make_backend
 
 Array = NDArray[np.float64]
 
-__all__ = ["NCBFFilter", "ShieldConfig", "ShieldReport", "min_safe_radius"]
+__all__ = ["NCBFFilter", "ShieldConfig", "ShieldReport", "correction", "fill_drift_and_input", "min_safe_radius"]
 
 _SATURATE = 1e6  # nominal inputs beyond this many input ranges from the box are saturated there
 TIGHTEN = 1e-9
@@ -89,6 +89,24 @@ def _row_norms(D: Array) -> Array:
     safe = np.where(m > 0, m, 1.0)
     with np.errstate(over="ignore"):
         return m * np.sqrt(np.sum((D / safe[:, None]) ** 2, axis=1))
+
+
+def fill_drift_and_input(pose_groups: Sequence[tuple[Any, Any]], X: Array, F: Array, G: Array) -> None:
+    """f and g of the pose-dependent models at the poses ``X`` (..., n, 3) into ``F`` (..., n, 3) and ``G``
+    (..., n, 3, m_max), one call per model over every leading axis (worlds of a :class:`shields.batch.FilterBatch`)."""
+    for d, ix in pose_groups:
+        x = X[..., ix, :]
+        flat = x.reshape(-1, 3)
+        F[..., ix, :] = d.f_batch(flat).reshape(x.shape)
+        G[..., ix, :, : d.input_dim] = d.g_batch(flat).reshape(*x.shape, d.input_dim)
+
+
+def correction(U: Array, u_safe: Array, mask: NDArray[np.bool_]) -> tuple[Array, NDArray[np.bool_]]:
+    """``||u_safe - u_nominal||`` per agent (physical units, padding ignored) and whether it exceeds 1e-9, for
+    inputs (..., n, m_max)."""
+    d = u_safe - U * mask
+    corr = _row_norms(d.reshape(-1, d.shape[-1])).reshape(d.shape[:-1])
+    return corr, corr > 1e-9
 
 
 def min_safe_radius(shapes: Sequence[Shape], dynamics: Sequence[Any], dt: float, margin: float) -> float:
@@ -396,11 +414,16 @@ class NCBFFilter:
 
     def drift_and_input(self, X: Array) -> tuple[Array, Array]:
         """f (n, 3) and g (n, 3, m_max) (zero-padded) at the poses X."""
-        F, G = self._F, self._G
-        for d, ix in self._pose_groups:
-            F[ix] = d.f_batch(X[ix])
-            G[ix, :, : d.input_dim] = d.g_batch(X[ix])
-        return F, G
+        fill_drift_and_input(self._pose_groups, X, self._F, self._G)
+        return self._F, self._G
+
+    def reset(self) -> None:
+        """Forget the episode: warm starts, the solver's state, the counters and the formulation's
+        diagnostics become those of a newly built filter (the shields call this at every reset)."""
+        self._warm[...] = 0.0  # in place: a FilterBatch holds a view of it
+        self._backend = None
+        self.fallback_count = self.relaxed_count = self.steps = 0
+        self._formulation = make_formulation(self.config.formulation, self)
 
     # ------------------------------------------------------------------------------------------
     def certify(self, state: ArrayLike, u_nominal: ArrayLike) -> tuple[Array, ShieldReport]:
@@ -542,7 +565,7 @@ class NCBFFilter:
                 slack: float, held: NDArray[np.bool_] | None, t0: float,
                 timings: dict[str, float]) -> tuple[Array, ShieldReport]:
         u_safe = self._unstack(u)
-        corr = _row_norms(u_safe - U * self._mask)
+        corr, intervened = correction(U, u_safe, self._mask)
         if blocks is not None and v is not None:
             pred = blocks.predicted_hdot(v) if blocks.predicted_hdot is not None else np.zeros(0)
             period = blocks.period_bound(v) if blocks.period_bound is not None else np.zeros(0)
@@ -553,7 +576,7 @@ class NCBFFilter:
             timings = dict(timings)
             timings["total_s"] = time.perf_counter() - t0
         rep = ShieldReport(
-            status=status, fallback=held is not None, intervened=corr > 1e-9, correction=corr, h_min=st.h_min,
+            status=status, fallback=held is not None, intervened=intervened, correction=corr, h_min=st.h_min,
             colliding=st.colliding, num_pairs=int(st.pairs.shape[0]), num_rows=rows,
             rebuilds=int(self._backend.rebuilds if self._backend is not None else 0),
             pair_h=st.h, pairs=st.pairs, predicted_hdot=pred, pair_distance=st.distance, period_bound=period,

@@ -95,11 +95,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from convex_nav.geometry import DiscIntersection, Ellipse, Shape
-from shields._sampled import period_bounds, sampled_step
+from shields._sampled import period_bounds, sampled_step, sampled_step_batch
 from shields._sparse import RowMatrix
 from shields.formulations import Blocks, Formulation, StepRows
 
 if TYPE_CHECKING:
+    from shields.batch import FilterBatch
     from shields.ncbf import NCBFFilter
 
 Array = NDArray[np.float64]
@@ -151,10 +152,17 @@ class SampledFormulation(Formulation):
                               float(cfg.margin), self.gamma, float(cfg.dt), self.turn, self.arc, self.vmax, F, G,
                               f.u_offsets, f.m_dims, f.n)
         h = out[:, 1].copy()  # convex_nav._kernels.O_H
+        return self.step_rows(pairs, h, sdist, h_min, bool(colliding), indptr, indices, data, lo, drift, base,
+                              owner, free)
+
+    def step_rows(self, pairs: NDArray[np.int64], h: Array, sdist: Array, h_min: Array, colliding: bool,
+                  indptr: NDArray[np.int64], indices: NDArray[np.int64], data: Array, lo: Array, drift: Array,
+                  base: Array, owner: NDArray[np.int64], free: Array) -> StepRows:
+        """The :class:`StepRows` of one world from the arrays of :func:`shields._sampled.sampled_step`."""
         if pairs.shape[0] == 0:
             return StepRows(pairs, h, sdist, h_min, False, None)
-        C = RowMatrix(indptr, indices, data, f.n_u)
-        dt = float(cfg.dt)
+        C = RowMatrix(indptr, indices, data, self.filt.n_u)
+        dt = float(self.filt.config.dt)
         hs = sdist * np.abs(sdist)
         last: list[tuple[Array, Array]] = []  # the report asks for both bounds at the same solution
 
@@ -168,4 +176,23 @@ class SampledFormulation(Formulation):
             return (e * np.abs(e) - hs) / dt
 
         blocks = Blocks(C=C, lo=lo, hi=np.full(C.shape[0], np.inf), predicted_hdot=predicted, period_bound=period)
-        return StepRows(pairs, h, sdist, h_min, bool(colliding), blocks)
+        return StepRows(pairs, h, sdist, h_min, colliding, blocks)
+
+    def step_batch(self, batch: FilterBatch, X: Array, F: Array, G: Array) -> list[StepRows]:
+        """Every world's step in ONE compiled call (:func:`shields._sampled.sampled_step_batch`, which runs
+        :func:`~shields._sampled.sampled_step` on each world's slice of the batch's packed arrays)."""
+        f = self.filt
+        cfg = f.config
+        per_body = batch.per_body("sampled", lambda g: (g.formulation.turn, g.formulation.arc, g.formulation.vmax))
+        (pair_ptr, pairs, h, sdist, free, h_min, colliding, row_ptr, nnz_ptr, indptr, indices, data, lo, drift,
+         base, owner) = sampled_step_batch(batch.packed, X, batch.warm, batch.warm_ptr, f.radius, float(cfg.margin),
+                                           self.gamma, float(cfg.dt), per_body, F, G, f.u_offsets, f.m_dims, f.n)
+        steps = []
+        for w, g in enumerate(batch.filters):
+            p0, p1 = pair_ptr[w], pair_ptr[w + 1]
+            r0, r1 = row_ptr[w], row_ptr[w + 1]
+            z0, z1 = nnz_ptr[w], nnz_ptr[w + 1]
+            steps.append(g.formulation.step_rows(
+                pairs[p0:p1], h[p0:p1], sdist[p0:p1], h_min[w], bool(colliding[w]), indptr[r0 + w: r1 + w + 1],
+                indices[z0:z1], data[z0:z1], lo[r0:r1], drift[r0:r1], base[r0:r1], owner[r0:r1], free[p0:p1]))
+        return steps

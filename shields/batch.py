@@ -1,0 +1,219 @@
+"""Many independent worlds certified together: the shield of :mod:`convex_nav.vector_env`.
+
+``FilterBatch(filters).certify(states, u_nominal) -> (u_safe, report)`` runs, for B worlds at once, exactly
+what :meth:`shields.ncbf.NCBFFilter.certify` runs for each (world ``w`` is ``filters[w]``): the same
+validation, the same formulation step and the same QP stages (tightening, check, relaxed QP, per-group
+fallback), so world ``w`` gets bit for bit the safe input ``filters[w].certify(states[w], u_nominal[w])``
+would give. What is batched:
+
+* f and g of every pose-dependent model: one call per model over all worlds
+  (:func:`shields.ncbf.fill_drift_and_input`);
+* the formulation step: :meth:`shields.formulations.Formulation.step_batch` -- for the default sampled
+  formulation ONE compiled call computes every world's broad phase, distances and rows
+  (:func:`shields._sampled.sampled_step_batch`); the others run world by world;
+* the QP stages: the worlds' QPs are independent, so each world with rows goes through the filter's own
+  stage function (``NCBFFilter._solve``, with its own solver state); worlds without a pair in range are
+  projected onto the input box in one vectorised step, as ``certify`` does for each.
+
+The batch owns the worlds' warm-start tables end to end in one array (each filter's ``_warm`` is a view
+of its part), so calling ``filters[w].certify`` directly continues from the same state.
+
+The filters must share agents (shapes, dynamics), configuration and enforcement radius; obstacles may
+differ between worlds (their number too). ``replace(w, filter)`` swaps in a new world (a reset with new
+obstacles); ``filters[w].reset()`` forgets an episode in place.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from shields.ncbf import NCBFFilter, correction, fill_drift_and_input
+
+Array = NDArray[np.float64]
+
+__all__ = ["BatchReport", "FilterBatch"]
+
+
+@dataclass(frozen=True)
+class BatchReport:
+    """What one :meth:`FilterBatch.certify` call did, per world (axis 0) and agent (axis 1): the per-world
+    fields of :class:`shields.ncbf.ShieldReport` stacked."""
+
+    status: tuple[str, ...]
+    """Per world: 'solved', 'relaxed', 'unconstrained' or 'fallback: <reason>' (see ShieldReport)."""
+    fallback: NDArray[np.bool_]
+    """(B,) some agents of the world got their stop input because a solver failed (``held``)."""
+    intervened: NDArray[np.bool_]
+    """(B, n) correction above 1e-9."""
+    correction: Array
+    """(B, n) ||u_safe - u_nominal|| per agent (physical units)."""
+    h_min: Array
+    """(B, n) smallest h of each agent over its pairs in range (inf if none)."""
+    colliding: NDArray[np.bool_]
+    """(B,) some pair of the world was already intersecting."""
+    num_pairs: NDArray[np.int64]
+    num_rows: NDArray[np.int64]
+    slack: Array
+    """(B,) largest slack of the relaxed QP (0 unless the world's status is 'relaxed')."""
+    held: NDArray[np.bool_]
+    """(B, n) agents given their stop input by the fallback."""
+    timings: dict[str, float] | None = None
+    """With ``ShieldConfig.timings``: wall-clock seconds of the whole batch (``distance_s``, ``qp_s``, ``total_s``)."""
+
+
+class FilterBatch:
+    """B worlds' :class:`~shields.ncbf.NCBFFilter` certified in one call (module docstring)."""
+
+    def __init__(self, filters: Sequence[NCBFFilter]):
+        filters = list(filters)
+        if not filters:
+            raise ValueError("filters: at least one world's filter is needed")
+        for w, f in enumerate(filters):
+            self._check_compatible(w, f, filters[0])
+        self.filters = filters
+        self._pack()
+
+    # --- the worlds ---------------------------------------------------------------------------------
+    @staticmethod
+    def _check_compatible(w: int, f: Any, ref: NCBFFilter) -> None:
+        if not isinstance(f, NCBFFilter):
+            raise ValueError(f"filters[{w}]: expected an NCBFFilter, got {type(f).__name__}")
+        n = ref.n
+        same = (f.n == n and np.array_equal(f._batch.rows[:n], ref._batch.rows[:n])
+                and np.array_equal(f._batch.kinds[:n], ref._batch.kinds[:n]) and f.dynamics == ref.dynamics
+                and f.config == ref.config and f.radius == ref.radius and f.names == ref.names
+                and f.custom_alpha == ref.custom_alpha)
+        if not same:
+            raise ValueError(f"filters[{w}]: every world needs the same agents (shapes, dynamics, names), "
+                             "configuration and radius as world 0; only obstacles may differ")
+
+    @property
+    def num_worlds(self) -> int:
+        return len(self.filters)
+
+    def replace(self, w: int, filt: NCBFFilter) -> None:
+        """Make ``filt`` world ``w`` (e.g. after a reset with new obstacles); the other worlds keep their state."""
+        if not 0 <= w < len(self.filters):
+            raise ValueError(f"w: world index in [0, {len(self.filters)}), got {w!r}")
+        self._check_compatible(w, filt, self.filters[0])
+        self.filters[w] = filt
+        self._pack()
+
+    def _pack(self) -> None:
+        """The worlds' bodies, candidate pairs and warm-start tables end to end; each filter's ``_warm``
+        becomes a view of its part (its values kept)."""
+        fs = self.filters
+        sizes = np.array([f._all_poses.shape[0] for f in fs], dtype=np.int64)
+        body_ptr = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+        cand_ptr = np.concatenate([[0], np.cumsum([f._cand.shape[0] for f in fs])]).astype(np.int64)
+        warm_ptr = np.concatenate([[0], np.cumsum(2 * sizes * sizes)]).astype(np.int64)
+        warm = np.concatenate([f._warm.ravel() for f in fs])
+        for w, f in enumerate(fs):
+            f._warm = warm[warm_ptr[w]: warm_ptr[w + 1]].reshape(f._warm.shape)
+        self.packed = (
+            np.ascontiguousarray(np.concatenate([f._cand for f in fs]), dtype=np.int64), cand_ptr,
+            np.concatenate([f._all_poses for f in fs]), body_ptr, np.concatenate([f.radii for f in fs]),
+            np.concatenate([f._batch.kinds for f in fs]), np.concatenate([f._batch.counts for f in fs]),
+            np.concatenate([f._batch.rows for f in fs]),
+        )
+        self.warm, self.warm_ptr = warm, warm_ptr
+        self._per_body: dict[str, tuple[Array, ...]] = {}
+        ref = fs[0]
+        B = len(fs)
+        self._F = np.broadcast_to(ref._F, (B, *ref._F.shape)).copy()  # pose-independent models: fixed
+        self._G = np.broadcast_to(ref._G, (B, *ref._G.shape)).copy()
+
+    def per_body(self, key: str, arrays: Callable[[NCBFFilter], tuple[Array, ...]]) -> tuple[Array, ...]:
+        """Per-body arrays of each world (``arrays(filter)``, e.g. a formulation's bounds) end to end, cached
+        until the worlds change."""
+        got = self._per_body.get(key)
+        if got is None:
+            parts = [arrays(f) for f in self.filters]
+            got = self._per_body[key] = tuple(np.concatenate([p[k] for p in parts]) for k in range(len(parts[0])))
+        return got
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {"filters": self.filters}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.filters = state["filters"]
+        self._pack()  # pickled filters carry their warm tables as plain arrays: views again
+
+    # --- certify --------------------------------------------------------------------------------------
+    def _check(self, states: ArrayLike, u_nominal: ArrayLike) -> tuple[Array, Array]:
+        ref = self.filters[0]
+        B, n, M = len(self.filters), ref.n, ref.m_max
+        mask = ref._mask
+        if (isinstance(states, np.ndarray) and isinstance(u_nominal, np.ndarray) and states.shape == (B, n, 3)
+                and u_nominal.shape == (B, n, M) and states.dtype == np.float64 and u_nominal.dtype == np.float64
+                and np.isfinite(states).all() and np.isfinite(u_nominal[:, mask]).all()):
+            return states, u_nominal
+        try:
+            X = np.asarray(states, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"states: expected poses of shape ({B}, {n}, 3), got {type(states).__name__}") from None
+        if X.shape != (B, n, 3):
+            raise ValueError(f"states: expected poses of shape ({B}, {n}, 3) (worlds, agents, pose), got {X.shape}")
+        try:
+            U = np.asarray(u_nominal, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"u_nominal: expected an array of shape ({B}, {n}, {M}), got "
+                             f"{type(u_nominal).__name__}") from None
+        if U.shape != (B, n, M):
+            raise ValueError(f"u_nominal: expected shape ({B}, {n}, {M}) (worlds, agents, padded inputs), got {U.shape}")
+        for name, bad in (("states", ~np.isfinite(X).all(axis=2)),
+                          ("u_nominal", ~(np.isfinite(U) | ~mask).all(axis=2))):
+            if bad.any():
+                w, i = np.argwhere(bad)[0]
+                what = "pose" if name == "states" else "input"
+                raise ValueError(f"{name}: non-finite {what} for world {w}, agent {ref.names[i]!r}")
+        return X, U
+
+    def certify(self, states: ArrayLike, u_nominal: ArrayLike) -> tuple[Array, BatchReport]:
+        """World by world what ``NCBFFilter.certify`` does: ``states`` (B, n, 3) poses, ``u_nominal``
+        (B, n, m_max) padded physical inputs -> safe inputs (B, n, m_max) and a :class:`BatchReport`."""
+        X, U = self._check(states, u_nominal)
+        ref = self.filters[0]
+        timed = ref.config.timings
+        t0 = time.perf_counter() if timed else 0.0
+        B, n = len(self.filters), ref.n
+        for f in self.filters:
+            f.steps += 1
+        u_nom = np.clip(U[:, ref._mask], *ref._u_sat)  # NCBFFilter._stack, every world
+        fill_drift_and_input(ref._pose_groups, X, self._F, self._G)
+        steps = ref.formulation.step_batch(self, X, self._F, self._G)
+        t1 = time.perf_counter() if timed else 0.0
+        u = np.clip(u_nom, ref.u_low, ref.u_high)  # certify's answer for a world without a pair in range
+        status = ["unconstrained"] * B
+        slack = np.zeros(B)
+        held = np.zeros((B, n), np.bool_)
+        fallback = np.zeros(B, np.bool_)
+        num_rows = np.zeros(B, np.int64)
+        for w, st in enumerate(steps):
+            if st.blocks is None:
+                continue
+            v, status[w], slack[w], h = self.filters[w]._solve(st.blocks, u_nom[w])
+            u[w] = v[: ref.n_u]
+            num_rows[w] = st.blocks.C.shape[0]
+            if h is not None:
+                held[w], fallback[w] = h, True
+        u_safe = np.zeros(U.shape)
+        u_safe[:, ref._mask] = u
+        corr, intervened = correction(U, u_safe, ref._mask)
+        timings = None
+        if timed:
+            t2 = time.perf_counter()
+            timings = {"distance_s": t1 - t0, "qp_s": t2 - t1, "total_s": t2 - t0}
+        rep = BatchReport(
+            status=tuple(status), fallback=fallback, intervened=intervened, correction=corr,
+            h_min=np.stack([st.h_min for st in steps]), colliding=np.array([st.colliding for st in steps]),
+            num_pairs=np.array([st.pairs.shape[0] for st in steps], dtype=np.int64), num_rows=num_rows,
+            slack=slack, held=held, timings=timings,
+        )
+        return u_safe, rep
