@@ -19,6 +19,7 @@ bounding disc -- the standard CBF-QP the paper improves on; obstacles stay exact
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import numpy as np
@@ -51,36 +52,31 @@ class _ShieldBase(BaseParallelWrapper):
         raw = self.env.unwrapped
         return raw.actions_to_inputs(raw.read_actions(actions))
 
-    def _report(self, U: Array, Us: Array, rep: ShieldReport | None, status: str = "none"
-                ) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
-        """Per agent: the flat numbers and the nested dict of the module docstring."""
-        n = U.shape[0]
-        if rep is None:
-            corr, inter, hmin = [0.0] * n, [False] * n, [float("inf")] * n
-            fb, col = False, False
-        else:
-            corr, inter, hmin = rep.correction.tolist(), rep.intervened.tolist(), rep.h_min.tolist()
-            fb, col, status = rep.fallback, rep.colliding, rep.status
-        flat, nested = [], []
-        for i in range(n):
-            flat.append({"shield_correction": corr[i], "shield_intervened": inter[i], "shield_h_min": hmin[i],
-                         "shield_fallback": fb})
-            d: dict[str, Any] = {"u_nominal": U[i].copy(), "u_safe": Us[i].copy(), "correction": corr[i],
-                                 "intervened": inter[i], "h_min": hmin[i], "status": status, "fallback": fb,
-                                 "colliding": col}
-            if rep is not None and rep.timings is not None:
-                d["timings"] = dict(rep.timings)
-            nested.append(d)
-        return flat, nested
-
     def _info(self, infos: dict[str, dict[str, Any]], U: Array, Us: Array, rep: ShieldReport | None,
               status: str = "none") -> None:
-        flat, nested = self._report(U, Us, rep, status)
-        for i, a in enumerate(self.env.unwrapped.possible_agents):
-            if a in infos:
-                info = infos[a]
-                info.update(flat[i])
-                info["shield"] = nested[i]
+        """Per agent the flat numbers and the nested dict of the module docstring, built in one pass."""
+        agents = self.env.unwrapped.possible_agents
+        n = len(agents)
+        if rep is None:
+            corr, inter, hmin = [0.0] * n, [False] * n, [float("inf")] * n
+            fb, col, timings = False, False, None
+        else:
+            corr, inter, hmin = rep.correction.tolist(), rep.intervened.tolist(), rep.h_min.tolist()
+            fb, col, status, timings = rep.fallback, rep.colliding, rep.status, rep.timings
+        # one copy per array; the agents' entries are its rows
+        for a, c, it, hm, un, us in zip(agents, corr, inter, hmin, list(U.copy()), list(Us.copy())):
+            info = infos.get(a)
+            if info is None:
+                continue
+            info["shield_correction"] = c
+            info["shield_intervened"] = it
+            info["shield_h_min"] = hm
+            info["shield_fallback"] = fb
+            d = {"u_nominal": un, "u_safe": us, "correction": c, "intervened": it, "h_min": hm, "status": status,
+                 "fallback": fb, "colliding": col}
+            if timings is not None:
+                d["timings"] = dict(timings)
+            info["shield"] = d
 
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None) -> Any:
         obs, infos = self.env.reset(seed=seed, options=options)
@@ -96,9 +92,13 @@ class _ShieldBase(BaseParallelWrapper):
     def step(self, actions: Any) -> Any:
         safe = self.action(actions)
         obs, rew, term, trunc, infos = self.env.step(safe)
-        U, Us, rep = self._last
+        U, Us, rep = self._applied()
         self._info(infos, U, Us, rep)
         return obs, rew, term, trunc, infos
+
+    def _applied(self) -> tuple[Array, Array, ShieldReport | None]:
+        """After a step: the nominal inputs, the applied inputs and the report."""
+        return self._last
 
 
 class NCBFShield(_ShieldBase):
@@ -113,41 +113,57 @@ class NCBFShield(_ShieldBase):
 
     def __init__(self, env: Any, radius: float | None = None, **config: Any):
         super().__init__(env)
-        valid = set(ShieldConfig.__dataclass_fields__) - {"dt", "radius"}
-        if "dt" in config:
-            raise ValueError(f"dt: the shield holds each input for the environment's dt "
-                             f"({env.unwrapped.config.dt} s); set dt on the environment")
-        bad = sorted(set(config) - valid)
-        if bad:
-            raise ValueError(f"unknown shield option(s) {bad}; valid: {sorted(valid | {'radius'})}")
-        raw = env.unwrapped
-        self._config = ShieldConfig(**config, radius=radius, dt=raw.config.dt)  # validates now
-        specs = raw.scenario.agents
-        # the agents' models, the radius and the formulation are checked now, not at the first reset
-        NCBFFilter(self.shapes_of([s.shape for s in specs]), [s.dynamics for s in specs], config=self._config)
+        self._config = self.shield_config(env.unwrapped, radius=radius, **config)  # validates now
         self.filter: NCBFFilter | None = None
         self._key: tuple[Any, ...] | None = None
         self.last_report: ShieldReport | None = None
 
-    def shapes_of(self, shapes: list[Shape]) -> list[Shape]:
+    @classmethod
+    def shield_config(cls, raw: Any, radius: float | None = None, **config: Any) -> ShieldConfig:
+        """The filter's configuration for the raw environment ``raw`` from the wrapper's keyword arguments,
+        checked now (option names, values, the agents' models, the radius and the formulation), not at the
+        first reset."""
+        valid = set(ShieldConfig.__dataclass_fields__) - {"dt", "radius"}
+        if "dt" in config:
+            raise ValueError(f"dt: the shield holds each input for the environment's dt "
+                             f"({raw.config.dt} s); set dt on the environment")
+        bad = sorted(set(config) - valid)
+        if bad:
+            raise ValueError(f"unknown shield option(s) {bad}; valid: {sorted(valid | {'radius'})}")
+        cfg = ShieldConfig(**config, radius=radius, dt=raw.config.dt)
+        specs = raw.scenario.agents
+        NCBFFilter(cls.shapes_of([s.shape for s in specs]), [s.dynamics for s in specs], config=cfg)
+        return cfg
+
+    @staticmethod
+    def shapes_of(shapes: list[Shape]) -> list[Shape]:
         """The shapes the filter protects (the robots' own, exact)."""
         return list(shapes)
 
+    @classmethod
+    def filter_for(cls, world: Any, config: ShieldConfig, previous: NCBFFilter | None = None) -> NCBFFilter:
+        """The filter of one episode of ``world`` (a :class:`convex_nav.env.World`): ``previous`` (the last
+        episode's) reset when it guards the same obstacles at the same poses, else a new one."""
+        if (previous is not None and previous.obstacles is world.obstacles and previous.config.dt == world.dt
+                and np.array_equal(previous.obstacle_poses, world.obstacle_poses)):
+            previous.reset()
+            return previous
+        cfg = config if config.dt == world.dt else dataclasses.replace(config, dt=world.dt)
+        return NCBFFilter(cls.shapes_of(list(world.shapes)), world.dynamics, world.obstacles, world.obstacle_poses,
+                          cfg, agent_names=world.agents)
+
     def _ensure_filter(self) -> NCBFFilter:
         raw = self.env.unwrapped
-        lay = raw._layout
-        key = (id(lay.obstacles), raw.config.dt)
+        key = (id(raw._layout.obstacles), raw.config.dt)
         if self.filter is None or key != self._key:
-            w = raw.world
-            self.filter = NCBFFilter(self.shapes_of(list(w.shapes)), w.dynamics, w.obstacles, w.obstacle_poses,
-                                     self._config if self._config.dt == w.dt else
-                                     ShieldConfig(**{**self._config.__dict__, "dt": w.dt}), agent_names=w.agents)
+            self.filter = self.filter_for(raw.world, self._config)
             self._key = key
         return self.filter
 
     def _reset_hook(self) -> None:
-        self.filter = None
-        self._ensure_filter()
+        raw = self.env.unwrapped
+        self.filter = self.filter_for(raw.world, self._config, self.filter)
+        self._key = (id(raw._layout.obstacles), raw.config.dt)
         self.last_report = None
 
     def action(self, actions: Any) -> dict[str, Any]:
@@ -158,24 +174,27 @@ class NCBFShield(_ShieldBase):
         Us, rep = filt.certify(raw.poses, U)
         self.last_report = rep
         self._last = (U, Us, rep)
-        A = raw.inputs_to_actions(Us)
-        return dict(zip(raw.agents, A))
+        return dict(zip(raw.agents, raw.inputs_to_actions(Us)))
 
 
 class CircleCBFShield(NCBFShield):
     """Baseline: the same filter with every robot replaced by its bounding disc (conservative)."""
 
-    def shapes_of(self, shapes: list[Shape]) -> list[Shape]:
+    @staticmethod
+    def shapes_of(shapes: list[Shape]) -> list[Shape]:
         return [_disc(s.bounding_radius) for s in shapes]
 
 
 class NoShield(_ShieldBase):
-    """No filtering; same infos contract (status 'none')."""
+    """No filtering; same infos contract (status 'none'). The environment validates the actions itself."""
 
     def action(self, actions: Any) -> dict[str, Any]:
-        U = self._nominal(actions)
-        self._last = (U, U, None)
         return actions
+
+    def _applied(self) -> tuple[Array, Array, ShieldReport | None]:
+        raw = self.env.unwrapped
+        U = raw.actions_to_inputs(raw.last_action)  # what the env applied: the nominal inputs themselves
+        return U, U, None
 
 
 _DISCS: dict[float, DiscIntersection] = {}
