@@ -1,0 +1,416 @@
+"""B independent worlds of one scenario stepped together on arrays, with the shield inside.
+
+``convex_nav.vector_env(scenario, num_envs=B, shield=None, shield_options=None, **options)`` returns a
+:class:`ConvexNavVectorEnv`: B copies ("worlds") of :class:`convex_nav.env.ConvexNavEnv` with the same
+scenario and options, stepped in one call. The batch is the unit: arrays in, arrays out, with a world axis
+and an agent axis (VMAS's layout; Gymnasium's vector conventions otherwise).
+
+Spaces
+    ``single_observation_space`` / ``single_action_space`` are one agent's (those of the ParallelEnv);
+    ``observation_space`` is ``Box(B, n, obs_dim)`` and ``action_space`` ``Box(B, n, M)``.
+
+``reset(seed=None, options=None) -> (obs, infos)``
+    ``obs`` (B, n, obs_dim) float32. ``seed``: an int ``s`` resets world ``w`` with seed ``s + w``
+    (Gymnasium's vector convention), a sequence gives one seed (or None) per world, None lets every world
+    continue its own generator (fresh entropy on the first reset).
+
+``step(actions) -> (obs, rewards, terminated, truncated, infos)``
+    ``actions`` (B, n, M), normalised as the ParallelEnv's (finite values are clipped to [-1, 1]; NaN/inf,
+    a wrong shape or dtype raise ``ValueError`` naming the world and agent, before anything changes);
+    ``rewards`` (B, n) float64; ``terminated``, ``truncated`` (B,) bool (episodes end for all agents of a
+    world together).
+
+Automatic reset (Gymnasium's same-step mode, as SB3 expects): a world whose episode ended on this step is
+reset at once from its own generator (as ``env.reset()`` without a seed); the returned ``obs`` of that world
+is the first of its next episode and ``infos["final_obs"]`` (B, n, obs_dim) holds the last one, valid where
+``infos["_final_obs"]`` (B,) is True.
+
+Infos (arrays, one entry per world and agent; they describe the step just taken, for an ended world its
+final step): ``cost`` (B, n) (1.0 while in contact), ``collisions`` (B, n) (events so far in the episode),
+``at_goal`` (B, n), and with a shield ``shield_correction`` (B, n), ``shield_intervened`` (B, n),
+``shield_h_min`` (B, n), ``shield_fallback`` (B,), ``shield_status`` (B,) and the inputs
+``shield_u_nominal``, ``shield_u_safe`` (B, n, M), with the meaning of the wrappers' keys
+(:mod:`shields.wrapper`); reset infos have the same keys with neutral values (status ``"reset"``).
+
+The shield
+    ``shield="ncbf"`` or ``"circle"`` filters every world's joint action through the filter of
+    :class:`shields.NCBFShield` / :class:`shields.CircleCBFShield` (options: ``shield_options``, the
+    wrappers' keyword arguments), all worlds in one :class:`shields.batch.FilterBatch` call; ``"none"``
+    passes actions through with the same info keys (``NoShield``); ``None`` adds no shield keys.
+
+Equivalence with the ParallelEnv (the reference): world ``w`` of an env reset with seed ``s`` follows bit for
+bit ``ConvexNavEnv(scenario, **options)`` reset with seed ``s + w`` (wrapped in the shield of the same name
+and options), stepped with the joint actions ``actions[w]`` and reset without a seed when its episode ends
+-- observations, rewards, flags, infos and the shield's safe inputs.
+
+What is batched: the nominal inputs, the shield (one compiled call for the default formulation's rows of all
+worlds, then each world's QP stages), the dynamics (one call per model over all worlds) and, in ONE compiled
+call (:func:`_step_worlds`), every world's distances, collisions, rewards and observations through the
+ParallelEnv's own kernels (:func:`convex_nav.env._world_geometry`, ``_outcome_kernel``, ``_observe_kernel``).
+Resets run the ParallelEnv's own ``reset`` on the world's copy, whose state is then adopted (worlds may
+differ in their number of obstacles: per-body and per-pair arrays are stored end to end).
+
+``render()`` draws one world (``render_mode="rgb_array"``); :meth:`ConvexNavVectorEnv.world` is a snapshot
+of one world for external checks.
+"""
+
+from __future__ import annotations
+
+import numbers
+from collections.abc import Sequence
+from typing import Any, ClassVar
+
+import numpy as np
+from gymnasium import spaces
+from numba import njit
+from numpy.typing import NDArray
+
+from convex_nav._layout import MAX_VERTS
+from convex_nav.env import ConvexNavEnv, World, _observe_kernel, _outcome_kernel, _world_geometry
+from convex_nav.scenarios import Scenario
+
+Array = NDArray[np.float64]
+
+__all__ = ["ConvexNavVectorEnv", "vector_env"]
+
+# how the ParallelEnv's state maps onto the batch: (name here, attribute of ConvexNavEnv, written by a step)
+_AGENT_FIELDS = (("poses", "_poses", True), ("goals", "_goals", False), ("goal_headings", "_goal_headings_or_nan", False),
+                 ("goal_dist", "_goal_dist", True), ("reached", "_reached", True), ("collisions", "_collisions", True),
+                 ("at_goal", "_at_goal", True), ("last_action", "_last_action", True))
+_BODY_FIELDS = (("all_poses", "_all_poses", True), ("radii_all", "_radii_all", False))
+_PAIR_FIELDS = (("pairs", "_pairs", False), ("pi", "_pi", False), ("pj", "_pj", False), ("rsum", "_rsum", False),
+                ("dist", "_dist", True), ("direction", "_dir", True), ("near", "_near", True), ("warm", "_warm", True),
+                ("intersecting", "_intersecting", True), ("contact_prev", "_contact_prev", True))
+_MAT_FIELDS = (("D", "_D", True), ("DX", "_DX", True), ("DY", "_DY", True))
+
+
+class _EndToEnd:
+    """Arrays of one kind (per body, per pair, ...) of every world stored end to end along axis 0: world w's
+    part of each is ``[ptr[w]:ptr[w + 1]]``."""
+
+    def __init__(self, parts: list[dict[str, NDArray[Any]]]):
+        self.names = tuple(parts[0])
+        self.arrays = {k: np.ascontiguousarray(np.concatenate([p[k] for p in parts])) for k in self.names}
+        sizes = [len(p[self.names[0]]) for p in parts]
+        self.ptr = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+
+    def part(self, w: int) -> dict[str, NDArray[Any]]:
+        lo, hi = self.ptr[w], self.ptr[w + 1]
+        return {k: a[lo:hi] for k, a in self.arrays.items()}
+
+    def put(self, w: int, values: dict[str, NDArray[Any]]) -> _EndToEnd:
+        """World w's part replaced by ``values``: in place when its length is unchanged, else a new store."""
+        if len(values[self.names[0]]) == self.ptr[w + 1] - self.ptr[w]:
+            for k, v in self.part(w).items():
+                v[...] = values[k]
+            return self
+        parts = [values if v == w else {k: a.copy() for k, a in self.part(v).items()} for v in range(len(self.ptr) - 1)]
+        return _EndToEnd(parts)
+
+
+def _parts(env: ConvexNavEnv) -> dict[str, dict[str, NDArray[Any]]]:
+    """One world's state by kind, read from its ParallelEnv after a reset."""
+    b = env._batch
+    verts = np.zeros((env._m, MAX_VERTS, 2))
+    verts[:, : env._obs_vertices.shape[1]] = env._obs_vertices
+    return {
+        "bodies": {**{k: getattr(env, a) for k, a, _ in _BODY_FIELDS}, "kinds": b.kinds, "counts": b.counts,
+                   "rows": b.rows},
+        "pairs": {k: getattr(env, a) for k, a, _ in _PAIR_FIELDS},
+        "mats": {k: getattr(env, a).ravel() for k, a, _ in _MAT_FIELDS},
+        "obstacles": {"vertices": verts, "nv": env._obs_nv},
+    }
+
+
+class ConvexNavVectorEnv:
+    """B worlds of one scenario stepped together, the shield inside (see the module docstring)."""
+
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "name": "convex_nav_vector_v0",
+                                          "render_fps": 10, "autoreset_mode": "same_step"}
+
+    def __init__(self, scenario: str | Scenario = "paper_convex", num_envs: int = 1, shield: str | None = None,
+                 shield_options: dict[str, Any] | None = None, render_mode: str | None = None, **options: Any):
+        if isinstance(num_envs, bool) or not isinstance(num_envs, numbers.Integral) or num_envs < 1:
+            raise ValueError(f"num_envs: must be an integer >= 1, got {num_envs!r}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode: must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+        first = ConvexNavEnv(scenario, render_mode=render_mode, **options)
+        B = int(num_envs)
+        self.worlds = [first] + [ConvexNavEnv(first.scenario, render_mode=render_mode, config=first.config)
+                                 for _ in range(B - 1)]
+        """Each world's ParallelEnv: resets run on it; its state is the batch's after :meth:`world` / :meth:`render`."""
+        self.num_envs = B
+        self.scenario = first.scenario
+        self.config = first.config
+        self.render_mode = render_mode
+        self.possible_agents = list(first.possible_agents)
+        self.num_agents = len(self.possible_agents)
+        self.action_dim = first.action_dim
+        agent = self.possible_agents[0]
+        self.single_observation_space = first.observation_space(agent)
+        self.single_action_space = first.action_space(agent)
+        so, sa = self.single_observation_space, self.single_action_space
+        rep = (B, self.num_agents, 1)
+        self.observation_space = spaces.Box(np.tile(so.low, rep), np.tile(so.high, rep), dtype=np.float32)
+        self.action_space = spaces.Box(np.tile(sa.low, rep), np.tile(sa.high, rep), dtype=np.float32)
+        self._obs_dim = int(so.shape[0])
+        c = first.config
+        self._params = np.array([c.obs_range, c.goal_tolerance, c.heading_tolerance, c.progress_weight, c.goal_bonus,
+                                 c.collision_penalty, c.effort_weight, 1.0 / first._goal_scale, 1.0 / first._rel_scale,
+                                 1.0 / c.size_scale])
+        self.shield = shield
+        self._shield_cls: Any = None
+        self._shield_config: Any = None
+        self._filters: Any = None
+        opts = dict(shield_options or {})
+        if shield is not None:
+            from shields.wrapper import SHIELDS, NoShield
+
+            if shield not in SHIELDS:
+                raise ValueError(f"shield: unknown shield {shield!r}; valid: None, {', '.join(map(repr, sorted(SHIELDS)))}")
+            if SHIELDS[shield] is NoShield:
+                if opts:
+                    raise ValueError(f"shield_options: 'none' takes no options, got {sorted(opts)}")
+            else:
+                self._shield_cls = SHIELDS[shield]
+                self._shield_config = self._shield_cls.shield_config(first, **opts)  # validates now
+        self.shield_options = opts
+        self._reset_done = False
+
+    # --- reset -----------------------------------------------------------------------------------------
+    def _seeds(self, seed: Any) -> list[int | None]:
+        B = self.num_envs
+        if seed is None:
+            return [None] * B
+        if isinstance(seed, numbers.Integral) and not isinstance(seed, bool):
+            return [int(seed) + w for w in range(B)]
+        if isinstance(seed, Sequence) and not isinstance(seed, str) and len(seed) == B and all(
+                s is None or (isinstance(s, numbers.Integral) and not isinstance(s, bool)) for s in seed):
+            return [None if s is None else int(s) for s in seed]
+        raise ValueError(f"seed: expected None, an int or a sequence of {B} ints (or None), got {seed!r}")
+
+    def reset(self, seed: int | Sequence[int | None] | None = None,
+              options: dict[str, Any] | None = None) -> tuple[NDArray[np.float32], dict[str, Any]]:
+        seeds = self._seeds(seed)
+        B, n = self.num_envs, self.num_agents
+        obs = np.empty((B, n, self._obs_dim), dtype=np.float32)
+        for w, env in enumerate(self.worlds):
+            obs[w] = self._reset_world(env, seeds[w], options)
+        parts = [_parts(env) for env in self.worlds]
+        self._store = {k: _EndToEnd([p[k] for p in parts]) for k in parts[0]}
+        for k, a, _ in _AGENT_FIELDS:
+            setattr(self, "_" + k, np.stack([getattr(env, a) for env in self.worlds]))
+        self._ko = np.array([env._ko for env in self.worlds], dtype=np.int64)
+        self._cycles = np.zeros(B, dtype=np.int64)
+        if self._shield_cls is not None:
+            from shields.batch import FilterBatch
+
+            old = self._filters.filters if self._filters is not None else [None] * B
+            self._filters = FilterBatch([self._shield_cls.filter_for(env.world, self._shield_config, prev)
+                                         for env, prev in zip(self.worlds, old)])
+        self._reset_done = True
+        infos: dict[str, Any] = {"cost": np.zeros((B, n)), "collisions": np.zeros((B, n), dtype=np.int64),
+                                 "at_goal": self._at_goal.copy()}
+        if self.shield is not None:
+            zero = np.zeros((B, n, self.action_dim))
+            infos.update(self._shield_infos(zero, zero, None, "reset"))
+        return obs, infos
+
+    def _reset_world(self, env: ConvexNavEnv, seed: int | None, options: dict[str, Any] | None) -> NDArray[np.float32]:
+        o, _ = env.reset(seed=seed, options=options)
+        return np.stack([o[a] for a in self.possible_agents])
+
+    def _adopt(self, w: int) -> None:
+        """World w's state from its ParallelEnv (after its reset); its filter reset or rebuilt."""
+        env = self.worlds[w]
+        for k, part in _parts(env).items():
+            self._store[k] = self._store[k].put(w, part)
+        for k, a, _ in _AGENT_FIELDS:
+            getattr(self, "_" + k)[w] = getattr(env, a)
+        self._ko[w] = env._ko
+        self._cycles[w] = 0
+        if self._filters is not None:
+            old = self._filters.filters[w]
+            new = self._shield_cls.filter_for(env.world, self._shield_config, old)
+            if new is not old:
+                self._filters.replace(w, new)
+
+    # --- step ------------------------------------------------------------------------------------------
+    def _read_actions(self, actions: Any) -> Array:
+        B, n, M = self.num_envs, self.num_agents, self.action_dim
+        try:
+            A = np.asarray(actions)
+        except (TypeError, ValueError):
+            raise ValueError(f"actions: expected an array of shape ({B}, {n}, {M}), got {type(actions).__name__}") from None
+        if A.shape != (B, n, M):
+            raise ValueError(f"actions: expected shape ({B}, {n}, {M}) (worlds, agents, action), got {A.shape}")
+        if A.dtype.kind not in "fiu":
+            raise ValueError(f"actions: expected a float array, got dtype {A.dtype}")
+        A = np.array(A, dtype=np.float64)
+        ok = np.isfinite(A).all(axis=2)
+        if not ok.all():
+            w, i = np.argwhere(~ok)[0]
+            raise ValueError(f"actions[{w}, {i}] (world {w}, agent {self.possible_agents[i]!r}): contains NaN or inf")
+        return A
+
+    def step(self, actions: Any) -> tuple[NDArray[np.float32], Array, NDArray[np.bool_], NDArray[np.bool_], dict[str, Any]]:
+        if not self._reset_done:
+            raise RuntimeError("step: the environment has not been reset: call reset() first")
+        A = self._read_actions(actions)
+        ref = self.worlds[0]  # the action <-> input maps and the integration are the same for every world
+        cfg = self.config
+        if self.shield is not None:
+            U = ref.actions_to_inputs(A)
+            if self._filters is not None:
+                Us, rep = self._filters.certify(self._poses, U)
+                A = ref.inputs_to_actions(Us)
+            else:
+                Us, rep = U, None
+        a, new = ref._integrate(self._poses, A)
+        self._last_action[...] = a
+        B, n = self.num_envs, self.num_agents
+        reward = np.empty((B, n))
+        cost = np.empty((B, n))
+        any_event = np.zeros(B, dtype=np.bool_)
+        obs = np.empty((B, n, self._obs_dim), dtype=np.float32)
+        st = self._store
+        bo, pa, ma, ob = st["bodies"], st["pairs"], st["mats"], st["obstacles"]
+        _step_worlds(
+            new,
+            (self._poses, self._goals, self._goal_headings, self._goal_dist, self._reached, self._collisions,
+             self._at_goal, self._last_action, ref._radii),
+            tuple(bo.arrays[k] for k in ("all_poses", "kinds", "counts", "rows", "radii_all")) + (bo.ptr,),
+            tuple(pa.arrays[k] for k in ("pairs", "pi", "pj", "rsum", "dist", "direction", "near", "warm",
+                                         "intersecting", "contact_prev")) + (pa.ptr,),
+            (ma.arrays["D"], ma.arrays["DX"], ma.arrays["DY"], ma.ptr),
+            (ob.arrays["vertices"], ob.arrays["nv"], ob.ptr, self._ko),
+            self._params, ref._k_agents, ref._ka, reward, cost, any_event, obs,
+        )
+        self._cycles += 1
+        terminated = self._at_goal.all(axis=1)
+        if cfg.terminate_on_collision:
+            terminated |= any_event
+        truncated = ~terminated & (self._cycles >= cfg.max_cycles)
+        infos: dict[str, Any] = {"cost": cost, "collisions": self._collisions.copy(), "at_goal": self._at_goal.copy()}
+        if self.shield is not None:
+            infos.update(self._shield_infos(U, Us, rep, "none"))
+        done = terminated | truncated
+        infos["final_obs"] = obs.copy()
+        infos["_final_obs"] = done
+        for w in np.flatnonzero(done):
+            obs[w] = self._reset_world(self.worlds[w], None, None)
+            self._adopt(int(w))
+        return obs, reward, terminated, truncated, infos
+
+    def _shield_infos(self, U: Array, Us: Array, rep: Any, status: str) -> dict[str, Any]:
+        B, n = self.num_envs, self.num_agents
+        if rep is None:
+            return {"shield_correction": np.zeros((B, n)), "shield_intervened": np.zeros((B, n), dtype=np.bool_),
+                    "shield_h_min": np.full((B, n), np.inf), "shield_fallback": np.zeros(B, dtype=np.bool_),
+                    "shield_status": np.full(B, status, dtype=object), "shield_u_nominal": U.copy(),
+                    "shield_u_safe": Us.copy()}
+        return {"shield_correction": rep.correction, "shield_intervened": rep.intervened, "shield_h_min": rep.h_min,
+                "shield_fallback": rep.fallback, "shield_status": np.array(rep.status, dtype=object),
+                "shield_u_nominal": U, "shield_u_safe": Us}
+
+    # --- one world -------------------------------------------------------------------------------------
+    def _sync(self, w: int) -> ConvexNavEnv:
+        """World w's ParallelEnv with the batch's state written into it."""
+        if not self._reset_done:
+            raise RuntimeError("the environment has not been reset: call reset() first")
+        env = self.worlds[w]
+        for k, a, written in _AGENT_FIELDS:
+            if written:
+                setattr(env, a, getattr(self, "_" + k)[w].copy())
+        for kind, fields in (("bodies", _BODY_FIELDS), ("pairs", _PAIR_FIELDS), ("mats", _MAT_FIELDS)):
+            part = self._store[kind].part(w)
+            for k, a, written in fields:
+                if written:
+                    setattr(env, a, part[k].reshape(getattr(env, a).shape).copy())
+        env._cycles = int(self._cycles[w])
+        env.agents = list(self.possible_agents)
+        return env
+
+    def world(self, w: int = 0) -> World:
+        """A snapshot of world ``w`` (:class:`convex_nav.env.World`: shapes, poses, dynamics, obstacles, ...)."""
+        return self._sync(self._world_index(w)).world
+
+    def _world_index(self, w: Any) -> int:
+        if isinstance(w, bool) or not isinstance(w, numbers.Integral) or not 0 <= w < self.num_envs:
+            raise ValueError(f"world: an index in [0, {self.num_envs}), got {w!r}")
+        return int(w)
+
+    @property
+    def filters(self) -> Any:
+        """The shield's :class:`shields.batch.FilterBatch` (None without a filtering shield or before reset)."""
+        return self._filters
+
+    def render(self, world: int = 0) -> NDArray[np.uint8] | None:
+        """An (H, W, 3) frame of world ``world`` (``render_mode="rgb_array"``)."""
+        return self._sync(self._world_index(world)).render()
+
+    def close(self) -> None:
+        for env in self.worlds:
+            env.close()
+
+
+def vector_env(scenario: str | Scenario = "paper_convex", num_envs: int = 1, shield: str | None = None,
+               shield_options: dict[str, Any] | None = None, render_mode: str | None = None,
+               **options: Any) -> ConvexNavVectorEnv:
+    """``num_envs`` worlds of ``scenario`` stepped together (see :class:`ConvexNavVectorEnv`)."""
+    return ConvexNavVectorEnv(scenario, num_envs, shield=shield, shield_options=shield_options,
+                              render_mode=render_mode, **options)
+
+
+# ================================================================================================
+# the compiled step of every world: the ParallelEnv's kernels on each world's part of the batch
+# ================================================================================================
+
+
+@njit(cache=True)
+def _step_worlds(new, agents, bodies, pairs, mats, obstacles, params, k_agents, ka, reward, cost, any_event,
+                 obs):  # type: ignore[no-untyped-def]
+    """For every world w at its integrated poses ``new[w]``: the distances (:func:`_world_geometry`), the
+    outcome (contacts, collision events, goals, rewards) and the observations, exactly as
+    ``ConvexNavEnv.step`` does for one world. State arrays are updated in place."""
+    poses, goals, goal_headings, goal_dist, reached, collisions, at_goal, last_action, radii = agents
+    all_poses, kinds, counts, rows, radii_all, body_ptr = bodies
+    pair2, pi, pj, rsum, dist, direction, near, warm, intersecting, contact_prev, pair_ptr = pairs
+    D, DX, DY, mat_ptr = mats
+    obs_vertices, obs_nv, obs_ptr, ko = obstacles
+    obs_range = params[0]
+    B = new.shape[0]
+    n = new.shape[1]
+    for w in range(B):
+        b0 = body_ptr[w]
+        b1 = body_ptr[w + 1]
+        N = b1 - b0
+        P = all_poses[b0:b1]
+        for i in range(n):
+            for c in range(3):
+                P[i, c] = new[w, i, c]
+                poses[w, i, c] = new[w, i, c]
+        q0 = pair_ptr[w]
+        q1 = pair_ptr[w + 1]
+        o0 = obs_ptr[w]
+        o1 = obs_ptr[w + 1]
+        m0 = mat_ptr[w]
+        m1 = mat_ptr[w + 1]
+        Dw = D[m0:m1].reshape((n, N))
+        DXw = DX[m0:m1].reshape((n, N))
+        DYw = DY[m0:m1].reshape((n, N))
+        inter = intersecting[q0:q1]
+        inter[:] = False
+        wpi = pi[q0:q1]
+        wpj = pj[q0:q1]
+        _world_geometry(P, n, obs_range,
+                        (pair2[q0:q1], wpi, wpj, rsum[q0:q1], radii, obs_vertices[o0:o1], obs_nv[o0:o1], kinds[b0:b1],
+                         counts[b0:b1], rows[b0:b1]),
+                        (dist[q0:q1], direction[q0:q1], near[q0:q1], warm[q0:q1], inter, Dw, DXw, DYw))
+        prev = contact_prev[q0:q1]
+        any_event[w] = _outcome_kernel(wpi, wpj, n, inter, prev, collisions[w], new[w], goals[w], goal_headings[w],
+                                       goal_dist[w], reached[w], last_action[w], params[1], params[2], params[3],
+                                       params[4], params[5], params[6], reward[w], cost[w], at_goal[w])
+        prev[:] = inter
+        _observe_kernel(P, n, goals[w], params[7], at_goal[w], last_action[w], Dw, DXw, DYw, radii_all[b0:b1], ka,
+                        ko[w], k_agents, obs_range, params[8], params[9], obs[w])
