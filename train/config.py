@@ -1,7 +1,7 @@
 """What the training and evaluation commands share: the environment spec, option parsing, versions.
 
 :class:`EnvSpec` names a scenario, its options and a shield; :meth:`EnvSpec.make` builds the shielded
-PettingZoo parallel env. Everything is validated when the spec is created (unknown scenario, shield or
+PettingZoo parallel env, :meth:`EnvSpec.make_vector` the batched worlds with the shield inside. Everything is validated when the spec is created (unknown scenario, shield or
 option names raise ``ValueError`` listing the valid ones), so a command fails before any work starts.
 
 Options on the command line are ``KEY=VALUE`` strings whose values are Python literals
@@ -77,6 +77,13 @@ class EnvSpec:
 
         return make_shield(convex_nav.parallel_env(self.scenario, render_mode=render_mode, **self.options),
                            self.shield, **self.shield_options)
+
+    def make_vector(self, num_envs: int) -> Any:
+        """``num_envs`` worlds of this spec stepped together, the shield inside (:func:`convex_nav.vector_env`)."""
+        import convex_nav
+
+        return convex_nav.vector_env(self.scenario, num_envs, shield=self.shield, shield_options=self.shield_options,
+                                     **self.options)
 
     def with_shield(self, shield: str) -> EnvSpec:
         return dataclasses.replace(self, shield=shield, shield_options={} if shield == "none" else self.shield_options)
