@@ -18,7 +18,7 @@ from agents.policy import SB3Policy
 from convex_nav.env import parallel_env
 from train import ppo
 from train.ppo import PPOConfig, latest_checkpoint, train
-from train.vec_env import SharedPolicyVecEnv
+from train.vector_adapter import BatchedSharedPolicyVecEnv
 
 
 def _cfg(out: Path, total: int = 512, **kw) -> PPOConfig:
@@ -92,7 +92,7 @@ def test_resume_continues_exactly(reference_run, tmp_path):
 def test_interrupted_run_loses_nothing_checkpointed(reference_run, tmp_path, monkeypatch, capsys):
     out = tmp_path / "interrupted"
     calls = {"n": 0}
-    step_wait = SharedPolicyVecEnv.step_wait
+    step_wait = BatchedSharedPolicyVecEnv.step_wait  # the default training VecEnv
 
     def flaky(self):
         calls["n"] += 1
@@ -100,7 +100,7 @@ def test_interrupted_run_loses_nothing_checkpointed(reference_run, tmp_path, mon
             raise KeyboardInterrupt
         return step_wait(self)
 
-    monkeypatch.setattr(SharedPolicyVecEnv, "step_wait", flaky)
+    monkeypatch.setattr(BatchedSharedPolicyVecEnv, "step_wait", flaky)
     res = train(_cfg(out))
     monkeypatch.undo()
     assert res.stop_reason == "interrupted" and res.num_timesteps == 256
@@ -119,7 +119,8 @@ def test_resume_with_the_shield(tmp_path):
     assert res.num_timesteps == 256
     vec = __import__("cloudpickle").loads((latest_checkpoint(out) / "state.pkl").read_bytes())["vec_env"]
     assert vec.correction_penalty == 0.1 and vec.off_goal_penalty == 0.01
-    assert type(vec.envs[0]).__name__ == "NCBFShield"
+    assert type(vec).__name__ == "BatchedSharedPolicyVecEnv" and vec.venv.shield == "ncbf"
+    assert vec.venv.filters is not None and vec.venv.filters.num_worlds == 1
 
 
 def test_time_budget_stops_at_a_rollout_boundary(tmp_path):

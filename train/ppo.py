@@ -9,8 +9,12 @@ on a 2-core machine: ``off_goal_penalty=0.1`` (arrived agents wait for the other
 annealing, 10 epochs per rollout, initial policy std exp(-0.5), a 64x64 tanh MLP, 4 env copies x
 256 steps per rollout, one torch thread.
 
-Every agent of ``--copies`` env copies is one sub-environment of one SB3 VecEnv
-(:class:`train.vec_env.SharedPolicyVecEnv`), so one policy acts for everyone. The run folder holds:
+Every agent of ``--copies`` worlds is one sub-environment of one SB3 VecEnv, so one policy acts for everyone:
+by default the worlds are one batched env with the shield inside (:func:`convex_nav.vector_env`,
+:class:`train.vector_adapter.BatchedSharedPolicyVecEnv`); ``--vec-env copies`` steps one shielded ParallelEnv
+per world instead (:class:`train.vec_env.SharedPolicyVecEnv`; the same samples, slower). The progress bar
+counts agent-steps (its rate is agent-steps/s) and TensorBoard logs ``time/agent_steps_per_s`` (this
+invocation, updates included) and ``time/rollout_agent_steps_per_s`` (collecting rollouts only). The run folder holds:
 
 * ``model.zip`` -- the final policy (SB3 format; ``python -m train.evaluate --policy ppo:RUN``);
 * ``config.json`` -- this configuration, the environment spec, package versions, git commit, the
@@ -80,7 +84,10 @@ class PPOConfig:
     """Reward penalty per step an agent is not at its goal (so arrived agents wait for the others; see
     train.vec_env)."""
     copies: int = 4
-    """Parallel-env copies in the VecEnv (sub-environments = copies x agents)."""
+    """Worlds stepped together in the VecEnv (sub-environments = copies x agents)."""
+    vec_env: Literal["batched", "copies"] = "batched"
+    """batched: all worlds in one convex_nav.vector_env, the shield inside (train.vector_adapter); copies: one
+    shielded ParallelEnv per world (train.vec_env.SharedPolicyVecEnv, the same slots bit for bit, slower)."""
     total_timesteps: int = 3_000_000
     """Agent-steps to train for in total (counting every agent of every copy)."""
     time_budget_min: float | None = None
@@ -277,6 +284,7 @@ def _make_callback(cfg: PPOConfig, t_start: float, elapsed_before: float) -> Any
             self._iter_dt = 0.0
             self._bar: Any = None
             self._stats = np.zeros(4)  # steps, interventions, correction, collision events at episode ends
+            self._run_steps = 0  # agent-steps taken by this invocation
             self._episodes = 0
 
         def _on_training_start(self) -> None:
@@ -284,7 +292,7 @@ def _make_callback(cfg: PPOConfig, t_start: float, elapsed_before: float) -> Any
             if cfg.progress_bar:
                 from tqdm.auto import tqdm
 
-                self._bar = tqdm(total=cfg.total_timesteps, initial=self.model.num_timesteps, unit="step",
+                self._bar = tqdm(total=cfg.total_timesteps, initial=self.model.num_timesteps, unit="agent-step",
                                  unit_scale=True, dynamic_ncols=True, desc=f"ppo {cfg.scenario}/{cfg.shield}")
 
         def elapsed(self) -> float:
@@ -318,11 +326,9 @@ def _make_callback(cfg: PPOConfig, t_start: float, elapsed_before: float) -> Any
             dones = self.locals["dones"]
             s = self._stats
             s[0] += len(infos)
-            for info, done in zip(infos, dones):
-                sh = info.get("shield")
-                if sh is not None:
-                    s[1] += sh["intervened"]
-                    s[2] += sh["correction"]
+            for info, done in zip(infos, dones):  # the flat shield keys: both adapters carry them
+                s[1] += info.get("shield_intervened", False)
+                s[2] += info.get("shield_correction", 0.0)
                 if done:
                     s[3] += info.get("collisions", 0)
                     self._episodes += 1
@@ -338,6 +344,11 @@ def _make_callback(cfg: PPOConfig, t_start: float, elapsed_before: float) -> Any
             if self._episodes:
                 self.logger.record("safety/collisions_per_agent_episode", s[3] / self._episodes)
             self.logger.record("time/wall_clock_min", self.elapsed() / 60.0)
+            now = time.perf_counter()
+            self._run_steps += int(s[0])
+            self.logger.record("time/agent_steps_per_s", self._run_steps / max(now - t_start, 1e-9))  # updates included
+            if self._iter_t is not None:  # collecting the rollout only: environment, shield and policy
+                self.logger.record("time/rollout_agent_steps_per_s", s[0] / max(now - self._iter_t, 1e-9))
             self._stats[:] = 0.0
             self._episodes = 0
 
@@ -393,11 +404,22 @@ def _policy_kwargs(cfg: PPOConfig) -> dict[str, Any]:
     return {"net_arch": {"pi": arch, "vf": list(arch)}, "activation_fn": torch.nn.Tanh, "log_std_init": cfg.log_std_init}
 
 
+def _make_vec_env(cfg: PPOConfig, spec: EnvSpec) -> Any:
+    """The training VecEnv: ``copies`` worlds of one batched env (default), or one ParallelEnv per copy."""
+    if cfg.vec_env == "batched":
+        from train.vector_adapter import BatchedSharedPolicyVecEnv
+
+        return BatchedSharedPolicyVecEnv(spec.make_vector(cfg.copies), correction_penalty=cfg.correction_penalty,
+                                         off_goal_penalty=cfg.off_goal_penalty)
+    from train.vec_env import SharedPolicyVecEnv
+
+    return SharedPolicyVecEnv([spec.make] * cfg.copies, correction_penalty=cfg.correction_penalty,
+                              off_goal_penalty=cfg.off_goal_penalty)
+
+
 def train(cfg: PPOConfig) -> TrainResult:
     """Train (or, with ``cfg.resume``, continue) a run; see the module docstring."""
     import torch
-
-    from train.vec_env import SharedPolicyVecEnv
 
     algo = _budget_ppo()
 
@@ -420,8 +442,7 @@ def train(cfg: PPOConfig) -> TrainResult:
         if cfg.n_steps * cfg.copies * len(spec.make().possible_agents) < cfg.batch_size:
             raise ValueError(f"batch_size {cfg.batch_size} exceeds the rollout size "
                              f"(n_steps x copies x agents); lower it or raise n_steps / copies")
-        vec = SharedPolicyVecEnv([spec.make] * cfg.copies, correction_penalty=cfg.correction_penalty,
-                                 off_goal_penalty=cfg.off_goal_penalty)
+        vec = _make_vec_env(cfg, spec)
         model = algo("MlpPolicy", vec, learning_rate=_learning_rate(cfg), n_steps=cfg.n_steps, batch_size=cfg.batch_size,
                     n_epochs=cfg.n_epochs, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda, clip_range=cfg.clip_range,
                     ent_coef=cfg.ent_coef, vf_coef=cfg.vf_coef, max_grad_norm=cfg.max_grad_norm,
