@@ -23,6 +23,7 @@ test: $(VENV)/.installed
 	$(PY) -m pytest -q -n 2
 
 bench: $(VENV)/.installed
+	$(PY) -m pip install -q -e ".[bench]"
 	$(PY) -m benchmarks.distance --json
 	$(PY) -m benchmarks.env --json
 	$(PY) -m benchmarks.shield --json

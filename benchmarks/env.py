@@ -1,45 +1,84 @@
-"""Environment speed: ParallelEnv steps per second with random actions and no shield.
+"""Environment speed: the ParallelEnv, the shield wrappers' overhead, and the batched-worlds env beside VMAS.
 
-    python -m benchmarks.env            # a table
+    python -m benchmarks.env            # tables
     python -m benchmarks.env --json     # one JSON object
 
-Measured side by side in one run (round-robin over the environments, so background load hits all of
-them alike): ``paper_convex`` (5 robots), ``circle_swap`` with n = 10 and 30, the other scenarios at
-their defaults, and PettingZoo MPE's ``simple_spread`` (package ``mpe2``, continuous actions) with
-N = 3, 10 and 30. One step is one ``env.step(actions)`` call of the whole team, everything included
-(validation, dynamics, all pair distances, observations, rewards, infos, dict building). Actions are
-sampled beforehand from each env's seeded action spaces; episodes are made long (``max_cycles``
-10^6) so that resets are not timed. Each measurement runs for ``--budget`` seconds (at least 20
-steps); the median over ``--repeats`` measurements is reported, with the spread (min, max).
-``jit_warmup_s`` is the first reset + step in this process (numba compile or cache load).
+Three sections, each measured in interleaved rounds (every case of a section once per round, so background
+load hits all of them alike); medians over ``--repeats`` rounds, with the spread (min, max), and ratios per
+round (their median) for the comparisons. Actions are random, sampled beforehand from seeded generators.
+
+``parallel`` -- ParallelEnv steps per second, no shield: ``paper_convex`` (5 robots), ``circle_swap`` with
+n = 10 and 30, the other scenarios at their defaults, and PettingZoo MPE's ``simple_spread`` (package
+``mpe2``: ``simple_spread_v4``, or ``_v3`` of older releases; continuous actions) with N = 3, 10 and 30.
+One step is one ``env.step(actions)`` call of the whole team, everything included; episodes are made long
+(``max_cycles`` 10^6) so that resets are not timed. ``jit_warmup_s`` is the first reset + step in this
+process (numba compile or cache load).
+
+``wrappers`` -- what the shield wrappers add to a step, circle_swap n = 4 and 8: one trajectory of each
+shielded env (random nominal actions, long episode) is recorded; per round the raw env is stepped along it
+with the applied (safe) actions, the filter's ``certify`` is called on its recorded states and nominal
+inputs (a fresh filter, as the wrapper has after reset), and the wrapper is stepped with the nominal
+actions. ``noshield_ratio`` is NoShield over the raw env on the same actions (target <= 1.1);
+``<shield>_ratio`` is the wrapper over raw step + certify (target <= 1.1).
+
+``vector`` -- agent-steps per second of ``convex_nav.vector_env`` on circle_swap n = 4 and 8 with
+B = 1, 16, 64 worlds: raw (``shield=None``), ``none``, ``ncbf`` and ``circle``, episodes of the default
+500 steps with their automatic resets included; beside it VMAS (package ``vmas``, its ``navigation``
+scenario with the same n and B, CPU device, one torch thread as ours runs on one core; it resets nothing).
+``<case>_over_vmas`` are the per-round ratios. Targets: shielded n = 4 at B = 16 >= 20,000 agent-steps/s,
+raw at B = 16 >= 200,000, raw faster than VMAS at every B. Without ``vmas`` installed
+(``pip install 'convex_nav[bench]'``) the section runs without it and says so.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
+import sys
 import time
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
+import convex_nav
 from convex_nav.env import ConvexNavEnv
 
 TARGET_5_AGENTS = 5000.0  # steps/s
+TARGET_SHIELDED_N4_B16 = 20_000.0  # agent-steps/s
+TARGET_RAW_N4_B16 = 200_000.0
+TARGET_WRAPPER_RATIO = 1.1
 N_ACTION_SETS = 64
 LONG = 10**6
+VECTOR_N = (4, 8)
+VECTOR_B = (1, 16, 64)
+VECTOR_SHIELDS = {"raw": None, "none": "none", "ncbf": "ncbf", "circle": "circle"}
 
+
+def _spread(rates: list[float]) -> dict[str, Any]:
+    return {"median": float(np.median(rates)), "min_max": [float(np.min(rates)), float(np.max(rates))]}
+
+
+# ---- the ParallelEnv ------------------------------------------------------------------------------
 
 def _ours(name: str, **kw: Any) -> Callable[[], Any]:
     return lambda: ConvexNavEnv(name, max_cycles=LONG, **kw)
 
 
+def _simple_spread_module() -> Any:
+    """mpe2's simple_spread: ``simple_spread_v4`` since mpe2 1.2, ``simple_spread_v3`` before."""
+    for name in ("mpe2.simple_spread_v4", "mpe2.simple_spread_v3"):
+        try:
+            return importlib.import_module(name)
+        except ImportError:
+            continue
+    raise ImportError("mpe2 with simple_spread_v4 (or _v3) is not installed; pass --no-mpe")
+
+
 def _simple_spread(n: int) -> Callable[[], Any]:
     def make() -> Any:
-        from mpe2 import simple_spread_v3
-
-        return simple_spread_v3.parallel_env(N=n, max_cycles=LONG, continuous_actions=True)
+        return _simple_spread_module().parallel_env(N=n, max_cycles=LONG, continuous_actions=True)
 
     return make
 
@@ -68,6 +107,7 @@ def _measure(env: Any, actions: list[dict[str, Any]], budget: float) -> float:
 
 
 def run(repeats: int = 5, budget: float = 0.5, mpe: bool = True) -> dict[str, Any]:
+    """The ``parallel`` section (module docstring)."""
     t0 = time.perf_counter()
     warm_env = ConvexNavEnv("paper_convex")
     warm_env.reset(seed=0)
@@ -108,24 +148,225 @@ def run(repeats: int = 5, budget: float = 0.5, mpe: bool = True) -> dict[str, An
     return out
 
 
+# ---- the wrappers' overhead ------------------------------------------------------------------------
+
+def _wrapper_trajectory(n: int, shield: str, steps: int, seed: int) -> dict[str, Any]:
+    """Nominal actions, and along the shielded run the applied actions and certify's inputs."""
+    from shields import make_shield
+
+    env = make_shield(ConvexNavEnv("circle_swap", n_agents=n, max_cycles=LONG), shield)
+    raw = env.unwrapped
+    env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    nominal = [{a: rng.uniform(-1, 1, raw.action_dim).astype(np.float32) for a in raw.agents} for _ in range(steps)]
+    applied, states = [], []
+    for acts in nominal:
+        states.append((raw.poses.copy(), raw.actions_to_inputs(raw.read_actions(acts))))
+        safe = env.action(acts)
+        applied.append({a: np.asarray(v) for a, v in safe.items()})
+        env.env.step(safe)
+    return {"nominal": nominal, "applied": applied, "states": states, "config": getattr(env, "_config", None),
+            "cls": type(env)}
+
+
+def _time_steps(env: Any, seed: int, actions: list[dict[str, Any]]) -> float:
+    env.reset(seed=seed)
+    t0 = time.perf_counter()
+    for a in actions:
+        env.step(a)
+    return (time.perf_counter() - t0) / len(actions)
+
+
+def _time_certify(make_env: Callable[[], Any], tr: dict[str, Any], seed: int) -> float:
+    env = make_env()
+    env.reset(seed=seed)
+    filt = tr["cls"].filter_for(env.world, tr["config"])
+    t0 = time.perf_counter()
+    for X, U in tr["states"]:
+        filt.certify(X, U)
+    return (time.perf_counter() - t0) / len(tr["states"])
+
+
+def run_wrappers(repeats: int = 5, steps: int = 300, seed: int = 0) -> dict[str, Any]:
+    """The ``wrappers`` section (module docstring)."""
+    from shields import CircleCBFShield, NCBFShield, NoShield
+
+    out: dict[str, Any] = {}
+    for n in VECTOR_N:
+        def raw_env(n: int = n) -> ConvexNavEnv:
+            return ConvexNavEnv("circle_swap", n_agents=n, max_cycles=LONG)
+
+        trs = {name: _wrapper_trajectory(n, name, steps, seed) for name in ("none", "ncbf", "circle")}
+        wrapped = {"none": NoShield(raw_env()), "ncbf": NCBFShield(raw_env()), "circle": CircleCBFShield(raw_env())}
+        raw = raw_env()
+        for env, tr in ((wrapped["none"], trs["none"]), (raw, trs["none"])):  # warm
+            _time_steps(env, seed, tr["nominal"][:5])
+        t: dict[str, list[float]] = {k: [] for k in ("raw", "none", "ncbf", "circle", "raw_ncbf", "raw_circle",
+                                                      "certify_ncbf", "certify_circle")}
+        ratios: dict[str, list[float]] = {"none": [], "ncbf": [], "circle": []}
+        for _ in range(repeats):
+            t["raw"].append(_time_steps(raw, seed, trs["none"]["nominal"]))
+            t["none"].append(_time_steps(wrapped["none"], seed, trs["none"]["nominal"]))
+            ratios["none"].append(t["none"][-1] / t["raw"][-1])
+            for s in ("ncbf", "circle"):
+                t[f"raw_{s}"].append(_time_steps(raw, seed, trs[s]["applied"]))
+                t[f"certify_{s}"].append(_time_certify(raw_env, trs[s], seed))
+                t[s].append(_time_steps(wrapped[s], seed, trs[s]["nominal"]))
+                ratios[s].append(t[s][-1] / (t[f"raw_{s}"][-1] + t[f"certify_{s}"][-1]))
+        row: dict[str, Any] = {f"{k}_us": 1e6 * float(np.median(v)) for k, v in t.items()}
+        for k, v in ratios.items():
+            row[f"{k}_ratio" if k != "none" else "noshield_ratio"] = float(np.median(v))
+        row["ncbf_agent_steps_per_s"] = n / float(np.median(t["ncbf"]))
+        row["meets_targets"] = all(row[k] <= TARGET_WRAPPER_RATIO
+                                   for k in ("noshield_ratio", "ncbf_ratio", "circle_ratio"))
+        out[f"circle_swap_{n}"] = row
+    out["steps"] = steps
+    out["repeats"] = repeats
+    return out
+
+
+# ---- batched worlds beside VMAS ----------------------------------------------------------------------
+
+class _Ours:
+    def __init__(self, n: int, B: int, shield: str | None, seed: int):
+        self.env = convex_nav.vector_env("circle_swap", num_envs=B, shield=shield, n_agents=n)
+        self.env.reset(seed=seed)
+        rng = np.random.default_rng(seed)
+        self.actions = [rng.uniform(-1, 1, (B, n, self.env.action_dim)).astype(np.float32) for _ in range(16)]
+        self.agent_steps = n * B
+        for k in range(5):
+            self.env.step(self.actions[k])
+
+    def step(self, k: int) -> None:
+        self.env.step(self.actions[k % 16])
+
+
+class _Vmas:
+    def __init__(self, n: int, B: int, seed: int):
+        import torch
+        import vmas
+
+        self.env = vmas.make_env("navigation", num_envs=B, device="cpu", continuous_actions=True, n_agents=n, seed=seed)
+        self.env.reset()
+        g = torch.Generator().manual_seed(seed)
+        self.actions = [[torch.rand(B, 2, generator=g) * 2 - 1 for _ in range(n)] for _ in range(16)]
+        self.agent_steps = n * B
+        for k in range(5):
+            self.env.step(self.actions[k])
+
+    def step(self, k: int) -> None:
+        self.env.step(self.actions[k % 16])
+
+
+def _rate(case: Any, budget: float) -> float:
+    k = 0
+    t0 = time.perf_counter()
+    while True:
+        case.step(k)
+        k += 1
+        elapsed = time.perf_counter() - t0
+        if elapsed >= budget and k >= 5:
+            return case.agent_steps * k / elapsed
+
+
+def _vmas_available() -> str | None:
+    try:
+        import torch
+        import vmas  # noqa: F401
+    except ImportError as e:
+        return f"vmas not installed ({e}); pip install 'convex_nav[bench]' for the VMAS anchor"
+    torch.set_num_threads(1)
+    return None
+
+
+def run_vector(repeats: int = 5, budget: float = 0.5, vmas: bool = True, seed: int = 0) -> dict[str, Any]:
+    """The ``vector`` section (module docstring)."""
+    missing = _vmas_available() if vmas else "skipped (--no-vmas)"
+    if missing and vmas:
+        print(f"benchmarks.env: {missing}", file=sys.stderr)
+    out: dict[str, Any] = {"vmas": missing or "vmas navigation, CPU, 1 torch thread"}
+    cases: dict[str, dict[str, Any]] = {}
+    for n in VECTOR_N:
+        for B in VECTOR_B:
+            row = {name: _Ours(n, B, shield, seed) for name, shield in VECTOR_SHIELDS.items()}
+            if not missing:
+                row["vmas"] = _Vmas(n, B, seed)
+            cases[f"circle_swap_{n}_B{B}"] = row
+    rates = {key: {name: [] for name in row} for key, row in cases.items()}
+    for _ in range(repeats):
+        for key, row in cases.items():
+            for name, case in row.items():
+                rates[key][name].append(_rate(case, budget))
+    ok_vmas = True
+    for key, row in rates.items():
+        res: dict[str, Any] = {}
+        for name, r in row.items():
+            s = _spread(r)
+            res[f"{name}_agent_steps_per_s"] = s["median"]
+            res[f"{name}_min_max"] = s["min_max"]
+        if "vmas" in row:
+            for name in VECTOR_SHIELDS:
+                res[f"{name}_over_vmas"] = float(np.median(np.array(row[name]) / np.array(row["vmas"])))
+            ok_vmas &= res["raw_over_vmas"] > 1.0
+        out[key] = res
+    out["targets"] = {
+        "shielded_n4_B16_ge_20000": out["circle_swap_4_B16"]["ncbf_agent_steps_per_s"] >= TARGET_SHIELDED_N4_B16,
+        "raw_n4_B16_ge_200000": out["circle_swap_4_B16"]["raw_agent_steps_per_s"] >= TARGET_RAW_N4_B16,
+        "raw_faster_than_vmas_everywhere": None if missing else bool(ok_vmas),
+    }
+    out["repeats"] = repeats
+    out["budget_s"] = budget
+    return out
+
+
+SECTIONS = ("parallel", "wrappers", "vector")
+
+
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     ap = argparse.ArgumentParser(description=(__doc__ or "").split("\n\n")[0])
-    ap.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
-    ap.add_argument("--repeats", type=int, default=5, help="measurements per environment (median reported)")
+    ap.add_argument("--json", action="store_true", help="print one JSON object instead of tables")
+    ap.add_argument("--repeats", type=int, default=5, help="rounds per section (medians reported)")
     ap.add_argument("--budget", type=float, default=0.5, help="seconds per measurement")
     ap.add_argument("--no-mpe", action="store_true", help="skip simple_spread (mpe2 not installed)")
+    ap.add_argument("--no-vmas", action="store_true", help="skip VMAS in the vector section")
+    ap.add_argument("--sections", nargs="+", choices=SECTIONS, default=list(SECTIONS), help="sections to run")
     args = ap.parse_args(argv)
-    out = run(repeats=args.repeats, budget=args.budget, mpe=not args.no_mpe)
+    out: dict[str, Any] = {}
+    if "parallel" in args.sections:
+        out["parallel"] = run(repeats=args.repeats, budget=args.budget, mpe=not args.no_mpe)
+    if "wrappers" in args.sections:
+        out["wrappers"] = run_wrappers(repeats=args.repeats)
+    if "vector" in args.sections:
+        out["vector"] = run_vector(repeats=args.repeats, budget=args.budget, vmas=not args.no_vmas)
     if args.json:
         print(json.dumps(out, indent=1))
-    else:
+        return out
+    if "parallel" in out:
+        p = out["parallel"]
         print(f"{'environment':<20}{'steps/s':>12}{'us/step':>10}   (min .. max steps/s)")
-        for key in out:
+        for key in p:
             if key.endswith("_steps_per_s"):
                 name = key[: -len("_steps_per_s")]
-                lo, hi = out[f"{name}_steps_per_s_min_max"]
-                print(f"{name:<20}{out[key]:>12.0f}{out[f'{name}_us_per_step']:>10.1f}   ({lo:.0f} .. {hi:.0f})")
-        print(f"jit warm-up {out['jit_warmup_s']:.2f} s")
+                lo, hi = p[f"{name}_steps_per_s_min_max"]
+                print(f"{name:<20}{p[key]:>12.0f}{p[f'{name}_us_per_step']:>10.1f}   ({lo:.0f} .. {hi:.0f})")
+        print(f"jit warm-up {p['jit_warmup_s']:.2f} s\n")
+    if "wrappers" in out:
+        print(f"{'wrappers':<16}{'raw us':>9}{'NoShield':>10}{'ratio':>7}{'NCBF us':>9}{'certify':>9}{'ratio':>7}"
+              f"{'circle us':>11}{'ratio':>7}")
+        for n in VECTOR_N:
+            r = out["wrappers"][f"circle_swap_{n}"]
+            print(f"circle_swap_{n:<4}{r['raw_us']:>9.0f}{r['none_us']:>10.0f}{r['noshield_ratio']:>7.2f}"
+                  f"{r['ncbf_us']:>9.0f}{r['certify_ncbf_us']:>9.0f}{r['ncbf_ratio']:>7.2f}{r['circle_us']:>11.0f}"
+                  f"{r['circle_ratio']:>7.2f}")
+        print()
+    if "vector" in out:
+        v = out["vector"]
+        names = [*VECTOR_SHIELDS, "vmas"]
+        print(f"{'agent-steps/s':<20}" + "".join(f"{k:>11}" for k in names))
+        for key, r in v.items():
+            if key.startswith("circle_swap"):
+                print(f"{key:<20}" + "".join(f"{r.get(f'{k}_agent_steps_per_s', float('nan')):>11.0f}" for k in names))
+        print(f"vmas: {v['vmas']}; targets: {v['targets']}")
     return out
 
 

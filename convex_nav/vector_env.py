@@ -74,8 +74,8 @@ Array = NDArray[np.float64]
 __all__ = ["ConvexNavVectorEnv", "vector_env"]
 
 # how the ParallelEnv's state maps onto the batch: (name here, attribute of ConvexNavEnv, written by a step)
-_AGENT_FIELDS = (("poses", "_poses", True), ("goals", "_goals", False), ("goal_headings", "_goal_headings_or_nan", False),
-                 ("goal_dist", "_goal_dist", True), ("reached", "_reached", True), ("collisions", "_collisions", True),
+_AGENT_FIELDS = (("poses", "_poses", True), ("goals", "_goals", False),
+                 ("goal_headings", "_goal_headings_or_nan", False), ("goal_dist", "_goal_dist", True), ("reached", "_reached", True), ("collisions", "_collisions", True),
                  ("at_goal", "_at_goal", True), ("last_action", "_last_action", True))
 _BODY_FIELDS = (("all_poses", "_all_poses", True), ("radii_all", "_radii_all", False))
 _PAIR_FIELDS = (("pairs", "_pairs", False), ("pi", "_pi", False), ("pj", "_pj", False), ("rsum", "_rsum", False),
@@ -133,7 +133,8 @@ class ConvexNavVectorEnv:
         if isinstance(num_envs, bool) or not isinstance(num_envs, numbers.Integral) or num_envs < 1:
             raise ValueError(f"num_envs: must be an integer >= 1, got {num_envs!r}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode: must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+            raise ValueError(f"render_mode: must be one of {self.metadata['render_modes']} or None, "
+                             f"got {render_mode!r}")
         first = ConvexNavEnv(scenario, render_mode=render_mode, **options)
         B = int(num_envs)
         self.worlds = [first] + [ConvexNavEnv(first.scenario, render_mode=render_mode, config=first.config)
@@ -167,7 +168,8 @@ class ConvexNavVectorEnv:
             from shields.wrapper import SHIELDS, NoShield
 
             if shield not in SHIELDS:
-                raise ValueError(f"shield: unknown shield {shield!r}; valid: None, {', '.join(map(repr, sorted(SHIELDS)))}")
+                raise ValueError(f"shield: unknown shield {shield!r}; valid: None, "
+                                 f"{', '.join(map(repr, sorted(SHIELDS)))}")
             if SHIELDS[shield] is NoShield:
                 if opts:
                     raise ValueError(f"shield_options: 'none' takes no options, got {sorted(opts)}")
@@ -241,7 +243,8 @@ class ConvexNavVectorEnv:
         try:
             A = np.asarray(actions)
         except (TypeError, ValueError):
-            raise ValueError(f"actions: expected an array of shape ({B}, {n}, {M}), got {type(actions).__name__}") from None
+            raise ValueError(f"actions: expected an array of shape ({B}, {n}, {M}), "
+                             f"got {type(actions).__name__}") from None
         if A.shape != (B, n, M):
             raise ValueError(f"actions: expected shape ({B}, {n}, {M}) (worlds, agents, action), got {A.shape}")
         if A.dtype.kind not in "fiu":
@@ -253,7 +256,8 @@ class ConvexNavVectorEnv:
             raise ValueError(f"actions[{w}, {i}] (world {w}, agent {self.possible_agents[i]!r}): contains NaN or inf")
         return A
 
-    def step(self, actions: Any) -> tuple[NDArray[np.float32], Array, NDArray[np.bool_], NDArray[np.bool_], dict[str, Any]]:
+    def step(self, actions: Any) -> tuple[NDArray[np.float32], Array, NDArray[np.bool_], NDArray[np.bool_],
+                                          dict[str, Any]]:
         if not self._reset_done:
             raise RuntimeError("step: the environment has not been reset: call reset() first")
         A = self._read_actions(actions)
@@ -368,6 +372,17 @@ def vector_env(scenario: str | Scenario = "paper_convex", num_envs: int = 1, shi
 
 
 @njit(cache=True)
+def world_bodies(poses, body_ptr, X, w):  # type: ignore[no-untyped-def]
+    """World w's part of bodies stored end to end (``poses[body_ptr[w]:body_ptr[w + 1]]``, agents first), its
+    agents' poses set to ``X[w]``."""
+    P = poses[body_ptr[w]: body_ptr[w + 1]]
+    for i in range(X.shape[1]):
+        for c in range(3):
+            P[i, c] = X[w, i, c]
+    return P
+
+
+@njit(cache=True)
 def _step_worlds(new, agents, bodies, pairs, mats, obstacles, params, k_agents, ka, reward, cost, any_event,
                  obs):  # type: ignore[no-untyped-def]
     """For every world w at its integrated poses ``new[w]``: the distances (:func:`_world_geometry`), the
@@ -385,11 +400,8 @@ def _step_worlds(new, agents, bodies, pairs, mats, obstacles, params, k_agents, 
         b0 = body_ptr[w]
         b1 = body_ptr[w + 1]
         N = b1 - b0
-        P = all_poses[b0:b1]
-        for i in range(n):
-            for c in range(3):
-                P[i, c] = new[w, i, c]
-                poses[w, i, c] = new[w, i, c]
+        P = world_bodies(all_poses, body_ptr, new, w)
+        poses[w] = new[w]
         q0 = pair_ptr[w]
         q1 = pair_ptr[w + 1]
         o0 = obs_ptr[w]

@@ -11,6 +11,7 @@ from numba import njit
 
 from convex_nav import _kernels as K
 from convex_nav._layout import KIND_POLYGON, KIND_SUPERELLIPSE, MAX_R, POLY_V, RADIUS, SE_A, SE_B, SE_P
+from convex_nav.vector_env import world_bodies
 from shields._assembly import _row, pairs_within
 
 MAX_FEATURES = 4
@@ -359,10 +360,7 @@ def sampled_step_batch(packed, X, warm, warm_ptr, radius, margin, gamma, dt, per
         b0 = body_ptr[w]
         b1 = body_ptr[w + 1]
         N = b1 - b0
-        P = poses[b0:b1]
-        for i in range(n):
-            for c in range(3):
-                P[i, c] = X[w, i, c]
+        P = world_bodies(poses, body_ptr, X, w)
         table = warm[warm_ptr[w]: warm_ptr[w + 1]].reshape((N, N, 2))
         res.append(sampled_step(cand[cand_ptr[w]: cand_ptr[w + 1]], P, radii[b0:b1], radius, kinds[b0:b1],
                                 counts[b0:b1], rows[b0:b1], table, margin, gamma, dt, turn[b0:b1], arc[b0:b1],

@@ -83,7 +83,8 @@ class FilterBatch:
     @staticmethod
     def _check_compatible(w: int, f: Any, ref: NCBFFilter) -> None:
         if not isinstance(f, NCBFFilter):
-            raise ValueError(f"filters[{w}]: expected an NCBFFilter, got {type(f).__name__}")
+            raise ValueError(  # noqa: TRY004 (bad input is a ValueError, as everywhere here)
+                f"filters[{w}]: expected an NCBFFilter, got {type(f).__name__}")
         n = ref.n
         same = (f.n == n and np.array_equal(f._batch.rows[:n], ref._batch.rows[:n])
                 and np.array_equal(f._batch.kinds[:n], ref._batch.kinds[:n]) and f.dynamics == ref.dynamics
@@ -166,7 +167,8 @@ class FilterBatch:
             raise ValueError(f"u_nominal: expected an array of shape ({B}, {n}, {M}), got "
                              f"{type(u_nominal).__name__}") from None
         if U.shape != (B, n, M):
-            raise ValueError(f"u_nominal: expected shape ({B}, {n}, {M}) (worlds, agents, padded inputs), got {U.shape}")
+            raise ValueError(f"u_nominal: expected shape ({B}, {n}, {M}) (worlds, agents, padded inputs), "
+                             f"got {U.shape}")
         for name, bad in (("states", ~np.isfinite(X).all(axis=2)),
                           ("u_nominal", ~(np.isfinite(U) | ~mask).all(axis=2))):
             if bad.any():

@@ -126,3 +126,54 @@ def test_timings_only_behind_the_flag():
     env.reset(seed=0)
     infos = env.step(_inputs_to_actions(env, StraightLine()(env.world)))[4]
     assert set(infos["agent_0"]["shield"]["timings"]) >= {"distance_s", "qp_s", "total_s"}
+
+
+def test_noshield_infos_are_the_applied_inputs():
+    env = NoShield(parallel_env(scenario="circle_swap", n_agents=3))
+    raw = env.unwrapped
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        acts = {a: rng.uniform(-1.5, 1.5, raw.action_dim).astype(np.float32) for a in env.agents}
+        infos = env.step(acts)[4]
+        for i, a in enumerate(raw.possible_agents):
+            d = infos[a]["shield"]
+            lo, hi = raw.world.dynamics[i].u_low, raw.world.dynamics[i].u_high
+            m = len(lo)
+            expect = lo + (np.clip(acts[a][:m].astype(np.float64), -1, 1) + 1) / 2 * (hi - lo)
+            np.testing.assert_allclose(d["u_nominal"][:m], expect, atol=1e-12)
+            assert not d["u_nominal"][m:].any()
+            np.testing.assert_array_equal(d["u_safe"], d["u_nominal"])
+            d["u_safe"][0] += 1.0  # distinct arrays
+            assert d["u_safe"][0] != d["u_nominal"][0]
+            assert (d["correction"], d["intervened"], d["h_min"], d["status"], d["fallback"], d["colliding"]) == (
+                0.0, False, np.inf, "none", False, False)
+            assert (infos[a]["shield_correction"], infos[a]["shield_intervened"], infos[a]["shield_h_min"],
+                    infos[a]["shield_fallback"]) == (0.0, False, np.inf, False)
+
+
+@pytest.mark.parametrize("scenario,reused", [("circle_swap", True), ("random", False)])
+def test_filter_reset_across_episodes_equals_a_new_filter(scenario, reused):
+    """The wrapper resets its filter at reset when the obstacles stay (else builds a new one); the episodes
+    are bit for bit those of a wrapper that builds a new filter at every reset."""
+    kw = {"n_agents": 4, "radius": 4.0} if scenario == "circle_swap" else {}
+    a = NCBFShield(parallel_env(scenario=scenario, max_cycles=25, **kw))
+    b = NCBFShield(parallel_env(scenario=scenario, max_cycles=25, **kw))
+    a.reset(seed=0)
+    b.reset(seed=0)
+    first = a.filter
+    for episode in range(3):
+        if episode:
+            b.filter = None  # nothing to reuse: a new filter
+            a.reset()
+            b.reset()
+            assert (a.filter is first) == reused
+        while a.agents:
+            acts = _inputs_to_actions(a, StraightLine()(a.world))
+            oa, ra, *_, ia = a.step(acts)
+            ob, rb, *_, ib = b.step(acts)
+            for ag in oa:
+                np.testing.assert_array_equal(oa[ag], ob[ag])
+                np.testing.assert_array_equal(ia[ag]["shield"]["u_safe"], ib[ag]["shield"]["u_safe"])
+                assert ra[ag] == rb[ag]
+    assert a.filter.steps == 25

@@ -38,7 +38,11 @@ def test_sb3_env_checker_passes(shield):
 def test_one_agent_matches_sb3_dummy_vec_env():
     """With one agent, the adapter must do exactly what SB3's DummyVecEnv does around a gymnasium env:
     same observations, rewards, dones, terminal observations and TimeLimit.truncated, across resets."""
-    ours = SharedPolicyVecEnv([_one_agent])
+    assert_matches_dummy_vec_env(SharedPolicyVecEnv([_one_agent]))
+
+
+def assert_matches_dummy_vec_env(ours):
+    """``ours`` (one slot: narrow_gap, one agent, 9-step episodes) steps as SB3's DummyVecEnv around AgentEnv."""
     ref = DummyVecEnv([lambda: AgentEnv(_one_agent())])
     ours.seed(5)
     ref.seed(5)

@@ -12,13 +12,13 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 from stable_baselines3 import PPO
-from stable_baselines3.common.vec_env import DummyVecEnv, VecCheckNan, VecNormalize
+from stable_baselines3.common.vec_env import VecCheckNan, VecNormalize
 
 import convex_nav
 from agents.nominal import StraightLine
 from convex_nav.env import parallel_env
 from shields import make_shield
-from train.vec_env import AgentEnv, SharedPolicyVecEnv
+from train.vec_env import SharedPolicyVecEnv
 from train.vector_adapter import BatchedSharedPolicyVecEnv
 
 
@@ -79,27 +79,10 @@ def test_slots_match_the_per_copy_adapter(shield, penalties):
 
 
 def test_one_agent_one_world_matches_sb3_dummy_vec_env():
-    make = lambda: make_shield(parallel_env("narrow_gap", n_agents=1, max_cycles=9), "none")  # noqa: E731
-    ours = BatchedSharedPolicyVecEnv(convex_nav.vector_env("narrow_gap", 1, shield="none", n_agents=1, max_cycles=9))
-    ref = DummyVecEnv([lambda: AgentEnv(make())])
-    ours.seed(5)
-    ref.seed(5)
-    np.testing.assert_array_equal(ours.reset(), ref.reset())
-    rng = np.random.default_rng(0)
-    ends = 0
-    for _ in range(40):
-        a = rng.uniform(-1, 1, (1, ours.action_space.shape[0])).astype(np.float32)
-        o1, r1, d1, i1 = ours.step(a)
-        o2, r2, d2, i2 = ref.step(a)
-        np.testing.assert_array_equal(o1, o2)
-        np.testing.assert_array_equal(r1, r2)
-        np.testing.assert_array_equal(d1, d2)
-        if d1[0]:
-            ends += 1
-            np.testing.assert_array_equal(i1[0]["terminal_observation"], i2[0]["terminal_observation"])
-            assert i1[0]["TimeLimit.truncated"] is i2[0]["TimeLimit.truncated"] is True
-            assert i1[0]["episode"]["l"] == 9
-    assert ends == 4
+    from test_vec_env import assert_matches_dummy_vec_env
+
+    assert_matches_dummy_vec_env(BatchedSharedPolicyVecEnv(
+        convex_nav.vector_env("narrow_gap", 1, shield="none", n_agents=1, max_cycles=9)))
 
 
 def test_sb3_wrappers_and_a_ppo_run():

@@ -50,7 +50,7 @@ def _run_against_reference(scenario, shield, B, steps, seed, straight=(), shield
     obs, infos = vec.reset(seed=seed)
     assert obs.shape == (B, n, vec.single_observation_space.shape[0]) and obs.dtype == np.float32
     for w, ref in enumerate(refs):
-        o, i = ref.reset(seed=seed + w)
+        o, _ = ref.reset(seed=seed + w)
         np.testing.assert_array_equal(obs[w], np.stack([o[a] for a in agents]))
         if shield:
             assert list(infos["shield_status"]) == ["reset"] * B
@@ -74,7 +74,8 @@ def _run_against_reference(scenario, shield, B, steps, seed, straight=(), shield
                 assert infos["shield_fallback"][w] == inf[agents[0]]["shield_fallback"]
                 nested = inf[agents[0]]["shield"]
                 assert infos["shield_status"][w] == nested["status"]
-                np.testing.assert_array_equal(infos["shield_u_safe"][w], np.stack([inf[a]["shield"]["u_safe"] for a in agents]))
+                np.testing.assert_array_equal(infos["shield_u_safe"][w],
+                                              np.stack([inf[a]["shield"]["u_safe"] for a in agents]))
                 np.testing.assert_array_equal(infos["shield_u_nominal"][w],
                                               np.stack([inf[a]["shield"]["u_nominal"] for a in agents]))
                 seen["intervened"] += int(infos["shield_intervened"][w].sum())
@@ -146,14 +147,15 @@ def test_worlds_whose_obstacle_count_changes(shield):
     rng = np.random.default_rng(0)
     for t in range(40):
         A = _actions(rng, B, 2, 3, refs, straight_worlds=range(B))
-        obs, rew, term, trunc, infos = vec.step(A)
+        obs, rew, _, _, infos = vec.step(A)
         for w, r in enumerate(refs):
             o, rr, te, tr, inf = r.step({a: A[w, i] for i, a in enumerate(r.possible_agents)})
             last = infos["final_obs"][w] if infos["_final_obs"][w] else obs[w]
             np.testing.assert_array_equal(last, np.stack(list(o.values())))
             np.testing.assert_array_equal(rew[w], list(rr.values()))
             if shield:
-                np.testing.assert_array_equal(infos["shield_u_safe"][w], np.stack([i["shield"]["u_safe"] for i in inf.values()]))
+                np.testing.assert_array_equal(infos["shield_u_safe"][w],
+                                              np.stack([i["shield"]["u_safe"] for i in inf.values()]))
             if te["agent_0"] or tr["agent_0"]:
                 o, _ = r.reset()
                 np.testing.assert_array_equal(obs[w], np.stack(list(o.values())))
@@ -253,7 +255,7 @@ def test_auto_reset_keeps_the_final_observation():
     # every agent starts within the goal tolerance: each step terminates every world (not a time limit)
     vec = convex_nav.vector_env("circle_swap", num_envs=3, n_agents=2, goal_tolerance=100.0)
     ref = parallel_env("circle_swap", n_agents=2, goal_tolerance=100.0)
-    obs0, _ = vec.reset(seed=0)
+    vec.reset(seed=0)
     A = np.zeros((3, 2, 3), np.float32)
     obs, rew, term, trunc, infos = vec.step(A)
     assert term.all() and not trunc.any() and infos["_final_obs"].all()
@@ -264,7 +266,7 @@ def test_auto_reset_keeps_the_final_observation():
     assert not np.array_equal(obs[1], infos["final_obs"][1])
     # the goal bonus was paid on the final step, and again on the next episode's first (a new episode)
     assert (rew == 10.0).all()
-    obs2, rew2, *_ = vec.step(A)
+    _, rew2, *_ = vec.step(A)
     assert (rew2 == 10.0).all()
 
 
@@ -371,3 +373,15 @@ def test_world_snapshot_and_render():
     np.testing.assert_array_equal(vec.render(1), ref.render())
     assert vec.render(0).shape == ref.render().shape
     vec.close()
+
+
+def test_readme_vector_snippet_runs():
+    import re
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    block = next(b for b in re.findall(r"```python\n(.*?)```", text, re.DOTALL) if "vector_env" in b)
+    ns: dict = {}
+    exec(compile(block, "README.md", "exec"), ns)  # noqa: S102 (the README's own snippet)
+    assert ns["obs"].shape[:2] == (16, 4) and ns["rewards"].shape == (16, 4)
+    assert ns["infos"]["shield_correction"].shape == (16, 4) and ns["terminated"].shape == (16,)

@@ -2,12 +2,13 @@
 bounding-disc baseline (``--shield circle``) or none.
 
 ``python -m train.ppo --out runs/ppo_ncbf --scenario circle_swap --env-options n_agents=4 max_cycles=250
---time-budget-min 20``
+--time-budget-min 10``
 
-The defaults are the recipe that reaches 100% success with zero collisions on that command in 20 minutes
-on a 2-core machine: ``off_goal_penalty=0.1`` (arrived agents wait for the others), linear step-size
-annealing, 10 epochs per rollout, initial policy std exp(-0.5), a 64x64 tanh MLP, 4 env copies x
-256 steps per rollout, one torch thread.
+The defaults are the recipe that reaches 99% success with zero collisions (100 seeded evaluation episodes
+with the shield, ``train.evaluate``) on that command in 10 minutes on a loaded 2-core machine (2.8 M
+agent-steps): ``off_goal_penalty=0.1`` (arrived agents wait for the others), linear step-size annealing,
+10 epochs per rollout, initial policy std exp(-0.5), a 64x64 tanh MLP, 4 worlds x 256 steps per rollout,
+one torch thread.
 
 Every agent of ``--copies`` worlds is one sub-environment of one SB3 VecEnv, so one policy acts for everyone:
 by default the worlds are one batched env with the shield inside (:func:`convex_nav.vector_env`,

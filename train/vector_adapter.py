@@ -51,7 +51,8 @@ class BatchedSharedPolicyVecEnv(VecEnv):
         from convex_nav.vector_env import ConvexNavVectorEnv
 
         if not isinstance(env, ConvexNavVectorEnv):
-            raise ValueError(f"env: expected a convex_nav.vector_env.ConvexNavVectorEnv, got {type(env).__name__}")
+            raise ValueError(  # noqa: TRY004 (bad input is a ValueError, as everywhere here)
+                f"env: expected a convex_nav.vector_env.ConvexNavVectorEnv, got {type(env).__name__}")
         for name, v in (("correction_penalty", correction_penalty), ("off_goal_penalty", off_goal_penalty)):
             if not np.isfinite(v) or v < 0:
                 raise ValueError(f"{name}: must be a finite number >= 0, got {v!r}")
@@ -144,7 +145,8 @@ class BatchedSharedPolicyVecEnv(VecEnv):
     def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
         setattr(self.venv, attr_name, value)
 
-    def env_method(self, method_name: str, *method_args: Any, indices: VecEnvIndices = None, **method_kwargs: Any) -> list[Any]:
+    def env_method(self, method_name: str, *method_args: Any, indices: VecEnvIndices = None,
+                   **method_kwargs: Any) -> list[Any]:
         """The vector env's method, called once; its result is given to every slot asked for."""
         result = getattr(self.venv, method_name)(*method_args, **method_kwargs)
         return [result for _ in self._get_indices(indices)]
