@@ -14,12 +14,13 @@ One step is one ``env.step(actions)`` call of the whole team, everything include
 (``max_cycles`` 10^6) so that resets are not timed. ``jit_warmup_s`` is the first reset + step in this
 process (numba compile or cache load).
 
-``wrappers`` -- what the shield wrappers add to a step, circle_swap n = 4 and 8: one trajectory of each
-shielded env (random nominal actions, long episode) is recorded; per round the raw env is stepped along it
-with the applied (safe) actions, the filter's ``certify`` is called on its recorded states and nominal
-inputs (a fresh filter, as the wrapper has after reset), and the wrapper is stepped with the nominal
-actions. ``noshield_ratio`` is NoShield over the raw env on the same actions (target <= 1.1);
-``<shield>_ratio`` is the wrapper over raw step + certify (target <= 1.1).
+``wrappers`` -- what the shield wrappers add to a step, circle_swap n = 4 and 8: one episode of each shielded
+env under random nominal actions (300 steps) is recorded; each round times, as loops over that episode (the
+best of three), the raw env applying the recorded safe actions (the same states), the filter's ``certify`` on
+the recorded states and nominal inputs (a fresh filter, as the wrapper's after reset) and the wrapper fed the
+nominal actions. ``noshield_ratio`` is NoShield over the raw env on the nominal actions, ``<shield>_ratio``
+the wrapper over raw step + ``certify`` (targets <= 1.1), medians of the per-round ratios; ``*_overhead_us``
+what the wrapper adds in microseconds.
 
 ``vector`` -- agent-steps per second of ``convex_nav.vector_env`` on circle_swap n = 4 and 8 with
 B = 1, 16, 64 worlds: raw (``shield=None``), ``none``, ``ncbf`` and ``circle``, episodes of the default
@@ -150,8 +151,9 @@ def run(repeats: int = 5, budget: float = 0.5, mpe: bool = True) -> dict[str, An
 
 # ---- the wrappers' overhead ------------------------------------------------------------------------
 
-def _wrapper_trajectory(n: int, shield: str, steps: int, seed: int) -> dict[str, Any]:
-    """Nominal actions, and along the shielded run the applied actions and certify's inputs."""
+def _trajectory(n: int, shield: str, steps: int, seed: int) -> dict[str, Any]:
+    """One episode of the shielded env under random nominal actions: the nominal actions, the applied (safe)
+    actions and the states and nominal inputs ``certify`` saw."""
     from shields import make_shield
 
     env = make_shield(ConvexNavEnv("circle_swap", n_agents=n, max_cycles=LONG), shield)
@@ -163,13 +165,16 @@ def _wrapper_trajectory(n: int, shield: str, steps: int, seed: int) -> dict[str,
     for acts in nominal:
         states.append((raw.poses.copy(), raw.actions_to_inputs(raw.read_actions(acts))))
         safe = env.action(acts)
-        applied.append({a: np.asarray(v) for a, v in safe.items()})
+        applied.append(dict(safe))
         env.env.step(safe)
-    return {"nominal": nominal, "applied": applied, "states": states, "config": getattr(env, "_config", None),
-            "cls": type(env)}
+    return {"env": env, "nominal": nominal, "applied": applied, "states": states}
 
 
-def _time_steps(env: Any, seed: int, actions: list[dict[str, Any]]) -> float:
+def _best(fn: Callable[[], float], tries: int = 3) -> float:
+    return min(fn() for _ in range(tries))
+
+
+def _steps_s(env: Any, seed: int, actions: list[dict[str, Any]]) -> float:
     env.reset(seed=seed)
     t0 = time.perf_counter()
     for a in actions:
@@ -177,48 +182,43 @@ def _time_steps(env: Any, seed: int, actions: list[dict[str, Any]]) -> float:
     return (time.perf_counter() - t0) / len(actions)
 
 
-def _time_certify(make_env: Callable[[], Any], tr: dict[str, Any], seed: int) -> float:
-    env = make_env()
-    env.reset(seed=seed)
-    filt = tr["cls"].filter_for(env.world, tr["config"])
+def _certify_s(tr: dict[str, Any], raw: ConvexNavEnv, seed: int) -> float:
+    raw.reset(seed=seed)
+    filt = tr["env"].filter_for(raw.world, tr["env"]._config)  # fresh, as the wrapper's after reset
     t0 = time.perf_counter()
     for X, U in tr["states"]:
         filt.certify(X, U)
     return (time.perf_counter() - t0) / len(tr["states"])
 
 
-def run_wrappers(repeats: int = 5, steps: int = 300, seed: int = 0) -> dict[str, Any]:
+def run_wrappers(repeats: int = 7, steps: int = 300, seed: int = 0) -> dict[str, Any]:
     """The ``wrappers`` section (module docstring)."""
-    from shields import CircleCBFShield, NCBFShield, NoShield
-
     out: dict[str, Any] = {}
     for n in VECTOR_N:
-        def raw_env(n: int = n) -> ConvexNavEnv:
-            return ConvexNavEnv("circle_swap", n_agents=n, max_cycles=LONG)
-
-        trs = {name: _wrapper_trajectory(n, name, steps, seed) for name in ("none", "ncbf", "circle")}
-        wrapped = {"none": NoShield(raw_env()), "ncbf": NCBFShield(raw_env()), "circle": CircleCBFShield(raw_env())}
-        raw = raw_env()
-        for env, tr in ((wrapped["none"], trs["none"]), (raw, trs["none"])):  # warm
-            _time_steps(env, seed, tr["nominal"][:5])
+        trs = {s: _trajectory(n, s, steps, seed) for s in ("none", "ncbf", "circle")}
+        raw = ConvexNavEnv("circle_swap", n_agents=n, max_cycles=LONG)
         t: dict[str, list[float]] = {k: [] for k in ("raw", "none", "ncbf", "circle", "raw_ncbf", "raw_circle",
                                                       "certify_ncbf", "certify_circle")}
-        ratios: dict[str, list[float]] = {"none": [], "ncbf": [], "circle": []}
+        ratios: dict[str, list[float]] = {"noshield": [], "ncbf": [], "circle": []}
         for _ in range(repeats):
-            t["raw"].append(_time_steps(raw, seed, trs["none"]["nominal"]))
-            t["none"].append(_time_steps(wrapped["none"], seed, trs["none"]["nominal"]))
-            ratios["none"].append(t["none"][-1] / t["raw"][-1])
+            t["raw"].append(_best(lambda: _steps_s(raw, seed, trs["none"]["nominal"])))
+            t["none"].append(_best(lambda: _steps_s(trs["none"]["env"], seed, trs["none"]["nominal"])))
+            ratios["noshield"].append(t["none"][-1] / t["raw"][-1])
             for s in ("ncbf", "circle"):
-                t[f"raw_{s}"].append(_time_steps(raw, seed, trs[s]["applied"]))
-                t[f"certify_{s}"].append(_time_certify(raw_env, trs[s], seed))
-                t[s].append(_time_steps(wrapped[s], seed, trs[s]["nominal"]))
+                tr = trs[s]
+                t[f"raw_{s}"].append(_best(lambda tr=tr: _steps_s(raw, seed, tr["applied"])))
+                t[f"certify_{s}"].append(_best(lambda tr=tr: _certify_s(tr, raw, seed)))
+                t[s].append(_best(lambda tr=tr: _steps_s(tr["env"], seed, tr["nominal"])))
                 ratios[s].append(t[s][-1] / (t[f"raw_{s}"][-1] + t[f"certify_{s}"][-1]))
         row: dict[str, Any] = {f"{k}_us": 1e6 * float(np.median(v)) for k, v in t.items()}
         for k, v in ratios.items():
-            row[f"{k}_ratio" if k != "none" else "noshield_ratio"] = float(np.median(v))
+            row[f"{k}_ratio"] = float(np.median(v))
+            row[f"{k}_ratio_min_max"] = [float(np.min(v)), float(np.max(v))]
+        row["noshield_overhead_us"] = row["none_us"] - row["raw_us"]
+        for s in ("ncbf", "circle"):
+            row[f"{s}_overhead_us"] = row[f"{s}_us"] - row[f"raw_{s}_us"] - row[f"certify_{s}_us"]
         row["ncbf_agent_steps_per_s"] = n / float(np.median(t["ncbf"]))
-        row["meets_targets"] = all(row[k] <= TARGET_WRAPPER_RATIO
-                                   for k in ("noshield_ratio", "ncbf_ratio", "circle_ratio"))
+        row["meets_targets"] = all(row[f"{k}_ratio"] <= TARGET_WRAPPER_RATIO for k in ratios)
         out[f"circle_swap_{n}"] = row
     out["steps"] = steps
     out["repeats"] = repeats
@@ -335,7 +335,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     if "parallel" in args.sections:
         out["parallel"] = run(repeats=args.repeats, budget=args.budget, mpe=not args.no_mpe)
     if "wrappers" in args.sections:
-        out["wrappers"] = run_wrappers(repeats=args.repeats)
+        out["wrappers"] = run_wrappers(repeats=max(args.repeats, 7))
     if "vector" in args.sections:
         out["vector"] = run_vector(repeats=args.repeats, budget=args.budget, vmas=not args.no_vmas)
     if args.json:

@@ -65,6 +65,7 @@ from __future__ import annotations
 import dataclasses
 import time
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any, ClassVar
 
 import gymnasium
@@ -341,14 +342,34 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
     def actions_to_inputs(self, actions: Array) -> Array:
         """Physical inputs (..., n, M) for normalised joint actions (..., n, M) (leading axes: worlds): clipped
         to [-1, 1] and mapped onto each agent's input box; zeros in the padding."""
-        a = np.clip(actions, -1.0, 1.0) * self._active
-        return (self._u_mid + a * self._u_half) * self._active
+        a = np.clip(np.asarray(actions, dtype=np.float64), -1.0, 1.0)
+        a *= self._active  # in place, in the order of (mid + a * half) * active
+        a *= self._u_half
+        a += self._u_mid
+        a *= self._active
+        return a
 
     def inputs_to_actions(self, inputs: Array) -> Array:
         """Normalised joint actions (..., n, M) (float64, so that the env applies the inputs exactly) for
         physical inputs (..., n, M): the inverse map of :meth:`actions_to_inputs`, clipped, zeros in the padding."""
-        half = np.where(self._active > 0, self._u_half, 1.0)
-        return np.clip((inputs - self._u_mid) / half, -1.0, 1.0) * self._active
+        a = inputs - self._u_mid
+        a /= self._u_half_or_1
+        np.clip(a, -1.0, 1.0, out=a)
+        a *= self._active
+        return a
+
+    @cached_property
+    def _u_half_or_1(self) -> Array:
+        return np.where(self._active > 0, self._u_half, 1.0)
+
+    @property
+    def last_inputs(self) -> Array:
+        """The physical inputs (n, M) the models held over the last step (``actions_to_inputs(last_action)``,
+        zeros after reset), read-only."""
+        self._require_reset()
+        view = self._last_inputs.view()
+        view.setflags(write=False)
+        return view
 
     @property
     def last_action(self) -> Array:
@@ -400,6 +421,7 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
         self._all_poses[:n] = self._poses
         self._setup_pairs(layout)
         self._last_action = np.zeros((n, self.action_dim))
+        self._last_inputs = self.actions_to_inputs(self._last_action)
         self._cycles = 0
         self._collisions = np.zeros(n, dtype=np.int64)
         self._reached = np.zeros(n, dtype=bool)
@@ -465,8 +487,9 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
         A = self._read_actions(actions)
         cfg = self.config
         # --- dynamics (the input is validated, so nothing below can fail) --------------------------
-        a, new = self._integrate(self._poses, A)
+        a, u, new = self._integrate(self._poses, A)
         self._poses = new
+        self._last_inputs = u
         self._all_poses[: self._n] = new
         self._last_action = a
         self._cycles += 1
@@ -517,10 +540,10 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
             self.render()
         return result
 
-    def _integrate(self, poses: Array, A: Array) -> tuple[Array, Array]:
+    def _integrate(self, poses: Array, A: Array) -> tuple[Array, Array, Array]:
         """Clip and mask the actions ``A`` (..., n, M) in place and hold each agent's input for one period
         from ``poses`` (..., n, 3); any leading axes are worlds (:mod:`convex_nav.vector_env`). Returns the
-        applied actions and the new poses; nothing else changes."""
+        applied actions, the inputs held and the new poses; nothing else changes."""
         cfg = self.config
         a = np.clip(A, -1.0, 1.0, out=A)
         a *= self._active
@@ -532,13 +555,13 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
                                              cfg.substeps).reshape(x.shape)
         if not np.isfinite(new).all():  # unreachable for bounded inputs; never let NaN in
             raise FloatingPointError("step: integration produced a non-finite pose; state left unchanged")
-        return a, new
+        return a, u, new
 
     def _read_actions(self, actions: Any) -> Array:
         if not isinstance(actions, dict):
             raise ValueError(f"actions: expected a dict agent -> action, got {type(actions).__name__}")  # noqa: TRY004 (bad input is a ValueError)
         index = self._index
-        if len(actions) != self._n or any(k not in index for k in actions):
+        if actions.keys() != index.keys():
             unknown = [k for k in actions if k not in index]
             missing = [a for a in self.agents if a not in actions]
             parts = []

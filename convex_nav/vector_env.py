@@ -270,7 +270,7 @@ class ConvexNavVectorEnv:
                 A = ref.inputs_to_actions(Us)
             else:
                 Us, rep = U, None
-        a, new = ref._integrate(self._poses, A)
+        a, _, new = ref._integrate(self._poses, A)
         self._last_action[...] = a
         B, n = self.num_envs, self.num_agents
         reward = np.empty((B, n))
@@ -331,6 +331,7 @@ class ConvexNavVectorEnv:
             for k, a, written in fields:
                 if written:
                     setattr(env, a, part[k].reshape(getattr(env, a).shape).copy())
+        env._last_inputs = env.actions_to_inputs(env._last_action)
         env._cycles = int(self._cycles[w])
         env.agents = list(self.possible_agents)
         return env

@@ -33,6 +33,10 @@ Array = NDArray[np.float64]
 
 __all__ = ["NCBFShield", "CircleCBFShield", "NoShield", "make_shield", "SHIELDS"]
 
+_INF = float("inf")
+_NEUTRAL = {"shield_correction": 0.0, "shield_intervened": False, "shield_h_min": _INF, "shield_fallback": False}
+
+
 class _ShieldBase(BaseParallelWrapper):
     def __getattr__(self, name: str) -> Any:
         if name == "env":  # during unpickling, before __init__ state is restored
@@ -54,17 +58,22 @@ class _ShieldBase(BaseParallelWrapper):
 
     def _info(self, infos: dict[str, dict[str, Any]], U: Array, Us: Array, rep: ShieldReport | None,
               status: str = "none") -> None:
-        """Per agent the flat numbers and the nested dict of the module docstring, built in one pass."""
+        """Per agent the flat numbers and the nested dict of the module docstring, built in one pass (one copy
+        of each input array; the agents' entries are its rows)."""
         agents = self.env.unwrapped.possible_agents
-        n = len(agents)
-        if rep is None:
-            corr, inter, hmin = [0.0] * n, [False] * n, [float("inf")] * n
-            fb, col, timings = False, False, None
-        else:
-            corr, inter, hmin = rep.correction.tolist(), rep.intervened.tolist(), rep.h_min.tolist()
-            fb, col, status, timings = rep.fallback, rep.colliding, rep.status, rep.timings
-        # one copy per array; the agents' entries are its rows
-        for a, c, it, hm, un, us in zip(agents, corr, inter, hmin, list(U.copy()), list(Us.copy())):
+        un, us = list(U.copy()), list(Us.copy())
+        if rep is None:  # neutral values (NoShield, reset)
+            nested = {"correction": 0.0, "intervened": False, "h_min": _INF, "status": status, "fallback": False,
+                      "colliding": False}
+            for k, a in enumerate(agents):
+                info = infos.get(a)
+                if info is not None:
+                    info.update(_NEUTRAL)
+                    info["shield"] = {"u_nominal": un[k], "u_safe": us[k], **nested}
+            return
+        fb, col, status, timings = rep.fallback, rep.colliding, rep.status, rep.timings
+        for a, c, it, hm, u0, u1 in zip(agents, rep.correction.tolist(), rep.intervened.tolist(), rep.h_min.tolist(),
+                                        un, us):
             info = infos.get(a)
             if info is None:
                 continue
@@ -72,7 +81,7 @@ class _ShieldBase(BaseParallelWrapper):
             info["shield_intervened"] = it
             info["shield_h_min"] = hm
             info["shield_fallback"] = fb
-            d = {"u_nominal": un, "u_safe": us, "correction": c, "intervened": it, "h_min": hm, "status": status,
+            d = {"u_nominal": u0, "u_safe": u1, "correction": c, "intervened": it, "h_min": hm, "status": status,
                  "fallback": fb, "colliding": col}
             if timings is not None:
                 d["timings"] = dict(timings)
@@ -192,8 +201,7 @@ class NoShield(_ShieldBase):
         return actions
 
     def _applied(self) -> tuple[Array, Array, ShieldReport | None]:
-        raw = self.env.unwrapped
-        U = raw.actions_to_inputs(raw.last_action)  # what the env applied: the nominal inputs themselves
+        U = self.env.unwrapped.last_inputs  # what the env applied: the nominal inputs themselves
         return U, U, None
 
 
