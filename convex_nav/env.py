@@ -367,26 +367,20 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
         """The physical inputs (n, M) the models held over the last step (``actions_to_inputs(last_action)``,
         zeros after reset), read-only."""
         self._require_reset()
-        view = self._last_inputs.view()
-        view.setflags(write=False)
-        return view
+        return _read_only(self._last_inputs)
 
     @property
     def last_action(self) -> Array:
         """The joint action applied in the last step (n, M): clipped, normalised, zeros in the padding (zeros
         after reset), read-only. ``actions_to_inputs(last_action)`` are the inputs the models held."""
         self._require_reset()
-        view = self._last_action.view()
-        view.setflags(write=False)
-        return view
+        return _read_only(self._last_action)
 
     @property
     def poses(self) -> Array:
         """Current poses (n, 3), read-only (:attr:`world` gives copies of everything)."""
         self._require_reset()
-        view = self._poses.view()
-        view.setflags(write=False)
-        return view
+        return _read_only(self._poses)
 
     def _check_action(self, agent: str, action: Any) -> NDArray[Any]:
         arr = action if type(action) is np.ndarray else np.asarray(action)
@@ -672,6 +666,12 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
     @property
     def unwrapped(self) -> ConvexNavEnv:
         return self
+
+
+def _read_only(a: Array) -> Array:
+    view = a.view()
+    view.setflags(write=False)
+    return view
 
 
 def parallel_env(scenario: str | Scenario = "paper_convex", render_mode: str | None = None, **options: Any) -> ConvexNavEnv:
