@@ -26,7 +26,7 @@ is the first of its next episode and ``infos["final_obs"]`` (B, n, obs_dim) hold
 ``infos["_final_obs"]`` (B,) is True.
 
 Infos (arrays, one entry per world and agent; they describe the step just taken, for an ended world its
-final step): ``cost`` (B, n) (1.0 while in contact), ``collisions`` (B, n) (events so far in the episode),
+final step -- SB3's convention; Gymnasium's same-step mode would put the reset infos there): ``cost`` (B, n) (1.0 while in contact), ``collisions`` (B, n) (events so far in the episode),
 ``at_goal`` (B, n), and with a shield ``shield_correction`` (B, n), ``shield_intervened`` (B, n),
 ``shield_h_min`` (B, n), ``shield_fallback`` (B,), ``shield_status`` (B,) and the inputs
 ``shield_u_nominal``, ``shield_u_safe`` (B, n, M), with the meaning of the wrappers' keys

@@ -202,6 +202,13 @@ def test_features_support_values_and_rotation_derivative(shape, pose, ang, dmax)
         return  # no rotation within the period: one support vertex stands for its face
     if np.any((gaps > 1e-12 * (1 + abs(sig))) & (gaps < 10 * h * (1 + shape.bounding_radius))):
         return  # a vertex switch within the difference step: the finite difference straddles a kink
+    if isinstance(shape, Superellipse) and shape.p > 2:
+        b = rotation(x[2]).T @ d  # body-frame direction
+        if np.min(np.abs(b)) < 1e-3:
+            # a tip: there the support function is only C^1 with a derivative Hoelder of order 1/(p - 1)
+            # (at theta = pi - 6e-16 it is |sin|^(1/3) = -8.3e-6 for p = 4), which a central difference
+            # over +-h does not resolve
+            return
     if tie.sum() > 1:  # a polygon face: one-sided derivatives are the extremes over its vertices (Danskin)
         assert (sp - s0) / h == pytest.approx(crosses[tie].max(), rel=1e-4, abs=tol + 2 * h)
         assert (s0 - sm) / h == pytest.approx(crosses[tie].min(), rel=1e-4, abs=tol + 2 * h)
