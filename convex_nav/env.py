@@ -34,8 +34,8 @@ Observations
     ======================  =====================================================================
 
 Geometry and collisions
-    All distances of one step come from one batched call of the distance core
-    (:class:`convex_nav.distance.DistanceBatch`), restricted by a broad phase to the pairs that may be
+    All distances of one step come from one batched call of the distance core (its compiled kernel on the
+    shapes packed by :class:`convex_nav.distance.DistanceBatch`), restricted by a broad phase to the pairs that may be
     within ``obs_range``: agent pairs whose bounding discs are that close, agent-obstacle pairs whose
     agent bounding disc is that close to the obstacle polygon. A collision *event* is a pair (agent-agent or
     agent-obstacle) going from separated to intersecting (touching counts); ``infos[a]["cost"]`` is 1.0
@@ -68,9 +68,11 @@ The shield and external checks read the world through :attr:`ConvexNavEnv.world`
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import time
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any, ClassVar
 
 import gymnasium
@@ -81,6 +83,8 @@ from convex_nav._jit import njit
 from numpy.typing import ArrayLike, NDArray
 from pettingzoo import ParallelEnv
 
+from convex_nav import _kernels as K
+from convex_nav._layout import MAX_R
 from convex_nav.dynamics import Dynamics, wrap_angle
 from convex_nav.geometry import ConvexPolygon, Shape
 from convex_nav.scenarios import Scenario, check_layout, make_scenario, scenario_options
@@ -344,24 +348,47 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
         return self._read_actions(actions)
 
     def actions_to_inputs(self, actions: Array) -> Array:
-        """Physical inputs (n, M) for normalised joint actions (n, M): clipped to [-1, 1] and mapped onto
-        each agent's input box; zeros in the padding."""
-        a = np.clip(actions, -1.0, 1.0) * self._active
-        return (self._u_mid + a * self._u_half) * self._active
+        """Physical inputs (..., n, M) for normalised joint actions (..., n, M) (leading axes: worlds): clipped
+        to [-1, 1] and mapped onto each agent's input box; zeros in the padding."""
+        a = np.clip(np.asarray(actions, dtype=np.float64), -1.0, 1.0)
+        a *= self._active  # in place, in the order of (mid + a * half) * active
+        a *= self._u_half
+        a += self._u_mid
+        a *= self._active
+        return a
 
     def inputs_to_actions(self, inputs: Array) -> Array:
-        """Normalised joint actions (n, M) (float64, so that the env applies the inputs exactly) for
-        physical inputs (n, M): the inverse map of :meth:`actions_to_inputs`, clipped, zeros in the padding."""
-        half = np.where(self._active > 0, self._u_half, 1.0)
-        return np.clip((inputs - self._u_mid) / half, -1.0, 1.0) * self._active
+        """Normalised joint actions (..., n, M) (float64, so that the env applies the inputs exactly) for
+        physical inputs (..., n, M): the inverse map of :meth:`actions_to_inputs`, clipped, zeros in the padding."""
+        a = inputs - self._u_mid
+        a /= self._u_half_or_1
+        np.clip(a, -1.0, 1.0, out=a)
+        a *= self._active
+        return a
+
+    @cached_property
+    def _u_half_or_1(self) -> Array:
+        return np.where(self._active > 0, self._u_half, 1.0)
+
+    @property
+    def last_inputs(self) -> Array:
+        """The physical inputs (n, M) the models held over the last step (``actions_to_inputs(last_action)``,
+        zeros after reset), read-only."""
+        self._require_reset()
+        return _read_only(self._last_inputs)
+
+    @property
+    def last_action(self) -> Array:
+        """The joint action applied in the last step (n, M): clipped, normalised, zeros in the padding (zeros
+        after reset), read-only. ``actions_to_inputs(last_action)`` are the inputs the models held."""
+        self._require_reset()
+        return _read_only(self._last_action)
 
     @property
     def poses(self) -> Array:
         """Current poses (n, 3), read-only (:attr:`world` gives copies of everything)."""
         self._require_reset()
-        view = self._poses.view()
-        view.setflags(write=False)
-        return view
+        return _read_only(self._poses)
 
     def _check_action(self, agent: str, action: Any) -> NDArray[Any]:
         arr = action if type(action) is np.ndarray else np.asarray(action)
@@ -402,6 +429,7 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
         self._all_poses[:n] = self._poses
         self._setup_pairs(layout)
         self._last_action = np.zeros((n, self.action_dim))
+        self._last_inputs = self.actions_to_inputs(self._last_action)
         self._cycles = 0
         self._collisions = np.zeros(n, dtype=np.int64)
         self._reached = np.zeros(n, dtype=bool)
@@ -474,15 +502,9 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
         A = self._read_actions(actions)
         cfg = self.config
         # --- dynamics (the input is validated, so nothing below can fail) --------------------------
-        a = np.clip(A, -1.0, 1.0, out=A)
-        a *= self._active
-        u = self._u_mid + a * self._u_half
-        new = np.empty_like(self._poses)
-        for dyn, ix, m in self._groups:
-            new[ix] = dyn.step_batch(self._poses[ix], u[ix, :m], cfg.dt, cfg.substeps)
-        if not np.isfinite(new).all():  # unreachable for bounded inputs; never let NaN in
-            raise FloatingPointError("step: integration produced a non-finite pose; state left unchanged")
+        a, u, new = self._integrate(self._poses, A)
         self._poses = new
+        self._last_inputs = u
         self._all_poses[: self._n] = new
         self._last_action = a
         self._cycles += 1
@@ -533,11 +555,28 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
             self.render()
         return result
 
+    def _integrate(self, poses: Array, A: Array) -> tuple[Array, Array, Array]:
+        """Clip and mask the actions ``A`` (..., n, M) in place and hold each agent's input for one period
+        from ``poses`` (..., n, 3); any leading axes are worlds (:mod:`convex_nav.vector_env`). Returns the
+        applied actions, the inputs held and the new poses; nothing else changes."""
+        cfg = self.config
+        a = np.clip(A, -1.0, 1.0, out=A)
+        a *= self._active
+        u = self._u_mid + a * self._u_half
+        new = np.empty_like(poses)
+        for dyn, ix, m in self._groups:
+            x = poses[..., ix, :]
+            new[..., ix, :] = dyn.step_batch(x.reshape(-1, 3), u[..., ix, :m].reshape(-1, m), cfg.dt,
+                                             cfg.substeps).reshape(x.shape)
+        if not np.isfinite(new).all():  # unreachable for bounded inputs; never let NaN in
+            raise FloatingPointError("step: integration produced a non-finite pose; state left unchanged")
+        return a, u, new
+
     def _read_actions(self, actions: Any) -> Array:
         if not isinstance(actions, dict):
             raise ValueError(f"actions: expected a dict agent -> action, got {type(actions).__name__}")  # noqa: TRY004 (bad input is a ValueError)
         index = self._index
-        if len(actions) != self._n or any(k not in index for k in actions):
+        if actions.keys() != index.keys():
             unknown = [k for k in actions if k not in index]
             missing = [a for a in self.agents if a not in actions]
             parts = []
@@ -569,17 +608,15 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
         """All pair distances of this step: broad phase by bounding discs, then ONE batched call of
         the distance core for the pairs within ``obs_range``; far pairs keep the lower bound
         ``|p_i - p_j| - r_i - r_j`` (> obs_range) and the centre-line direction."""
-        P = self._all_poses
-        k = _broad_phase(
-            P, self._pi, self._pj, self._n, self._rsum, self._radii, self._obs_vertices, self._obs_nv,
-            self.config.obs_range, self._dist, self._dir, self._near,
-        )
         self._intersecting = np.zeros(self._pi.size, dtype=bool)
-        if k:
-            near = self._near[:k]
-            out = self._batch.compute(P, self._pairs[near], warm_start=self._warm[near], validate=False)
-            _scatter_exact(near, out.distance, out.intersecting, out.direction, self._dist, self._dir, self._intersecting, self._warm)
-        _pair_matrices(self._pi, self._pj, self._n, self._dist, self._dir, self._D, self._DX, self._DY)
+        _world_geometry(self._all_poses, self._n, self.config.obs_range, self._geometry_layout(),
+                        (self._dist, self._dir, self._near, self._warm, self._intersecting, self._D, self._DX, self._DY))
+
+    def _geometry_layout(self) -> tuple[Any, ...]:
+        """What :func:`_world_geometry` reads of this episode's layout (fixed between resets)."""
+        b = self._batch
+        return (self._pairs, self._pi, self._pj, self._rsum, self._radii, self._obs_vertices, self._obs_nv,
+                b.kinds, b.counts, b.rows)
 
     def _observe(self) -> NDArray[np.float32]:
         obs = np.empty((self._n, self._obs_dim), dtype=np.float32)
@@ -652,6 +689,46 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
         return self
 
 
+def _read_only(a: Array) -> Array:
+    view = a.view()
+    view.setflags(write=False)
+    return view
+
+
+_BIT_GENERATORS = ("PCG64", "PCG64DXSM", "MT19937", "Philox", "SFC64")
+
+
+def _generator(state: dict[str, Any]) -> np.random.Generator:
+    """A ``np.random.Generator`` in the saved ``bit_generator.state``."""
+    name = state.get("bit_generator")
+    if name not in _BIT_GENERATORS:
+        raise ValueError(f"state: unknown bit generator {name!r}")
+    g = np.random.Generator(getattr(np.random, name)())
+    g.bit_generator.state = dict(state)
+    return g
+
+
+def recorded_reset(env: Any, seed: int | None, options: dict[str, Any] | None,
+                   start: dict[str, Any] | None = None) -> tuple[Any, Any, dict[str, Any]]:
+    """``env.reset(seed, options)`` (env: this environment or a wrapper of it) with a record of how, for
+    checkpoints without pickles: ``(obs, infos, start)``, where ``start`` (JSON-able) is the seed, or the state
+    of the generator an unseeded reset draws its layout from. With ``start`` given, that reset is redone:
+    the same layout and the same generator state after it (stepping draws nothing from the generator, so an
+    episode is its start plus its actions)."""
+    raw = env.unwrapped
+    if start is None:
+        start = {"seed": None if seed is None else int(seed), "options": options}
+        if seed is None:
+            if raw.np_random is None:  # an unseeded first reset: draw the generator here, to know its state
+                raw.np_random, raw.np_random_seed = seeding.np_random(None)
+            start.update(bit_generator=raw.np_random.bit_generator.state, np_random_seed=raw.np_random_seed)
+    elif start["seed"] is None:
+        raw.np_random = _generator(start["bit_generator"])
+        raw.np_random_seed = start["np_random_seed"]
+    obs, infos = env.reset(seed=start["seed"], options=start["options"])
+    return obs, infos, copy.deepcopy(dict(start))
+
+
 def parallel_env(scenario: str | Scenario = "paper_convex", render_mode: str | None = None, **options: Any) -> ConvexNavEnv:
     """The raw ``ParallelEnv`` (see :class:`ConvexNavEnv`)."""
     return ConvexNavEnv(scenario, render_mode=render_mode, **options)
@@ -712,6 +789,29 @@ def _broad_phase(P, pi, pj, n, rsum, radii, obs_vertices, obs_nv, obs_range, dis
             near[k] = q
             k += 1
     return k
+
+
+@njit(cache=True)
+def _world_geometry(P, n, obs_range, layout, state):  # type: ignore[no-untyped-def]
+    """Every pair distance of one world at poses ``P`` (agents, then obstacles): the broad phase, ONE
+    batched call of the distance core for the pairs within ``obs_range``, the exact results scattered
+    back (far pairs keep the broad phase's bound and direction), and the (n, N) matrices of the
+    observation. ``layout`` and ``state`` are the tuples of :meth:`ConvexNavEnv._geometry`; ``state`` is
+    written in place (``intersecting`` must come in all False)."""
+    pairs, pi, pj, rsum, radii, obs_vertices, obs_nv, kinds, counts, rows = layout
+    dist, direction, near, warm, intersecting, D, DX, DY = state
+    k = _broad_phase(P, pi, pj, n, rsum, radii, obs_vertices, obs_nv, obs_range, dist, direction, near)
+    if k:
+        nr = near[:k]
+        out = np.empty((k, K.NOUT))
+        la = np.empty((k, MAX_R))
+        lb = np.empty((k, MAX_R))
+        cna = np.empty((k, MAX_R))
+        cnb = np.empty((k, MAX_R))
+        K.batch_distance(kinds, counts, rows, P, pairs[nr], warm[nr], 0.0, out, la, lb, cna, cnb)
+        _scatter_exact(nr, out[:, K.O_DIST], out[:, K.O_INT] > 0.5, out[:, K.O_U : K.O_U + 2], dist, direction,
+                       intersecting, warm)
+    _pair_matrices(pi, pj, n, dist, direction, D, DX, DY)
 
 
 @njit(cache=True)

@@ -11,7 +11,7 @@ from convex_nav._jit import njit
 
 from convex_nav import _kernels as K
 from convex_nav._layout import KIND_POLYGON, KIND_SUPERELLIPSE, POLY_V, RADIUS, SE_A, SE_B, SE_P
-from shields._assembly import _row
+from shields._assembly import _row, pairs_within
 
 MAX_FEATURES = 4
 """Polygon vertices that may become the support point within one period get a row each, up to this
@@ -96,12 +96,18 @@ def remainder(kind, cnt, row, bx, by, ax, ay, dmax, sgn):
     ``psi(t)`` the body's support function in the body direction ``(bx, by)`` turned by ``-sgn t`` (the
     body turning by ``+sgn t``), ``(ax, ay)`` its support point there (body frame).
 
-    On each of ``SUBDIVIDE`` sub-intervals ``[t0, t1]`` (support point a0 at t0, a1 at t1, chord
-    ``D = |a1 - a0|``, which bounds ``|a(t) - a0|`` while the sub-interval turns by less than pi/2):
-    ``psi(t) <= a0.v(t) + D (t - t0)`` and ``a0.v(t) <= psi(t0) + psi'(t0)(t - t0) + |a0| (t - t0)^2 / 2``
-    (module :mod:`shields.sampled`), so ``N(t) <= N(t0) + (psi'(t0) - psi'(0) + D)(t - t0) + |a0| (t - t0)^2/2``,
-    whose ratio to t is maximised exactly (:func:`_ratio_max`); on the first sub-interval
-    ``N(t) / t <= D + |a0| t / 2`` directly.
+    On each of ``SUBDIVIDE`` sub-intervals ``[t0, t1]`` (support point a0 at t0, a1 at t1) two bounds of the
+    support function, the smaller kept:
+
+    * chord: ``D = |a1 - a0|`` bounds ``|a(t) - a0|`` while the sub-interval turns by less than pi/2, so
+      ``psi(t) <= a0.v(t) + D (t - t0)`` (module :mod:`shields.sampled`);
+    * wedge: the set lies in the two half-planes ``a.v(t0) <= psi(t0)``, ``a.v(t1) <= psi(t1)``, whose
+      support in a direction between them is attained at their apex z: ``psi(t) <= z.v(t)`` (tight where
+      the boundary between a0 and a1 is nearly straight, as at the flat tips of superellipses);
+
+    each ``q.v(t) <= q.v(t0) + q.v'(t0)(t - t0) + |q| (t - t0)^2 / 2``, so N is below a convex quadratic whose
+    ratio to t is maximised exactly (:func:`_ratio_max`); on the first sub-interval (t0 = 0) that ratio is
+    at most its linear coefficient plus ``|q| t1 / 2``.
     """
     if dmax <= 0.0:
         return 0.0
@@ -109,7 +115,7 @@ def remainder(kind, cnt, row, bx, by, ax, ay, dmax, sgn):
     big = h >= 0.5 * np.pi
     rad = row[RADIUS]
     psi0 = ax * bx + ay * by
-    # psi'(t) = sgn * (a . (sin, -cos)) at the direction angle beta - sgn t
+    # psi'(t) = q.v'(t) with v'(t) = -sgn J v(t): sgn (q_x v_y - q_y v_x) at the direction of t
     d0 = sgn * (ax * by - ay * bx)
     best = 0.0
     pax, pay = ax, ay
@@ -118,24 +124,39 @@ def remainder(kind, cnt, row, bx, by, ax, ay, dmax, sgn):
     slope_prev = d0
     ch = np.cos(h)
     sh = -sgn * np.sin(h)  # one sub-interval's turn of the direction, by -sgn h
-    vx, vy = bx, by
+    pvx, pvy = bx, by
+    psi_prev = psi0
     for k in range(1, SUBDIVIDE + 1):
         t = k * h
-        vx, vy = ch * vx - sh * vy, sh * vx + ch * vy
+        vx, vy = ch * pvx - sh * pvy, sh * pvx + ch * pvy
         qx, qy = _support_point(kind, cnt, row, vx, vy)
-        if big:
-            chord = rad + np.sqrt(pax * pax + pay * pay)
-        else:
-            chord = np.sqrt((qx - pax) ** 2 + (qy - pay) ** 2)
-        arm = np.sqrt(pax * pax + pay * pay)
-        if k == 1:
-            best = max(best, chord + 0.5 * arm * h)
-        else:
-            best = max(best, _ratio_max(n_prev, slope_prev - d0 + chord, 0.5 * arm, t_prev, h))
         psi = qx * vx + qy * vy
+        arm = np.sqrt(pax * pax + pay * pay)
+        chord = rad + arm if big else np.sqrt((qx - pax) ** 2 + (qy - pay) ** 2)
+        # the chord bound's quadratic: value n_prev, slope slope_prev - d0 + chord, curvature |a0| / 2
+        lin_c = slope_prev - d0 + chord
+        quad_c = 0.5 * arm
+        # the wedge's apex: pv.z = psi_prev, v.z = psi (the two directions turn by h < pi)
+        det = pvx * vy - pvy * vx
+        zx = (psi_prev * vy - psi * pvy) / det
+        zy = (pvx * psi - vx * psi_prev) / det
+        lin_w = sgn * (zx * pvy - zy * pvx) - d0
+        quad_w = 0.5 * np.sqrt(zx * zx + zy * zy)
+        if k == 1:
+            c1 = max(lin_c, 0.0) + quad_c * h
+            if not big:
+                c1 = min(c1, max(lin_w, 0.0) + quad_w * h)
+            best = max(best, c1)
+        else:
+            ck = _ratio_max(n_prev, lin_c, quad_c, t_prev, h)
+            if not big:
+                ck = min(ck, _ratio_max(n_prev, lin_w, quad_w, t_prev, h))
+            best = max(best, ck)
         n_prev = psi - psi0 - d0 * t
         slope_prev = sgn * (qx * vy - qy * vx)
         pax, pay = qx, qy
+        pvx, pvy = vx, vy
+        psi_prev = psi
         t_prev = t
     return best
 
@@ -335,3 +356,103 @@ def sampled_step(pairs, out, poses, radii, kinds, counts, rows, warm_tab, margin
                         r += 1
                         indptr[r] = p
     return h_min, colliding, indptr, indices, data, lo, drift, base, owner, sdist, free
+
+
+@njit(cache=True)
+def pairs_batch(cand, cand_ptr, poses, body_ptr, radii, X, radius, warm, warm_ptr):
+    """Every world's broad phase for a :class:`shields.batch.FilterBatch`: the bodies' poses end to end with
+    world w's agents at ``X[w]`` (its bodies are ``body_ptr[w]:body_ptr[w + 1]``, agents first), the pairs
+    within ``radius`` as global body indices (world w's are ``pair_ptr[w]:pair_ptr[w + 1]``) and their warm
+    starts from the worlds' flattened tables (``warm_ptr``). Returns ``poses, pairs, pair_ptr, warm``."""
+    B = X.shape[0]
+    na = X.shape[1]
+    P_all = poses.copy()
+    pair_ptr = np.zeros(B + 1, np.int64)
+    found = []
+    for w in range(B):
+        b0 = body_ptr[w]
+        b1 = body_ptr[w + 1]
+        for a in range(na):
+            for c in range(3):
+                P_all[b0 + a, c] = X[w, a, c]
+        pr = pairs_within(cand[cand_ptr[w]: cand_ptr[w + 1]], P_all[b0:b1], radii[b0:b1], radius)
+        found.append(pr)
+        pair_ptr[w + 1] = pair_ptr[w] + pr.shape[0]
+    pairs = np.empty((pair_ptr[B], 2), np.int64)
+    wq = np.empty((pair_ptr[B], 2))
+    for w in range(B):
+        b0 = body_ptr[w]
+        N = body_ptr[w + 1] - b0
+        table = warm[warm_ptr[w]: warm_ptr[w + 1]].reshape((N, N, 2))
+        pr = found[w]
+        for q in range(pr.shape[0]):
+            t = pair_ptr[w] + q
+            pairs[t, 0] = pr[q, 0] + b0
+            pairs[t, 1] = pr[q, 1] + b0
+            wq[t, 0] = table[pr[q, 0], pr[q, 1], 0]
+            wq[t, 1] = table[pr[q, 0], pr[q, 1], 1]
+    return P_all, pairs, pair_ptr, wq
+
+
+@njit(cache=True)
+def sampled_step_batch(pair_ptr, pairs, out, poses, body_ptr, radii, kinds, counts, rows, warm, warm_ptr, margin,
+                       gamma, dt, turn, arc, vmax, F, G, offsets, mdims, n):
+    """:func:`sampled_step` for every world of a :class:`shields.batch.FilterBatch` in one call, after
+    :func:`pairs_batch` and one distance call over all worlds' pairs (``out``). Bodies, pairs (global body
+    indices) and per-body bounds are end to end; world w's results are the slices ``pair_ptr[w]`` (h,
+    sdist, free), ``row_ptr[w]`` (lo, drift, base, owner; its ``indptr`` starts at ``row_ptr[w] + w``, local
+    to the world) and ``nnz_ptr[w]`` (indices, data) of the returned arrays."""
+    B = F.shape[0]
+    res = []
+    for w in range(B):
+        b0 = body_ptr[w]
+        b1 = body_ptr[w + 1]
+        N = b1 - b0
+        p0 = pair_ptr[w]
+        p1 = pair_ptr[w + 1]
+        local = pairs[p0:p1] - b0
+        table = warm[warm_ptr[w]: warm_ptr[w + 1]].reshape((N, N, 2))
+        res.append(sampled_step(local, out[p0:p1], poses[b0:b1], radii[b0:b1], kinds[b0:b1], counts[b0:b1],
+                                rows[b0:b1], table, margin, gamma, dt, turn[b0:b1], arc[b0:b1], vmax[b0:b1], F[w],
+                                G[w], offsets, mdims, n))
+    row_ptr = np.zeros(B + 1, np.int64)
+    nnz_ptr = np.zeros(B + 1, np.int64)
+    for w in range(B):
+        r = res[w]
+        row_ptr[w + 1] = row_ptr[w] + r[5].shape[0]
+        nnz_ptr[w + 1] = nnz_ptr[w] + r[3].shape[0]
+    Pn = pair_ptr[B]
+    h = np.empty(Pn)
+    sdist = np.empty(Pn)
+    free = np.empty(Pn)
+    h_min = np.empty((B, n))
+    colliding = np.zeros(B, np.bool_)
+    indptr = np.empty(row_ptr[B] + B, np.int64)
+    indices = np.empty(nnz_ptr[B], np.int64)
+    data = np.empty(nnz_ptr[B])
+    lo = np.empty(row_ptr[B])
+    drift = np.empty(row_ptr[B])
+    base = np.empty(row_ptr[B])
+    owner = np.empty(row_ptr[B], np.int64)
+    for w in range(B):
+        (wh, wc, wi, wind, wdat, wlo, wdr, wba, wow, wsd, wfr) = res[w]
+        p0 = pair_ptr[w]
+        for q in range(wsd.shape[0]):
+            h[p0 + q] = out[p0 + q, K.O_H]
+            sdist[p0 + q] = wsd[q]
+            free[p0 + q] = wfr[q]
+        h_min[w] = wh
+        colliding[w] = wc
+        r0 = row_ptr[w]
+        for r in range(wlo.shape[0]):
+            lo[r0 + r] = wlo[r]
+            drift[r0 + r] = wdr[r]
+            base[r0 + r] = wba[r]
+            owner[r0 + r] = wow[r]
+        for r in range(wi.shape[0]):
+            indptr[r0 + w + r] = wi[r]
+        z0 = nnz_ptr[w]
+        for k in range(wind.shape[0]):
+            indices[z0 + k] = wind[k]
+            data[z0 + k] = wdat[k]
+    return h, sdist, free, h_min, colliding, row_ptr, nnz_ptr, indptr, indices, data, lo, drift, base, owner

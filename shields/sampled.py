@@ -97,12 +97,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from convex_nav.geometry import DiscIntersection, Ellipse, Shape
+from convex_nav import _kernels as K
 from shields._assembly import pair_distances
-from shields._sampled import period_bounds, sampled_step
+from shields._sampled import pairs_batch, period_bounds, sampled_step, sampled_step_batch
 from shields._sparse import RowMatrix
 from shields.formulations import Blocks, Formulation, StepRows
 
 if TYPE_CHECKING:
+    from shields.batch import FilterBatch
     from shields.ncbf import NCBFFilter
 
 Array = NDArray[np.float64]
@@ -155,10 +157,17 @@ class SampledFormulation(Formulation):
                               self.gamma, float(cfg.dt), self.turn, self.arc, self.vmax, F, G, f.u_offsets,
                               f.m_dims, f.n)
         h = out[:, 1].copy()  # convex_nav._kernels.O_H
+        return self.step_rows(pairs, h, sdist, h_min, bool(colliding), indptr, indices, data, lo, drift, base,
+                              owner, free)
+
+    def step_rows(self, pairs: NDArray[np.int64], h: Array, sdist: Array, h_min: Array, colliding: bool,
+                  indptr: NDArray[np.int64], indices: NDArray[np.int64], data: Array, lo: Array, drift: Array,
+                  base: Array, owner: NDArray[np.int64], free: Array) -> StepRows:
+        """The :class:`StepRows` of one world from the arrays of :func:`shields._sampled.sampled_step`."""
         if pairs.shape[0] == 0:
             return StepRows(pairs, h, sdist, h_min, False, None)
-        C = RowMatrix(indptr, indices, data, f.n_u)
-        dt = float(cfg.dt)
+        C = RowMatrix(indptr, indices, data, self.filt.n_u)
+        dt = float(self.filt.config.dt)
         hs = sdist * np.abs(sdist)
         last: list[tuple[Array, Array]] = []  # the report asks for both bounds at the same solution
 
@@ -172,4 +181,35 @@ class SampledFormulation(Formulation):
             return (e * np.abs(e) - hs) / dt
 
         blocks = Blocks(C=C, lo=lo, hi=np.full(C.shape[0], np.inf), predicted_hdot=predicted, period_bound=period)
-        return StepRows(pairs, h, sdist, h_min, bool(colliding), blocks)
+        return StepRows(pairs, h, sdist, h_min, colliding, blocks)
+
+    def step_batch(self, batch: FilterBatch, X: Array, F: Array, G: Array) -> list[StepRows]:
+        """Every world's step at once: one compiled broad phase over all worlds
+        (:func:`shields._sampled.pairs_batch`), ONE distance call for all their pairs, and one compiled
+        call that runs :func:`~shields._sampled.sampled_step` on each world's slice
+        (:func:`~shields._sampled.sampled_step_batch`)."""
+        f = self.filt
+        cfg = f.config
+        turn, arc, vmax = batch.per_body("sampled", lambda g: (g.formulation.turn, g.formulation.arc,
+                                                              g.formulation.vmax))
+        cand, cand_ptr, poses, body_ptr, radii, kinds, counts, rows = batch.packed
+        P_all, pairs, pair_ptr, warm = pairs_batch(cand, cand_ptr, poses, body_ptr, radii, X, f.radius, batch.warm,
+                                                   batch.warm_ptr)
+        npairs = pairs.shape[0]
+        out = np.empty((npairs, K.NOUT))
+        lam = np.empty((npairs, K.MAX_R))
+        K.batch_distance(kinds, counts, rows, P_all, pairs, warm, 0.0, out, lam, lam.copy(), lam.copy(), lam.copy())
+        (h, sdist, free, h_min, colliding, row_ptr, nnz_ptr, indptr, indices, data, lo, drift, base,
+         owner) = sampled_step_batch(pair_ptr, pairs, out, P_all, body_ptr, radii, kinds, counts, rows, batch.warm,
+                                     batch.warm_ptr, float(cfg.margin), self.gamma, float(cfg.dt), turn, arc, vmax, F,
+                                     G, f.u_offsets, f.m_dims, f.n)
+        steps = []
+        for w, g in enumerate(batch.filters):
+            p0, p1 = pair_ptr[w], pair_ptr[w + 1]
+            r0, r1 = row_ptr[w], row_ptr[w + 1]
+            z0, z1 = nnz_ptr[w], nnz_ptr[w + 1]
+            steps.append(g.formulation.step_rows(
+                pairs[p0:p1] - body_ptr[w], h[p0:p1], sdist[p0:p1], h_min[w], bool(colliding[w]),
+                indptr[r0 + w: r1 + w + 1], indices[z0:z1], data[z0:z1], lo[r0:r1], drift[r0:r1], base[r0:r1],
+                owner[r0:r1], free[p0:p1]))
+        return steps

@@ -18,7 +18,7 @@ from agents.policy import SB3Policy
 from convex_nav.env import parallel_env
 from train import ppo
 from train.ppo import PPOConfig, latest_checkpoint, train
-from train.vec_env import SharedPolicyVecEnv
+from train.vector_adapter import BatchedSharedPolicyVecEnv
 
 
 def _cfg(out: Path, total: int = 512, **kw) -> PPOConfig:
@@ -96,7 +96,7 @@ def test_resume_continues_exactly(reference_run, tmp_path):
 def test_interrupted_run_loses_nothing_checkpointed(reference_run, tmp_path, monkeypatch, capsys):
     out = tmp_path / "interrupted"
     calls = {"n": 0}
-    step_wait = SharedPolicyVecEnv.step_wait
+    step_wait = BatchedSharedPolicyVecEnv.step_wait  # the default training VecEnv
 
     def flaky(self):
         calls["n"] += 1
@@ -104,7 +104,7 @@ def test_interrupted_run_loses_nothing_checkpointed(reference_run, tmp_path, mon
             raise KeyboardInterrupt
         return step_wait(self)
 
-    monkeypatch.setattr(SharedPolicyVecEnv, "step_wait", flaky)
+    monkeypatch.setattr(BatchedSharedPolicyVecEnv, "step_wait", flaky)
     res = train(_cfg(out))
     monkeypatch.undo()
     assert res.stop_reason == "interrupted" and res.num_timesteps == 256
@@ -116,19 +116,25 @@ def test_interrupted_run_loses_nothing_checkpointed(reference_run, tmp_path, mon
     _assert_same_model(out, reference_run)
 
 
-def test_resume_with_the_shield_continues_exactly(tmp_path):
+@pytest.mark.parametrize("vec_env", ["batched", "copies"])
+def test_resume_with_the_shield_continues_exactly(tmp_path, vec_env):
     """A checkpoint 12 steps into the second episode (max_cycles 20, 32 steps per rollout): the shielded
     env is replayed from the generator state its unseeded auto-reset started from, with the shield's
-    and the reward penalties' effect on every step."""
+    and the reward penalties' effect on every step -- for the batched-worlds adapter (the default) and the
+    per-copy one."""
     kw = {"shield": "ncbf", "correction_penalty": 0.1, "off_goal_penalty": 0.01, "checkpoint_every": 64,
-          "n_steps": 32, "batch_size": 32, "env_options": ("n_agents=2", "max_cycles=20")}
+          "n_steps": 32, "batch_size": 32, "env_options": ("n_agents=2", "max_cycles=20"), "vec_env": vec_env}
     ref = train(_cfg(tmp_path / "ref", total=192, **kw))
     train(_cfg(tmp_path / "split", total=64, **kw))
     ck = latest_checkpoint(tmp_path / "split")
     trainer = json.loads((ck / "trainer.json").read_text())
-    start = trainer["vec_env"]["episode_start"][0]
+    saved = torch.load(ck / "trainer.pt", weights_only=True)["vec_env"]
+    if vec_env == "batched":
+        start, actions = trainer["vec_env"]["venv"]["starts"][0], saved["venv_actions_0"]
+    else:
+        start, actions = trainer["vec_env"]["episode_start"][0], saved["actions_0"]
     assert start["seed"] is None and start["bit_generator"]["bit_generator"] == "PCG64"
-    assert torch.load(ck / "trainer.pt", weights_only=True)["vec_env"]["actions_0"].shape == (12, 2, 3)
+    assert actions.shape == (12, 2, 3)
     res = train(_cfg(tmp_path / "split", total=192, resume=True, **kw))
     assert res.num_timesteps == ref.num_timesteps == 192
     _assert_same_model(tmp_path / "split", tmp_path / "ref")

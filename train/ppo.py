@@ -2,15 +2,20 @@
 bounding-disc baseline (``--shield circle``) or none.
 
 ``python -m train.ppo --out runs/ppo_ncbf --scenario circle_swap --env-options n_agents=4 max_cycles=250
---time-budget-min 20``
+--time-budget-min 10``
 
-The defaults are the recipe that reaches 100% success with zero collisions on that command in 20 minutes
-on a 2-core machine: ``off_goal_penalty=0.1`` (arrived agents wait for the others), linear step-size
-annealing, 10 epochs per rollout, initial policy std exp(-0.5), a 64x64 tanh MLP, 4 env copies x
-256 steps per rollout, one torch thread.
+The defaults are the recipe that reaches 99% success with zero collisions (100 seeded evaluation episodes
+with the shield, ``train.evaluate``) on that command in 10 minutes on a loaded 2-core machine (2.8 M
+agent-steps): ``off_goal_penalty=0.1`` (arrived agents wait for the others), linear step-size annealing,
+10 epochs per rollout, initial policy std exp(-0.5), a 64x64 tanh MLP, 4 worlds x 256 steps per rollout,
+one torch thread.
 
-Every agent of ``--copies`` env copies is one sub-environment of one SB3 VecEnv
-(:class:`train.vec_env.SharedPolicyVecEnv`), so one policy acts for everyone. The run folder holds:
+Every agent of ``--copies`` worlds is one sub-environment of one SB3 VecEnv, so one policy acts for everyone:
+by default the worlds are one batched env with the shield inside (:func:`convex_nav.vector_env`,
+:class:`train.vector_adapter.BatchedSharedPolicyVecEnv`); ``--vec-env copies`` steps one shielded ParallelEnv
+per world instead (:class:`train.vec_env.SharedPolicyVecEnv`; the same samples, slower). The progress bar
+counts agent-steps (its rate is agent-steps/s) and TensorBoard logs ``time/agent_steps_per_s`` (this
+invocation, updates included) and ``time/rollout_agent_steps_per_s`` (collecting rollouts only). The run folder holds:
 
 * ``policy.json`` + ``policy.pt`` -- the final policy (``python -m train.evaluate --policy ppo:RUN``;
   :func:`agents.policy.save_policy`: the spaces and network settings as JSON, the weights as a torch
@@ -99,7 +104,10 @@ class PPOConfig:
     """Reward penalty per step an agent is not at its goal (so arrived agents wait for the others; see
     train.vec_env)."""
     copies: int = 4
-    """Parallel-env copies in the VecEnv (sub-environments = copies x agents)."""
+    """Worlds stepped together in the VecEnv (sub-environments = copies x agents)."""
+    vec_env: Literal["batched", "copies"] = "batched"
+    """batched: all worlds in one convex_nav.vector_env, the shield inside (train.vector_adapter); copies: one
+    shielded ParallelEnv per world (train.vec_env.SharedPolicyVecEnv, the same slots bit for bit, slower)."""
     total_timesteps: int = 3_000_000
     """Agent-steps to train for in total (counting every agent of every copy)."""
     time_budget_min: float | None = None
@@ -397,6 +405,7 @@ def _make_callback(cfg: PPOConfig, t_start: float, elapsed_before: float) -> Any
             self._iter_dt = 0.0
             self._bar: Any = None
             self._stats = np.zeros(4)  # steps, interventions, correction, collision events at episode ends
+            self._run_steps = 0  # agent-steps taken by this invocation
             self._episodes = 0
 
         def _on_training_start(self) -> None:
@@ -404,7 +413,7 @@ def _make_callback(cfg: PPOConfig, t_start: float, elapsed_before: float) -> Any
             if cfg.progress_bar:
                 from tqdm.auto import tqdm
 
-                self._bar = tqdm(total=cfg.total_timesteps, initial=self.model.num_timesteps, unit="step",
+                self._bar = tqdm(total=cfg.total_timesteps, initial=self.model.num_timesteps, unit="agent-step",
                                  unit_scale=True, dynamic_ncols=True, desc=f"ppo {cfg.scenario}/{cfg.shield}")
 
         def elapsed(self) -> float:
@@ -457,6 +466,11 @@ def _make_callback(cfg: PPOConfig, t_start: float, elapsed_before: float) -> Any
             if self._episodes:
                 self.logger.record("safety/collisions_per_agent_episode", s[3] / self._episodes)
             self.logger.record("time/wall_clock_min", self.elapsed() / 60.0)
+            now = time.perf_counter()
+            self._run_steps += int(s[0])
+            self.logger.record("time/agent_steps_per_s", self._run_steps / max(now - t_start, 1e-9))  # updates included
+            if self._iter_t is not None:  # collecting the rollout only: environment, shield and policy
+                self.logger.record("time/rollout_agent_steps_per_s", s[0] / max(now - self._iter_t, 1e-9))
             self._stats[:] = 0.0
             self._episodes = 0
 
@@ -520,11 +534,23 @@ def _new_model(cfg: PPOConfig, vec: Any) -> Any:
         tensorboard_log=str(cfg.out / "tb") if cfg.tensorboard else None, verbose=cfg.verbose)
 
 
+def _make_vec_env(cfg: PPOConfig, spec: EnvSpec) -> Any:
+    """The training VecEnv: ``copies`` worlds of one batched env (default), or one ParallelEnv per copy."""
+    if cfg.vec_env == "batched":
+        from train.vector_adapter import BatchedSharedPolicyVecEnv
+
+        return BatchedSharedPolicyVecEnv(spec.make_vector(cfg.copies), correction_penalty=cfg.correction_penalty,
+                                         off_goal_penalty=cfg.off_goal_penalty)
+    from train.vec_env import SharedPolicyVecEnv
+
+    return SharedPolicyVecEnv([spec.make] * cfg.copies, correction_penalty=cfg.correction_penalty,
+                              off_goal_penalty=cfg.off_goal_penalty)
+
+
 def train(cfg: PPOConfig) -> TrainResult:
     """Train (or, with ``cfg.resume``, continue) a run; see the module docstring."""
     import torch
 
-    from train.vec_env import SharedPolicyVecEnv
 
     out = cfg.out
     spec = cfg.env_spec  # validates scenario, shield and options before any work
@@ -534,8 +560,7 @@ def train(cfg: PPOConfig) -> TrainResult:
         check_output(out / name, overwrite=True, what="out")
     elapsed_before = 0.0
     history: list[Any] = []
-    vec = SharedPolicyVecEnv([spec.make] * cfg.copies, correction_penalty=cfg.correction_penalty,
-                             off_goal_penalty=cfg.off_goal_penalty)
+    vec = _make_vec_env(cfg, spec)
     if cfg.resume:
         _check_resume_config(PPOConfig.from_run(out), cfg)
         history = list(read_json(cfg_path, "--resume").get("history", []))

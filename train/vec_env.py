@@ -54,9 +54,9 @@ from typing import Any
 
 import gymnasium
 import numpy as np
-from gymnasium.utils import seeding
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvStepReturn
 
+from convex_nav.env import recorded_reset
 from train.config import EnvSpec, shield_info
 
 __all__ = ["SINGLE_AGENT_ID", "AgentEnv", "SharedPolicyVecEnv", "episode_success", "single_agent_env"]
@@ -116,18 +116,7 @@ class SharedPolicyVecEnv(VecEnv):
     def _reset_copy(self, c: int, seed: int | None, options: dict[str, Any] | None,
                     start: Mapping[str, Any] | None = None) -> dict[str, np.ndarray]:
         """Reset copy ``c`` and record how (``start``: replay a recorded start instead)."""
-        env, raw = self.envs[c], self.envs[c].unwrapped
-        if start is None:
-            start = {"seed": None if seed is None else int(seed), "options": options}
-            if seed is None:
-                if raw.np_random is None:  # an unseeded first reset: draw its generator here, to know its state
-                    raw.np_random, raw.np_random_seed = seeding.np_random(None)
-                start.update(bit_generator=raw.np_random.bit_generator.state, np_random_seed=raw.np_random_seed)
-        elif start["seed"] is None:
-            raw.np_random = _generator(start["bit_generator"])
-            raw.np_random_seed = start["np_random_seed"]
-        o, infos = env.reset(seed=start["seed"], options=start["options"])
-        self._episode_start[c] = copy.deepcopy(dict(start))
+        o, infos, self._episode_start[c] = recorded_reset(self.envs[c], seed, options, start)
         self._episode_actions[c] = []
         n = self.n_agents
         for i, a in enumerate(self.agents):
@@ -273,19 +262,6 @@ class SharedPolicyVecEnv(VecEnv):
         self._options = copy.deepcopy(list(meta["options"]))
         self._t0 = time.time() - float(meta["elapsed_s"])
         return obs
-
-
-_BIT_GENERATORS = ("PCG64", "PCG64DXSM", "MT19937", "Philox", "SFC64")
-
-
-def _generator(state: Mapping[str, Any]) -> np.random.Generator:
-    """A ``np.random.Generator`` in the saved ``bit_generator.state``."""
-    name = state.get("bit_generator")
-    if name not in _BIT_GENERATORS:
-        raise ValueError(f"state: unknown bit generator {name!r}")
-    g = np.random.Generator(getattr(np.random, name)())
-    g.bit_generator.state = dict(state)
-    return g
 
 
 class AgentEnv(gymnasium.Env):  # type: ignore[type-arg]
