@@ -90,16 +90,20 @@ def _scenario(name: str, speed: float) -> Scenario:
 
 
 def shielded_episodes(name: str, margin: float, dt: float, speed: float, episodes: int, steps: int,
-                      certify: bool = True) -> dict[str, Any]:
+                      certify: int | None = None) -> dict[str, Any]:
+    """``episodes`` seeded episodes; the independent certificate runs on the first ``certify`` of them
+    (all when None); the environment's collision count and the shield's own bound on every one."""
     env = NCBFShield(convex_nav.parallel_env(_scenario(name, speed), dt=dt, max_cycles=steps), margin=margin)
     raw = env.unwrapped
     ctrl = StraightLine()
     out = {"collision_events": 0, "episodes_with_collision": 0, "certified_min": float("inf"),
            "sampled_min": float("inf"), "shield_bound_min": float("inf"), "relaxed_steps": 0, "fallback_steps": 0,
-           "steps": 0}
+           "steps": 0, "certified_episodes": 0}
     for ep in range(episodes):
         env.reset(seed=ep)
         infos: dict[str, Any] = {}
+        audit = certify is None or ep < certify
+        out["certified_episodes"] += audit
         while raw.agents:
             w = raw.world
             X = w.poses.copy()
@@ -108,7 +112,7 @@ def shielded_episodes(name: str, margin: float, dt: float, speed: float, episode
             out["steps"] += 1
             out["relaxed_steps"] += rep.status == "relaxed"
             out["fallback_steps"] += bool(rep.fallback)
-            if certify:
+            if audit:
                 us = np.array([infos[a]["shield"]["u_safe"] for a in raw.possible_agents])
                 b = world_period_bound(w.shapes, w.dynamics, X, us, w.dt, w.obstacles, w.obstacle_poses)
                 out["certified_min"] = min(out["certified_min"], float(b.lower.min()))
@@ -197,11 +201,12 @@ def cannot_stop() -> str:
     return "accepted (no guarantee)"
 
 
-def run(episodes: int, steps: int, unshielded: int, scenarios: list[str], certify: bool = True) -> dict[str, Any]:
+def run(episodes: int, steps: int, unshielded: int, scenarios: list[str], certify: int | None = None,
+        speeds: tuple[float, ...] = SPEEDS) -> dict[str, Any]:
     t0 = time.perf_counter()
     rows = []
     for name in scenarios:
-        for speed in SPEEDS:
+        for speed in speeds:
             for dt in DTS:
                 base = unshielded_events(name, dt, speed, unshielded, steps) if unshielded else None
                 for margin in MARGINS:
@@ -212,6 +217,7 @@ def run(episodes: int, steps: int, unshielded: int, scenarios: list[str], certif
     summary = {
         "combinations": len(rows),
         "episodes": sum(r["episodes"] for r in rows),
+        "certified_episodes": sum(r["certified_episodes"] for r in rows),
         "collision_events": sum(r["collision_events"] for r in rows),
         "certified_min": min(r["certified_min"] for r in rows),
         "sampled_min": min(r["sampled_min"] for r in rows),
@@ -236,6 +242,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--steps", type=int, default=300, help="steps per episode (max_cycles)")
     p.add_argument("--unshielded", type=int, default=20, help="unshielded episodes per (scenario, speed, dt)")
     p.add_argument("--scenarios", nargs="+", default=list(SCENARIOS), choices=list(SCENARIOS))
+    p.add_argument("--speeds", nargs="+", type=float, default=list(SPEEDS), help="input-bound factors")
+    p.add_argument("--certify-episodes", type=int, default=None,
+                   help="run the independent certificate on the first N episodes of each combination (default all)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     a = p.parse_args(argv)
     for name in ("episodes", "steps"):
@@ -243,7 +252,7 @@ def main(argv: list[str] | None = None) -> int:
             p.error(f"--{name} must be at least 1")
     if a.unshielded < 0:
         p.error("--unshielded must be >= 0")
-    res = run(a.episodes, a.steps, a.unshielded, a.scenarios)
+    res = run(a.episodes, a.steps, a.unshielded, a.scenarios, a.certify_episodes, tuple(a.speeds))
     if a.json:
         print(json.dumps(res))
     else:
