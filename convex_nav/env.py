@@ -104,7 +104,7 @@ class EnvConfig:
     """Environment settings (field docstrings are the CLI help)."""
 
     dt: float = 0.1
-    """Control period (s): an action is held constant over it (zero-order hold)."""
+    """Control period (s, at most 1000): an action is held constant over it (zero-order hold)."""
     substeps: int = 1
     """Integration sub-steps per period for models without a closed form (closed forms are exact)."""
     max_cycles: int = 500
@@ -135,15 +135,22 @@ class EnvConfig:
     """Add wall-clock timings to ``infos[a]["timings"]`` (breaks info determinism)."""
 
     def __post_init__(self) -> None:
-        for name in ("dt", "obs_range", "size_scale", "goal_tolerance", "heading_tolerance"):
+        # upper limits keep every step's arithmetic finite (with the dynamics' RATE_MAX and the geometry's
+        # ranges): a period of at most 1e3 s, lengths of at most 1e9 m, reward weights of at most 1e6
+        for name, high in (("dt", 1e3), ("obs_range", 1e9), ("size_scale", 1e9), ("goal_tolerance", 1e9),
+                           ("heading_tolerance", 1e9)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)) or not np.isfinite(v) or v <= 0:
                 raise ValueError(f"{name}: must be a positive finite number, got {v!r}")
+            if v > high:
+                raise ValueError(f"{name}: must be at most {high:g}, got {v!r}")
             object.__setattr__(self, name, float(v))
         for name in ("progress_weight", "goal_bonus", "collision_penalty", "effort_weight"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)) or not np.isfinite(v) or v < 0:
                 raise ValueError(f"{name}: must be a finite number >= 0, got {v!r}")
+            if v > 1e6:
+                raise ValueError(f"{name}: must be at most 1e+06, got {v!r}")
             object.__setattr__(self, name, float(v))
         for name, low in (("substeps", 1), ("max_cycles", 1), ("n_neighbours", 0), ("n_obstacles_observed", 0)):
             v = getattr(self, name)

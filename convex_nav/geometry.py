@@ -29,6 +29,7 @@ float row -- which the compiled distance kernels in :mod:`convex_nav._kernels` r
 
 from __future__ import annotations
 
+import numbers
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -85,13 +86,16 @@ def _finite_array(value: ArrayLike, name: str, shape: tuple[int | None, ...] | N
     return arr
 
 
-def _positive(value: float, name: str) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name}: must be a positive finite number, got {value!r}") from None
+def _positive(value: float, name: str, high: float = np.inf) -> float:
+    """A positive finite real number (numpy scalars included; booleans and strings are not numbers here),
+    at most ``high``."""
+    if isinstance(value, (bool, np.bool_, str, bytes)) or not isinstance(value, numbers.Real):
+        raise ValueError(f"{name}: must be a positive finite number, got {value!r}")
+    v = float(value)
     if not np.isfinite(v) or v <= 0.0:
         raise ValueError(f"{name}: must be a positive finite number, got {value!r}")
+    if v > high:
+        raise ValueError(f"{name}: must be at most {high:g}, got {value!r}")
     return v
 
 

@@ -5,7 +5,9 @@ A model is a small frozen dataclass exposing pure ``f(x)``, ``g(x)`` and box inp
 period ``dt``; the base class uses RK4 with ``substeps`` sub-steps, and models with a closed form for
 constant inputs override :meth:`Dynamics.step_batch` with it. Angles are wrapped to ``[-pi, pi)``.
 
-Every method is pure: it neither reads nor writes any state but its arguments.
+Every method is pure: it neither reads nor writes any state but its arguments. Speed and turn-rate bounds
+lie in ``(0, RATE_MAX]`` (``RATE_MAX = 1e6`` m/s or rad/s): with the geometry's coordinate range and the
+environment's ``dt <= 1e3`` s nothing a step computes can overflow.
 
 What the sampled-data shield (:mod:`shields.sampled`) needs of a model held at a constant input ``u`` for
 ``tau`` seconds (``../shared/notes/sampled-data.md``), declared by ``held_input_bounds = True``:
@@ -32,7 +34,10 @@ from convex_nav.geometry import _positive
 
 Array = NDArray[np.float64]
 
-__all__ = ["Dynamics", "wrap_angle"]
+__all__ = ["RATE_MAX", "Dynamics", "wrap_angle"]
+
+RATE_MAX = 1e6
+"""Largest accepted speed (m/s) or turn rate (rad/s) bound."""
 
 
 def wrap_angle(theta: ArrayLike) -> Array:

@@ -7,7 +7,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from convex_nav.dynamics.base import Array, Dynamics, _positive
+from convex_nav.dynamics.base import RATE_MAX, Array, Dynamics, _positive
 
 __all__ = ["Integrator"]
 
@@ -29,8 +29,8 @@ class Integrator(Dynamics):
     held_input_bounds: ClassVar[bool] = True
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "v_max", _positive(self.v_max, "v_max"))
-        object.__setattr__(self, "omega_max", _positive(self.omega_max, "omega_max"))
+        object.__setattr__(self, "v_max", _positive(self.v_max, "v_max", RATE_MAX))
+        object.__setattr__(self, "omega_max", _positive(self.omega_max, "omega_max", RATE_MAX))
 
     def _input_box(self) -> tuple[Array, Array]:
         hi = np.array([self.v_max, self.v_max, self.omega_max])

@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import numbers
 from dataclasses import dataclass
 from typing import ClassVar
 
 import numpy as np
 from convex_nav._jit import njit
 
-from convex_nav.dynamics.base import Array, Dynamics, _positive
+from convex_nav.dynamics.base import RATE_MAX, Array, Dynamics, _positive
 
 __all__ = ["Unicycle"]
 
@@ -34,15 +35,16 @@ class Unicycle(Dynamics):
     held_input_bounds: ClassVar[bool] = True
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "v_max", _positive(self.v_max, "v_max"))
-        object.__setattr__(self, "omega_max", _positive(self.omega_max, "omega_max"))
+        object.__setattr__(self, "v_max", _positive(self.v_max, "v_max", RATE_MAX))
+        object.__setattr__(self, "omega_max", _positive(self.omega_max, "omega_max", RATE_MAX))
         if self.v_min is not None:
-            try:
-                vmin = float(self.v_min)
-            except (TypeError, ValueError):
-                raise ValueError(f"v_min: must be a finite number, got {self.v_min!r}") from None
-            if not np.isfinite(vmin) or vmin >= self.v_max:
-                raise ValueError(f"v_min: must be finite and below v_max = {self.v_max}, got {self.v_min!r}")
+            v = self.v_min
+            if isinstance(v, (bool, np.bool_, str, bytes)) or not isinstance(v, numbers.Real):
+                raise ValueError(f"v_min: must be a finite number, got {v!r}")
+            vmin = float(v)
+            if not np.isfinite(vmin) or vmin >= self.v_max or vmin < -RATE_MAX:
+                raise ValueError(f"v_min: must be finite, at least -{RATE_MAX:g} and below v_max = {self.v_max}, "
+                                 f"got {v!r}")
             object.__setattr__(self, "v_min", vmin)
 
     def _input_box(self) -> tuple[Array, Array]:

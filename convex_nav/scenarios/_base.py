@@ -133,19 +133,28 @@ def _real(value: object, name: str, what: str) -> float:
     return float(value)
 
 
+OPTION_MAX = 1e6
+"""Largest value of a scenario's length or speed option (m, m/s, rad/s): the geometry's and the dynamics'
+supported ranges (``convex_nav.geometry.LENGTH_MAX``, ``convex_nav.dynamics.base.RATE_MAX``)."""
+
+
 def option_positive(value: object, name: str) -> float:
-    """A positive finite float option, or ``ValueError`` naming it."""
+    """A positive finite float option of at most ``OPTION_MAX``, or ``ValueError`` naming it."""
     v = _real(value, name, "a positive finite number")
     if not np.isfinite(v) or v <= 0.0:
         raise ValueError(f"{name}: must be a positive finite number, got {value!r}")
+    if v > OPTION_MAX:
+        raise ValueError(f"{name}: must be at most {OPTION_MAX:g}, got {value!r}")
     return v
 
 
 def option_nonnegative(value: object, name: str) -> float:
-    """A finite float option ``>= 0``, or ``ValueError`` naming it."""
+    """A finite float option in ``[0, OPTION_MAX]``, or ``ValueError`` naming it."""
     v = _real(value, name, "a finite number >= 0")
     if not np.isfinite(v) or v < 0.0:
         raise ValueError(f"{name}: must be a finite number >= 0, got {value!r}")
+    if v > OPTION_MAX:
+        raise ValueError(f"{name}: must be at most {OPTION_MAX:g}, got {value!r}")
     return v
 
 
