@@ -506,7 +506,15 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
         t0 = time.perf_counter() if self.config.record_timings else 0.0
         if not self.agents:
             raise RuntimeError("step: the episode is over (or never started); call reset()")
-        A = self._read_actions(actions)
+        return self._step_validated(self._read_actions(actions), t0)
+
+    def _step_validated(self, A: Array, t0: float = 0.0) -> tuple[
+        dict[str, NDArray[np.float32]], dict[str, float], dict[str, bool], dict[str, bool], dict[str, dict[str, Any]]
+    ]:
+        """:meth:`step` with the joint action already validated as an (n, M) float64 array (modified in place:
+        it is clipped); the shield wrappers call this directly when they wrap this env itself."""
+        if self.config.record_timings and not t0:
+            t0 = time.perf_counter()
         cfg = self.config
         # --- dynamics (the input is validated, so nothing below can fail) --------------------------
         a, u, new = self._integrate(self._poses, A)

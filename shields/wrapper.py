@@ -61,19 +61,17 @@ class _ShieldBase(BaseParallelWrapper):
         """Per agent the flat numbers and the nested dict of the module docstring, built in one pass (one copy
         of each input array; the agents' entries are its rows)."""
         agents = self.env.unwrapped.possible_agents
-        un, us = list(U.copy()), list(Us.copy())
         if rep is None:  # neutral values (NoShield, reset)
-            nested = {"correction": 0.0, "intervened": False, "h_min": _INF, "status": status, "fallback": False,
-                      "colliding": False}
-            for k, a in enumerate(agents):
+            for a, u0, u1 in zip(agents, U.copy(), Us.copy()):
                 info = infos.get(a)
                 if info is not None:
                     info.update(_NEUTRAL)
-                    info["shield"] = {"u_nominal": un[k], "u_safe": us[k], **nested}
+                    info["shield"] = {"u_nominal": u0, "u_safe": u1, "correction": 0.0, "intervened": False,
+                                      "h_min": _INF, "status": status, "fallback": False, "colliding": False}
             return
         fb, col, status, timings = rep.fallback, rep.colliding, rep.status, rep.timings
         for a, c, it, hm, u0, u1 in zip(agents, rep.correction.tolist(), rep.intervened.tolist(), rep.h_min.tolist(),
-                                        un, us):
+                                        U.copy(), Us.copy()):
             info = infos.get(a)
             if info is None:
                 continue
@@ -98,9 +96,22 @@ class _ShieldBase(BaseParallelWrapper):
     def _reset_hook(self) -> None:
         pass
 
+    def action(self, actions: Any) -> dict[str, Any]:
+        """The hook: nominal joint action -> the joint action to apply."""
+        raw = self.env.unwrapped
+        return dict(zip(raw.agents, self._safe_actions(actions)))
+
+    def _safe_actions(self, actions: Any) -> Array:
+        """The joint action to apply as an (n, M) float64 array (validated as the env validates)."""
+        raise NotImplementedError
+
     def step(self, actions: Any) -> Any:
-        safe = self.action(actions)
-        obs, rew, term, trunc, infos = self.env.step(safe)
+        raw = self.env.unwrapped
+        A = self._safe_actions(actions)
+        if self.env is raw:  # wrapping the env itself: its step without parsing the dict a second time
+            obs, rew, term, trunc, infos = raw._step_validated(A)
+        else:
+            obs, rew, term, trunc, infos = self.env.step(dict(zip(raw.agents, A)))
         U, Us, rep = self._applied()
         self._info(infos, U, Us, rep)
         return obs, rew, term, trunc, infos
@@ -184,15 +195,15 @@ class NCBFShield(_ShieldBase):
         self._key = (id(raw._layout.obstacles), raw.config.dt)
         self.last_report = None
 
-    def action(self, actions: Any) -> dict[str, Any]:
-        """The hook: nominal joint action -> safe joint action."""
+    def _safe_actions(self, actions: Any) -> Array:
+        """Nominal joint action -> safe joint action (the filter's ``certify`` on the physical inputs)."""
         raw = self.env.unwrapped
         U = self._nominal(actions)
         filt = self._ensure_filter()
-        Us, rep = filt.certify(raw.poses, U)
+        Us, rep = filt.certify(raw._poses, U)
         self.last_report = rep
         self._last = (U, Us, rep)
-        return dict(zip(raw.agents, raw.inputs_to_actions(Us)))
+        return raw.inputs_to_actions(Us)
 
 
 class CircleCBFShield(NCBFShield):
@@ -204,13 +215,16 @@ class CircleCBFShield(NCBFShield):
 
 
 class NoShield(_ShieldBase):
-    """No filtering; same infos contract (status 'none'). The environment validates the actions itself."""
+    """No filtering; same infos contract (status 'none')."""
 
     def action(self, actions: Any) -> dict[str, Any]:
         return actions
 
+    def _safe_actions(self, actions: Any) -> Array:
+        return self.env.unwrapped.read_actions(actions)
+
     def _applied(self) -> tuple[Array, Array, ShieldReport | None]:
-        U = self.env.unwrapped.last_inputs  # what the env applied: the nominal inputs themselves
+        U = self.env.unwrapped._last_inputs  # what the env applied: the nominal inputs themselves
         return U, U, None
 
 
