@@ -3,7 +3,7 @@
 A :class:`Formulation` maps the pairs of one step to linear constraints on the stacked inputs ``u`` and
 (optionally) auxiliary variables of its own, returned as :class:`Blocks`.
 
-``envelope`` (default) -- the value-function gradient. For a pair with unique multipliers lambda* and a
+``envelope`` -- the value-function gradient (continuous time). For a pair with unique multipliers lambda* and a
 unique minimiser z* (one strictly convex set, Lem. 2 and 6; LICQ, Assumption 3.c / 4.b), the
 sensitivity theorem for optimal values of convex programs (Danskin / envelope theorem, e.g. Bonnans &
 Shapiro, Thm. 4.24) gives ``grad_x h = grad_x L(x, z*, lambda*) = sum_k lambda*_k grad_x A_k(x, z*)``;

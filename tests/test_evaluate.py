@@ -37,13 +37,15 @@ def _direct(env, controller, seeds):
             _, rew, term, _, infos = env.step(acts)
             steps += 1
             ret += [rew[a] for a in raw.possible_agents]
+            last = 0
             if "shield" in infos["agent_0"]:
-                interventions += sum(infos[a]["shield"]["intervened"] for a in infos)
+                last = sum(infos[a]["shield"]["intervened"] for a in infos)
+                interventions += last
                 corr += sum(infos[a]["shield"]["correction"] for a in infos)
         collisions = sum(infos[a]["collisions"] for a in infos)
         finished = all(term.values()) and all(infos[a]["at_goal"] for a in infos)
         out.append({"collisions": collisions, "finished": finished, "ret": ret.mean(), "steps": steps,
-                    "interventions": interventions, "corr": corr})
+                    "interventions": interventions, "corr": corr, "last_interventions": last})
     return out
 
 
@@ -79,6 +81,8 @@ def test_json_matches_a_direct_count_with_the_shield():
     assert res["intervention_rate"] == pytest.approx(sum(e["interventions"] for e in d) / agent_steps)
     assert res["mean_correction"] == pytest.approx(sum(e["corr"] for e in d) / agent_steps)
     assert res["intervention_rate"] > 0.5  # driving straight through each other: the shield is busy
+    # the episodes end (truncated) in the jam: the final step's interventions are counted too
+    assert all(e["last_interventions"] > 0 for e in d)
     assert res["collision_events"] == 0 and res["safe_rate"] == 1.0 and res["fallbacks"] == 0
     assert 0 < res["min_h"] < 1.0 and res["shield_step_ms_p50"] > 0 and res["shield_step_ms_p99"] >= res["shield_step_ms_p50"]
     assert [r.seed for r in recs] == [3, 4]

@@ -19,7 +19,8 @@ Keys of each result: ``scenario``, ``env_options``, ``policy``, ``shield``, ``ep
 ``mean_length`` (steps), ``intervention_rate`` (fraction of agent-steps the shield changed the
 action), ``mean_correction`` (mean ``||u_safe - u_nominal||`` per agent-step, physical units),
 ``min_h`` (smallest squared distance over all pairs and steps, 0 in contact), ``fallbacks`` (steps
-on which the shield fell back to ``u = 0``), ``shield_step_ms_p50`` / ``_p99`` (one ``certify`` call;
+on which a solver failed and agents of the failing group got their stop input; every step counts, the
+final one included), ``shield_step_ms_p50`` / ``_p99`` (one ``certify`` call;
 ``null`` without a shield). ``--json`` writes one object for one combination, else a list; ``--csv``
 (default: beside the JSON) one row per combination.
 
