@@ -10,7 +10,7 @@ import numpy as np
 from convex_nav._jit import njit
 
 from convex_nav import _kernels as K
-from convex_nav._layout import KIND_POLYGON, KIND_SUPERELLIPSE, POLY_V, RADIUS, SE_A, SE_B, SE_P
+from convex_nav._layout import KIND_POLYGON, POLY_V, RADIUS
 from shields._assembly import _row, pairs_within
 
 MAX_FEATURES = 4
@@ -26,33 +26,6 @@ def _rotate(bx, by, ang):
     c = np.cos(ang)
     s = np.sin(ang)
     return c * bx - s * by, s * bx + c * by
-
-
-@njit(cache=True)
-def _support_point(kind, cnt, row, bx, by):
-    """Body-frame support point (the support map of :mod:`convex_nav._kernels` without the curvature)."""
-    if kind == KIND_SUPERELLIPSE:
-        a = row[SE_A]
-        b = row[SE_B]
-        p = row[SE_P]
-        ux = a * bx
-        uy = b * by
-        if p == 2.0:
-            nq = np.sqrt(ux * ux + uy * uy)
-            return a * ux / nq, b * uy / nq
-        ax = abs(ux)
-        ay = abs(uy)
-        m = max(ax, ay)
-        ax /= m
-        ay /= m
-        q = p / (p - 1.0)
-        e = 1.0 / (p - 1.0)
-        nq = (ax**q + ay**q) ** (1.0 / q)
-        vx = a * (ax / nq) ** e
-        vy = b * (ay / nq) ** e
-        return (-vx if ux < 0 else vx), (-vy if uy < 0 else vy)
-    vx, vy, _f, _r = K._support_body(kind, cnt, row, bx, by)
-    return vx, vy
 
 
 _T_COS = 2.331122370414209  # argmax of (1 - cos t) / t over t > 0 (t sin t = 1 - cos t)
@@ -129,7 +102,7 @@ def remainder(kind, cnt, row, bx, by, ax, ay, dmax, sgn):
     for k in range(1, SUBDIVIDE + 1):
         t = k * h
         vx, vy = ch * pvx - sh * pvy, sh * pvx + ch * pvy
-        qx, qy = _support_point(kind, cnt, row, vx, vy)
+        qx, qy, _f, _r = K._support_body(kind, cnt, row, vx, vy)
         psi = qx * vx + qy * vy
         arm = np.sqrt(pax * pax + pay * pay)
         chord = rad + arm if big else np.sqrt((qx - pax) ** 2 + (qy - pay) ** 2)
