@@ -52,30 +52,25 @@ _UserDir = getattr(caching, "UserProvidedCacheLocator", None) or caching._UserPr
 _Impl = getattr(caching, "CacheImpl", None) or caching._CacheImpl
 
 
-class _ProjectLocator(_InTree):  # type: ignore[misc, valid-type]
-    """In-tree cache (``__pycache__``) whose freshness stamp covers every kernel module of the project."""
+class _ProjectStamp:
+    """Mixin: the project's files only, stamped with every kernel module's source."""
 
     def get_source_stamp(self):  # type: ignore[no-untyped-def]
-        return (super().get_source_stamp(), kernel_stamp())
+        return (super().get_source_stamp(), kernel_stamp())  # type: ignore[misc]
 
     @classmethod
     def from_function(cls, py_func, py_file):  # type: ignore[no-untyped-def]
         if not _ours(py_file):
             return None
-        return super().from_function(py_func, py_file)
+        return super().from_function(py_func, py_file)  # type: ignore[misc]
 
 
-class _ProjectUserLocator(_UserDir):  # type: ignore[misc, valid-type]
+class _ProjectLocator(_ProjectStamp, _InTree):  # type: ignore[misc, valid-type]
+    """In-tree cache (``__pycache__``)."""
+
+
+class _ProjectUserLocator(_ProjectStamp, _UserDir):  # type: ignore[misc, valid-type]
     """The same with ``NUMBA_CACHE_DIR`` set."""
-
-    def get_source_stamp(self):  # type: ignore[no-untyped-def]
-        return (super().get_source_stamp(), kernel_stamp())
-
-    @classmethod
-    def from_function(cls, py_func, py_file):  # type: ignore[no-untyped-def]
-        if not _ours(py_file):
-            return None
-        return super().from_function(py_func, py_file)
 
 
 def _install() -> None:
