@@ -484,7 +484,7 @@ class NCBFFilter:
         # relaxed QP: rows the stop input violates pass through it; their targets become soft
         aux_lo, aux_hi, lo, hi = variants[0]
         vlo, vhi = self._var_box(aux_lo, aux_hi)
-        C2, lo2, hi2, Hd2, c2, vlo2, vhi2, at_stop2, n_slack = self._relaxed(C, lo, hi, Hd, c, vlo, vhi, at_stop)
+        C2, lo2, hi2, Hd2, c2, vlo2, vhi2, at_stop2, _k = self._relaxed(C, lo, hi, Hd, c, vlo, vhi, at_stop)
         x, why = self._solve_checked(Hd2, c2, C2, lo2, hi2, vlo2, vhi2, at_stop2)
         n_var = Hd.shape[0]
         if x is not None:
@@ -540,7 +540,7 @@ class NCBFFilter:
         Hd2 = np.concatenate([Hd, np.full(k, 2.0 * self.config.recovery_weight)])
         c2 = np.concatenate([c, np.zeros(k)])
         vlo2 = np.concatenate([vlo, np.zeros(k)])
-        vhi2 = np.concatenate([vhi, room * (1.0 + 1e-12) + 1e-300])
+        vhi2 = np.concatenate([vhi, room * (1.0 + 1e-12)])  # (roundoff: the stop input stays inside)
         at2 = at_stop.copy()
         at2[rows] += sign * room  # the stop input with full slack meets every relaxed row
         return C2, lo, hi, Hd2, c2, vlo2, vhi2, at2, k
