@@ -357,7 +357,8 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
     def actions_to_inputs(self, actions: Array) -> Array:
         """Physical inputs (..., n, M) for normalised joint actions (..., n, M) (leading axes: worlds): clipped
         to [-1, 1] and mapped onto each agent's input box; zeros in the padding."""
-        a = np.clip(np.asarray(actions, dtype=np.float64), -1.0, 1.0)
+        a = np.maximum(np.asarray(actions, dtype=np.float64), -1.0)  # np.clip costs ~2 us a call on tiny arrays
+        np.minimum(a, 1.0, out=a)
         a *= self._active  # in place, in the order of (mid + a * half) * active
         a *= self._u_half
         a += self._u_mid
@@ -369,7 +370,8 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
         physical inputs (..., n, M): the inverse map of :meth:`actions_to_inputs`, clipped, zeros in the padding."""
         a = inputs - self._u_mid
         a /= self._u_half_or_1
-        np.clip(a, -1.0, 1.0, out=a)
+        np.maximum(a, -1.0, out=a)
+        np.minimum(a, 1.0, out=a)
         a *= self._active
         return a
 
@@ -575,7 +577,8 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
         from ``poses`` (..., n, 3); any leading axes are worlds (:mod:`convex_nav.vector_env`). Returns the
         applied actions, the inputs held and the new poses; nothing else changes."""
         cfg = self.config
-        a = np.clip(A, -1.0, 1.0, out=A)
+        a = np.maximum(A, -1.0, out=A)
+        np.minimum(a, 1.0, out=a)
         a *= self._active
         u = self._u_mid + a * self._u_half
         new = np.empty_like(poses)

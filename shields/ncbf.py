@@ -399,7 +399,8 @@ class NCBFFilter:
         return X, U
 
     def _stack(self, U: Array) -> Array:
-        return np.clip(U[self._mask], *self._u_sat)
+        lo, hi = self._u_sat
+        return np.minimum(np.maximum(U[self._mask], lo), hi)
 
     def _unstack(self, u: Array) -> Array:
         out = np.zeros((self.n, self.m_max))
@@ -517,7 +518,7 @@ class NCBFFilter:
         worst = excess(C.indptr, C.indices, C.data, sol.x, lo_t, hi_t, scale, vlo, vhi, self.config.check_tol)
         if not worst <= 0.0:  # also catches NaN
             return None, f"constraint check failed by {worst:.2e}"
-        return np.clip(sol.x, vlo, vhi), ""
+        return np.minimum(np.maximum(sol.x, vlo), vhi), ""
 
     def _relaxed(self, C: RowMatrix, lo: Array, hi: Array, Hd: Array, c: Array, vlo: Array, vhi: Array,
                  at_stop: Array) -> tuple[RowMatrix, Array, Array, Array, Array, Array, Array, Array, int]:
