@@ -77,7 +77,7 @@ def _speeds(dynamics: Sequence[Any], poses: Array, inputs: Array) -> tuple[Array
 def world_period_bound(shapes: Sequence[Shape], dynamics: Sequence[Any], poses: ArrayLike, inputs: ArrayLike,
                        dt: float, obstacles: Sequence[ConvexPolygon] = (), obstacle_poses: ArrayLike | None = None,
                        pairs: ArrayLike | None = None, threshold: float = 0.0, initial: int = 8,
-                       max_depth: int = 40, rel: float = 0.0) -> PeriodBound:
+                       max_depth: int = 40, rel: float = 0.0, max_intervals: int = 1 << 14) -> PeriodBound:
     """Certified lower bounds of the signed distance of ``pairs`` (default: every agent-agent and
     agent-obstacle pair) while every agent holds its input for ``dt`` seconds (module docstring).
 
@@ -89,6 +89,8 @@ def world_period_bound(shapes: Sequence[Shape], dynamics: Sequence[Any], poses: 
     certifies that the pair never touches; it is reached unless the pair comes within about
     ``V dt / (initial 2^max_depth)`` of contact. ``rel > 0`` also refines until each sub-interval's bound
     is at least ``rel`` times its smaller exact sample (a tight bound, not only a positive one).
+    The refinement stops early when it would hold more than ``max_intervals`` sub-intervals (a pair that
+    slides along at 1e-16 m never certifies above 0): the bounds reached so far are returned.
     """
     n = len(shapes)
     if len(dynamics) != n:
@@ -106,6 +108,8 @@ def world_period_bound(shapes: Sequence[Shape], dynamics: Sequence[Any], poses: 
         raise ValueError(f"initial: must be an integer >= 1, got {initial!r}")
     if not (isinstance(max_depth, (int, np.integer)) and max_depth >= 0):
         raise ValueError(f"max_depth: must be an integer >= 0, got {max_depth!r}")
+    if not (isinstance(max_intervals, (int, np.integer)) and max_intervals >= 1):
+        raise ValueError(f"max_intervals: must be an integer >= 1, got {max_intervals!r}")
     if not (0.0 <= rel < 1.0):
         raise ValueError(f"rel: must be in [0, 1), got {rel!r}")
     m = len(obstacles)
@@ -167,6 +171,9 @@ def world_period_bound(shapes: Sequence[Shape], dynamics: Sequence[Any], poses: 
         np.minimum.at(lower, q[final], np.minimum(bound[final], smin[final]))
         keep = ~final
         if not keep.any():
+            break
+        if 2 * int(keep.sum()) > max_intervals:  # the work limit: the bounds found so far stand
+            np.minimum.at(lower, q[keep], np.minimum(bound[keep], smin[keep]))
             break
         q, t0, t1, s0, s1 = q[keep], t0[keep], t1[keep], s0[keep], s1[keep]
         tm = 0.5 * (t0 + t1)

@@ -10,7 +10,7 @@ import numpy as np
 from convex_nav._jit import njit
 
 from convex_nav import _kernels as K
-from convex_nav._layout import KIND_POLYGON, POLY_V, RADIUS
+from convex_nav._layout import KIND_POLYGON, POLY_N, POLY_V, RADIUS
 from shields._assembly import _row, pairs_within
 
 MAX_FEATURES = 4
@@ -191,6 +191,76 @@ def features(kind, cnt, row, pose, dx, dy, dmax, out):
     return 1
 
 
+@njit(cache=True)
+def separation(ka, ca, ra, pa, kb, cb, rb, pb, ux, uy):
+    """``g(u) = u.(p_B - p_A) - sigma_A0(u) - sigma_B0(-u)``: the separation of the two bodies along the
+    world direction ``u`` (unit), a lower bound of their signed distance with equality at the optimal
+    direction (:mod:`shields.sampled`, step 1)."""
+    c = np.cos(pa[2])
+    s = np.sin(pa[2])
+    vx, vy, _f, _r = K._support_body(ka, ca, ra, c * ux + s * uy, -s * ux + c * uy)
+    sig_a = (c * vx - s * vy) * ux + (s * vx + c * vy) * uy
+    c = np.cos(pb[2])
+    s = np.sin(pb[2])
+    vx, vy, _f, _r = K._support_body(kb, cb, rb, -(c * ux + s * uy), -(-s * ux + c * uy))
+    sig_b = -((c * vx - s * vy) * ux + (s * vx + c * vy) * uy)
+    return ux * (pb[0] - pa[0]) + uy * (pb[1] - pa[1]) - sig_a - sig_b
+
+
+GRID = 64
+"""Directions of the global scan of :func:`best_direction`."""
+
+
+@njit(cache=True)
+def best_direction(ka, ca, ra, pa, kb, cb, rb, pb, ux, uy):
+    """A direction maximising the separation :func:`separation` (whose maximum over the circle is the signed
+    distance), for pairs where the distance core's direction falls short -- near contact it is the normalised
+    difference of two witness points about ``s`` apart, which rounding turns into noise. Candidates: ``u``
+    itself, ``GRID`` directions around the circle and every edge normal of a polygon (the separating-axis
+    theorem: the optimum of a polygon pair is one of them); then a pattern search from the best, halving its
+    step down to 1e-16 rad. Returns ``(ux, uy, g)``."""
+    best = separation(ka, ca, ra, pa, kb, cb, rb, pb, ux, uy)
+    bx, by = ux, uy
+    for k in range(GRID):
+        t = 2.0 * np.pi * k / GRID
+        g = separation(ka, ca, ra, pa, kb, cb, rb, pb, np.cos(t), np.sin(t))
+        if g > best:
+            best, bx, by = g, np.cos(t), np.sin(t)
+    for side in range(2):
+        kind, cnt, row, pose, sg = (ka, ca, ra, pa, 1.0) if side == 0 else (kb, cb, rb, pb, -1.0)
+        if kind != KIND_POLYGON:
+            continue
+        c = np.cos(pose[2])
+        s = np.sin(pose[2])
+        for e in range(cnt):
+            nx = row[POLY_N + 2 * e]
+            ny = row[POLY_N + 2 * e + 1]
+            wx = sg * (c * nx - s * ny)  # A's outward normals and B's inward ones point from A to B
+            wy = sg * (s * nx + c * ny)
+            g = separation(ka, ca, ra, pa, kb, cb, rb, pb, wx, wy)
+            if g > best:
+                best, bx, by = g, wx, wy
+    h = np.pi / GRID
+    t0 = np.arctan2(by, bx)
+    while h > 1e-16:
+        moved = False
+        for sgn in (1.0, -1.0):
+            t = t0 + sgn * h
+            g = separation(ka, ca, ra, pa, kb, cb, rb, pb, np.cos(t), np.sin(t))
+            if g > best:
+                best, bx, by, t0 = g, np.cos(t), np.sin(t), t
+                moved = True
+                break
+        if not moved:
+            h *= 0.5
+    return bx, by, best
+
+
+DIRECTION_TOL = 1e-12
+"""A pair's direction is searched again (:func:`best_direction`) when its separation at the sample falls
+short of the signed distance by more than this, relative to the pair's size ``r_i + r_j``."""
+
+
 FLOOR = 1e-9
 """The decay's floor on the distance, relative to the pair's size ``r_i + r_j``: with ``margin = 0`` a pair
 pushed together every period converges to this (about 2 nm for metre-sized robots, a million times the
@@ -246,6 +316,7 @@ def sampled_step(pairs, out, poses, radii, kinds, counts, rows, warm_tab, margin
     na = np.empty(P, np.int64)
     nb = np.empty(P, np.int64)
     free = np.full(P, np.inf)
+    dirs = np.zeros((P, 2))
     R = 0
     nnz = 0
     for q in range(P):
@@ -272,6 +343,12 @@ def sampled_step(pairs, out, poses, radii, kinds, counts, rows, warm_tab, margin
             continue
         ux = o[K.O_U]
         uy = o[K.O_U + 1]
+        g0 = separation(kinds[i], counts[i], rows[i], poses[i], kinds[j], counts[j], rows[j], poses[j], ux, uy)
+        if g0 < sdist[q] - DIRECTION_TOL * (radii[i] + radii[j]):
+            ux, uy, g0 = best_direction(kinds[i], counts[i], rows[i], poses[i], kinds[j], counts[j], rows[j],
+                                        poses[j], ux, uy)
+        dirs[q, 0] = ux
+        dirs[q, 1] = uy
         na[q] = features(kinds[i], counts[i], rows[i], poses[i], ux, uy, turn[i] * dt, fa[q])
         nb[q] = features(kinds[j], counts[j], rows[j], poses[j], -ux, -uy, turn[j] * dt, fb[q])
         sa = 2 if turn[i] > 0.0 or arc[i] > 0.0 else 1
@@ -293,8 +370,8 @@ def sampled_step(pairs, out, poses, radii, kinds, counts, rows, warm_tab, margin
     for q in range(P):
         i = pairs[q, 0]
         j = pairs[q, 1]
-        ux = out[q, K.O_U]
-        uy = out[q, K.O_U + 1]
+        ux = dirs[q, 0]
+        uy = dirs[q, 1]
         T = _target(sdist[q], max(margin, (FLOOR * (radii[i] + radii[j])) ** 2), gamma)
         sa = 2 if turn[i] > 0.0 or arc[i] > 0.0 else 1
         sb = 2 if (j < n) and (turn[j] > 0.0 or arc[j] > 0.0) else 1

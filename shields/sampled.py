@@ -13,9 +13,17 @@ signed version, ``m = margin = epsilon_1^2`` (Rem. 5).
 1. Separation along a fixed direction (separating-axis theorem)
 ----------------------------------------------------------------
 For convex compact A, B and a unit ``u``, ``g(u) = -sigma_B(-u) - sigma_A(u) <= s`` (sigma the support
-functions), with equality at the optimal direction. Take ``u`` = the optimal direction at the sample
-(``convex_nav.distance``: ``direction``, or the minimum-translation direction of an overlapping pair),
-so ``g(u; t_k) = s_k``, and keep it fixed over the period: ``s(t) >= g(u; t)`` for every t.
+functions), with equality at the optimal direction: ``s = max_u g(u)``, apart or overlapping. Take ``u`` =
+the optimal direction at the sample (``convex_nav.distance``: ``direction``, or the minimum-translation
+direction of an overlapping pair), so ``g(u; t_k) = s_k``, and keep it fixed over the period:
+``s(t) >= g(u; t)`` for every t. Near contact the core's direction is the normalised difference of two
+witness points about ``s_k`` apart, which rounding can turn into noise (an adversarial audit found
+``g(u) = -0.43 m`` for a touching pair), so ``g0 = g(u; t_k)`` is evaluated from the support functions
+(:func:`shields._sampled.separation`) and, when it falls short of ``s_k`` by more than
+``DIRECTION_TOL (r_i + r_j)``, ``u`` is searched again (:func:`shields._sampled.best_direction`: a scan of
+the circle and of the polygons' edge normals, then a pattern search to 1e-16 rad), which attains ``s`` to
+about 1e-15 of the size (``tests/test_sampled.py`` checks 1e-12 against the exact reference). Every
+statement below holds with this ``g0`` in place of ``s_k``, whatever the core returned.
 
 2. How g moves under a held input
 ---------------------------------
@@ -68,14 +76,14 @@ rows slightly tightened wherever the stop input allows, so that daqp's answer me
 
 4. The guarantee
 ----------------
-If the rows hold at the applied input, ``s(t) >= min(s_k, T)`` for every ``t`` in the period (concavity
-and ``g0 >= s_k``). For ``h_k >= m`` this is ``h(t) >= m`` on the whole period -- the margin is kept between
+If the rows hold at the applied input, ``s(t) >= min(g0, T)`` for every ``t`` in the period (concavity),
+and ``g0 = s_k`` to roundoff (step 1). For ``h_k >= m`` this is ``h(t) >= m`` on the whole period -- the margin is kept between
 the samples, not only at them -- and for ``m = 0`` it is ``s(t) >= sqrt(1 - gamma) s_k > 0``: the pair never
 touches. Pairs below the margin (or overlapping: s_k < 0) are pushed towards it at the decay rate.
 For driftless models that can stop (``stop_input``, required by the filter) the stop input satisfies every
-row of a pair with ``h_k >= m`` (its left-hand side is ``g0 >= s_k >= T``), so the QP is feasible on the
+row of a pair with ``h_k >= m`` (its left-hand side is ``g0 = s_k >= T``, to roundoff), so the QP is feasible on the
 safe set; a pair below the margin that cannot be pushed out at the decay rate is handled by the filter's
-relaxed QP, which still never lets its bound drop below ``min(s_k, T)``. Pairs outside the enforcement
+relaxed QP, which still never lets its bound drop below ``min(g0, T)``. Pairs outside the enforcement
 radius are safe for the period by the radius bound (``NCBFFilter.min_safe_radius``).
 
 Assumptions (all checked at construction or stated): the inputs are applied exactly as returned and held

@@ -513,3 +513,137 @@ def test_large_dt_and_fast_inputs_stay_safe():
         if all(term.values()) or all(trunc.values()):
             break
     assert sum(infos[a]["collisions"] for a in infos) == 0
+
+
+# --------------------------------------------------------------------------------------------------
+# near contact: the direction at the sample (found by an adversarial audit)
+# --------------------------------------------------------------------------------------------------
+def _dense_min(shapes_, dyns, X, Us, dt, k=200):
+    """The least exact signed distance of the pair at ``k`` instants of the period (independent of the rows)."""
+    from convex_nav.distance import min_distance
+
+    best = np.inf
+    for t in np.linspace(0.0, dt, k + 1)[1:]:
+        xa = dyns[0].step(X[0], Us[0, : dyns[0].input_dim], float(t))
+        xb = dyns[1].step(X[1], Us[1, : dyns[1].input_dim], float(t))
+        r = min_distance(shapes_[0], xa, shapes_[1], xb)
+        best = min(best, -r.penetration if r.intersecting else r.distance)
+    return best
+
+
+NEAR_CONTACT = [  # (A, B, models, poses, dt, phi): touching or 1e-9 .. 1e-18 m apart; agent 1 pushed at 20 m/s
+    (ConvexPolygon(np.array([[-0.07690054563367678, -0.20213521996826067], [0.16847844264605627, -0.1355999831634719],
+                             [0.18102594956058926, 0.11832982149932164], [-0.0565982529718881, 0.20873183473276063],
+                             [-0.21600559360108088, 0.01067354689965024]])),
+     Superellipse(1.4440242601755349, 0.41291414338845067, 56), "ii",
+     [[0.0, 0.0, -1.1413554042878524], [0.5041179736933965, -0.3758286713477017, -2.197641592305497]], 0.1,
+     1.1780972450961724),
+    (Superellipse(1.4840717306352758, 0.3689008716415964, 852), Superellipse(0.5389727375335899, 0.2963750785021786, 66),
+     "ii", [[0.0, 0.0, -0.9064388900807234], [-0.6126354833463619, -0.805537890618199, 0.16872133154021363]], 0.1,
+     5.497787143782138),
+    (ConvexPolygon.regular(8, 1.0, 0.0), ConvexPolygon.rectangle(2.9389213378620948, 0.1267433604671214), "ii",
+     None, 0.01, 4.319689898685965),
+    (Superellipse(0.0018138270381735078, 0.004324977806570344, 114),
+     ConvexPolygon(np.array([[-1.3818793429008756e-03, -2.5331922843211481e-04], [-6.6353472979520595e-04, -1.2383387307942850e-03],
+                             [5.5446506848807293e-04, -1.2908639113617339e-03], [1.3549413611736415e-03, -3.7134223784874947e-04],
+                             [1.1351191731286397e-03, 8.2780771476554315e-04], [6.0529095506408611e-05, 1.4036015739613480e-03],
+                             [-1.0596406256006816e-03, 9.2245481970999179e-04]])), "ui",
+     [[0.0, 0.0, 3.0417966931723184], [-3.1544227957858080e-03, 1.8610592426124013e-04, 1.6660067606435653]], 0.01,
+     np.pi / 3),
+]
+
+
+def _touching(A, B, pose_a, direction, rotation_b, gap):
+    """Pose of B along ``direction`` from A at signed distance ``gap`` (secant steps on the exact distance)."""
+    from convex_nav.distance import min_distance
+
+    u = np.array([np.cos(direction), np.sin(direction)])
+    xb = np.array([*(u * (A.bounding_radius + B.bounding_radius + 0.1)), rotation_b])
+    for _ in range(60):
+        r = min_distance(A, pose_a, B, xb)
+        s = -r.penetration if r.intersecting else r.distance
+        if abs(s - gap) <= 1e-16 * (1.0 + A.bounding_radius + B.bounding_radius):
+            break
+        xb[:2] += u * (gap - s)
+    return xb
+
+
+@pytest.mark.parametrize("case", range(len(NEAR_CONTACT)))
+def test_near_contact_start_stays_apart_over_the_period(case):
+    """Touching or nanometre starts: the distance core's direction there is the normalised difference of two
+    witness points about s apart -- rounding noise (its separation g(u) was -0.43 m for a touching pair) -- so
+    the rows re-search the direction; before, all four states penetrated within the period (by 0.12 m,
+    1.9e-7 m, 5e-6 m and 1.9e-4 m) with status 'solved', apart again at the end of the step."""
+    A, B, kinds, X, dt, phi = NEAR_CONTACT[case]
+    if X is None:  # the polygon pair: 1e-12 m apart, placed with the exact distance
+        X = [[0.0, 0.0, 2.83840730760906], list(_touching(A, B, np.array([0.0, 0.0, 2.83840730760906]),
+                                                            -0.5990, 1.368227675338117, 1e-12))]
+    X = np.array(X, dtype=float)
+    dyns = [Integrator(0.3, 0.3) if kinds[0] == "i" else Unicycle(0.3, 0.3, v_min=0.0), Integrator(20.0, 0.3)]
+    f = NCBFFilter([A, B], dyns, config=ShieldConfig(dt=dt, margin=0.0))
+    U = np.array([[0.0, 0.0, 0.0], [20 * np.cos(phi), 20 * np.sin(phi), 0.0]])
+    Us, rep = f.certify(X, U)
+    s0 = float(rep.pair_distance[0])
+    assert 0.0 <= s0 <= 1.1e-9
+    assert rep.status == "solved" and not rep.fallback
+    assert rep.period_bound[0] >= 0.0  # the rows' own certified bound
+    assert np.linalg.norm(Us[1, :2]) > 1.0  # not frozen: it slides or backs away
+    assert _dense_min([A, B], dyns, X, Us, dt) >= 0.0
+
+
+@given(seed=st.integers(0, 2**32 - 1), gap=st.sampled_from([1e-9, 1e-12, 1e-15, 0.0, -1e-9, -1e-3, 0.05]))
+@settings(max_examples=60, deadline=None)
+def test_best_direction_attains_the_signed_distance(seed, gap):
+    """The maximum of the separation g(u) over the circle is the signed distance (separated or overlapping):
+    the searched direction attains the exact reference's signed distance to 1e-12 of the size (never above
+    it -- g is a lower bound), for every class of shape near contact, flat superellipse sides included."""
+    from benchmarks import _reference as ref
+    from shields._sampled import best_direction, separation
+
+    rng = np.random.default_rng(seed)
+
+    def shape():
+        k = rng.integers(0, 6)
+        if k == 0:
+            return ConvexPolygon.rectangle(rng.uniform(0.05, 3), rng.uniform(0.02, 0.3))
+        if k == 1:
+            return ConvexPolygon.regular(int(rng.integers(3, 65)), rng.uniform(0.1, 1), rng.uniform(0, 1))
+        if k == 2:
+            return Ellipse(rng.uniform(0.05, 1.5), rng.uniform(0.02, 0.5))
+        if k == 3:
+            return Superellipse(rng.uniform(0.1, 1.5), rng.uniform(0.05, 1), int(2 * rng.integers(2, 40)))
+        if k == 4:
+            d = rng.uniform(0.2, 0.9)
+            return DiscIntersection([[-d, 0.0], [d, 0.0]], [1.0, 1.0])
+        return ConvexPolygon(np.array([[0, 0.02], [0, -0.02], [rng.uniform(0.5, 3), 0]]))
+
+    A, B = shape(), shape()
+    xa = np.array([0.0, 0.0, rng.uniform(-3, 3)])
+    xb = _touching(A, B, xa, rng.uniform(0, 2 * np.pi), rng.uniform(-3, 3), gap)
+    s_ref = ref.signed_distance(A, xa, B, xb)[0]
+    b = DistanceBatch([A, B])
+    args = (b.kinds[0], b.counts[0], b.rows[0], xa, b.kinds[1], b.counts[1], b.rows[1], xb)
+    ang = rng.uniform(0, 2 * np.pi)
+    ux, uy, g = best_direction(*args, float(np.cos(ang)), float(np.sin(ang)))  # from a random direction
+    scale = A.bounding_radius + B.bounding_radius
+    assert abs(ux * ux + uy * uy - 1.0) < 1e-12
+    assert g == pytest.approx(separation(*args, ux, uy), abs=1e-15 * scale)
+    assert s_ref - 1e-12 * scale <= g <= s_ref + 1e-12 * scale
+
+
+def test_world_period_bound_stops_at_its_work_limit():
+    """A pair that slides along 1e-9 m apart can never be certified above 0 by the Lipschitz bisection (it
+    would need ~1e8 sub-intervals): the work limit returns the bound reached, below the samples."""
+    import time
+
+    A, B = Ellipse(1.0, 0.5), ConvexPolygon.rectangle(10.0, 1.0)
+    X = np.array([[0.0, 0.5 + 0.5 + 1e-9, 0.0]])  # on top of the wall (its top edge is y = 0.5)
+    t0 = time.perf_counter()
+    b = world_period_bound([A], [Integrator()], X, np.array([[2.0, 0.0, 0.0]]), 0.1, [B], np.zeros((1, 3)),
+                           max_intervals=512)
+    assert time.perf_counter() - t0 < 60.0
+    assert b.lower[0] <= b.sampled_min[0]
+    assert b.sampled_min[0] == pytest.approx(1e-9, abs=1e-15)
+    assert b.evaluations <= 3 * 512 + 16
+    with pytest.raises(ValueError, match="max_intervals"):
+        world_period_bound([A], [Integrator()], X, np.zeros((1, 3)), 0.1, [B], np.zeros((1, 3)), max_intervals=0)
