@@ -810,6 +810,17 @@ def _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, 
     d = np.sqrt(d2)
     ux = (zbx - zax) / d
     uy = (zby - zay) / d
+    # near contact the points' difference is a few roundoffs long and its direction noise: keep the best
+    # axis of the SAT (an edge normal, exact for vertex-edge contacts) when it separates better
+    b_min = _INF
+    for j in range(nb):
+        b_min = min(b_min, ux * VB[j, 0] + uy * VB[j, 1])
+    a_max = -_INF
+    for i in range(na):
+        a_max = max(a_max, ux * VA[i, 0] + uy * VA[i, 1])
+    if b_min - a_max < best:
+        ux = bux
+        uy = buy
     # almost-active pieces: h = min over vertex-segment pairs of their squared distance, each C^1 in the
     # poses; the MAX_PIECES nearest within d + lookahead are returned with their own value and gradient
     npc = min(_vertex_edge_pairs(na, VA, nb, VB, ux, uy, d + lookahead + tol, np.bool_(True), tq, tw, cv, ce), MAX_PIECES)
@@ -1241,7 +1252,10 @@ def _convex_pair(ka, na, ra, pa, kb, nb, rb, pb, scale, warm, o, la, lb, ca_, cb
             fa = fa_l if mu < 0.5 else fa_h
             fb = fb_l if mu < 0.5 else fb_h
             best = lo + mu * (hi - lo)
-            f = np.sqrt((bx - ax) ** 2 + (by - ay) ** 2)
+            # the separation keeps its sign: both ends <= 0 is a touching or overlapping pair (a norm here
+            # reported overlaps of up to 6e-10 m between flat superellipse sides as separations)
+            f_end = max(f_l, f_h)
+            f = np.sqrt((bx - ax) ** 2 + (by - ay) ** 2) if f_end > 0.0 else f_end
             edge_a = -2  # mark: direction from the points
     if f <= 1e-13 * scale:
         # the maximum separation is not positive: touching or overlapping
@@ -1255,7 +1269,9 @@ def _convex_pair(ka, na, ra, pa, kb, nb, rb, pb, scale, warm, o, la, lb, ca_, cb
     uy = np.sin(best)
     if edge_a >= 0 or edge_b >= 0 or edge_a == -2:
         nrm = np.sqrt((bx - ax) ** 2 + (by - ay) ** 2)
-        if nrm > 0.0:  # touching to roundoff: the points coincide, keep the direction of the angle
+        # within 1e-6 of the size of contact the points' roundoff (~1e-16 of the size) would turn their
+        # difference's direction by up to 1e-10 rad (and noise at touching): keep the angle's direction
+        if nrm > 1e-6 * scale:
             ux = (bx - ax) / nrm
             uy = (by - ay) / nrm
     d = f

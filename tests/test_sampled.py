@@ -596,8 +596,12 @@ def test_near_contact_start_stays_apart_over_the_period(case):
 def test_best_direction_attains_the_signed_distance(seed, gap):
     """The maximum of the separation g(u) over the circle is the signed distance (separated or overlapping):
     the searched direction attains the exact reference's signed distance to 1e-12 of the size (never above
-    it -- g is a lower bound), for every class of shape near contact, flat superellipse sides included."""
+    it -- g is a lower bound), for every class of shape near contact, flat superellipse sides included; and
+    so does the distance core's own direction when the pair is apart (it was noise within ~1e-9 of
+    contact: the witness points' difference), and the core's signed distance is the reference's (a flat
+    superellipse tip reported overlaps of up to 6e-10 m as separations)."""
     from benchmarks import _reference as ref
+    from convex_nav.distance import min_distance
     from shields._sampled import best_direction, separation
 
     rng = np.random.default_rng(seed)
@@ -629,6 +633,29 @@ def test_best_direction_attains_the_signed_distance(seed, gap):
     assert abs(ux * ux + uy * uy - 1.0) < 1e-12
     assert g == pytest.approx(separation(*args, ux, uy), abs=1e-15 * scale)
     assert s_ref - 1e-12 * scale <= g <= s_ref + 1e-12 * scale
+    r = min_distance(A, xa, B, xb)
+    s_core = -r.penetration if r.intersecting else r.distance
+    if r.intersecting and r.penetration == 0.0:  # contact: the core's tolerance counts ~1e-11 as touching
+        assert s_ref <= 2e-11 * scale
+    else:
+        assert s_core == pytest.approx(s_ref, abs=1e-12 * scale)
+    if not r.intersecting:
+        assert separation(*args, float(r.direction[0]), float(r.direction[1])) >= s_ref - 1e-12 * scale
+
+
+def test_flat_tip_overlap_is_not_reported_as_a_separation():
+    """An ellipse against a p = 372 superellipse overlapping by 6.0153e-10 m (exact reference): the core
+    reported a separation of +6.0153e-10 (a norm in the flat-tip branch lost the sign)."""
+    from benchmarks import _reference as ref
+    from convex_nav.distance import min_distance
+
+    A, B = Ellipse(0.62194384039891, 0.05983809429427493), Superellipse(1.0363527985493808, 0.07804284040813839, 372)
+    xa = np.array([0.0, 0.0, -0.7880428899764835])
+    xb = np.array([-0.5534900835183002, 0.27519740338030246, 1.3677695489684227])
+    s_ref = ref.signed_distance(A, xa, B, xb)[0]
+    assert s_ref == pytest.approx(-6.0153e-10, rel=1e-4)
+    r = min_distance(A, xa, B, xb)
+    assert r.intersecting and -r.penetration == pytest.approx(s_ref, abs=1e-14)
 
 
 def test_world_period_bound_stops_at_its_work_limit():
