@@ -388,7 +388,7 @@ def sampled_step(pairs, out, poses, radii, kinds, counts, rows, warm_tab, margin
                 cbp = dt * fb[q, hh, 3] + 0.5 * dt * dt * arc[j]
                 cbm = dt * fb[q, hh, 4] + 0.5 * dt * dt * arc[j]
                 cross_b = bx * uy - by * ux
-                g0 = ux * (poses[j, 0] + bx - poses[i, 0] - ax) + uy * (poses[j, 1] + by - poses[i, 1] - ay)
+                g0 = ux * ((poses[j, 0] - poses[i, 0]) + (bx - ax)) + uy * ((poses[j, 1] - poses[i, 1]) + (by - ay))
                 # -c+ w^+ - c- w^- = min(-c+ w, c- w): one row per branch of each turning body
                 for s1 in range(sa):
                     for s2 in range(sb):

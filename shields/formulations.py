@@ -88,6 +88,9 @@ class Blocks:
     period_bound: Callable[[Array], Array] | None = None
     """Per pair, a certified lower bound of the signed distance over the whole held period at a solution
     vector (the sampled-data formulation; None for the continuous-time ones)."""
+    floor: Callable[[Array, Array], Array] | None = None
+    """``floor(u, u_stop)``: ``u`` moved towards the stop input as far as the formulation's guarantee needs
+    (the sampled-data formulation; None for the others)."""
     branches: list[tuple[Array, Array, Array, Array]] | None = None
     """Disjunctive constraints: alternative ``(aux_lo, aux_hi, lo, hi)`` for the same C (the first equal
     to the fields above); the filter solves each and keeps the feasible solution of least cost."""

@@ -457,7 +457,16 @@ class NCBFFilter:
 
     # --- the QP stages of the module docstring -------------------------------------------------
     def _solve(self, blocks: Blocks, u_nom: Array) -> tuple[Array, str, float, NDArray[np.bool_] | None]:
-        """(solution vector, status, largest slack, held agents or None)."""
+        """(solution vector, status, largest slack, held agents or None): the QP stages, then the
+        formulation's floor (``Blocks.floor``: the sampled rows' values at the solution may fall short of
+        what the stages promise by the solver's acceptance tolerance -- ~1e-13 m at contact -- and the
+        solution is then moved towards the stop input until they do not)."""
+        v, status, slack, held = self._solve_stages(blocks, u_nom)
+        if blocks.floor is not None:
+            v[: self.n_u] = blocks.floor(v[: self.n_u], self.u_stop)
+        return v, status, slack, held
+
+    def _solve_stages(self, blocks: Blocks, u_nom: Array) -> tuple[Array, str, float, NDArray[np.bool_] | None]:
         n_aux = blocks.n_aux
         C = blocks.C if isinstance(blocks.C, RowMatrix) else RowMatrix.from_dense(blocks.C)
         if n_aux:

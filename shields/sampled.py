@@ -188,7 +188,25 @@ class SampledFormulation(Formulation):
             e = period(v)
             return (e * np.abs(e) - hs) / dt
 
-        blocks = Blocks(C=C, lo=lo, hi=np.full(C.shape[0], np.inf), predicted_hdot=predicted, period_bound=period)
+        # the floor of every row at the end of the period: min(T_q, g0_q) (step 4 of the module docstring)
+        g0 = np.full(pairs.shape[0], np.inf)
+        np.minimum.at(g0, owner, base)
+        need = np.minimum(lo + drift + base, g0[owner])
+
+        def floor(u: Array, u_stop: Array) -> Array:
+            val = C @ u + drift + base
+            short = val < need
+            if not short.any():
+                return u
+            at_stop = C @ u_stop + drift + base  # >= base >= g0 >= need for driftless models
+            gap = at_stop[short] - val[short]
+            lam = float(np.min(np.where(gap > 0.0, (at_stop[short] - need[short]) / np.where(gap > 0.0, gap, 1.0),
+                                        0.0)))
+            lam = min(max(lam, 0.0), 1.0) * (1.0 - 1e-12)  # (roundoff: strictly on the stop input's side)
+            return u_stop + lam * (u - u_stop)
+
+        blocks = Blocks(C=C, lo=lo, hi=np.full(C.shape[0], np.inf), predicted_hdot=predicted, period_bound=period,
+                        floor=floor)
         return StepRows(pairs, h, sdist, h_min, colliding, blocks)
 
     def step_batch(self, batch: FilterBatch, X: Array, F: Array, G: Array) -> list[StepRows]:

@@ -674,3 +674,55 @@ def test_world_period_bound_stops_at_its_work_limit():
     assert b.evaluations <= 3 * 512 + 16
     with pytest.raises(ValueError, match="max_intervals"):
         world_period_bound([A], [Integrator()], X, np.zeros((1, 3)), 0.1, [B], np.zeros((1, 3)), max_intervals=0)
+
+
+def _sat(A, xa, B, xb):
+    """Exact signed distance of two polygons by separating axes (independent of the distance core)."""
+    def world(P, x):
+        c, s = np.cos(x[2]), np.sin(x[2])
+        return P.vertices @ np.array([[c, s], [-s, c]]) + x[:2]
+
+    va, vb = world(A, xa), world(B, xb)
+    best = -np.inf
+    for V in (va, vb):
+        for i in range(len(V)):
+            e = V[(i + 1) % len(V)] - V[i]
+            nrm = np.array([e[1], -e[0]]) / np.hypot(*e)
+            best = max(best, (vb @ nrm).min() - (va @ nrm).max(), (va @ nrm).min() - (vb @ nrm).max())
+    return best
+
+
+@given(seed=st.integers(0, 2**32 - 1), gap=st.sampled_from([0.0, 1e-15, 1e-13, 1e-11]),
+       margin=st.sampled_from([0.0, 0.1]), dt=st.sampled_from([0.01, 0.1, 0.5, 2.0]))
+@settings(max_examples=100, deadline=None)
+def test_at_contact_a_pair_never_gets_closer_within_the_period(seed, gap, margin, dt):
+    """A polygon robot touching a wall (or roundoff apart), pushed in and sliding at full speed with full
+    turn rate: the relaxed QP's solution met its rows only to the solver's acceptance tolerance, and an
+    audit saw such pairs close by up to 1e-13 m (apart -> penetrating, or overlapped -> deeper) with status
+    'relaxed'. The rows' floor (``Blocks.floor``) moves the input towards the stop input until the rows
+    hold: the exact separating-axis distance never drops below min(start, 0) over 50 sub-steps (to 2e-15 m, the
+    roundoff of evaluating it)."""
+    rng = np.random.default_rng(seed)
+    robot = ConvexPolygon.regular(int(rng.integers(3, 65)), rng.uniform(0.05, 1.0), rng.uniform(0, 1)) \
+        if rng.uniform() < 0.5 else ConvexPolygon.rectangle(rng.uniform(0.1, 5.0), rng.uniform(0.02, 0.5))
+    wall = ConvexPolygon.rectangle(10.0, 0.5)
+    theta = rng.uniform(-np.pi, np.pi)
+    x = np.array([rng.uniform(-3, 3), 5.0, theta])
+    low = -(robot.vertices @ rotation(theta).T)[:, 1].max()  # the robot's lowest point below its position
+    x[1] = 0.25 + low + gap
+    model = Integrator(v_max=rng.uniform(0.3, 3.0), omega_max=rng.uniform(0.1, 20.0)) if rng.uniform() < 0.5 else \
+        Unicycle(v_max=rng.uniform(0.3, 3.0), omega_max=rng.uniform(0.1, 20.0), v_min=-1.0)
+    filt = NCBFFilter([robot], [model], [wall], np.zeros((1, 3)), ShieldConfig(dt=dt, margin=margin))
+    for _ in range(5):
+        s0 = _sat(robot, x, wall, np.zeros(3))
+        if isinstance(model, Integrator):  # pushed into the wall, sliding and turning
+            u_nom = np.array([[rng.uniform(-1, 1) * model.v_max, -model.v_max,
+                               rng.choice([-1.0, 1.0]) * model.omega_max]])
+        else:
+            u_nom = np.array([[rng.choice([-1.0, 1.0]) * model.v_max, rng.choice([-1.0, 1.0]) * model.omega_max]])
+        us, rep = filt.certify(x[None], u_nom)
+        assert not rep.fallback
+        for t in np.linspace(0.0, dt, 51)[1:]:
+            s = _sat(robot, model.step(x, us[0, : model.input_dim], float(t)), wall, np.zeros(3))
+            assert s >= min(s0, 0.0) - 2e-15, (s, s0, rep.status)  # (the SAT evaluation rounds too)
+        x = model.step(x, us[0, : model.input_dim], dt)
