@@ -214,3 +214,25 @@ def test_module_entry_point_renders_a_png(tmp_path: Path) -> None:
     img = matplotlib.image.imread(out)
     assert img.shape[0] > 100 and img.shape[1] > 100
     assert img[..., :3].std() > 0.05  # not blank
+
+
+def test_large_start_jitter_resamples_instead_of_failing_at_reset():
+    """paper_convex accepted start_jitter=1.0 and then raised 'the starts of agent_2 and agent_3 overlap' at
+    some resets: the phases are drawn again; seeded layouts that never overlapped are unchanged."""
+    import convex_nav
+    from convex_nav.scenarios import make_scenario
+    from convex_nav.scenarios._base import check_layout
+
+    sc = make_scenario("paper_convex", start_jitter=1.0)
+    for seed in range(40):
+        layout = sc.sample(np.random.default_rng(seed))
+        check_layout(sc, layout)  # raises on overlap
+    env = convex_nav.parallel_env("paper_convex", start_jitter=1.0)
+    for seed in range(10):
+        env.reset(seed=seed)
+    # a jitter of 0.45 never overlaps: the first draw, as before (a pose of seed 3, recorded before the change)
+    env = convex_nav.parallel_env("paper_convex", start_jitter=0.45)
+    env.reset(seed=3)
+    np.testing.assert_allclose(env.unwrapped.poses[0], [13.96903506, -2.73249243, 2.94842114], atol=1e-8)
+    with pytest.raises(ValueError, match="start_jitter"):
+        make_scenario("paper_convex", start_jitter=3.0, semi_major=1.0, semi_minor=0.5).sample(np.random.default_rng(0))

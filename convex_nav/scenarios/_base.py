@@ -269,10 +269,23 @@ class EllipseSwap(Scenario):
         object.__setattr__(self, "start_jitter", option_nonnegative(self.start_jitter, "start_jitter"))
 
     def sample(self, rng: np.random.Generator) -> Layout:
+        """The paper's layout; with ``start_jitter`` the phases are drawn again (up to 100 times) while two
+        jittered starts or goals overlap, so a large jitter never fails at reset."""
         n = len(self.agents)
-        phase = rng.uniform(-self.start_jitter, self.start_jitter, n) if self.start_jitter > 0 else 0.0
-        starts, goals = ellipse_swap(n, self.semi_major, self.semi_minor, phase)
-        return Layout(starts=starts, goals=goals)
+        if self.start_jitter <= 0:
+            starts, goals = ellipse_swap(n, self.semi_major, self.semi_minor, 0.0)
+            return Layout(starts=starts, goals=goals)
+        for _ in range(100):
+            phase = rng.uniform(-self.start_jitter, self.start_jitter, n)
+            starts, goals = ellipse_swap(n, self.semi_major, self.semi_minor, phase)
+            layout = Layout(starts=starts, goals=goals)
+            try:
+                check_layout(self, layout)
+            except ValueError:
+                continue
+            return layout
+        raise ValueError(f"start_jitter: {self.start_jitter} rad gave overlapping starts in 100 draws; use a smaller "
+                         "jitter or a larger ellipse")
 
     @property
     def extent(self) -> float:
