@@ -294,6 +294,29 @@ def period_bounds(indptr, indices, data, v, drift, base, owner, free):
 
 
 @njit(cache=True)
+def floor_factor(indptr, indices, data, u, u_stop, drift, base, lo, owner, npairs):
+    """The largest ``lam`` in [0, 1] (1: nothing to do) such that ``u_stop + lam (u - u_stop)`` gives every row
+    at least ``min(T_q, g0_q)`` (its pair's target ``T = lo + drift + base`` or least value at the sample),
+    the floor of step 4 of :mod:`shields.sampled`; rows are affine in the input and the stop input meets
+    them (its value is ``base >= g0``), so moving towards it raises every short row."""
+    g0 = np.full(npairs, np.inf)
+    for r in range(owner.shape[0]):
+        g0[owner[r]] = min(g0[owner[r]], base[r])
+    lam = 1.0
+    for r in range(owner.shape[0]):
+        val = drift[r] + base[r]
+        at_stop = val
+        for k in range(indptr[r], indptr[r + 1]):
+            val += data[k] * u[indices[k]]
+            at_stop += data[k] * u_stop[indices[k]]
+        need = min(lo[r] + drift[r] + base[r], g0[owner[r]])
+        if val < need:
+            gap = at_stop - val
+            lam = min(lam, (at_stop - need) / gap if gap > 0.0 else 0.0)
+    return min(max(lam, 0.0), 1.0)
+
+
+@njit(cache=True)
 def sampled_step(pairs, out, poses, radii, kinds, counts, rows, warm_tab, margin, gamma, dt, turn, arc, vmax,
                  F, G, offsets, mdims, n):
     """The sampled-data rows of one step after :func:`shields._assembly.pair_distances` (see

@@ -107,7 +107,7 @@ from numpy.typing import NDArray
 from convex_nav.geometry import DiscIntersection, Ellipse, Shape
 from convex_nav import _kernels as K
 from shields._assembly import pair_distances
-from shields._sampled import pairs_batch, period_bounds, sampled_step, sampled_step_batch
+from shields._sampled import floor_factor, pairs_batch, period_bounds, sampled_step, sampled_step_batch
 from shields._sparse import RowMatrix
 from shields.formulations import Blocks, Formulation, StepRows
 
@@ -188,22 +188,14 @@ class SampledFormulation(Formulation):
             e = period(v)
             return (e * np.abs(e) - hs) / dt
 
-        # the floor of every row at the end of the period: min(T_q, g0_q) (step 4 of the module docstring)
-        g0 = np.full(pairs.shape[0], np.inf)
-        np.minimum.at(g0, owner, base)
-        need = np.minimum(lo + drift + base, g0[owner])
+        npairs = pairs.shape[0]
 
         def floor(u: Array, u_stop: Array) -> Array:
-            val = C @ u + drift + base
-            short = val < need
-            if not short.any():
+            """The floor of every row at the end of the period, ``min(T_q, g0_q)`` (module docstring, step 4)."""
+            lam = floor_factor(indptr, indices, data, u, u_stop, drift, base, lo, owner, npairs)
+            if lam >= 1.0:
                 return u
-            at_stop = C @ u_stop + drift + base  # >= base >= g0 >= need for driftless models
-            gap = at_stop[short] - val[short]
-            lam = float(np.min(np.where(gap > 0.0, (at_stop[short] - need[short]) / np.where(gap > 0.0, gap, 1.0),
-                                        0.0)))
-            lam = min(max(lam, 0.0), 1.0) * (1.0 - 1e-12)  # (roundoff: strictly on the stop input's side)
-            return u_stop + lam * (u - u_stop)
+            return u_stop + lam * (1.0 - 1e-12) * (u - u_stop)  # (roundoff: strictly on the stop input's side)
 
         blocks = Blocks(C=C, lo=lo, hi=np.full(C.shape[0], np.inf), predicted_hdot=predicted, period_bound=period,
                         floor=floor)
