@@ -518,19 +518,6 @@ def test_large_dt_and_fast_inputs_stay_safe():
 # --------------------------------------------------------------------------------------------------
 # near contact: the direction at the sample (found by an adversarial audit)
 # --------------------------------------------------------------------------------------------------
-def _dense_min(shapes_, dyns, X, Us, dt, k=200):
-    """The least exact signed distance of the pair at ``k`` instants of the period (independent of the rows)."""
-    from convex_nav.distance import min_distance
-
-    best = np.inf
-    for t in np.linspace(0.0, dt, k + 1)[1:]:
-        xa = dyns[0].step(X[0], Us[0, : dyns[0].input_dim], float(t))
-        xb = dyns[1].step(X[1], Us[1, : dyns[1].input_dim], float(t))
-        r = min_distance(shapes_[0], xa, shapes_[1], xb)
-        best = min(best, -r.penetration if r.intersecting else r.distance)
-    return best
-
-
 NEAR_CONTACT = [  # (A, B, models, poses, dt, phi): touching or 1e-9 .. 1e-18 m apart; agent 1 pushed at 20 m/s
     (ConvexPolygon(np.array([[-0.07690054563367678, -0.20213521996826067], [0.16847844264605627, -0.1355999831634719],
                              [0.18102594956058926, 0.11832982149932164], [-0.0565982529718881, 0.20873183473276063],
@@ -553,21 +540,6 @@ NEAR_CONTACT = [  # (A, B, models, poses, dt, phi): touching or 1e-9 .. 1e-18 m 
 ]
 
 
-def _touching(A, B, pose_a, direction, rotation_b, gap):
-    """Pose of B along ``direction`` from A at signed distance ``gap`` (secant steps on the exact distance)."""
-    from convex_nav.distance import min_distance
-
-    u = np.array([np.cos(direction), np.sin(direction)])
-    xb = np.array([*(u * (A.bounding_radius + B.bounding_radius + 0.1)), rotation_b])
-    for _ in range(60):
-        r = min_distance(A, pose_a, B, xb)
-        s = -r.penetration if r.intersecting else r.distance
-        if abs(s - gap) <= 1e-16 * (1.0 + A.bounding_radius + B.bounding_radius):
-            break
-        xb[:2] += u * (gap - s)
-    return xb
-
-
 @pytest.mark.parametrize("case", range(len(NEAR_CONTACT)))
 def test_near_contact_start_stays_apart_over_the_period(case):
     """Touching or nanometre starts: the distance core's direction there is the normalised difference of two
@@ -576,8 +548,8 @@ def test_near_contact_start_stays_apart_over_the_period(case):
     1.9e-7 m, 5e-6 m and 1.9e-4 m) with status 'solved', apart again at the end of the step."""
     A, B, kinds, X, dt, phi = NEAR_CONTACT[case]
     if X is None:  # the polygon pair: 1e-12 m apart, placed with the exact distance
-        X = [[0.0, 0.0, 2.83840730760906], list(_touching(A, B, np.array([0.0, 0.0, 2.83840730760906]),
-                                                            -0.5990, 1.368227675338117, 1e-12))]
+        xa = np.array([0.0, 0.0, 2.83840730760906])
+        X = [xa, place(A, B, xa, 1.368227675338117, -0.5990, 1e-12)]
     X = np.array(X, dtype=float)
     dyns = [Integrator(0.3, 0.3) if kinds[0] == "i" else Unicycle(0.3, 0.3, v_min=0.0), Integrator(20.0, 0.3)]
     f = NCBFFilter([A, B], dyns, config=ShieldConfig(dt=dt, margin=0.0))
@@ -588,7 +560,7 @@ def test_near_contact_start_stays_apart_over_the_period(case):
     assert rep.status == "solved" and not rep.fallback
     assert rep.period_bound[0] >= 0.0  # the rows' own certified bound
     assert np.linalg.norm(Us[1, :2]) > 1.0  # not frozen: it slides or backs away
-    assert _dense_min([A, B], dyns, X, Us, dt) >= 0.0
+    assert dense_min(f, X, Us, dyns, dt) >= 0.0
 
 
 @given(seed=st.integers(0, 2**32 - 1), gap=st.sampled_from([1e-9, 1e-12, 1e-15, 0.0, -1e-9, -1e-3, 0.05]))
@@ -623,7 +595,8 @@ def test_best_direction_attains_the_signed_distance(seed, gap):
 
     A, B = shape(), shape()
     xa = np.array([0.0, 0.0, rng.uniform(-3, 3)])
-    xb = _touching(A, B, xa, rng.uniform(0, 2 * np.pi), rng.uniform(-3, 3), gap)
+    ang = rng.uniform(0, 2 * np.pi)
+    xb = place(A, B, xa, rng.uniform(-3, 3), ang, gap)
     s_ref = ref.signed_distance(A, xa, B, xb)[0]
     b = DistanceBatch([A, B])
     args = (b.kinds[0], b.counts[0], b.rows[0], xa, b.kinds[1], b.counts[1], b.rows[1], xb)
@@ -678,11 +651,9 @@ def test_world_period_bound_stops_at_its_work_limit():
 
 def _sat(A, xa, B, xb):
     """Exact signed distance of two polygons by separating axes (independent of the distance core)."""
-    def world(P, x):
-        c, s = np.cos(x[2]), np.sin(x[2])
-        return P.vertices @ np.array([[c, s], [-s, c]]) + x[:2]
+    from benchmarks._reference import world_vertices
 
-    va, vb = world(A, xa), world(B, xb)
+    va, vb = world_vertices(A, xa), world_vertices(B, xb)
     best = -np.inf
     for V in (va, vb):
         for i in range(len(V)):
