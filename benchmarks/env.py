@@ -17,10 +17,14 @@ process (numba compile or cache load).
 ``wrappers`` -- what the shield wrappers add to a step, circle_swap n = 4 and 8: one episode of each shielded
 env under random nominal actions (300 steps) is recorded; each round times, as loops over that episode (the
 best of three), the raw env applying the recorded safe actions (the same states), the filter's ``certify`` on
-the recorded states and nominal inputs (a fresh filter, as the wrapper's after reset) and the wrapper fed the
+the recorded states and nominal inputs (a fresh filter, as the wrapper's after reset), one loop doing both per
+step (``interleaved_<shield>_us``: ``certify`` on the recorded state, then the raw step) and the wrapper fed the
 nominal actions. ``noshield_ratio`` is NoShield over the raw env on the nominal actions, ``<shield>_ratio``
-the wrapper over raw step + ``certify`` (targets <= 1.1), medians of the per-round ratios; ``*_overhead_us``
-what the wrapper adds in microseconds.
+the wrapper over the interleaved raw step + ``certify`` (targets <= 1.1), medians of the per-round ratios;
+``*_overhead_us`` what the wrapper adds in microseconds. Alternating the two costs more than the sum of two
+separate loops (~13 % for n = 4 here: each evicts the other's caches), which no wrapper can avoid, so the
+target is judged on the interleaved loop; ``<shield>_separate_ratio`` (over the two separate loops) and
+``meets_targets_separate_loops`` are reported beside it.
 
 ``vector`` -- agent-steps per second of ``convex_nav.vector_env`` on circle_swap n = 4 and 8 with
 B = 1, 16, 64 worlds: raw (``shield=None``), ``none``, ``ncbf`` and ``circle``, episodes of the default
@@ -194,6 +198,18 @@ def _certify_s(tr: dict[str, Any], raw: ConvexNavEnv, seed: int) -> float:
     return (time.perf_counter() - t0) / len(tr["states"])
 
 
+def _raw_and_certify_s(tr: dict[str, Any], raw: ConvexNavEnv, seed: int) -> float:
+    """One loop over the episode that per step certifies the recorded state (a fresh filter) and steps the raw
+    env with the recorded safe action: the two in the order and cache state the wrapper runs them in."""
+    raw.reset(seed=seed)
+    filt = tr["env"].filter_for(raw.world, tr["env"]._config)
+    t0 = time.perf_counter()
+    for (X, U), a in zip(tr["states"], tr["applied"]):
+        filt.certify(X, U)
+        raw.step(a)
+    return (time.perf_counter() - t0) / len(tr["states"])
+
+
 def run_wrappers(repeats: int = 7, steps: int = 300, seed: int = 0) -> dict[str, Any]:
     """The ``wrappers`` section (module docstring)."""
     out: dict[str, Any] = {}
@@ -201,8 +217,10 @@ def run_wrappers(repeats: int = 7, steps: int = 300, seed: int = 0) -> dict[str,
         trs = {s: _trajectory(n, s, steps, seed) for s in ("none", "ncbf", "circle")}
         raw = ConvexNavEnv("circle_swap", n_agents=n, max_cycles=LONG)
         t: dict[str, list[float]] = {k: [] for k in ("raw", "none", "ncbf", "circle", "raw_ncbf", "raw_circle",
-                                                      "certify_ncbf", "certify_circle")}
-        ratios: dict[str, list[float]] = {"noshield": [], "ncbf": [], "circle": []}
+                                                      "certify_ncbf", "certify_circle", "interleaved_ncbf",
+                                                      "interleaved_circle")}
+        ratios: dict[str, list[float]] = {"noshield": [], "ncbf": [], "circle": [], "ncbf_separate": [],
+                                          "circle_separate": []}
         for _ in range(repeats):
             t["raw"].append(_best(lambda: _steps_s(raw, seed, trs["none"]["nominal"])))
             t["none"].append(_best(lambda: _steps_s(trs["none"]["env"], seed, trs["none"]["nominal"])))
@@ -211,17 +229,22 @@ def run_wrappers(repeats: int = 7, steps: int = 300, seed: int = 0) -> dict[str,
                 tr = trs[s]
                 t[f"raw_{s}"].append(_best(lambda tr=tr: _steps_s(raw, seed, tr["applied"])))
                 t[f"certify_{s}"].append(_best(lambda tr=tr: _certify_s(tr, raw, seed)))
+                t[f"interleaved_{s}"].append(_best(lambda tr=tr: _raw_and_certify_s(tr, raw, seed)))
                 t[s].append(_best(lambda tr=tr: _steps_s(tr["env"], seed, tr["nominal"])))
-                ratios[s].append(t[s][-1] / (t[f"raw_{s}"][-1] + t[f"certify_{s}"][-1]))
+                ratios[s].append(t[s][-1] / t[f"interleaved_{s}"][-1])
+                ratios[f"{s}_separate"].append(t[s][-1] / (t[f"raw_{s}"][-1] + t[f"certify_{s}"][-1]))
         row: dict[str, Any] = {f"{k}_us": 1e6 * float(np.median(v)) for k, v in t.items()}
         for k, v in ratios.items():
             row[f"{k}_ratio"] = float(np.median(v))
             row[f"{k}_ratio_min_max"] = [float(np.min(v)), float(np.max(v))]
         row["noshield_overhead_us"] = row["none_us"] - row["raw_us"]
         for s in ("ncbf", "circle"):
-            row[f"{s}_overhead_us"] = row[f"{s}_us"] - row[f"raw_{s}_us"] - row[f"certify_{s}_us"]
+            row[f"{s}_overhead_us"] = row[f"{s}_us"] - row[f"interleaved_{s}_us"]
+            row[f"{s}_overhead_separate_us"] = row[f"{s}_us"] - row[f"raw_{s}_us"] - row[f"certify_{s}_us"]
         row["ncbf_agent_steps_per_s"] = n / float(np.median(t["ncbf"]))
-        row["meets_targets"] = all(row[f"{k}_ratio"] <= TARGET_WRAPPER_RATIO for k in ratios)
+        row["meets_targets"] = all(row[f"{k}_ratio"] <= TARGET_WRAPPER_RATIO for k in ("noshield", "ncbf", "circle"))
+        row["meets_targets_separate_loops"] = all(row[f"{k}_ratio"] <= TARGET_WRAPPER_RATIO
+                                                  for k in ("noshield", "ncbf_separate", "circle_separate"))
         out[f"circle_swap_{n}"] = row
     out["steps"] = steps
     out["repeats"] = repeats

@@ -70,6 +70,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import math
 import time
 from dataclasses import dataclass
 from functools import cached_property
@@ -357,23 +358,18 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
     def actions_to_inputs(self, actions: Array) -> Array:
         """Physical inputs (..., n, M) for normalised joint actions (..., n, M) (leading axes: worlds): clipped
         to [-1, 1] and mapped onto each agent's input box; zeros in the padding."""
-        a = np.maximum(np.asarray(actions, dtype=np.float64), -1.0)  # np.clip costs ~2 us a call on tiny arrays
-        np.minimum(a, 1.0, out=a)
-        a *= self._active  # in place, in the order of (mid + a * half) * active
-        a *= self._u_half
-        a += self._u_mid
-        a *= self._active
-        return a
+        A = _rows(actions, *self._u_mid.shape, "actions")
+        u = np.empty(A.shape)
+        _scale_actions(A, self._u_mid, self._u_half, self._active, u, u)
+        return u if A is actions else u.reshape(np.shape(actions))
 
     def inputs_to_actions(self, inputs: Array) -> Array:
         """Normalised joint actions (..., n, M) (float64, so that the env applies the inputs exactly) for
         physical inputs (..., n, M): the inverse map of :meth:`actions_to_inputs`, clipped, zeros in the padding."""
-        a = inputs - self._u_mid
-        a /= self._u_half_or_1
-        np.maximum(a, -1.0, out=a)
-        np.minimum(a, 1.0, out=a)
-        a *= self._active
-        return a
+        U = _rows(inputs, *self._u_mid.shape, "inputs")
+        a = np.empty(U.shape)
+        _unscale_inputs(U, self._u_mid, self._u_half_or_1, self._active, a)
+        return a if U is inputs else a.reshape(np.shape(inputs))
 
     @cached_property
     def _u_half_or_1(self) -> Array:
@@ -577,10 +573,12 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
         from ``poses`` (..., n, 3); any leading axes are worlds (:mod:`convex_nav.vector_env`). Returns the
         applied actions, the inputs held and the new poses; nothing else changes."""
         cfg = self.config
-        a = np.maximum(A, -1.0, out=A)
-        np.minimum(a, 1.0, out=a)
-        a *= self._active
-        u = self._u_mid + a * self._u_half
+        if not (A.flags.c_contiguous and A.dtype == np.float64):
+            A = np.ascontiguousarray(A, dtype=np.float64)
+        rows = A.reshape(-1, A.shape[-1])  # a view: clipped in place
+        u = np.empty_like(A)
+        _scale_actions(rows, self._u_mid, self._u_half, self._active, rows, u.reshape(rows.shape))
+        a = A
         new = np.empty_like(poses)
         for dyn, ix, m in self._groups:
             x = poses[..., ix, :]
@@ -603,14 +601,16 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
             if missing:
                 parts.append(f"missing agent(s) {', '.join(map(repr, missing))}")
             raise ValueError(f"actions: {'; '.join(parts)} (agents are {', '.join(self.agents)})")
-        A = np.empty((self._n, self.action_dim))
-        shape = (self.action_dim,)
-        for agent, act in actions.items():
-            arr = act if type(act) is np.ndarray else np.asarray(act)
-            if arr.shape != shape or arr.dtype.kind not in "fiu":
-                self._check_action(agent, arr)  # raises with the precise reason
-            A[index[agent]] = arr
-        if not np.isfinite(A).all():
+        A = _stacked(actions, self.possible_agents, (self._n, self.action_dim))
+        if A is None:
+            A = np.empty((self._n, self.action_dim))
+            shape = (self.action_dim,)
+            for agent, act in actions.items():
+                arr = act if type(act) is np.ndarray else np.asarray(act)
+                if arr.shape != shape or arr.dtype.kind not in "fiu":
+                    self._check_action(agent, arr)  # raises with the precise reason
+                A[index[agent]] = arr
+        if not _all_finite(A):
             bad = [self.possible_agents[i] for i in np.flatnonzero(~np.isfinite(A).all(axis=1))]
             raise ValueError(f"actions[{bad[0]!r}]: contains NaN or inf")
         return A
@@ -858,6 +858,65 @@ def _pair_matrices(pi, pj, n, dist, direction, D, DX, DY):  # type: ignore[no-un
             D[j, i] = dist[q]
             DX[j, i] = -direction[q, 0]
             DY[j, i] = -direction[q, 1]
+
+
+def _stacked(actions: dict[str, Any], order: list[str], shape: tuple[int, int]) -> Array | None:
+    """The joint action as one (n, M) float64 array in one call when it is numeric arrays of shape (M,) in
+    agent order (the common case), else None (the caller validates agent by agent and names the culprit)."""
+    if list(actions) != order:
+        return None
+    values = list(actions.values())
+    for v in values:
+        if type(v) is not np.ndarray or v.dtype.kind not in "fiu":
+            return None
+    try:
+        A = np.array(values, dtype=np.float64)  # numeric arrays only: nothing is parsed
+    except ValueError:  # ragged
+        return None
+    return A if A.shape == shape else None
+
+
+def _rows(x: Any, n: int, m: int, name: str) -> Array:
+    """``x`` (..., n, m) as C-contiguous float64 rows (R, m) (``x`` itself when it already is one)."""
+    if (type(x) is np.ndarray and x.shape == (n, m) and x.dtype == np.float64 and x.flags.c_contiguous):
+        return x
+    a = np.ascontiguousarray(x, dtype=np.float64)
+    if a.ndim < 2 or a.shape[-2:] != (n, m):
+        raise ValueError(f"{name}: expected shape (..., {n}, {m}), got {a.shape}")
+    return a.reshape(-1, m)
+
+
+@njit(cache=True)
+def _all_finite(A):  # type: ignore[no-untyped-def]
+    """Whether every entry of the 2-D float64 array ``A`` is finite."""
+    for r in range(A.shape[0]):
+        for k in range(A.shape[1]):
+            if not math.isfinite(A[r, k]):
+                return False
+    return True
+
+
+@njit(cache=True)
+def _scale_actions(A, mid, half, active, a_out, u_out):  # type: ignore[no-untyped-def]
+    """Rows ``A`` (R, M) of normalised actions (row ``r`` is agent ``r % n``): ``a_out = clip(A, -1, 1) *
+    active`` and the inputs ``u_out = (a * half + mid) * active`` (``a_out`` may be ``A`` itself)."""
+    n = mid.shape[0]
+    for r in range(A.shape[0]):
+        i = r % n
+        for k in range(A.shape[1]):
+            a = min(max(A[r, k], -1.0), 1.0) * active[i, k]
+            a_out[r, k] = a
+            u_out[r, k] = (a * half[i, k] + mid[i, k]) * active[i, k]
+
+
+@njit(cache=True)
+def _unscale_inputs(U, mid, half_or_1, active, a_out):  # type: ignore[no-untyped-def]
+    """The inverse of :func:`_scale_actions`: ``a_out = clip((U - mid) / half, -1, 1) * active`` per row."""
+    n = mid.shape[0]
+    for r in range(U.shape[0]):
+        i = r % n
+        for k in range(U.shape[1]):
+            a_out[r, k] = min(max((U[r, k] - mid[i, k]) / half_or_1[i, k], -1.0), 1.0) * active[i, k]
 
 
 @njit(cache=True)

@@ -438,6 +438,11 @@ class NCBFFilter:
         """Project ``u_nominal`` (n, m_max) padded physical inputs -- or a dict agent -> input -- onto
         the NCBF-safe set at poses ``state`` (n, 3). Returns the safe inputs (n, m_max) and a report."""
         X, U = self._check(state, u_nominal)
+        return self._certify(X, U)
+
+    def _certify(self, X: Array, U: Array) -> tuple[Array, ShieldReport]:
+        """:meth:`certify` on checked input: poses (n, 3) and padded inputs (n, m_max), finite float64 (the
+        shield wrappers pass the environment's own poses and validated actions)."""
         cfg = self.config
         t0 = time.perf_counter() if cfg.timings else 0.0
         self.steps += 1

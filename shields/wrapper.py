@@ -2,7 +2,8 @@
 
 ``NCBFShield(env).step(actions)`` is ``self.env.step(self.action(actions))``: the one hook ``action``
 validates the joint action as the environment does (same errors, nothing changes on bad input), maps it
-to physical inputs (``env.actions_to_inputs``), calls the filter's ``certify(state, u_nominal)``, and
+to physical inputs (``env.actions_to_inputs``), calls the filter's ``certify(state, u_nominal)`` (past its
+argument check: the state is the environment's own poses and the inputs were just validated), and
 maps back (``env.inputs_to_actions``, in float64 so that the environment applies the certified inputs
 exactly). Everything else forwards.
 
@@ -34,10 +35,13 @@ Array = NDArray[np.float64]
 __all__ = ["NCBFShield", "CircleCBFShield", "NoShield", "make_shield", "SHIELDS"]
 
 _INF = float("inf")
-_NEUTRAL = {"shield_correction": 0.0, "shield_intervened": False, "shield_h_min": _INF, "shield_fallback": False}
 
 
 class _ShieldBase(BaseParallelWrapper):
+    def __init__(self, env: Any):
+        super().__init__(env)
+        self._raw = env.unwrapped  # the ConvexNavEnv underneath (looked up once: the step path uses it)
+
     def __getattr__(self, name: str) -> Any:
         if name == "env":  # during unpickling, before __init__ state is restored
             raise AttributeError(name)
@@ -53,26 +57,38 @@ class _ShieldBase(BaseParallelWrapper):
 
     def _nominal(self, actions: Any) -> Array:
         """The joint action, validated as the environment validates it, as physical inputs (n, M)."""
-        raw = self.env.unwrapped
+        raw = self._raw
         return raw.actions_to_inputs(raw.read_actions(actions))
 
     def _info(self, infos: dict[str, dict[str, Any]], U: Array, Us: Array, rep: ShieldReport | None,
               status: str = "none") -> None:
-        """Per agent the flat numbers and the nested dict of the module docstring, built in one pass (one copy
-        of each input array; the agents' entries are its rows)."""
-        agents = self.env.unwrapped.possible_agents
+        """Per agent the flat numbers and the nested dict of the module docstring, built in one pass. ``U`` and
+        ``Us`` (n, M) are the caller's to give away: each agent's entries are their rows (views). Plain item assignments and row indexing:
+        ``dict.update`` and iterating an array cost several times more in a step loop."""
+        agents = self._raw.possible_agents
+        # the env builds its infos in agent order: walk them directly (else look every agent up)
+        rows = infos.values() if (self.env is self._raw or list(infos) == agents) else \
+            [infos.get(a) for a in agents]
+        i = 0
         if rep is None:  # neutral values (NoShield, reset)
-            for a, u0, u1 in zip(agents, U.copy(), Us.copy()):
-                info = infos.get(a)
-                if info is not None:
-                    info.update(_NEUTRAL)
-                    info["shield"] = {"u_nominal": u0, "u_safe": u1, "correction": 0.0, "intervened": False,
-                                      "h_min": _INF, "status": status, "fallback": False, "colliding": False}
+            for info in rows:
+                u0 = U[i]
+                u1 = Us[i]
+                i += 1
+                if info is None:
+                    continue
+                info["shield_correction"] = 0.0
+                info["shield_intervened"] = False
+                info["shield_h_min"] = _INF
+                info["shield_fallback"] = False
+                info["shield"] = {"u_nominal": u0, "u_safe": u1, "correction": 0.0, "intervened": False, "h_min": _INF,
+                                  "status": status, "fallback": False, "colliding": False}
             return
         fb, col, status, timings = rep.fallback, rep.colliding, rep.status, rep.timings
-        for a, c, it, hm, u0, u1 in zip(agents, rep.correction.tolist(), rep.intervened.tolist(), rep.h_min.tolist(),
-                                        U.copy(), Us.copy()):
-            info = infos.get(a)
+        for info, c, it, hm in zip(rows, rep.correction.tolist(), rep.intervened.tolist(), rep.h_min.tolist()):
+            u0 = U[i]
+            u1 = Us[i]
+            i += 1
             if info is None:
                 continue
             info["shield_correction"] = c
@@ -89,8 +105,8 @@ class _ShieldBase(BaseParallelWrapper):
         obs, infos = self.env.reset(seed=seed, options=options)
         self._reset_hook()
         raw = self.env.unwrapped
-        zero = np.zeros((len(raw.possible_agents), raw.action_dim))
-        self._info(infos, zero, zero, None, status="reset")
+        shape = (len(raw.possible_agents), raw.action_dim)
+        self._info(infos, np.zeros(shape), np.zeros(shape), None, status="reset")
         return obs, infos
 
     def _reset_hook(self) -> None:
@@ -106,7 +122,7 @@ class _ShieldBase(BaseParallelWrapper):
         raise NotImplementedError
 
     def step(self, actions: Any) -> Any:
-        raw = self.env.unwrapped
+        raw = self._raw
         A = self._safe_actions(actions)
         if self.env is raw:  # wrapping the env itself: its step without parsing the dict a second time
             obs, rew, term, trunc, infos = raw._step_validated(A)
@@ -117,7 +133,8 @@ class _ShieldBase(BaseParallelWrapper):
         return obs, rew, term, trunc, infos
 
     def _applied(self) -> tuple[Array, Array, ShieldReport | None]:
-        """After a step: the nominal inputs, the applied inputs and the report."""
+        """After a step: the nominal inputs, the applied inputs (arrays nobody else holds: the infos get their
+        rows) and the report."""
         return self._last
 
 
@@ -182,11 +199,11 @@ class NCBFShield(_ShieldBase):
                           cfg, agent_names=world.agents)
 
     def _ensure_filter(self) -> NCBFFilter:
-        raw = self.env.unwrapped
-        key = (id(raw._layout.obstacles), raw.config.dt)
-        if self.filter is None or key != self._key:
+        raw = self._raw
+        key = self._key
+        if self.filter is None or key is None or id(raw._layout.obstacles) != key[0] or raw.config.dt != key[1]:
             self.filter = self.filter_for(raw.world, self._config)
-            self._key = key
+            self._key = (id(raw._layout.obstacles), raw.config.dt)
         return self.filter
 
     def _reset_hook(self) -> None:
@@ -197,10 +214,10 @@ class NCBFShield(_ShieldBase):
 
     def _safe_actions(self, actions: Any) -> Array:
         """Nominal joint action -> safe joint action (the filter's ``certify`` on the physical inputs)."""
-        raw = self.env.unwrapped
+        raw = self._raw
         U = self._nominal(actions)
         filt = self._ensure_filter()
-        Us, rep = filt.certify(raw._poses, U)
+        Us, rep = filt._certify(raw._poses, U)  # the env's own poses and validated actions: checked already
         self.last_report = rep
         self._last = (U, Us, rep)
         return raw.inputs_to_actions(Us)
@@ -221,11 +238,13 @@ class NoShield(_ShieldBase):
         return actions
 
     def _safe_actions(self, actions: Any) -> Array:
-        return self.env.unwrapped.read_actions(actions)
+        return self._raw.read_actions(actions)
 
-    def _applied(self) -> tuple[Array, Array, ShieldReport | None]:
-        U = self.env.unwrapped._last_inputs  # what the env applied: the nominal inputs themselves
-        return U, U, None
+    def step(self, actions: Any) -> Any:
+        out = self.env.step(actions)  # the env validates and applies the nominal joint action itself
+        U = self._raw._last_inputs  # what it applied: the nominal inputs themselves (twice: distinct arrays)
+        self._info(out[4], U.copy(), U.copy(), None)
+        return out
 
 
 _DISCS: dict[float, DiscIntersection] = {}

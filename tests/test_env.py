@@ -362,6 +362,50 @@ def test_bad_actions_raise_naming_the_agent_and_leave_state_untouched(bad: objec
     assert np.all(np.isfinite(after.poses))
 
 
+def test_joint_action_any_order_or_type_reads_as_the_agent_loop() -> None:
+    """The one-call path (numeric arrays in agent order) and the agent-by-agent path give the same array:
+    reversed order, lists, float16/int/float32 mixtures, and a bool array still raises."""
+    env = make("paper_convex")
+    env.reset(seed=0)
+    rng = np.random.default_rng(3)
+    base = {a: rng.uniform(-2, 2, 3) for a in env.agents}
+    ref = np.stack([base[a] for a in env.agents])
+    for acts in ({a: base[a] for a in env.agents}, {a: base[a] for a in reversed(env.agents)},
+                 {a: base[a].tolist() for a in env.agents}):
+        assert np.array_equal(env.read_actions(acts), ref)
+    mixed = {a: base[a].astype(np.float32) if k % 2 else np.round(base[a]).astype(int) for k, a in enumerate(env.agents)}
+    expect = np.stack([np.asarray(mixed[a], dtype=np.float64) for a in env.agents])
+    assert np.array_equal(env.read_actions(mixed), expect)
+    with pytest.raises(ValueError, match="agent_1.*dtype"):
+        env.read_actions({**mixed, "agent_1": np.array([True, False, True])})
+    with pytest.raises(ValueError, match="agent_3.*shape"):
+        env.read_actions({**mixed, "agent_3": np.zeros((1, 3))})
+
+
+def test_actions_inputs_maps_are_inverse_and_check_shapes() -> None:
+    env = make("circle_swap", n_agents=3)
+    n, M = len(env.possible_agents), env.action_dim
+    rng = np.random.default_rng(0)
+    A = rng.uniform(-1.5, 1.5, (n, M))
+    U = env.actions_to_inputs(A)
+    lo, hi = env._u_low, env._u_high
+    active = env._active > 0
+    expect = np.where(active, lo + (np.clip(A, -1, 1) + 1) / 2 * (hi - lo), 0.0)
+    np.testing.assert_allclose(U, expect, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(env.inputs_to_actions(U), np.where(active, np.clip(A, -1, 1), 0.0), atol=1e-12)
+    batch = rng.uniform(-1, 1, (5, n, M)).astype(np.float32)  # leading axes are worlds
+    Ub = env.actions_to_inputs(batch)
+    assert Ub.shape == (5, n, M) and Ub.dtype == np.float64
+    for w in range(5):
+        assert np.array_equal(Ub[w], env.actions_to_inputs(batch[w]))
+    assert np.array_equal(env.actions_to_inputs(batch[:, :, :].transpose(0, 1, 2)[::-1])[::-1], Ub)  # strided
+    for bad in (np.zeros((n + 1, M)), np.zeros((n, M + 1)), np.zeros(M)):
+        with pytest.raises(ValueError, match="actions: expected shape"):
+            env.actions_to_inputs(bad)
+        with pytest.raises(ValueError, match="inputs: expected shape"):
+            env.inputs_to_actions(bad)
+
+
 def test_missing_and_unknown_agents() -> None:
     env = make("paper_convex")
     env.reset(seed=0)

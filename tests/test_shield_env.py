@@ -128,6 +128,31 @@ def test_timings_only_behind_the_flag():
     assert set(infos["agent_0"]["shield"]["timings"]) >= {"distance_s", "qp_s", "total_s"}
 
 
+@pytest.mark.parametrize("shield", ["ncbf", "circle", "none"])
+def test_info_arrays_are_each_steps_own(shield):
+    """The infos' input arrays belong to their step: distinct per key and agent, unchanged by later steps,
+    and writing into them changes nothing the wrapper or the env holds."""
+    env = make_shield(parallel_env(scenario="circle_swap", n_agents=3), shield)
+    raw = env.unwrapped
+    env.reset(seed=0)
+    rng = np.random.default_rng(1)
+    acts = [{a: rng.uniform(-1, 1, raw.action_dim).astype(np.float32) for a in env.agents} for _ in range(2)]
+    infos = env.step(acts[0])[4]
+    kept = {a: (infos[a]["shield"]["u_nominal"].copy(), infos[a]["shield"]["u_safe"].copy()) for a in raw.agents}
+    applied = raw.last_inputs.copy()
+    for a in raw.agents:
+        d = infos[a]["shield"]
+        assert not np.shares_memory(d["u_nominal"], d["u_safe"])
+        d["u_nominal"] += 1.0
+        d["u_safe"] += 1.0
+    assert np.array_equal(raw.last_inputs, applied)
+    infos2 = env.step(acts[1])[4]
+    for a in raw.agents:
+        np.testing.assert_array_equal(infos[a]["shield"]["u_nominal"], kept[a][0] + 1.0)
+        np.testing.assert_array_equal(infos[a]["shield"]["u_safe"], kept[a][1] + 1.0)
+        assert not np.shares_memory(infos[a]["shield"]["u_safe"], infos2[a]["shield"]["u_safe"])
+
+
 def test_noshield_infos_are_the_applied_inputs():
     env = NoShield(parallel_env(scenario="circle_swap", n_agents=3))
     raw = env.unwrapped
