@@ -87,6 +87,7 @@ from pettingzoo import ParallelEnv
 from convex_nav import _kernels as K
 from convex_nav._layout import MAX_R
 from convex_nav.dynamics import Dynamics, wrap_angle
+from convex_nav.dynamics._closed_form import step_row
 from convex_nav.geometry import ConvexPolygon, Shape
 from convex_nav.scenarios import Scenario, check_layout, make_scenario, scenario_options
 from convex_nav.scenarios._base import option_bool
@@ -255,6 +256,8 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
         for i, d in enumerate(self._dynamics):
             groups.setdefault(d, []).append(i)
         self._groups = [(d, np.array(ix), d.input_dim) for d, ix in groups.items()]
+        codes = np.array([d.closed_form for d in self._dynamics], dtype=np.int64)
+        self._closed_forms = codes if (codes >= 0).all() else None
 
         c = self.config
         self._k_agents, self._k_obstacles = c.n_neighbours, c.n_obstacles_observed
@@ -577,8 +580,16 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
             A = np.ascontiguousarray(A, dtype=np.float64)
         rows = A.reshape(-1, A.shape[-1])  # a view: clipped in place
         u = np.empty_like(A)
-        _scale_actions(rows, self._u_mid, self._u_half, self._active, rows, u.reshape(rows.shape))
         a = A
+        codes = self._closed_forms
+        if codes is not None:  # every model has a compiled closed form: all agents of all worlds in one call
+            x = np.ascontiguousarray(poses, dtype=np.float64)
+            new = np.empty_like(x)
+            if not _step_agents(x.reshape(-1, 3), rows, self._u_mid, self._u_half, self._active, codes, cfg.dt,
+                                u.reshape(rows.shape), new.reshape(-1, 3)):
+                raise FloatingPointError("step: integration produced a non-finite pose; state left unchanged")
+            return a, u, new
+        _scale_actions(rows, self._u_mid, self._u_half, self._active, rows, u.reshape(rows.shape))
         new = np.empty_like(poses)
         for dyn, ix, m in self._groups:
             x = poses[..., ix, :]
@@ -907,6 +918,22 @@ def _scale_actions(A, mid, half, active, a_out, u_out):  # type: ignore[no-untyp
             a = min(max(A[r, k], -1.0), 1.0) * active[i, k]
             a_out[r, k] = a
             u_out[r, k] = (a * half[i, k] + mid[i, k]) * active[i, k]
+
+
+@njit(cache=True)
+def _step_agents(x, A, mid, half, active, codes, dt, u_out, new):  # type: ignore[no-untyped-def]
+    """One period of every agent (row ``r`` is agent ``r % n``): the actions ``A`` clipped in place and
+    scaled into ``u_out`` (:func:`_scale_actions`), the poses ``x`` (R, 3) stepped by each agent's closed
+    form (:func:`convex_nav.dynamics._closed_form.step_row`) into ``new``. False if a pose is not finite."""
+    _scale_actions(A, mid, half, active, A, u_out)
+    n = mid.shape[0]
+    m = A.shape[1]
+    ok = True
+    for r in range(x.shape[0]):
+        new[r, 0], new[r, 1], new[r, 2] = step_row(codes[r % n], x[r, 0], x[r, 1], x[r, 2], u_out[r, 0],
+                                                   u_out[r, 1] if m > 1 else 0.0, u_out[r, 2] if m > 2 else 0.0, dt)
+        ok = ok and math.isfinite(new[r, 0]) and math.isfinite(new[r, 1]) and math.isfinite(new[r, 2])
+    return ok
 
 
 @njit(cache=True)

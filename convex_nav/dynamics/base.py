@@ -61,6 +61,9 @@ class Dynamics(ABC):
     held_input_bounds: ClassVar[bool] = False
     """The model meets the held-input contract of the module docstring (``arc_bound``, ``speed_max``,
     ``turn_rate_max``, ``stop_input``), which the sampled-data shield relies on."""
+    closed_form: ClassVar[int] = -1
+    """Code of the model's compiled closed-form step (:mod:`convex_nav.dynamics._closed_form`), which its
+    ``step_batch`` runs and the environment runs for all agents in one call; -1: none (RK4)."""
 
     # --- the model ------------------------------------------------------------------------------
     @abstractmethod

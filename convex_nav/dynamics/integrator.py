@@ -7,6 +7,7 @@ from typing import ClassVar
 
 import numpy as np
 
+from convex_nav.dynamics._closed_form import INTEGRATOR, step_rows
 from convex_nav.dynamics.base import RATE_MAX, Array, Dynamics, _positive
 
 __all__ = ["Integrator"]
@@ -27,6 +28,7 @@ class Integrator(Dynamics):
     input_dim: ClassVar[int] = 3
     pose_independent: ClassVar[bool] = True
     held_input_bounds: ClassVar[bool] = True
+    closed_form: ClassVar[int] = INTEGRATOR
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "v_max", _positive(self.v_max, "v_max", RATE_MAX))
@@ -63,9 +65,7 @@ class Integrator(Dynamics):
 
     def step_batch(self, x: Array, u: Array, dt: float, substeps: int = 1) -> Array:
         """Closed form for constant input: ``x + dt u`` (exact; ``substeps`` is ignored)."""
-        y = x + dt * u
-        th = y[:, 2]
-        th += np.pi
-        np.mod(th, 2.0 * np.pi, out=th)
-        th -= np.pi
-        return y
+        out = np.empty((x.shape[0], 3))
+        step_rows(INTEGRATOR, np.ascontiguousarray(x, dtype=np.float64), np.ascontiguousarray(u, dtype=np.float64),
+                  float(dt), out)
+        return out

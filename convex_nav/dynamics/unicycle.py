@@ -7,14 +7,10 @@ from dataclasses import dataclass
 from typing import ClassVar
 
 import numpy as np
-from convex_nav._jit import njit
-
+from convex_nav.dynamics._closed_form import UNICYCLE, step_rows
 from convex_nav.dynamics.base import RATE_MAX, Array, Dynamics, _positive
 
 __all__ = ["Unicycle"]
-
-# below this |omega dt| the arc formulas use their Taylor series
-_SERIES_BELOW = 1e-2
 
 @dataclass(frozen=True)
 class Unicycle(Dynamics):
@@ -33,6 +29,7 @@ class Unicycle(Dynamics):
 
     input_dim: ClassVar[int] = 2
     held_input_bounds: ClassVar[bool] = True
+    closed_form: ClassVar[int] = UNICYCLE
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "v_max", _positive(self.v_max, "v_max", RATE_MAX))
@@ -91,24 +88,6 @@ class Unicycle(Dynamics):
         series ``A = 1 - d^2/6 + d^4/120``, ``B = d/2 - d^3/24 + d^5/720`` (truncation below 1e-16, no cancellation).
         """
         out = np.empty((x.shape[0], 3))
-        _arc_step(np.ascontiguousarray(x, dtype=np.float64), np.ascontiguousarray(u, dtype=np.float64), float(dt), out)
+        step_rows(UNICYCLE, np.ascontiguousarray(x, dtype=np.float64), np.ascontiguousarray(u, dtype=np.float64),
+                  float(dt), out)
         return out
-
-
-@njit(cache=True)
-def _arc_step(x, u, dt, out):  # type: ignore[no-untyped-def]
-    for k in range(x.shape[0]):
-        th = x[k, 2]
-        vdt = u[k, 0] * dt
-        d = u[k, 1] * dt
-        if abs(d) < _SERIES_BELOW:
-            d2 = d * d
-            A = 1.0 - d2 / 6.0 + d2 * d2 / 120.0
-            B = d * (0.5 - d2 / 24.0 + d2 * d2 / 720.0)
-        else:
-            A = np.sin(d) / d
-            B = (1.0 - np.cos(d)) / d
-        c, s = np.cos(th), np.sin(th)
-        out[k, 0] = x[k, 0] + vdt * (A * c - B * s)
-        out[k, 1] = x[k, 1] + vdt * (A * s + B * c)
-        out[k, 2] = (th + d + np.pi) % (2.0 * np.pi) - np.pi

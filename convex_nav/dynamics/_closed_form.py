@@ -1,0 +1,57 @@
+"""The compiled closed-form steps of the models that have one (a held input over ``dt``), one row at a time.
+
+A model declares its code in ``Dynamics.closed_form`` (``INTEGRATOR``, ``UNICYCLE``; -1: none, the RK4 of
+the base class). Its ``step_batch`` runs :func:`step_rows`; the environment steps every agent of all its
+worlds in one compiled call through :func:`step_row` when every model has a code
+(:func:`convex_nav.env._step_agents`). One implementation of each closed form, so the two paths agree
+bit for bit.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from convex_nav._jit import njit
+
+__all__ = ["INTEGRATOR", "UNICYCLE", "step_row", "step_rows"]
+
+INTEGRATOR = 0
+"""Eq. (36): ``x + dt u``."""
+UNICYCLE = 1
+"""Eq. (37): an arc of a circle (see :meth:`convex_nav.dynamics.Unicycle.step_batch`)."""
+
+# below this |omega dt| the arc formulas use their Taylor series
+_SERIES_BELOW = 1e-2
+
+
+@njit(cache=True)
+def _wrap(th):  # type: ignore[no-untyped-def]
+    return (th + np.pi) % (2.0 * np.pi) - np.pi
+
+
+@njit(cache=True)
+def step_row(code, x0, x1, x2, u0, u1, u2, dt):  # type: ignore[no-untyped-def]
+    """The pose after holding the input ``(u0, u1[, u2])`` of the model ``code`` for ``dt`` from
+    ``(x0, x1, x2)``, the angle wrapped to ``[-pi, pi)``."""
+    if code == INTEGRATOR:
+        return x0 + dt * u0, x1 + dt * u1, _wrap(x2 + dt * u2)
+    vdt = u0 * dt
+    d = u1 * dt
+    if abs(d) < _SERIES_BELOW:
+        d2 = d * d
+        A = 1.0 - d2 / 6.0 + d2 * d2 / 120.0
+        B = d * (0.5 - d2 / 24.0 + d2 * d2 / 720.0)
+    else:
+        A = np.sin(d) / d
+        B = (1.0 - np.cos(d)) / d
+    c, s = np.cos(x2), np.sin(x2)
+    return x0 + vdt * (A * c - B * s), x1 + vdt * (A * s + B * c), _wrap(x2 + d)
+
+
+@njit(cache=True)
+def step_rows(code, x, u, dt, out):  # type: ignore[no-untyped-def]
+    """:func:`step_row` for poses ``x`` (k, 3) and inputs ``u`` (k, m) of one model into ``out`` (k, 3)."""
+    m = u.shape[1]
+    for k in range(x.shape[0]):
+        out[k, 0], out[k, 1], out[k, 2] = step_row(code, x[k, 0], x[k, 1], x[k, 2], u[k, 0], u[k, 1],
+                                                   u[k, 2] if m > 2 else 0.0, dt)
