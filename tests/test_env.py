@@ -406,6 +406,26 @@ def test_actions_inputs_maps_are_inverse_and_check_shapes() -> None:
             env.inputs_to_actions(bad)
 
 
+@pytest.mark.parametrize("scenario", ["circle_swap", "paper_convex", "paper_polytope"])
+def test_one_call_step_matches_each_models_step_batch(scenario: str) -> None:
+    """The compiled all-agents step (every model has a closed form) and the per-model ``step_batch`` path
+    (what RK4 models take) give the same poses bit for bit, and the poses each model's ``step`` gives."""
+    fused, grouped = make(scenario), make(scenario)
+    grouped._closed_forms = None
+    rng = np.random.default_rng(2)
+    fused.reset(seed=4)
+    grouped.reset(seed=4)
+    for _ in range(30):
+        acts = {a: rng.uniform(-1.3, 1.3, fused.action_dim) for a in fused.agents}
+        before = fused.poses.copy()
+        fused.step(acts)
+        grouped.step(acts)
+        assert np.array_equal(fused.poses, grouped.poses)
+        for i, dyn in enumerate(fused.world.dynamics):
+            u = fused.last_inputs[i, : dyn.input_dim]
+            assert np.array_equal(fused.poses[i], dyn.step(before[i], u, fused.config.dt))
+
+
 def test_missing_and_unknown_agents() -> None:
     env = make("paper_convex")
     env.reset(seed=0)
