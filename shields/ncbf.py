@@ -51,9 +51,11 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from convex_nav.distance import BatchResult, DistanceBatch
+from convex_nav.dynamics._closed_form import input_rows
 from convex_nav.geometry import ConvexPolygon, Shape
 from shields._assembly import pairs_within
 from shields._sparse import RowMatrix, excess, split_components, tighten
+from shields._stacking import box, correction_rows, finish, stack, unstack
 from shields.formulations import FORMULATIONS, Blocks, Formulation, StepRows, make_formulation
 from shields.qp import QPBackend, make_backend
 
@@ -80,21 +82,15 @@ def _real(value: Any, name: str, *, low: float = 0.0, strict: bool = True, none:
     return v
 
 
-def _row_norms(D: Array) -> Array:
-    """Euclidean norm of every row without overflow for finite entries near the float limit."""
-    sq = np.einsum("ij,ij->i", D, D)
-    if np.all(sq < 1e300):
-        return np.sqrt(sq)
-    m = np.max(np.abs(D), axis=1)
-    safe = np.where(m > 0, m, 1.0)
-    with np.errstate(over="ignore"):
-        return m * np.sqrt(np.sum((D / safe[:, None]) ** 2, axis=1))
-
-
 def fill_drift_and_input(pose_groups: Sequence[tuple[Any, Any]], X: Array, F: Array, G: Array) -> None:
     """f and g of the pose-dependent models at the poses ``X`` (..., n, 3) into ``F`` (..., n, 3) and ``G``
     (..., n, 3, m_max), one call per model over every leading axis (worlds of a :class:`shields.batch.FilterBatch`)."""
     for d, ix in pose_groups:
+        if d.closed_form >= 0 and G.flags.c_contiguous:  # drift-free (f = 0: F keeps its zeros), g compiled
+            n = X.shape[-2]
+            agents = np.arange(n)[ix]
+            input_rows(d.closed_form, np.ascontiguousarray(X).reshape(-1, 3), agents, n, G.reshape(-1, 3, G.shape[-1]))
+            continue
         x = X[..., ix, :]
         flat = x.reshape(-1, 3)
         F[..., ix, :] = d.f_batch(flat).reshape(x.shape)
@@ -104,9 +100,13 @@ def fill_drift_and_input(pose_groups: Sequence[tuple[Any, Any]], X: Array, F: Ar
 def correction(U_sat: Array, u_safe: Array) -> tuple[Array, NDArray[np.bool_]]:
     """``||u_safe - u_nominal||`` per agent and whether it exceeds 1e-9, for inputs (..., n, m_max); the
     nominal as the QP saw it (saturated, zero padding: padding entries play no part, the norm is finite)."""
-    d = u_safe - U_sat
-    corr = _row_norms(d.reshape(-1, d.shape[-1])).reshape(d.shape[:-1])
-    return corr, corr > 1e-9
+    a = np.ascontiguousarray(U_sat, dtype=np.float64)
+    b = np.ascontiguousarray(u_safe, dtype=np.float64)
+    corr = np.empty(a.shape[:-1])
+    moved = np.empty(a.shape[:-1], np.bool_)
+    # compiled: the norm without overflow for finite entries near the float limit
+    correction_rows(a.reshape(-1, a.shape[-1]), b.reshape(-1, b.shape[-1]), corr.reshape(-1), moved.reshape(-1), 1e-9)
+    return corr, moved
 
 
 def min_safe_radius(shapes: Sequence[Shape], dynamics: Sequence[Any], dt: float, margin: float) -> float:
@@ -298,6 +298,7 @@ class NCBFFilter:
             self._groups.append((d, slice(ix[0], ix[0] + len(ix)) if contiguous else np.array(ix, dtype=np.int64)))
         self._warm = np.zeros((n + m, n + m, 2))
         self._mask = np.arange(self.m_max)[None, :] < self.m_dims[:, None]
+        self._rows, self._cols = (np.ascontiguousarray(k, dtype=np.int64) for k in np.nonzero(self._mask))
         self._agent_of_var = np.repeat(np.arange(n), self.m_dims)
         self.fallback_count = 0
         self.relaxed_count = 0
@@ -399,12 +400,15 @@ class NCBFFilter:
         return X, U
 
     def _stack(self, U: Array) -> Array:
-        lo, hi = self._u_sat
-        return np.minimum(np.maximum(U[self._mask], lo), hi)
+        """The active entries of the padded inputs ``U`` (n, m_max), saturated at the 1e6-range box."""
+        out = np.empty(self.n_u)
+        stack(np.ascontiguousarray(U), self._rows, self._cols, self._u_sat[0], self._u_sat[1], out.reshape(1, -1))
+        return out
 
     def _unstack(self, u: Array) -> Array:
-        out = np.zeros((self.n, self.m_max))
-        out[self._mask] = u
+        """The stacked inputs ``u`` (n_u,) as a zero-padded (n, m_max) array."""
+        out = np.empty((self.n, self.m_max))
+        unstack(u.reshape(1, -1), self._rows, self._cols, out)
         return out
 
     def candidate_pairs(self, X: Array) -> NDArray[np.int64]:
@@ -451,7 +455,8 @@ class NCBFFilter:
         st = self._formulation.step(X, F, G)
         t1 = time.perf_counter() if cfg.timings else 0.0
         if st.blocks is None:
-            u = np.clip(u_nom, self.u_low, self.u_high)
+            u = np.empty(self.n_u)
+            box(u_nom.reshape(1, -1), self.u_low, self.u_high, u.reshape(1, -1))
             zero = {"distance_s": 0.0, "assembly_s": 0.0, "qp_s": 0.0}
             return self._finish(u_nom, u, "unconstrained", st, None, None, 0.0, None, t0, zero)
         blocks = st.blocks
@@ -585,9 +590,12 @@ class NCBFFilter:
     def _finish(self, u_nom: Array, u: Array, status: str, st: StepRows, blocks: Blocks | None, v: Array | None,
                 slack: float, held: NDArray[np.bool_] | None, t0: float,
                 timings: dict[str, float]) -> tuple[Array, ShieldReport]:
-        u_safe = self._unstack(u)
+        u_safe = np.empty((self.n, self.m_max))
+        corr = np.empty(self.n)
+        intervened = np.empty(self.n, np.bool_)
         # against the (saturated) stacked nominal: padding entries play no part, and the norm stays finite
-        corr, intervened = correction(self._unstack(u_nom), u_safe)
+        # (what correction() gives on the padded arrays, in one compiled call)
+        finish(u, u_nom, self._rows, self._cols, u_safe, corr, intervened, 1e-9)
         if blocks is not None and v is not None:
             pred = blocks.predicted_hdot(v) if blocks.predicted_hdot is not None else np.zeros(0)
             period = blocks.period_bound(v) if blocks.period_bound is not None else np.zeros(0)

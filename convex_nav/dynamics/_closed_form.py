@@ -4,7 +4,8 @@ A model declares its code in ``Dynamics.closed_form`` (``INTEGRATOR``, ``UNICYCL
 the base class). Its ``step_batch`` runs :func:`step_rows`; the environment steps every agent of all its
 worlds in one compiled call through :func:`step_row` when every model has a code
 (:func:`convex_nav.env._step_agents`). One implementation of each closed form, so the two paths agree
-bit for bit.
+bit for bit. Both models are drift-free (``f = 0``); :func:`input_rows` is their ``g`` (what ``g_batch``
+returns and the shield's filter evaluates every step).
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ import numpy as np
 
 from convex_nav._jit import njit
 
-__all__ = ["INTEGRATOR", "UNICYCLE", "step_row", "step_rows"]
+__all__ = ["INTEGRATOR", "UNICYCLE", "input_rows", "step_row", "step_rows"]
 
 INTEGRATOR = 0
 """Eq. (36): ``x + dt u``."""
@@ -55,3 +56,25 @@ def step_rows(code, x, u, dt, out):  # type: ignore[no-untyped-def]
     for k in range(x.shape[0]):
         out[k, 0], out[k, 1], out[k, 2] = step_row(code, x[k, 0], x[k, 1], x[k, 2], u[k, 0], u[k, 1],
                                                    u[k, 2] if m > 2 else 0.0, dt)
+
+
+@njit(cache=True)
+def input_rows(code, x, agents, n, G):  # type: ignore[no-untyped-def]
+    """``g(x)`` of the drift-free model ``code`` (eq. (36) / (37); ``f = 0``) for the agents ``agents`` of
+    every world: ``G[w * n + i, :, :m]`` at the pose ``x[w * n + i]`` (``x`` (B n, 3), ``G`` (B n, 3, m_max)),
+    the other entries untouched."""
+    for r0 in range(0, x.shape[0], n):
+        for i in agents:
+            r = r0 + i
+            if code == INTEGRATOR:
+                for a in range(3):
+                    for b in range(3):
+                        G[r, a, b] = 1.0 if a == b else 0.0
+            else:
+                th = x[r, 2]
+                G[r, 0, 0] = np.cos(th)
+                G[r, 1, 0] = np.sin(th)
+                G[r, 2, 0] = 0.0
+                G[r, 0, 1] = 0.0
+                G[r, 1, 1] = 0.0
+                G[r, 2, 1] = 1.0

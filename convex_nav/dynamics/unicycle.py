@@ -7,10 +7,12 @@ from dataclasses import dataclass
 from typing import ClassVar
 
 import numpy as np
-from convex_nav.dynamics._closed_form import UNICYCLE, step_rows
+from convex_nav.dynamics._closed_form import UNICYCLE, input_rows, step_rows
 from convex_nav.dynamics.base import RATE_MAX, Array, Dynamics, _positive
 
 __all__ = ["Unicycle"]
+
+_ZERO = np.zeros(1, dtype=np.int64)  # input_rows over one-row "worlds": agent 0 of each
 
 @dataclass(frozen=True)
 class Unicycle(Dynamics):
@@ -74,10 +76,9 @@ class Unicycle(Dynamics):
         return np.zeros((x.shape[0], 3))
 
     def g_batch(self, x: Array) -> Array:
-        out = np.zeros((x.shape[0], 3, 2))
-        out[:, 0, 0] = np.cos(x[:, 2])
-        out[:, 1, 0] = np.sin(x[:, 2])
-        out[:, 2, 1] = 1.0
+        xx = np.ascontiguousarray(x, dtype=np.float64)
+        out = np.empty((xx.shape[0], 3, 2))
+        input_rows(UNICYCLE, xx, _ZERO, 1, out)
         return out
 
     def step_batch(self, x: Array, u: Array, dt: float, substeps: int = 1) -> Array:

@@ -1,0 +1,98 @@
+"""Compiled small array maps of the filter's step (each was several numpy calls: a few microseconds per
+call on arrays of a dozen entries, inside every ``certify``).
+
+The stacked input vector ``u`` (n_u,) lists every agent's active inputs in agent order; ``rows`` and
+``cols`` (n_u,) say where entry ``k`` sits in the zero-padded (n, m_max) array (the filter's ``_mask``).
+Leading world axes are rows ``r`` of agent ``r % n``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from convex_nav._jit import njit
+
+__all__ = ["stack", "unstack", "box", "correction_rows", "finish"]
+
+
+@njit(cache=True)
+def stack(U, rows, cols, lo, hi, out):  # type: ignore[no-untyped-def]
+    """``out[w, k] = min(max(U[w * n + rows[k], cols[k]], lo[k]), hi[k])`` for worlds ``w`` (``U`` (B n, m_max),
+    ``out`` (B, n_u)): the active entries, saturated."""
+    n = U.shape[0] // out.shape[0]
+    for w in range(out.shape[0]):
+        for k in range(out.shape[1]):
+            out[w, k] = min(max(U[w * n + rows[k], cols[k]], lo[k]), hi[k])
+
+
+@njit(cache=True)
+def unstack(u, rows, cols, out):  # type: ignore[no-untyped-def]
+    """The inverse of :func:`stack` without the saturation: ``out`` (B n, m_max) zero-padded from ``u``
+    (B, n_u)."""
+    n = out.shape[0] // u.shape[0]
+    out[:] = 0.0
+    for w in range(u.shape[0]):
+        for k in range(u.shape[1]):
+            out[w * n + rows[k], cols[k]] = u[w, k]
+
+
+@njit(cache=True)
+def box(u, lo, hi, out):  # type: ignore[no-untyped-def]
+    """``out = min(max(u, lo), hi)`` entry by entry over the last axis (``u``, ``out`` (B, n_u))."""
+    for w in range(u.shape[0]):
+        for k in range(u.shape[1]):
+            out[w, k] = min(max(u[w, k], lo[k]), hi[k])
+
+
+@njit(cache=True)
+def correction_rows(a, b, corr, moved, tol):  # type: ignore[no-untyped-def]
+    """``corr[r] = ||b[r] - a[r]||`` per row (scaled by the largest entry when the squares could overflow)
+    and ``moved[r] = corr[r] > tol``."""
+    for r in range(a.shape[0]):
+        big = 0.0
+        sq = 0.0
+        for k in range(a.shape[1]):
+            d = b[r, k] - a[r, k]
+            sq += d * d
+            big = max(big, abs(d))
+        if sq < 1e300:
+            c = math.sqrt(sq)
+        else:
+            s = 0.0
+            for k in range(a.shape[1]):
+                t = (b[r, k] - a[r, k]) / big
+                s += t * t
+            c = big * math.sqrt(s)
+        corr[r] = c
+        moved[r] = c > tol
+
+
+@njit(cache=True)
+def finish(u, u_nom, rows, cols, u_safe, corr, moved, tol):  # type: ignore[no-untyped-def]
+    """One world's :func:`unstack` of the safe inputs ``u`` (n_u,) into ``u_safe`` (n, m_max) and, per agent,
+    :func:`correction_rows` of the padded nominal ``u_nom`` against them (the padding adds zeros: the same
+    numbers as the two padded arrays give)."""
+    u_safe[:] = 0.0
+    n = u_safe.shape[0]
+    sq = np.zeros(n)
+    big = np.zeros(n)
+    for k in range(u.shape[0]):
+        i = rows[k]
+        u_safe[i, cols[k]] = u[k]
+        d = u[k] - u_nom[k]
+        sq[i] += d * d
+        big[i] = max(big[i], abs(d))
+    for i in range(n):
+        if sq[i] < 1e300:
+            c = math.sqrt(sq[i])
+        else:
+            s = 0.0
+            for k in range(u.shape[0]):
+                if rows[k] == i:
+                    t = (u[k] - u_nom[k]) / big[i]
+                    s += t * t
+            c = big[i] * math.sqrt(s)
+        corr[i] = c
+        moved[i] = c > tol
