@@ -14,7 +14,7 @@ import numpy as np
 
 from convex_nav._jit import njit
 
-__all__ = ["stack", "unstack", "box", "correction_rows", "finish"]
+__all__ = ["stack", "unstack", "correction_rows", "finish"]
 
 
 @njit(cache=True)
@@ -36,14 +36,6 @@ def unstack(u, rows, cols, out):  # type: ignore[no-untyped-def]
     for w in range(u.shape[0]):
         for k in range(u.shape[1]):
             out[w * n + rows[k], cols[k]] = u[w, k]
-
-
-@njit(cache=True)
-def box(u, lo, hi, out):  # type: ignore[no-untyped-def]
-    """``out = min(max(u, lo), hi)`` entry by entry over the last axis (``u``, ``out`` (B, n_u))."""
-    for w in range(u.shape[0]):
-        for k in range(u.shape[1]):
-            out[w, k] = min(max(u[w, k], lo[k]), hi[k])
 
 
 @njit(cache=True)

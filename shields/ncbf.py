@@ -55,7 +55,7 @@ from convex_nav.dynamics._closed_form import input_rows
 from convex_nav.geometry import ConvexPolygon, Shape
 from shields._assembly import pairs_within
 from shields._sparse import RowMatrix, excess, split_components, tighten
-from shields._stacking import box, correction_rows, finish, stack, unstack
+from shields._stacking import correction_rows, finish, stack, unstack
 from shields.formulations import FORMULATIONS, Blocks, Formulation, StepRows, make_formulation
 from shields.qp import QPBackend, make_backend
 
@@ -455,8 +455,7 @@ class NCBFFilter:
         st = self._formulation.step(X, F, G)
         t1 = time.perf_counter() if cfg.timings else 0.0
         if st.blocks is None:
-            u = np.empty(self.n_u)
-            box(u_nom.reshape(1, -1), self.u_low, self.u_high, u.reshape(1, -1))
+            u = np.minimum(np.maximum(u_nom, self.u_low), self.u_high)
             zero = {"distance_s": 0.0, "assembly_s": 0.0, "qp_s": 0.0}
             return self._finish(u_nom, u, "unconstrained", st, None, None, 0.0, None, t0, zero)
         blocks = st.blocks
