@@ -290,3 +290,59 @@ def test_padding_entries_are_ignored_and_odd_dtypes_rejected():
         f.certify(X, np.array([["a", "b", "c"], ["d", "e", "f"]]))
     with pytest.raises(ValueError, match="state"):
         f.certify("poses", np.zeros((2, 3)))
+
+
+@pytest.mark.parametrize("scale", [1.0, 1e200])
+def test_compiled_stacking_matches_the_padded_arrays(scale):
+    """The filter's compiled stack / unstack / finish give what the masked numpy expressions give: active
+    entries in agent order, zero padding, per-agent norms (at 1e200 through the overflow-safe branch)."""
+    from shields._stacking import finish, stack, unstack
+    from shields.ncbf import correction
+
+    filt = NCBFFilter([Ellipse(0.3, 0.2), Ellipse(0.3, 0.2), Ellipse(0.2, 0.1)],
+                      [Unicycle(), Integrator(), Unicycle()], config=ShieldConfig(dt=0.1))
+    rng = np.random.default_rng(0)
+    U = rng.uniform(-3, 3, (filt.n, filt.m_max)) * scale
+    lo, hi = filt._u_sat
+    np.testing.assert_array_equal(filt._stack(U), np.minimum(np.maximum(U[filt._mask], lo), hi))
+    u, u_nom = rng.uniform(-2, 2, filt.n_u) * scale, rng.uniform(-2, 2, filt.n_u) * scale
+    padded = np.zeros((filt.n, filt.m_max))
+    padded[filt._mask] = u
+    np.testing.assert_array_equal(filt._unstack(u), padded)
+    nom = np.zeros((filt.n, filt.m_max))
+    nom[filt._mask] = u_nom
+    out, corr, moved = np.empty((filt.n, filt.m_max)), np.empty(filt.n), np.empty(filt.n, np.bool_)
+    finish(u, u_nom, filt._rows, filt._cols, out, corr, moved, 1e-9)
+    np.testing.assert_array_equal(out, padded)
+    expect = np.array([np.linalg.norm((padded[i] - nom[i]) / scale) * scale for i in range(filt.n)])
+    np.testing.assert_allclose(corr, expect, rtol=1e-14)
+    assert np.all(np.isfinite(corr)) and moved.all()
+    c2, m2 = correction(nom, padded)
+    np.testing.assert_array_equal(c2, corr)
+    np.testing.assert_array_equal(m2, moved)
+    out2 = np.empty((2, filt.n_u))
+    stack(np.concatenate([U, 2 * U]), filt._rows, filt._cols, lo, hi, out2)  # two worlds
+    np.testing.assert_array_equal(out2[1], filt._stack(2 * U))
+    back = np.empty((2 * filt.n, filt.m_max))
+    unstack(out2, filt._rows, filt._cols, back)
+    np.testing.assert_array_equal(back[filt.n:][filt._mask], out2[1])
+
+
+def test_compiled_input_matrix_is_g():
+    """dynamics._closed_form.input_rows is g(x) of eqs. (36) and (37) (closed form, every world's rows)."""
+    from convex_nav.dynamics._closed_form import INTEGRATOR, UNICYCLE, input_rows
+
+    rng = np.random.default_rng(1)
+    X = rng.uniform(-4, 4, (6, 3))  # two worlds of three agents
+    G = np.full((6, 3, 3), 7.0)
+    input_rows(UNICYCLE, X, np.array([0, 2], dtype=np.int64), 3, G)
+    input_rows(INTEGRATOR, X, np.array([1], dtype=np.int64), 3, G)
+    for r in range(6):
+        th = X[r, 2]
+        if r % 3 == 1:
+            np.testing.assert_array_equal(G[r], np.eye(3))
+        else:
+            np.testing.assert_allclose(G[r, :, :2], [[np.cos(th), 0], [np.sin(th), 0], [0, 1]], rtol=0, atol=1e-16)
+            assert np.all(G[r, :, 2] == 7.0)  # columns past the model's inputs untouched
+    expect = np.stack([[[np.cos(t), 0.0], [np.sin(t), 0.0], [0.0, 1.0]] for t in X[:, 2]])
+    np.testing.assert_allclose(Unicycle().g_batch(X), expect, rtol=0, atol=1e-16)
