@@ -12,7 +12,9 @@ a new empty temporary directory:
 
 Each reports ``import_s`` (``import convex_nav, shields``), ``reset_s`` (building
 ``shields.NCBFShield(convex_nav.parallel_env(scenario))`` and ``reset(seed=0)``), ``first_step_s`` (one
-``step`` with actions sampled from the seeded action spaces) and ``total_s``, their sum. Whatever the
+``step`` with actions sampled from the seeded action spaces) and ``total_s``, their sum, all wall time;
+``import_cpu_s``, ``reset_cpu_s``, ``first_step_cpu_s`` and ``cpu_s`` are the same phases' CPU time (user +
+system, ``getrusage`` of the child), which depends less on the machine's load than wall time. Whatever the
 shield is, this measures it: the step goes through ``NCBFShield`` as a user calls it.
 
 ``--warm-only`` runs the script once with the current cache (``NUMBA_CACHE_DIR`` or numba's default,
@@ -35,7 +37,14 @@ import tempfile
 from typing import Any
 
 _CHILD = r"""
-import json, sys, time
+import json, resource, sys, time
+
+
+def cpu():
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
 profile = sys.argv[2] == "1"
 rec = {}
 if profile:
@@ -60,20 +69,25 @@ if profile:
             r["compiles"] += 1
 
     ev.register("numba:compile", _Timer())
+c0 = cpu()
 t0 = time.perf_counter()
 import numpy as np
 import convex_nav
 import shields
 t1 = time.perf_counter()
+c1 = cpu()
 env = shields.NCBFShield(convex_nav.parallel_env(sys.argv[1]))
 env.reset(seed=0)
 for k, a in enumerate(env.agents):
     env.action_space(a).seed(k)
 actions = {a: env.action_space(a).sample() for a in env.agents}
 t2 = time.perf_counter()
+c2 = cpu()
 env.step(actions)
 t3 = time.perf_counter()
+c3 = cpu()
 print(json.dumps({"import_s": t1 - t0, "reset_s": t2 - t1, "first_step_s": t3 - t2, "total_s": t3 - t0,
+                  "import_cpu_s": c1 - c0, "reset_cpu_s": c2 - c1, "first_step_cpu_s": c3 - c2, "cpu_s": c3 - c0,
                   "compiled": rec}))
 """
 
@@ -98,7 +112,8 @@ def run(scenario: str = "paper_convex", profile: bool = False, timeout: float = 
     compiled = cold.pop("compiled")
     warm.pop("compiled")
     out: dict[str, Any] = {"scenario": scenario, "cold": cold, "warm": warm,
-                           "cold_total_s": cold["total_s"], "warm_total_s": warm["total_s"]}
+                           "cold_total_s": cold["total_s"], "warm_total_s": warm["total_s"],
+                           "cold_cpu_s": cold["cpu_s"], "warm_cpu_s": warm["cpu_s"]}
     if profile:
         out["compile_profile"] = dict(sorted(compiled.items(), key=lambda kv: -kv[1]["self_s"]))
     return out
@@ -121,10 +136,11 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         print(json.dumps(out, indent=1))
         return out
     print(f"cold start, scenario {out['scenario']} (seconds)")
-    print(f"{'process':<8}{'import':>9}{'reset':>9}{'1st step':>10}{'total':>9}")
+    print(f"{'process':<8}{'import':>9}{'reset':>9}{'1st step':>10}{'total':>9}{'cpu':>9}")
     for k in ("cold", "warm"):
         r = out[k]
-        print(f"{k:<8}{r['import_s']:>9.2f}{r['reset_s']:>9.2f}{r['first_step_s']:>10.2f}{r['total_s']:>9.2f}")
+        print(f"{k:<8}{r['import_s']:>9.2f}{r['reset_s']:>9.2f}{r['first_step_s']:>10.2f}{r['total_s']:>9.2f}"
+              f"{r['cpu_s']:>9.2f}")
     if args.profile:
         print(f"\n{'compiled function':<60}{'self s':>8}{'total s':>9}{'specs':>7}")
         for name, r in out["compile_profile"].items():
