@@ -22,6 +22,8 @@ Method, by pair class (paper Sec. III, IV, VI):
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from convex_nav._jit import njit
 from numba import types as nt
@@ -50,9 +52,11 @@ from convex_nav._layout import (
 )
 
 # The entry points (batch_distance, pair_distance, check_batch) have one explicit signature each
-# (compiled once, at import or from numba's cache; arguments are cast to it): arrays C-contiguous and
-# writable. The kernels inside are compiled into them lazily -- only their entry points are loaded from
-# the cache -- and are only called with int64 / float64 / bool / C-contiguous arguments (np.int64(...)
+# (arguments are cast to it): arrays C-contiguous and writable. batch_distance, which the environment and
+# the shields call, is compiled (or loaded from numba's cache) at import; pair_distance and check_batch on
+# their first call (_lazy_jit), so that a process that never calls them does not compile them. The
+# kernels inside are compiled into them lazily -- only their entry points are loaded from the cache --
+# and are only called with int64 / float64 / bool / C-contiguous arguments (np.int64(...)
 # and np.bool_(...) where a constant is passed: a literal-typed argument would compile another
 # specialisation of the whole call tree below it). A test checks one specialisation per kernel.
 f8, i8, b1 = nt.float64, nt.int64, nt.boolean
@@ -73,6 +77,31 @@ _inner = njit(cache=True, no_cpython_wrapper=True)
 
 def _jit(restype, *argtypes):
     return njit(restype(*argtypes), cache=True)
+
+
+def _lazy_jit(restype, *argtypes):
+    """Like :func:`_jit`, but compiled (or loaded from the cache) on the first call from Python: the module
+    attribute is a stand-in until then, and afterwards the dispatcher itself, with that one signature (no
+    other is compiled, as with an eager signature: calls that do not match raise TypeError). Only for entry
+    points called from Python."""
+    sig = restype(*argtypes)
+
+    def deco(py_func):  # type: ignore[no-untyped-def]
+        disp = njit(cache=True)(py_func)
+        name = py_func.__name__
+
+        @functools.wraps(py_func)
+        def first_call(*args):  # type: ignore[no-untyped-def]
+            if not disp.signatures:
+                disp.compile(sig)
+                disp.disable_compile()
+            globals()[name] = disp
+            return disp(*args)
+
+        first_call.dispatcher = disp  # type: ignore[attr-defined]
+        return first_call
+
+    return deco
 
 
 # output columns of the float result matrix
@@ -1517,7 +1546,7 @@ def _check_pose(x):
     return E_OK
 
 
-@_jit(i8, *SHAPE, A1, *SHAPE, A1, f8, f8, f8, A2)
+@_lazy_jit(i8, *SHAPE, A1, *SHAPE, A1, f8, f8, f8, A2)
 def pair_distance(ka, na, ra, xa, kb, nb, rb, xb, wx, wy, lookahead, buf):
     """One pair, checked: returns 0, or ``10 * which + code`` (which: 1 pose_a, 2 pose_b; code E_*)
     without computing. A non-finite warm start (wx, wy) is ignored. ``buf`` (5, NOUT): rows out,
@@ -1537,7 +1566,7 @@ def pair_distance(ka, na, ra, xa, kb, nb, rb, xb, wx, wy, lookahead, buf):
     return E_OK
 
 
-@_jit(nt.UniTuple(i8, 2), A2, I2, i8)
+@_lazy_jit(nt.UniTuple(i8, 2), A2, I2, i8)
 def check_batch(poses, pairs, n):
     """(code, index) of the first bad pose (E_POSE_*) or pair (E_PAIR_*), else (E_OK, 0)."""
     for i in range(poses.shape[0]):

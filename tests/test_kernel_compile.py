@@ -1,6 +1,7 @@
 """Cold start: every compiled distance kernel has exactly one specialisation (a literal-typed or
 other-width argument would compile the call tree below it again), checked in a fresh process with an
-empty numba cache."""
+empty numba cache; the entry points that the environment and the shields do not need are compiled on
+their first call only."""
 
 from __future__ import annotations
 
@@ -13,13 +14,26 @@ import tempfile
 CODE = r"""
 import json
 import numba
+import numpy as np
 import convex_nav._kernels as K
+from convex_nav.distance import DistanceBatch, min_distance
+from convex_nav.geometry import ConvexPolygon, Ellipse
+
+Dispatcher = numba.core.registry.CPUDispatcher
+lazy = {name: isinstance(getattr(K, name), Dispatcher) for name in ("pair_distance", "check_batch")}
+shapes = [ConvexPolygon.regular(5, 1.0), Ellipse(1.0, 0.6)]
+batch = DistanceBatch(shapes)
+batch.compute(np.array([[0.0, 0.0, 0.1], [3.0, 0.5, 0.2]]), np.array([[0, 1]]))  # validated: check_batch
+min_distance(shapes[0], np.array([0.0, 0.0, 0.1]), shapes[1], np.array([3.0, 0.5, 0.2]))  # pair_distance
+read_only = np.array([0.0, 0.0, 0.1])
+read_only.flags.writeable = False
+min_distance(shapes[0], read_only, shapes[1], [3, 0, 0])  # other argument types: cast, or TypeError and a copy
 counts = {}
 for name in dir(K):
     f = getattr(K, name)
-    if isinstance(f, numba.core.registry.CPUDispatcher):
+    if isinstance(f, Dispatcher):
         counts[name] = len(f.signatures)
-print(json.dumps(counts))
+print(json.dumps({"counts": counts, "compiled_at_import": lazy}))
 """
 
 
@@ -29,6 +43,9 @@ def test_one_specialisation_per_kernel():
         env = dict(os.environ, NUMBA_CACHE_DIR=cache, PYTHONPATH=root + os.pathsep + os.environ.get("PYTHONPATH", ""))
         out = subprocess.run([sys.executable, "-c", CODE], capture_output=True, text=True, timeout=900, env=env, cwd=root)
     assert out.returncode == 0, out.stderr
-    counts = json.loads(out.stdout.strip().splitlines()[-1])
-    assert len(counts) > 30  # the whole call tree was compiled (at import: the entry points are eager)
+    res = json.loads(out.stdout.strip().splitlines()[-1])
+    counts = res["counts"]
+    assert res["compiled_at_import"] == {"pair_distance": False, "check_batch": False}
+    assert len(counts) > 30  # the whole call tree was compiled
+    assert {"batch_distance", "pair_distance", "check_batch"} <= set(counts)
     assert {n: c for n, c in counts.items() if c != 1} == {}
