@@ -58,7 +58,8 @@ from convex_nav._layout import (
 # kernels inside are compiled into them lazily -- only their entry points are loaded from the cache --
 # and are only called with int64 / float64 / bool / C-contiguous arguments (np.int64(...)
 # and np.bool_(...) where a constant is passed: a literal-typed argument would compile another
-# specialisation of the whole call tree below it). A test checks one specialisation per kernel.
+# specialisation of the whole call tree below it). A test checks one specialisation per kernel (none for
+# _pair, which is inlined into its callers).
 f8, i8, b1 = nt.float64, nt.int64, nt.boolean
 A1 = nt.float64[::1]
 A2 = nt.float64[:, ::1]
@@ -73,6 +74,11 @@ _i8 = np.int64
 
 # kernels called only from other kernels: no CPython wrapper to generate (compile time)
 _inner = njit(cache=True, no_cpython_wrapper=True)
+# a kernel with one caller (per entry point) whose callees are the whole distance core: inlined into that
+# caller by numba (its IR, before typing) instead of being compiled on its own, because numba links every
+# callee's code into a compiled function and optimises and compiles the linked whole again -- one
+# function fewer between the entry points and the core is one pass over all of it fewer
+_inlined = njit(cache=True, no_cpython_wrapper=True, inline="always")
 
 
 def _jit(restype, *argtypes):
@@ -1460,7 +1466,7 @@ def _mixed_pieces(kp, np_, rp, pp, kc, nc, rc, pc, poly_is_a, scale, lookahead, 
     o[O_NPIECE] = npc
 
 
-@_inner
+@_inlined
 def _pair(ka, na, ra, xa, kb, nb, rb, xb, warm, lookahead, o, la, lb, con_a, con_b, loc):
     """One pair into its output row ``o`` (NOUT), multipliers and constraint values (MAX_R each).
 

@@ -29,11 +29,16 @@ read_only = np.array([0.0, 0.0, 0.1])
 read_only.flags.writeable = False
 min_distance(shapes[0], read_only, shapes[1], [3, 0, 0])  # other argument types: cast, or TypeError and a copy
 counts = {}
+inlined = []
 for name in dir(K):
     f = getattr(K, name)
     if isinstance(f, Dispatcher):
-        counts[name] = len(f.signatures)
-print(json.dumps({"counts": counts, "compiled_at_import": lazy}))
+        if f.targetoptions.get("inline") == "always":  # numba inlines its IR into the callers instead
+            inlined.append(name)
+            assert not f.signatures, name
+        else:
+            counts[name] = len(f.signatures)
+print(json.dumps({"counts": counts, "compiled_at_import": lazy, "inlined": inlined}))
 """
 
 
@@ -48,4 +53,5 @@ def test_one_specialisation_per_kernel():
     assert res["compiled_at_import"] == {"pair_distance": False, "check_batch": False}
     assert len(counts) > 30  # the whole call tree was compiled
     assert {"batch_distance", "pair_distance", "check_batch"} <= set(counts)
+    assert res["inlined"] == ["_pair"]
     assert {n: c for n, c in counts.items() if c != 1} == {}
