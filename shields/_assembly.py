@@ -60,7 +60,7 @@ def envelope_rows(pairs, keep, h, nwit, grad_a, grad_b, npiece, pieces, F, G, of
     hrow = np.zeros(R)
     owner = np.empty(R, np.int64)
     r = 0
-    p = 0
+    p = np.int64(0)  # (np.int64: a literal 0 would compile _row and _agent_part twice, once for it)
     for k in range(keep.shape[0]):
         q = keep[k]
         i = pairs[q, 0]

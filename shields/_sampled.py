@@ -389,7 +389,7 @@ def sampled_step(pairs, out, poses, radii, kinds, counts, rows, warm_tab, margin
     ga = np.empty(3)
     gb = np.zeros(3)
     r = 0
-    p = 0
+    p = np.int64(0)  # (np.int64: a literal 0 would compile _row and _agent_part twice, once for it)
     for q in range(P):
         i = pairs[q, 0]
         j = pairs[q, 1]
