@@ -18,8 +18,9 @@ system, ``getrusage`` of the child), which depends less on the machine's load th
 shield is, this measures it: the step goes through ``NCBFShield`` as a user calls it.
 
 ``--warm-only`` runs the script once with the current cache (``NUMBA_CACHE_DIR`` or numba's default,
-next to the sources), filling it: ``make install`` does this, so that a fresh install's first run loads
-instead of compiling.
+next to the sources), filling it, and then also calls the distance entry points that are compiled on their
+first call (``min_distance``, a validated ``DistanceBatch.compute``): ``make install`` does this, so that a
+fresh install's first run loads instead of compiling.
 
 ``--profile`` also lists, for the cold process, each compiled function's compile time (numba's
 ``numba:compile`` events; ``self_s`` excludes the functions it compiled on the way, ``total_s``
@@ -86,20 +87,28 @@ c2 = cpu()
 env.step(actions)
 t3 = time.perf_counter()
 c3 = cpu()
+if sys.argv[3] == "1":  # --warm-only: also the entry points compiled on first use (not timed)
+    from convex_nav.distance import DistanceBatch, min_distance
+    from convex_nav.geometry import Ellipse
+
+    shape = Ellipse(1.0, 0.5)
+    min_distance(shape, np.zeros(3), shape, np.array([3.0, 0.0, 0.0]))
+    DistanceBatch([shape, shape]).compute(np.array([[0.0, 0.0, 0.0], [3.0, 0.0, 0.0]]), np.array([[0, 1]]))
 print(json.dumps({"import_s": t1 - t0, "reset_s": t2 - t1, "first_step_s": t3 - t2, "total_s": t3 - t0,
                   "import_cpu_s": c1 - c0, "reset_cpu_s": c2 - c1, "first_step_cpu_s": c3 - c2, "cpu_s": c3 - c0,
                   "compiled": rec}))
 """
 
 
-def _run(cache_dir: str | None, scenario: str, profile: bool, timeout: float) -> dict[str, Any]:
+def _run(cache_dir: str | None, scenario: str, profile: bool, timeout: float,
+         warm_all: bool = False) -> dict[str, Any]:
     env = dict(os.environ)
     if cache_dir is not None:
         env["NUMBA_CACHE_DIR"] = cache_dir
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
-    res = subprocess.run([sys.executable, "-c", _CHILD, scenario, "1" if profile else "0"], capture_output=True,
-                         text=True, timeout=timeout, env=env, cwd=root)
+    argv = [sys.executable, "-c", _CHILD, scenario, "1" if profile else "0", "1" if warm_all else "0"]
+    res = subprocess.run(argv, capture_output=True, text=True, timeout=timeout, env=env, cwd=root)
     if res.returncode != 0:
         raise RuntimeError(f"cold-start subprocess failed:\n{res.stderr}")
     return json.loads(res.stdout.strip().splitlines()[-1])
@@ -127,7 +136,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     ap.add_argument("--warm-only", action="store_true", help="fill the current numba cache (one run, no temp dir)")
     args = ap.parse_args(argv)
     if args.warm_only:
-        r = _run(None, args.scenario, False, 1800.0)
+        r = _run(None, args.scenario, False, 1800.0, warm_all=True)
         print(f"numba cache warmed: first shielded step of {args.scenario} after {r['total_s']:.1f} s "
               f"(import {r['import_s']:.1f} s, reset {r['reset_s']:.1f} s, step {r['first_step_s']:.1f} s)")
         return r

@@ -830,11 +830,12 @@ def _world_geometry(P, n, obs_range, layout, state):  # type: ignore[no-untyped-
     _geometry_finish(nr, out, n, layout, state)
 
 
-def world_geometry(P: Array, n: int, obs_range: float, layout: tuple[Any, ...], state: tuple[Any, ...]) -> None:
-    """:func:`_world_geometry` called from Python: the same kernels before and after the distance call, and the
-    distance core called from Python between them. A compiled kernel has the code of every kernel it calls
-    compiled into it, so :func:`_world_geometry` compiles the whole distance core once more (seconds at a
-    cold start); the environment, stepped from Python, does not need it."""
+def world_geometry(P: Array, n: int, obs_range: float, layout: tuple[Any, ...],
+                   state: tuple[Any, ...]) -> None:
+    """:func:`_world_geometry` called from Python: the same kernels before and after the distance call,
+    and the distance core called from Python between them. A compiled kernel has the code of every kernel
+    it calls compiled into it, so :func:`_world_geometry` compiles the whole distance core once more
+    (seconds at a cold start); the environment, stepped from Python, does not need it."""
     nr, near_pairs, near_warm = _geometry_near(P, n, obs_range, layout, state)
     k = nr.size
     out = np.empty((k, K.NOUT))
@@ -847,8 +848,8 @@ def world_geometry(P: Array, n: int, obs_range: float, layout: tuple[Any, ...], 
 
 @njit(cache=True)
 def _geometry_near(P, n, obs_range, layout, state):  # type: ignore[no-untyped-def]
-    """The broad phase of :func:`_world_geometry`: the indices of the pairs within ``obs_range``, those pairs
-    and their warm starts (the distance call's arguments)."""
+    """The broad phase of :func:`_world_geometry`: the indices of the pairs within ``obs_range``, those
+    pairs and their warm starts (the distance call's arguments)."""
     pairs, pi, pj, rsum, radii, obs_vertices, obs_nv, _, _, _ = layout
     dist, direction, near, warm, _, _, _, _ = state
     k = _broad_phase(P, pi, pj, n, rsum, radii, obs_vertices, obs_nv, obs_range, dist, direction, near)
@@ -858,8 +859,8 @@ def _geometry_near(P, n, obs_range, layout, state):  # type: ignore[no-untyped-d
 
 @njit(cache=True)
 def _geometry_finish(nr, out, n, layout, state):  # type: ignore[no-untyped-def]
-    """The end of :func:`_world_geometry`: the exact results ``out`` of the pairs ``nr`` scattered back, and
-    the observation's matrices."""
+    """The end of :func:`_world_geometry`: the exact results ``out`` of the pairs ``nr`` scattered back,
+    and the observation's matrices."""
     _, pi, pj, _, _, _, _, _, _, _ = layout
     dist, direction, _, warm, intersecting, D, DX, DY = state
     if nr.size:

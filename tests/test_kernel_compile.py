@@ -27,7 +27,7 @@ batch.compute(np.array([[0.0, 0.0, 0.1], [3.0, 0.5, 0.2]]), np.array([[0, 1]])) 
 min_distance(shapes[0], np.array([0.0, 0.0, 0.1]), shapes[1], np.array([3.0, 0.5, 0.2]))  # pair_distance
 read_only = np.array([0.0, 0.0, 0.1])
 read_only.flags.writeable = False
-min_distance(shapes[0], read_only, shapes[1], [3, 0, 0])  # other argument types: cast, or TypeError and a copy
+min_distance(shapes[0], read_only, shapes[1], [3, 0, 0])  # other argument types: cast, or a TypeError, a copy
 counts = {}
 inlined = []
 for name in dir(K):
