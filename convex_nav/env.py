@@ -627,8 +627,8 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
         the distance core for the pairs within ``obs_range``; far pairs keep the lower bound
         ``|p_i - p_j| - r_i - r_j`` (> obs_range) and the centre-line direction."""
         self._intersecting = np.zeros(self._pi.size, dtype=bool)
-        world_geometry(self._all_poses, self._n, self.config.obs_range, self._geometry_layout(),
-                       (self._dist, self._dir, self._near, self._warm, self._intersecting, self._D, self._DX, self._DY))
+        _world_geometry(self._all_poses, self._n, self.config.obs_range, self._geometry_layout(),
+                        (self._dist, self._dir, self._near, self._warm, self._intersecting, self._D, self._DX, self._DY))
 
     def _geometry_layout(self) -> tuple[Any, ...]:
         """What :func:`_world_geometry` reads of this episode's layout (fixed between resets)."""
@@ -815,55 +815,18 @@ def _world_geometry(P, n, obs_range, layout, state):  # type: ignore[no-untyped-
     batched call of the distance core for the pairs within ``obs_range``, the exact results scattered
     back (far pairs keep the broad phase's bound and direction), and the (n, N) matrices of the
     observation. ``layout`` and ``state`` are the tuples of :meth:`ConvexNavEnv._geometry`; ``state`` is
-    written in place (``intersecting`` must come in all False). For compiled callers (the vector
-    environment's step); :func:`world_geometry` is the same from Python."""
-    nr, near_pairs, near_warm = _geometry_near(P, n, obs_range, layout, state)
-    k = nr.size
-    out = np.empty((k, K.NOUT))
+    written in place (``intersecting`` must come in all False)."""
+    pairs, pi, pj, rsum, radii, obs_vertices, obs_nv, kinds, counts, rows = layout
+    dist, direction, near, warm, intersecting, D, DX, DY = state
+    k = _broad_phase(P, pi, pj, n, rsum, radii, obs_vertices, obs_nv, obs_range, dist, direction, near)
     if k:
-        kinds, counts, rows = layout[7], layout[8], layout[9]
+        nr = near[:k]
+        out = np.empty((k, K.NOUT))
         la = np.empty((k, MAX_R))
         lb = np.empty((k, MAX_R))
         cna = np.empty((k, MAX_R))
         cnb = np.empty((k, MAX_R))
-        K.batch_distance(kinds, counts, rows, P, near_pairs, near_warm, 0.0, out, la, lb, cna, cnb)
-    _geometry_finish(nr, out, n, layout, state)
-
-
-def world_geometry(P: Array, n: int, obs_range: float, layout: tuple[Any, ...],
-                   state: tuple[Any, ...]) -> None:
-    """:func:`_world_geometry` called from Python: the same kernels before and after the distance call,
-    and the distance core called from Python between them. A compiled kernel has the code of every kernel
-    it calls compiled into it, so :func:`_world_geometry` compiles the whole distance core once more
-    (seconds at a cold start); the environment, stepped from Python, does not need it."""
-    nr, near_pairs, near_warm = _geometry_near(P, n, obs_range, layout, state)
-    k = nr.size
-    out = np.empty((k, K.NOUT))
-    if k:
-        m = (k, MAX_R)
-        K.batch_distance(layout[7], layout[8], layout[9], P, near_pairs, near_warm, 0.0, out, np.empty(m),
-                         np.empty(m), np.empty(m), np.empty(m))
-    _geometry_finish(nr, out, n, layout, state)
-
-
-@njit(cache=True)
-def _geometry_near(P, n, obs_range, layout, state):  # type: ignore[no-untyped-def]
-    """The broad phase of :func:`_world_geometry`: the indices of the pairs within ``obs_range``, those
-    pairs and their warm starts (the distance call's arguments)."""
-    pairs, pi, pj, rsum, radii, obs_vertices, obs_nv, _, _, _ = layout
-    dist, direction, near, warm, _, _, _, _ = state
-    k = _broad_phase(P, pi, pj, n, rsum, radii, obs_vertices, obs_nv, obs_range, dist, direction, near)
-    nr = near[:k]
-    return nr, pairs[nr], warm[nr]
-
-
-@njit(cache=True)
-def _geometry_finish(nr, out, n, layout, state):  # type: ignore[no-untyped-def]
-    """The end of :func:`_world_geometry`: the exact results ``out`` of the pairs ``nr`` scattered back,
-    and the observation's matrices."""
-    _, pi, pj, _, _, _, _, _, _, _ = layout
-    dist, direction, _, warm, intersecting, D, DX, DY = state
-    if nr.size:
+        K.batch_distance(kinds, counts, rows, P, pairs[nr], warm[nr], 0.0, out, la, lb, cna, cnb)
         _scatter_exact(nr, out[:, K.O_DIST], out[:, K.O_INT] > 0.5, out[:, K.O_U : K.O_U + 2], dist, direction,
                        intersecting, warm)
     _pair_matrices(pi, pj, n, dist, direction, D, DX, DY)
