@@ -37,6 +37,8 @@ from convex_nav._layout import (
     DI_NS,
     DI_OWNER,
     DI_R,
+    COUNT_AT,
+    KIND_AT,
     KIND_DISCS,
     KIND_POLYGON,
     MAX_R,
@@ -1505,7 +1507,7 @@ def batch_distance(kinds, counts, rows, poses, pairs, warm, lookahead, out, lam_
 COORD_MAX = 1e9  # m: the supported |px|, |py| (convex_nav.geometry.COORD_MAX)
 
 # error codes of the checking entry points (the Python side turns them into ValueErrors)
-E_OK, E_POSE_NAN, E_POSE_RANGE, E_PAIR_RANGE, E_PAIR_SELF = 0, 1, 2, 3, 4
+E_OK, E_POSE_NAN, E_POSE_RANGE, E_PAIR_RANGE, E_PAIR_SELF, E_POSE_SHAPE = 0, 1, 2, 3, 4, 5
 
 
 @_inner
@@ -1517,23 +1519,49 @@ def _check_pose(x):
     return E_OK
 
 
-@_jit(i8, *SHAPE, A1, *SHAPE, A1, f8, f8, f8, A2)
-def pair_distance(ka, na, ra, xa, kb, nb, rb, xb, wx, wy, lookahead, buf):
+# the flat buffer of the single-pair entry point: the output row, multipliers a, b, constraint values
+# a, b, the two counts, and the scratch of the call (warm start, local poses)
+B_LA = NOUT
+B_LB = B_LA + MAX_R
+B_CA = B_LB + MAX_R
+B_CB = B_CA + MAX_R
+B_NA = B_CB + MAX_R
+B_NB = B_NA + 1
+B_WARM = B_NB + 1
+B_LOC = B_WARM + 2
+NBUF = B_LOC + 6
+
+
+@_jit(i8, A1, A1, A1, A1, f8, f8, A1)
+def pair_distance(ra, xa, rb, xb, wx, wy, buf):
     """One pair, checked: returns 0, or ``10 * which + code`` (which: 1 pose_a, 2 pose_b; code E_*)
-    without computing. A non-finite warm start (wx, wy) is ignored. ``buf`` (5, NOUT): rows out,
-    multipliers a, b, constraints a, b (the first MAX_R columns)."""
+    without computing. The shapes are their packed rows (kind and count in columns KIND_AT, COUNT_AT).
+    A non-finite warm start (wx, wy) is ignored. ``buf`` (NBUF,): see B_* (the output row first)."""
+    if xa.shape[0] != 3:
+        return 10 + E_POSE_SHAPE
     e = _check_pose(xa)
     if e != E_OK:
         return 10 + e
+    if xb.shape[0] != 3:
+        return 20 + E_POSE_SHAPE
     e = _check_pose(xb)
     if e != E_OK:
         return 20 + e
-    warm = np.zeros(_i8(2))
+    ka = np.int64(ra[KIND_AT])
+    na = np.int64(ra[COUNT_AT])
+    kb = np.int64(rb[KIND_AT])
+    nb = np.int64(rb[COUNT_AT])
+    warm = buf[B_WARM : B_WARM + 2]
+    warm[0] = 0.0
+    warm[1] = 0.0
     if np.isfinite(wx) and np.isfinite(wy):  # else no warm start (as in batches)
         warm[0] = wx
         warm[1] = wy
-    loc = np.empty((_i8(2), _i8(3)))
-    _pair(ka, na, ra, xa, kb, nb, rb, xb, warm, lookahead, buf[0], buf[1], buf[2], buf[3], buf[4], loc)
+    loc = buf[B_LOC : B_LOC + 6].reshape((_i8(2), _i8(3)))
+    _pair(ka, na, ra, xa, kb, nb, rb, xb, warm, 0.0, buf[:NOUT], buf[B_LA:B_LB], buf[B_LB:B_CA], buf[B_CA:B_CB],
+          buf[B_CB:B_NA], loc)
+    buf[B_NA] = na
+    buf[B_NB] = nb
     return E_OK
 
 

@@ -20,6 +20,10 @@ MAX_R = max(MAX_VERTS, MAX_DISCS)  # constraints per shape
 
 ROW = 384
 RADIUS = ROW - 1  # bounding radius, every kind
+# the kind and the constraint count again (as floats), every kind: the single-pair entry point reads the
+# whole shape from its row
+KIND_AT = ROW - 3
+COUNT_AT = ROW - 2
 
 POLY_V = 0
 POLY_N = POLY_V + 2 * MAX_VERTS
@@ -38,5 +42,5 @@ DI_NS = DI_OWNER + 2 * MAX_CORNERS
 DI_NE = DI_NS + 2 * MAX_CORNERS
 DI_BIG = DI_NE + 2 * MAX_CORNERS
 
-assert POLY_C + MAX_VERTS <= RADIUS
-assert DI_BIG + MAX_CORNERS <= RADIUS
+assert POLY_C + MAX_VERTS <= KIND_AT
+assert DI_BIG + MAX_CORNERS <= KIND_AT

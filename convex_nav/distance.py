@@ -48,7 +48,6 @@ __all__ = ["DistanceResult", "DistanceBatch", "BatchResult", "min_distance"]
 
 Array = NDArray[np.float64]
 
-_NCOL = max(K.NOUT, L.MAX_R)
 
 
 class DistanceResult:
@@ -60,97 +59,109 @@ class DistanceResult:
     (k, 3), ``status`` ("ok" or "max_iter"), ``iterations``.
     """
 
-    __slots__ = ("_buf", "_na", "_nb")
+    __slots__ = ("_buf",)
 
-    def __init__(self, buf: Array, na: int, nb: int):
-        """``buf`` (5, >= NOUT): the kernel's output row, multipliers a, b, constraint values a, b."""
-        buf.setflags(write=False)
-        object.__setattr__(self, "_buf", buf)
-        object.__setattr__(self, "_na", na)
-        object.__setattr__(self, "_nb", nb)
+    def __init__(self, buf: Array):
+        """``buf`` (NBUF,): the single-pair kernel's buffer (``convex_nav._kernels.B_*``)."""
+        _set_buf(self, buf)
 
     def __setattr__(self, name: str, value: Any) -> None:
         raise AttributeError(f"DistanceResult is immutable (cannot set {name!r})")
 
     def __reduce__(self) -> tuple[Any, ...]:
-        return (DistanceResult, (np.array(self._buf), self._na, self._nb))
+        return (DistanceResult, (np.array(self._buf),))
 
     def __repr__(self) -> str:
         return (f"DistanceResult(distance={self.distance!r}, intersecting={self.intersecting!r}, "
                 f"penetration={self.penetration!r}, point_a={self.point_a.tolist()}, point_b={self.point_b.tolist()}, "
                 f"status={self.status!r})")
 
+    def _ro(self) -> Array:
+        """The buffer, made read-only when an array field is first read (the scalar fields need not)."""
+        b = self._buf
+        if b.flags.writeable:
+            b.setflags(write=False)
+        return b
+
+    @property
+    def _na(self) -> int:
+        return int(self._buf[K.B_NA])
+
+    @property
+    def _nb(self) -> int:
+        return int(self._buf[K.B_NB])
+
     @property
     def distance(self) -> float:
-        return float(self._buf[0, K.O_DIST])
+        return float(self._buf[K.O_DIST])
 
     @property
     def h(self) -> float:
-        return float(self._buf[0, K.O_H])
+        return float(self._buf[K.O_H])
 
     @property
     def penetration(self) -> float:
-        return float(self._buf[0, K.O_PEN])
+        return float(self._buf[K.O_PEN])
 
     @property
     def intersecting(self) -> bool:
-        return bool(self._buf[0, K.O_INT] > 0.5)
+        return bool(self._buf[K.O_INT] > 0.5)
 
     @property
     def point_a(self) -> Array:
-        return self._buf[0, K.O_PA : K.O_PA + 2]
+        return self._ro()[K.O_PA : K.O_PA + 2]
 
     @property
     def point_b(self) -> Array:
-        return self._buf[0, K.O_PB : K.O_PB + 2]
+        return self._ro()[K.O_PB : K.O_PB + 2]
 
     @property
     def direction(self) -> Array:
-        return self._buf[0, K.O_U : K.O_U + 2]
+        return self._ro()[K.O_U : K.O_U + 2]
 
     @property
     def multipliers_a(self) -> Array:
-        return self._buf[1, : self._na]
+        return self._ro()[K.B_LA : K.B_LA + self._na]
 
     @property
     def multipliers_b(self) -> Array:
-        return self._buf[2, : self._nb]
+        return self._ro()[K.B_LB : K.B_LB + self._nb]
 
     @property
     def constraints_a(self) -> Array:
-        return self._buf[3, : self._na]
+        return self._ro()[K.B_CA : K.B_CA + self._na]
 
     @property
     def constraints_b(self) -> Array:
-        return self._buf[4, : self._nb]
+        return self._ro()[K.B_CB : K.B_CB + self._nb]
 
     @property
     def _k(self) -> int:
-        return 2 if self._buf[0, K.O_NWIT] > 1.5 else 1
+        return 2 if self._buf[K.O_NWIT] > 1.5 else 1
 
     @property
     def witness_pairs(self) -> Array:
         """(k, 2, 2): the extreme optimal pairs (z_a, z_b) of Z* (k = 1 when z* is unique)."""
         k = self._k
-        return self._buf[0, K.O_W0A : K.O_W0A + 4 * k].reshape(k, 2, 2)
+        return self._ro()[K.O_W0A : K.O_W0A + 4 * k].reshape(k, 2, 2)
 
     @property
     def grad_h_a(self) -> Array:
         k = self._k
-        return self._buf[0, K.O_GRAD : K.O_GRAD + 6 * k].reshape(k, 6)[:, :3]
+        return self._ro()[K.O_GRAD : K.O_GRAD + 6 * k].reshape(k, 6)[:, :3]
 
     @property
     def grad_h_b(self) -> Array:
         k = self._k
-        return self._buf[0, K.O_GRAD : K.O_GRAD + 6 * k].reshape(k, 6)[:, 3:]
+        return self._ro()[K.O_GRAD : K.O_GRAD + 6 * k].reshape(k, 6)[:, 3:]
 
     @property
     def status(self) -> str:
-        return "ok" if self._buf[0, K.O_STATUS] == K.STATUS_OK else "max_iter"
+        return "ok" if self._buf[K.O_STATUS] == K.STATUS_OK else "max_iter"
 
     @property
     def iterations(self) -> int:
-        return int(self._buf[0, K.O_ITERS])
+        return int(self._buf[K.O_ITERS])
 
     @property
     def unique(self) -> bool:
@@ -266,11 +277,13 @@ class BatchResult:
     def result(self, q: int) -> DistanceResult:
         """The pair ``q`` as a :class:`DistanceResult`."""
         i, j = int(self.pairs[q, 0]), int(self.pairs[q, 1])
-        buf = np.zeros((5, _NCOL))
-        buf[0, : K.NOUT] = self.raw[q]
-        for r, arr in enumerate((self.multipliers_a, self.multipliers_b, self.constraints_a, self.constraints_b)):
-            buf[r + 1, : L.MAX_R] = arr[q]
-        return DistanceResult(buf, int(self.counts[i]), int(self.counts[j]))
+        buf = np.zeros(K.NBUF)
+        buf[: K.NOUT] = self.raw[q]
+        for at, arr in ((K.B_LA, self.multipliers_a), (K.B_LB, self.multipliers_b), (K.B_CA, self.constraints_a),
+                        (K.B_CB, self.constraints_b)):
+            buf[at : at + L.MAX_R] = arr[q]
+        buf[K.B_NA], buf[K.B_NB] = self.counts[i], self.counts[j]
+        return DistanceResult(buf)
 
 
 class DistanceBatch:
@@ -396,17 +409,17 @@ def _batch_error(code: int, at: int, n: int, X: Array) -> str:
     return f"pairs: a shape cannot be paired with itself (row {at})"
 
 
-def _pose(value: ArrayLike, name: str) -> Array:
-    if type(value) is np.ndarray and value.dtype == np.float64 and value.shape == (3,):
-        return value  # (a strided or read-only one is copied on the TypeError of the kernel's signature)
-    return as_pose(value, name)
-
-
-def _shape_row(shape: Any, name: str) -> tuple[int, int, Array]:
+def _shape_row(shape: Any, name: str) -> Array:
     try:
-        return shape._kernel  # every Shape has one (built once); anything else has not
+        return shape._kernel[2]  # every Shape has one (built once); anything else has not
     except AttributeError:
         raise ValueError(f"{name}: expected a convex_nav.geometry.Shape, got {type(shape).__name__}") from None
+
+
+_new = object.__new__
+_set_buf = DistanceResult._buf.__set__  # type: ignore[attr-defined]
+_empty = np.empty
+_ndarray = np.ndarray
 
 
 def min_distance(shape_a: Shape, pose_a: ArrayLike, shape_b: Shape, pose_b: ArrayLike,
@@ -414,26 +427,41 @@ def min_distance(shape_a: Shape, pose_a: ArrayLike, shape_b: Shape, pose_b: Arra
     """Minimum distance, witness points and multipliers between ``shape_a`` at ``pose_a`` and
     ``shape_b`` at ``pose_b`` (poses ``(px, py, theta)``). ``warm_start``: a previous result (or its
     ``direction``) for the same pair."""
-    ka, na, ra = _shape_row(shape_a, "shape_a")
-    kb, nb, rb = _shape_row(shape_b, "shape_b")
-    xa = _pose(pose_a, "pose_a")
-    xb = _pose(pose_b, "pose_b")
+    # one compiled call checks the poses (shape, finite, range) and computes; this side only reads the
+    # shapes' packed rows and turns other pose types and the error codes into arrays / ValueErrors
+    try:
+        ra = shape_a._kernel[2]
+    except AttributeError:
+        ra = _shape_row(shape_a, "shape_a")
+    try:
+        rb = shape_b._kernel[2]
+    except AttributeError:
+        rb = _shape_row(shape_b, "shape_b")
     wx = wy = 0.0
     if warm_start is not None:
         if isinstance(warm_start, DistanceResult):
-            d = warm_start._buf[0, K.O_U : K.O_U + 2]
+            d = warm_start._buf[K.O_U : K.O_U + 2]
         else:
             d = np.asarray(warm_start, dtype=np.float64)
             if d.shape != (2,):
                 raise ValueError(f"warm_start: expected a DistanceResult or a direction of shape (2,), got {d.shape}")
         wx, wy = float(d[0]), float(d[1])
-    buf = np.empty((5, _NCOL))
+    buf = _empty(K.NBUF)
+    if type(pose_a) is not _ndarray:
+        pose_a = as_pose(pose_a, "pose_a")
+    if type(pose_b) is not _ndarray:
+        pose_b = as_pose(pose_b, "pose_b")
     try:
-        code = K.pair_distance(ka, na, ra, xa, kb, nb, rb, xb, wx, wy, 0.0, buf)
-    except TypeError:  # a non-contiguous or read-only pose array: the signature takes C-contiguous, writable
-        xa, xb = np.array(xa), np.array(xb)
-        code = K.pair_distance(ka, na, ra, xa, kb, nb, rb, xb, wx, wy, 0.0, buf)
+        code = K.pair_distance(ra, pose_a, rb, pose_b, wx, wy, buf)
+    except TypeError:  # another dtype or dimension, strided or read-only: checked copies (C-contiguous, writable)
+        pose_a = as_pose(pose_a, "pose_a")
+        pose_b = as_pose(pose_b, "pose_b")
+        code = K.pair_distance(ra, pose_a, rb, pose_b, wx, wy, buf)
     if code:
-        name, x = ("pose_a", xa) if code < 20 else ("pose_b", xb)
+        name, x = ("pose_a", pose_a) if code < 20 else ("pose_b", pose_b)
+        if code % 10 == K.E_POSE_SHAPE:
+            as_pose(x, name)  # raises, naming the shape
         raise ValueError(_pose_error(code % 10, name, x))
-    return DistanceResult(buf, na, nb)
+    r = _new(DistanceResult)
+    _set_buf(r, buf)
+    return r

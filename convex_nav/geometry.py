@@ -183,8 +183,12 @@ class Shape(ABC):
     @cached_property
     def _kernel(self) -> tuple[int, int, Array]:
         """The packed row, built once; private and writable (the kernels' signatures take writable
-        arrays), never handed out: :meth:`packed` returns a read-only view."""
-        return self._pack()
+        arrays), never handed out: :meth:`packed` returns a read-only view. The row also holds the kind
+        and the count (columns ``KIND_AT``, ``COUNT_AT``)."""
+        kind, count, row = self._pack()
+        row[L.KIND_AT] = kind
+        row[L.COUNT_AT] = count
+        return kind, count, row
 
     def packed(self) -> tuple[int, int, Array]:
         """``(kind, count, params)`` row read by the compiled kernels (see ``convex_nav._layout``), read-only."""
