@@ -250,17 +250,23 @@ def _eval(psi, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb):
 # 1-D optimisation over the direction angle
 # --------------------------------------------------------------------------------------------------
 @_inner
-def _refine(psi0, step0, scale, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb):
+def _refine(psi0, step0, scale, pre, f0, g0, rho0, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb):
     """Root of f'(psi) (a local maximum of f) near psi0 by bracketing + safeguarded Newton.
 
-    Returns (psi_lo, psi_hi, psi_best, iterations, converged). At a kink of f (polygon edge) the
-    bracket collapses on it with f' changing sign.
+    ``pre``: (f0, g0, rho0) are the caller's :func:`_eval` at psi0 (else evaluated here). Returns
+    (psi_lo, psi_hi, psi_best, iterations, converged, have, f, g, rho, ax, ay, bx, by, fa, fb): with
+    ``have`` the rest is :func:`_eval` at psi_best (else the caller evaluates it). At a kink of f (polygon
+    edge) the bracket collapses on it with f' changing sign.
     """
-    f0, g0, rho0, _, _, _, _, _, _ = _eval(psi0, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
+    if not pre:
+        f0, g0, rho0, _, _, _, _, _, _ = _eval(psi0, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
     gtol = 1e-15 * scale
     iters = 0
+    hb = False
+    bf = bg = brho = bax = bay = bbx = bby = 0.0
+    bfa = bfb = np.int64(0)
     if abs(g0) <= gtol:
-        return psi0, psi0, psi0, iters, True
+        return psi0, psi0, psi0, iters, True, hb, bf, bg, brho, bax, bay, bbx, bby, bfa, bfb
     sgn = 1.0 if g0 > 0 else -1.0
     # size the bracket search by a Newton step (1.5 x, so that it usually lands past the root) unless
     # that step is long (near a flat side the curvature term is small and Newton overshoots wildly)
@@ -282,7 +288,7 @@ def _refine(psi0, step0, scale, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb):
         x0 = x1
         step = min(2.0 * step, 0.5)
     if g1 == 0.0:
-        return x1, x1, x1, iters, True
+        return x1, x1, x1, iters, True, hb, bf, bg, brho, bax, bay, bbx, bby, bfa, bfb
     if sgn > 0:
         lo, hi = x0, x1
     else:
@@ -295,10 +301,11 @@ def _refine(psi0, step0, scale, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb):
     width_old = hi - lo
     for _ in range(200):
         iters += 1
-        f, g, rho, _, _, _, _, _, _ = _eval(x, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
+        f, g, rho, ax, ay, bx, by, fa, fb = _eval(x, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
         if abs(g) < gbest:
             gbest = abs(g)
             best = x
+            hb, bf, bg, brho, bax, bay, bbx, bby, bfa, bfb = True, f, g, rho, ax, ay, bx, by, fa, fb
         if abs(g) <= gtol:
             converged = True
             break
@@ -323,7 +330,7 @@ def _refine(psi0, step0, scale, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb):
         if xn == x:
             xn = 0.5 * (lo + hi)
         x = xn
-    return lo, hi, best, iters, converged
+    return lo, hi, best, iters, converged, hb, bf, bg, brho, bax, bay, bbx, bby, bfa, bfb
 
 
 # --------------------------------------------------------------------------------------------------
@@ -735,12 +742,26 @@ def _poly_lambda(n, V, N, OFF, zx, zy, edge, tol, tx, ty, out):
 
 @_inner
 def _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, lb):
-    VA = np.empty((na, _i8(2)))
-    NA = np.empty((na, _i8(2)))
-    OA = np.empty(na)
-    VB = np.empty((nb, _i8(2)))
-    NB = np.empty((nb, _i8(2)))
-    OB = np.empty(nb)
+    # two scratch allocations: the world vertices, normals and offsets of both polygons and the nearest
+    # vertex-edge pairs (floats); the candidate index lists and the support faces (integers)
+    nab = na + nb
+    Wf = np.empty(_i8(5) * nab + _i8(5 * MAX_PIECES))
+    VA = Wf[: 2 * na].reshape((na, _i8(2)))
+    NA = Wf[2 * na : 4 * na].reshape((na, _i8(2)))
+    OA = Wf[4 * na : 5 * na]
+    b0 = 5 * na
+    VB = Wf[b0 : b0 + 2 * nb].reshape((nb, _i8(2)))
+    NB = Wf[b0 + 2 * nb : b0 + 4 * nb].reshape((nb, _i8(2)))
+    OB = Wf[b0 + 4 * nb : b0 + 5 * nb]
+    b1 = 5 * nab
+    tq = Wf[b1 : b1 + MAX_PIECES]
+    tw = Wf[b1 + MAX_PIECES : b1 + 5 * MAX_PIECES].reshape((_i8(MAX_PIECES), _i8(4)))
+    m = max(na, nb)
+    Wi = np.empty(_i8(2) * m + _i8(4), np.int64)
+    cv = Wi[:m]
+    ce = Wi[m : 2 * m]
+    fa = Wi[2 * m : 2 * m + 2]
+    fb = Wi[2 * m + 2 : 2 * m + 4]
     _world_poly(na, ra, pa[0], pa[1], ca, sa, VA, NA, OA)
     _world_poly(nb, rb, pb[0], pb[1], cb, sb, VB, NB, OB)
     # separating axis test: sep(u) = min_B u.b - max_A u.a, u from A to B
@@ -754,10 +775,6 @@ def _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, 
         la[k] = 0.0
         lb[k] = 0.0
     tol = 1e-10 * scale
-    tq = np.empty(_i8(MAX_PIECES))
-    tw = np.empty((_i8(MAX_PIECES), _i8(4)))
-    cv = np.empty(max(na, nb), np.int64)
-    ce = np.empty(max(na, nb), np.int64)
     # exact distance over vertex-edge pairs when the separating axis says apart (a distance of 0 then
     # means touching by roundoff); candidates within an upper bound: the best axis' two support vertices
     # against the other polygon's two edges at its support vertex
@@ -854,13 +871,11 @@ def _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, 
         v = ux * VB[j, 0] + uy * VB[j, 1]
         if v < bmin:
             bmin = v
-    fa = np.empty(_i8(2), np.int64)
     nfa = 0
     for i in range(na):
         if ux * VA[i, 0] + uy * VA[i, 1] >= amax - tol and nfa < 2:
             fa[nfa] = i
             nfa += 1
-    fb = np.empty(_i8(2), np.int64)
     nfb = 0
     for j in range(nb):
         if ux * VB[j, 0] + uy * VB[j, 1] <= bmin + tol and nfb < 2:
@@ -1026,6 +1041,16 @@ def _probe(U, Q, H, i, ux, uy, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb):
     H[i] = ux * (ax - bx) + uy * (ay - by)
 
 
+@_inner
+def _ccw_before(ax, ay, bx, by):
+    """Does direction a come before direction b counter-clockwise from angle 0 (angles in [0, 2 pi))?"""
+    ha = 0 if (ay > 0.0 or (ay == 0.0 and ax > 0.0)) else 1
+    hb = 0 if (by > 0.0 or (by == 0.0 and bx > 0.0)) else 1
+    if ha != hb:
+        return ha < hb
+    return ax * by - ay * bx > 0.0
+
+
 _PEN_TOL = 1e-12  # branch and bound gap (x size) before the Newton polish
 _C8 = np.cos(2.0 * np.pi * np.arange(8) / 8)
 _S8 = np.sin(2.0 * np.pi * np.arange(8) / 8)
@@ -1041,32 +1066,38 @@ def _penetration(ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb, scale):
     bound's minimiser) until the best sampled H is within 1e-12 x the size of the least bound -- a
     certificate of the global minimum. The best direction is then polished by the safeguarded Newton
     iteration of :func:`_refine` on f = -H (its local maximum), which settles the last digits."""
-    U = np.empty((_i8(_NDIR), _i8(2)))
-    Q = np.empty((_i8(_NDIR), _i8(2)))
-    H = np.empty(_i8(_NDIR))
-    LB = np.empty(_i8(_NDIR))
+    # one scratch: directions U, support points Q of A - B, H, the arcs' bounds LB and the ring order NXT
+    # (arc i runs from direction i to direction NXT[i], counter-clockwise; new directions are appended)
+    T = np.empty(_i8(8 * _NDIR))
+    U = T[: 2 * _NDIR].reshape((_i8(_NDIR), _i8(2)))
+    Q = T[2 * _NDIR : 4 * _NDIR].reshape((_i8(_NDIR), _i8(2)))
+    H = T[4 * _NDIR : 5 * _NDIR]
+    LB = T[5 * _NDIR : 6 * _NDIR]
+    NXT = T[6 * _NDIR : 7 * _NDIR]
     n = np.int64(8)  # (np.int64: not a literal-typed index into _arc_bound)
     for i in range(n):
         _probe(U, Q, H, i, _C8[i], _S8[i], ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
+        NXT[i] = (i + 1) % n
     for i in range(n):
-        LB[i] = _arc_bound(U, Q, i, (i + 1) % n)
+        LB[i] = _arc_bound(U, Q, i, np.int64(NXT[i]))
     tol = _PEN_TOL * scale
     certified = False
     ib = np.int64(0)
+    for k in range(1, n):
+        if H[k] < H[ib]:
+            ib = k
     while True:
-        ib = np.int64(0)
         il = np.int64(0)
-        for k in range(n):
-            if H[k] < H[ib]:
-                ib = k
-            if LB[k] < LB[il]:
+        for k in range(1, n):
+            # the least bound, ties to the direction first counter-clockwise from angle 0 (as a sorted list)
+            if LB[k] < LB[il] or (LB[k] == LB[il] and _ccw_before(U[k, 0], U[k, 1], U[il, 0], U[il, 1])):
                 il = k
         if H[ib] - LB[il] <= tol:
             certified = True
             break
         if n == _NDIR:
             break
-        j = il + 1 if il + 1 < n else 0
+        j = np.int64(NXT[il])
         u1x, u1y, u2x, u2y = U[il, 0], U[il, 1], U[j, 0], U[j, 1]
         ex = Q[j, 0] - Q[il, 0]
         ey = Q[j, 1] - Q[il, 1]
@@ -1088,21 +1119,30 @@ def _penetration(ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb, scale):
             if u1x * ny - u1y * nx <= 1e-15 or nx * u2y - ny * u2x <= 1e-15:
                 LB[il] = min(H[il], H[j])  # the arc is too narrow to split: its ends decide
                 continue
-        for k in range(n, il + 1, -1):  # insert the new direction after il
-            U[k, 0], U[k, 1], Q[k, 0], Q[k, 1], H[k], LB[k] = U[k - 1, 0], U[k - 1, 1], Q[k - 1, 0], Q[k - 1, 1], H[k - 1], LB[k - 1]
+        k = n  # the new direction, between il and j
         n += 1
-        _probe(U, Q, H, il + 1, nx, ny, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
-        LB[il] = _arc_bound(U, Q, il, il + 1)
-        LB[il + 1] = _arc_bound(U, Q, il + 1, il + 2 if il + 2 < n else 0)
+        _probe(U, Q, H, k, nx, ny, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
+        NXT[k] = j
+        NXT[il] = k
+        LB[il] = _arc_bound(U, Q, il, k)
+        LB[k] = _arc_bound(U, Q, k, j)
+        if H[k] < H[ib] or (H[k] == H[ib] and _ccw_before(U[k, 0], U[k, 1], U[ib, 0], U[ib, 1])):
+            ib = k
+    ip = np.int64(0)
+    for k in range(n):
+        if np.int64(NXT[k]) == ib:
+            ip = k
     ux, uy, depth = U[ib, 0], U[ib, 1], H[ib]
     psi0 = np.arctan2(uy, ux)
     # the polish starts with a step of a quarter of the narrower neighbouring arc (the minimum lies
     # within one of them)
     step = _INF
-    for k in (ib - 1 if ib > 0 else n - 1, ib + 1 if ib + 1 < n else 0):
+    for k in (ip, np.int64(NXT[ib])):
         step = min(step, abs(np.arctan2(ux * U[k, 1] - uy * U[k, 0], ux * U[k, 0] + uy * U[k, 1])))
-    _, _, best, it, _ = _refine(psi0, max(0.25 * step, 1e-12), scale, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
-    f, _, _, _, _, _, _, _, _ = _eval(best, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
+    _, _, best, it, _, hb, f, _, _, _, _, _, _, _, _ = _refine(psi0, max(0.25 * step, 1e-12), scale, np.bool_(False), 0.0,
+                                                               0.0, 0.0, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
+    if not hb:
+        f, _, _, _, _, _, _, _, _ = _eval(best, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
     if -f < depth:
         depth = -f
         ux = np.cos(best)
@@ -1161,9 +1201,10 @@ def _convex_pair(ka, na, ra, pa, kb, nb, rb, pb, scale, warm, o, la, lb, ca_, cb
     # starting direction: warm start, else the centre line
     psi0 = 0.0
     have = False
+    f0 = g0 = rho0 = 0.0
     if np.isfinite(warm[0]) and np.isfinite(warm[1]) and (warm[0] != 0.0 or warm[1] != 0.0):
         psi0 = np.arctan2(warm[1], warm[0])
-        f0, _, _, _, _, _, _, _, _ = _eval(psi0, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
+        f0, g0, rho0, _, _, _, _, _, _ = _eval(psi0, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
         have = f0 > 0
     step0 = 1e-3
     if not have:
@@ -1171,11 +1212,12 @@ def _convex_pair(ka, na, ra, pa, kb, nb, rb, pb, scale, warm, o, la, lb, ca_, cb
         dy = pb[1] - pa[1]
         if dx != 0.0 or dy != 0.0:
             psi0 = np.arctan2(dy, dx)
-            f0, _, _, _, _, _, _, _, _ = _eval(psi0, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
+            f0, g0, rho0, _, _, _, _, _, _ = _eval(psi0, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
             have = f0 > 0
         step0 = 0.05
     iters = 0
     status = 0
+    pre = have  # f0, g0, rho0 are the evaluation at psi0
     if not have:
         d0x = pb[0] - pa[0]
         d0y = pb[1] - pa[1]
@@ -1197,10 +1239,13 @@ def _convex_pair(ka, na, ra, pa, kb, nb, rb, pb, scale, warm, o, la, lb, ca_, cb
         kink, psi_k = _kink_certificate(psi0, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
     if kink:
         lo, hi, best, it, conv = psi_k - KINK_DPSI, psi_k + KINK_DPSI, psi_k, 1, True
+        hb = False
     else:
-        lo, hi, best, it, conv = _refine(psi0, step0, scale, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
+        lo, hi, best, it, conv, hb, f, g, rho, ax, ay, bx, by, fa, fb = _refine(
+            psi0, step0, scale, pre, f0, g0, rho0, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
     iters += it
-    f, g, rho, ax, ay, bx, by, fa, fb = _eval(best, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
+    if not hb:
+        f, g, rho, ax, ay, bx, by, fa, fb = _eval(best, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
     edge_a = -1
     edge_b = -1
     # a polygon edge kink: the optimum direction is that edge's normal, exactly
