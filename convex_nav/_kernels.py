@@ -96,6 +96,14 @@ STATUS_MAXITER = 1
 _INF = np.inf
 _NDIR = 96  # directions the penetration search may sample
 
+# scratch of one pair (the entry points hand it down, so that no kernel allocates per pair): the two local
+# poses, then _poly_poly's world polygons and nearest pairs (floats) and index lists (int64 in the same
+# memory), or _penetration's directions
+WS_POLY_F = 10 * MAX_R + 5 * MAX_PIECES  # vertices, normals, offsets of two polygons; nearest pairs
+WS_POLY = WS_POLY_F + 2 * MAX_R + 4  # + candidate vertices and edges, support faces
+WS_PEN = 7 * _NDIR
+NWS = 6 + max(WS_POLY, WS_PEN)
+
 
 # --------------------------------------------------------------------------------------------------
 # support maps
@@ -200,11 +208,24 @@ def _support_body(kind, cnt, row, bx, by):
             m = max(ax, ay)
             ax /= m
             ay /= m
-            q = p / (p - 1.0)
-            e = 1.0 / (p - 1.0)
-            nq = (ax**q + ay**q) ** (1.0 / q)
-            vx = a * (ax / nq) ** e
-            vy = b * (ay / nq) ** e
+            if ip == 4:  # q = 4/3, 1/q = 3/4, e = 1/3 by roots (a general power costs several times more)
+                sq = ax * np.cbrt(ax) + ay * np.cbrt(ay)
+                r2 = np.sqrt(sq)
+                nq = r2 * np.sqrt(r2)
+                vx = a * np.cbrt(ax / nq)
+                vy = b * np.cbrt(ay / nq)
+            elif ip == 3:  # q = 3/2, 1/q = 2/3, e = 1/2
+                sq = ax * np.sqrt(ax) + ay * np.sqrt(ay)
+                c3 = np.cbrt(sq)
+                nq = c3 * c3
+                vx = a * np.sqrt(ax / nq)
+                vy = b * np.sqrt(ay / nq)
+            else:
+                q = p / (p - 1.0)
+                e = 1.0 / (p - 1.0)
+                nq = (ax**q + ay**q) ** (1.0 / q)
+                vx = a * (ax / nq) ** e
+                vy = b * (ay / nq) ** e
             if ux < 0:
                 vx = -vx
             if uy < 0:
@@ -278,14 +299,16 @@ def _refine(psi0, step0, scale, pre, f0, g0, rho0, ka, na, ra, pa, ca, sa, kb, n
             step = max(nstep * 1.5, 1e-14)
     x0 = psi0
     x1 = psi0
-    g1 = g0
+    f1, g1, rho1 = f0, g0, rho0
+    fx0, gx0, rhox0 = f0, g0, rho0  # the evaluation at x0
     for _ in range(80):
         iters += 1
         x1 = x0 + sgn * step
-        _, g1, _, _, _, _, _, _, _ = _eval(x1, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
+        f1, g1, rho1, _, _, _, _, _, _ = _eval(x1, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
         if g1 == 0.0 or (g1 > 0) != (g0 > 0):
             break
         x0 = x1
+        fx0, gx0, rhox0 = f1, g1, rho1
         step = min(2.0 * step, 0.5)
     if g1 == 0.0:
         return x1, x1, x1, iters, True, hb, bf, bg, brho, bax, bay, bbx, bby, bfa, bfb
@@ -297,6 +320,17 @@ def _refine(psi0, step0, scale, pre, f0, g0, rho0, ka, na, ra, pa, ca, sa, kb, n
     best = x0
     gbest = abs(g0) if x0 == psi0 else _INF
     x = 0.5 * (lo + hi)
+    # start at the Newton step from the bracket's end with the smaller |f'| when it lands inside, else
+    # at the middle
+    if abs(g1) < abs(gx0):
+        xe, fe, ge, rhoe = x1, f1, g1, rho1
+    else:
+        xe, fe, ge, rhoe = x0, fx0, gx0, rhox0
+    den = rhoe + fe
+    if den > 0 and den < _INF:
+        cand = xe + ge / den
+        if cand > lo and cand < hi:
+            x = cand
     converged = False
     width_old = hi - lo
     for _ in range(200):
@@ -741,11 +775,11 @@ def _poly_lambda(n, V, N, OFF, zx, zy, edge, tol, tx, ty, out):
 
 
 @_inner
-def _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, lb):
-    # two scratch allocations: the world vertices, normals and offsets of both polygons and the nearest
-    # vertex-edge pairs (floats); the candidate index lists and the support faces (integers)
+def _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, lb, wrk):
+    # scratch (``wrk``, WS_POLY long): the world vertices, normals and offsets of both polygons and the
+    # nearest vertex-edge pairs (floats); the candidate index lists and the support faces (integers)
     nab = na + nb
-    Wf = np.empty(_i8(5) * nab + _i8(5 * MAX_PIECES))
+    Wf = wrk
     VA = Wf[: 2 * na].reshape((na, _i8(2)))
     NA = Wf[2 * na : 4 * na].reshape((na, _i8(2)))
     OA = Wf[4 * na : 5 * na]
@@ -757,7 +791,7 @@ def _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, 
     tq = Wf[b1 : b1 + MAX_PIECES]
     tw = Wf[b1 + MAX_PIECES : b1 + 5 * MAX_PIECES].reshape((_i8(MAX_PIECES), _i8(4)))
     m = max(na, nb)
-    Wi = np.empty(_i8(2) * m + _i8(4), np.int64)
+    Wi = wrk[WS_POLY_F : WS_POLY_F + 2 * m + 4].view(np.int64)
     cv = Wi[:m]
     ce = Wi[m : 2 * m]
     fa = Wi[2 * m : 2 * m + 2]
@@ -783,6 +817,8 @@ def _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, 
     zay = 0.0
     zbx = 0.0
     zby = 0.0
+    lim = 0.0
+    nfound = 0
     if best > 0.0:
         ia = 0
         for i in range(na):
@@ -800,7 +836,8 @@ def _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, 
             i = (ia - 1 + e + na) % na
             q, _, _ = _point_segment(VB[jb, 0], VB[jb, 1], VA[i, 0], VA[i, 1], VA[(i + 1) % na, 0], VA[(i + 1) % na, 1])
             up = min(up, q)
-        lim = np.sqrt(up) * (1.0 + 1e-9) + 1e-12 * scale
+        # (found out to d + lookahead + tol as well: the almost-active pieces below are then the first of them)
+        lim = np.sqrt(up) * (1.0 + 1e-9) + 1e-12 * scale + tol + lookahead
         nfound = _vertex_edge_pairs(na, VA, nb, VB, bux, buy, lim, np.bool_(False), tq, tw, cv, ce)
         if nfound > 0:
             # a vertex-vertex nearest pair tied (to roundoff) with a vertex-edge pair whose foot is inside
@@ -842,7 +879,22 @@ def _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, 
         uy = buy
     # almost-active pieces: h = min over vertex-segment pairs of their squared distance, each C^1 in the
     # poses; the MAX_PIECES nearest within d + lookahead are returned with their own value and gradient
-    npc = min(_vertex_edge_pairs(na, VA, nb, VB, ux, uy, d + lookahead + tol, np.bool_(True), tq, tw, cv, ce), MAX_PIECES)
+    # the nearest pairs found above (sorted, every one within d + lookahead + tol included: the distance
+    # test above ran to at least that far) are the pieces up to that bound; else search again
+    lim_p = d + lookahead + tol
+    npc = -1
+    if lim_p <= lim:
+        npc = 0
+        lim_p2 = lim_p * lim_p
+        for t in range(min(nfound, MAX_PIECES)):
+            if tq[t] <= 0.0:
+                npc = -1
+                break
+            if tq[t] > lim_p2:
+                break
+            npc += 1
+    if npc < 0:
+        npc = min(_vertex_edge_pairs(na, VA, nb, VB, ux, uy, lim_p, np.bool_(True), tq, tw, cv, ce), MAX_PIECES)
     for t in range(npc):
         q = tq[t]
         wax, way, wbx, wby = tw[t, 0], tw[t, 1], tw[t, 2], tw[t, 3]
@@ -1057,18 +1109,21 @@ _S8 = np.sin(2.0 * np.pi * np.arange(8) / 8)
 
 
 @_inner
-def _penetration(ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb, scale):
+def _penetration(ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb, scale, wrk):
     """Penetration depth min_u H(u), H(u) = h_A(u) + h_B(-u) (the support function of A - B, whose
     boundary the origin's nearest point lies on): (depth, u, certified).
 
     Branch and bound over directions (the 2-D EPA): arcs between sampled directions carry the lower
     bound of :func:`_arc_bound`; the arc with the least bound is split at its chord's normal (the
     bound's minimiser) until the best sampled H is within 1e-12 x the size of the least bound -- a
-    certificate of the global minimum. The best direction is then polished by the safeguarded Newton
-    iteration of :func:`_refine` on f = -H (its local maximum), which settles the last digits."""
-    # one scratch: directions U, support points Q of A - B, H, the arcs' bounds LB and the ring order NXT
-    # (arc i runs from direction i to direction NXT[i], counter-clockwise; new directions are appended)
-    T = np.empty(_i8(8 * _NDIR))
+    certificate of the global minimum. A polygon edge normal next to the best direction where H has its
+    kink minimum (one-sided derivatives of opposite signs) is then the answer exactly; otherwise the best
+    direction is polished by the safeguarded Newton iteration of :func:`_refine` on f = -H (its local
+    maximum), which settles the last digits."""
+    # scratch (``wrk``, WS_PEN long): directions U, support points Q of A - B, H, the arcs' bounds LB and
+    # the ring order NXT (arc i runs from direction i to direction NXT[i], counter-clockwise; new directions
+    # are appended)
+    T = wrk
     U = T[: 2 * _NDIR].reshape((_i8(_NDIR), _i8(2)))
     Q = T[2 * _NDIR : 4 * _NDIR].reshape((_i8(_NDIR), _i8(2)))
     H = T[4 * _NDIR : 5 * _NDIR]
@@ -1133,44 +1188,85 @@ def _penetration(ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb, scale):
         if np.int64(NXT[k]) == ib:
             ip = k
     ux, uy, depth = U[ib, 0], U[ib, 1], H[ib]
-    psi0 = np.arctan2(uy, ux)
-    # the polish starts with a step of a quarter of the narrower neighbouring arc (the minimum lies
-    # within one of them)
-    step = _INF
-    for k in (ip, np.int64(NXT[ib])):
-        step = min(step, abs(np.arctan2(ux * U[k, 1] - uy * U[k, 0], ux * U[k, 0] + uy * U[k, 1])))
-    _, _, best, it, _, hb, f, _, _, _, _, _, _, _, _ = _refine(psi0, max(0.25 * step, 1e-12), scale, np.bool_(False), 0.0,
-                                                               0.0, 0.0, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
-    if not hb:
-        f, _, _, _, _, _, _, _, _ = _eval(best, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
-    if -f < depth:
-        depth = -f
-        ux = np.cos(best)
-        uy = np.sin(best)
-    # a minimum at a kink of H (a polygon's edge normal: the overlap is least along it) is that normal
-    # exactly: probe the polygons' edge normals nearest the best direction
+    # a minimum at a kink of H (a polygon's edge normal n: the overlap is least along it) is n exactly:
+    # H'(psi) = t . q(psi) (t = u rotated by +90 degrees, q the support point of A - B), whose one-sided
+    # values at n take the edge's two ends, so t . q- <= 0 <= t . q+ (the other set's support point
+    # projects onto the edge) makes n a local minimum. Tried at the edge normal nearest the best direction
+    # when it is no worse than that direction; else the Newton polish below.
+    it = 0
+    kink = False
     for side in range(2):
         if side == 0 and ka == KIND_POLYGON:
-            _, nx, ny = _edge_toward(ka, na, ra, ca, sa, ux, uy)
+            e, nx, ny = _edge_toward(ka, na, ra, ca, sa, ux, uy)
+            row, cnt, c, s, p = ra, na, ca, sa, pa
+            qx, qy, _, _ = _support(kb, nb, rb, pb[0], pb[1], cb, sb, -nx, -ny)
+            sgn = 1.0
         elif side == 1 and kb == KIND_POLYGON:
-            _, nx, ny = _edge_toward(kb, nb, rb, cb, sb, -ux, -uy)
-            nx, ny = -nx, -ny
+            e, mx, my = _edge_toward(kb, nb, rb, cb, sb, -ux, -uy)
+            nx, ny = -mx, -my
+            row, cnt, c, s, p = rb, nb, cb, sb, pb
+            qx, qy, _, _ = _support(ka, na, ra, pa[0], pa[1], ca, sa, nx, ny)
+            sgn = -1.0
         else:
+            continue
+        e2 = (e + 1) % cnt
+        v0x = p[0] + c * row[POLY_V + 2 * e] - s * row[POLY_V + 2 * e + 1]
+        v0y = p[1] + s * row[POLY_V + 2 * e] + c * row[POLY_V + 2 * e + 1]
+        v1x = p[0] + c * row[POLY_V + 2 * e2] - s * row[POLY_V + 2 * e2 + 1]
+        v1y = p[1] + s * row[POLY_V + 2 * e2] + c * row[POLY_V + 2 * e2 + 1]
+        tx = -ny
+        ty = nx
+        # side 0: q = v - b (b = qx, qy) runs over the edge from v0 to v1; side 1: q = a - w, w from v0 to v1
+        d0 = sgn * (tx * (v0x - qx) + ty * (v0y - qy))  # H' just clockwise of n (the edge's first end)
+        d1 = sgn * (tx * (v1x - qx) + ty * (v1y - qy))  # and just counter-clockwise (its second end)
+        if not (d0 <= 0.0 and d1 >= 0.0):
             continue
         ax, ay, _, _ = _support(ka, na, ra, pa[0], pa[1], ca, sa, nx, ny)
         bx, by, _, _ = _support(kb, nb, rb, pb[0], pb[1], cb, sb, -nx, -ny)
         h = nx * (ax - bx) + ny * (ay - by)
-        if h < depth:
+        if h <= depth:
             depth, ux, uy = h, nx, ny
+            kink = True
+            break
+    if not kink:
+        psi0 = np.arctan2(uy, ux)
+        # the polish starts with a step of a quarter of the narrower neighbouring arc (the minimum lies
+        # within one of them)
+        step = _INF
+        for k in (ip, np.int64(NXT[ib])):
+            step = min(step, abs(np.arctan2(ux * U[k, 1] - uy * U[k, 0], ux * U[k, 0] + uy * U[k, 1])))
+        _, _, best, it, _, hb, f, _, _, _, _, _, _, _, _ = _refine(psi0, max(0.25 * step, 1e-12), scale, np.bool_(False),
+                                                                   0.0, 0.0, 0.0, ka, na, ra, pa, ca, sa, kb, nb, rb, pb,
+                                                                   cb, sb)
+        if not hb:
+            f, _, _, _, _, _, _, _, _ = _eval(best, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
+        if -f < depth:
+            depth = -f
+            ux = np.cos(best)
+            uy = np.sin(best)
+        # a kink next to the polished direction: the polygons' edge normals nearest it
+        for side in range(2):
+            if side == 0 and ka == KIND_POLYGON:
+                _, nx, ny = _edge_toward(ka, na, ra, ca, sa, ux, uy)
+            elif side == 1 and kb == KIND_POLYGON:
+                _, nx, ny = _edge_toward(kb, nb, rb, cb, sb, -ux, -uy)
+                nx, ny = -nx, -ny
+            else:
+                continue
+            ax, ay, _, _ = _support(ka, na, ra, pa[0], pa[1], ca, sa, nx, ny)
+            bx, by, _, _ = _support(kb, nb, rb, pb[0], pb[1], cb, sb, -nx, -ny)
+            h = nx * (ax - bx) + ny * (ay - by)
+            if h < depth:
+                depth, ux, uy = h, nx, ny
     return max(depth, 0.0), ux, uy, certified, n + it
 
 
 @_inner
-def _intersecting(ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb, zax, zay, zbx, zby, o):
+def _intersecting(ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb, zax, zay, zbx, zby, o, wrk):
     """Overlap (touching included): h = 0, a common point, and the penetration depth (exact, see
     :func:`_penetration`) with its direction in ``O_U``."""
     scale = ra[RADIUS] + rb[RADIUS]
-    pen, ux, uy, certified, evals = _penetration(ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb, scale)
+    pen, ux, uy, certified, evals = _penetration(ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb, scale, wrk)
     o[O_ITERS] = evals
     o[O_DIST] = 0.0
     o[O_H] = 0.0
@@ -1479,11 +1575,11 @@ def _mixed_pieces(kp, np_, rp, pp, kc, nc, rc, pc, poly_is_a, scale, lookahead, 
 
 
 @_inner
-def _pair(ka, na, ra, xa, kb, nb, rb, xb, warm, lookahead, o, la, lb, con_a, con_b, loc):
+def _pair(ka, na, ra, xa, kb, nb, rb, xb, warm, lookahead, o, la, lb, con_a, con_b, ws):
     """One pair into its output row ``o`` (NOUT), multipliers and constraint values (MAX_R each).
 
-    The computation runs in a frame translated to A's position (``loc``: a (2, 3) scratch for the two
-    local poses), so the result keeps its digits however far from the origin the pair is; witness
+    The computation runs in a frame translated to A's position (the first 6 of the scratch ``ws``, NWS
+    long: the two local poses), so the result keeps its digits however far from the origin the pair is; witness
     points are translated back at the end."""
     for k in range(NOUT):
         o[k] = 0.0
@@ -1492,6 +1588,8 @@ def _pair(ka, na, ra, xa, kb, nb, rb, xb, warm, lookahead, o, la, lb, con_a, con
         con_b[k] = 0.0
     ox = xa[0]
     oy = xa[1]
+    loc = ws[:6].reshape((_i8(2), _i8(3)))
+    wrk = ws[6:]
     loc[0, 0] = 0.0
     loc[0, 1] = 0.0
     loc[0, 2] = xa[2]
@@ -1506,13 +1604,13 @@ def _pair(ka, na, ra, xa, kb, nb, rb, xb, warm, lookahead, o, la, lb, con_a, con
     sb = np.sin(pb[2])
     scale = ra[RADIUS] + rb[RADIUS]
     if ka == KIND_POLYGON and kb == KIND_POLYGON:
-        _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, lb)
+        _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, lb, wrk)
         _constraints(ka, na, ra, pa[0], pa[1], ca, sa, o[O_PA], o[O_PA + 1], con_a)
         _constraints(kb, nb, rb, pb[0], pb[1], cb, sb, o[O_PB], o[O_PB + 1], con_b)
     else:
         inter, zax, zay, zbx, zby = _convex_pair(ka, na, ra, pa, kb, nb, rb, pb, scale, warm, o, la, lb, con_a, con_b)
         if inter:
-            _intersecting(ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb, zax, zay, zbx, zby, o)
+            _intersecting(ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb, zax, zay, zbx, zby, o, wrk)
             for k in range(MAX_R):
                 la[k] = 0.0
                 lb[k] = 0.0
@@ -1541,12 +1639,12 @@ def batch_distance(kinds, counts, rows, poses, pairs, warm, lookahead, out, lam_
 
     out (P, NOUT) float, lam_*/con_* (P, MAX_R): multipliers and constraint values at z*.
     """
-    loc = np.empty((_i8(2), _i8(3)))
+    ws = np.empty(_i8(NWS))
     for q in range(pairs.shape[0]):
         i = pairs[q, 0]
         j = pairs[q, 1]
         _pair(kinds[i], counts[i], rows[i], poses[i], kinds[j], counts[j], rows[j], poses[j], warm[q], lookahead,
-              out[q], lam_a[q], lam_b[q], con_a[q], con_b[q], loc)
+              out[q], lam_a[q], lam_b[q], con_a[q], con_b[q], ws)
 
 
 COORD_MAX = 1e9  # m: the supported |px|, |py| (convex_nav.geometry.COORD_MAX)
@@ -1565,7 +1663,7 @@ def _check_pose(x):
 
 
 # the flat buffer of the single-pair entry point: the output row, multipliers a, b, constraint values
-# a, b, the two counts, and the scratch of the call (warm start, local poses)
+# a, b, the two counts, and the scratch of the call (warm start, NWS for _pair)
 B_LA = NOUT
 B_LB = B_LA + MAX_R
 B_CA = B_LB + MAX_R
@@ -1573,8 +1671,8 @@ B_CB = B_CA + MAX_R
 B_NA = B_CB + MAX_R
 B_NB = B_NA + 1
 B_WARM = B_NB + 1
-B_LOC = B_WARM + 2
-NBUF = B_LOC + 6
+B_WS = B_WARM + 2
+NBUF = B_WS + NWS
 
 
 @_jit(i8, A1, A1, A1, A1, f8, f8, A1)
@@ -1602,9 +1700,8 @@ def pair_distance(ra, xa, rb, xb, wx, wy, buf):
     if np.isfinite(wx) and np.isfinite(wy):  # else no warm start (as in batches)
         warm[0] = wx
         warm[1] = wy
-    loc = buf[B_LOC : B_LOC + 6].reshape((_i8(2), _i8(3)))
     _pair(ka, na, ra, xa, kb, nb, rb, xb, warm, 0.0, buf[:NOUT], buf[B_LA:B_LB], buf[B_LB:B_CA], buf[B_CA:B_CB],
-          buf[B_CB:B_NA], loc)
+          buf[B_CB:B_NA], buf[B_WS:])
     buf[B_NA] = na
     buf[B_NB] = nb
     return E_OK
