@@ -208,24 +208,24 @@ def _support_body(kind, cnt, row, bx, by):
             m = max(ax, ay)
             ax /= m
             ay /= m
-            if ip == 4:  # q = 4/3, 1/q = 3/4, e = 1/3 by roots (a general power costs several times more)
-                sq = ax * np.cbrt(ax) + ay * np.cbrt(ay)
-                r2 = np.sqrt(sq)
-                nq = r2 * np.sqrt(r2)
-                vx = a * np.cbrt(ax / nq)
-                vy = b * np.cbrt(ay / nq)
-            elif ip == 3:  # q = 3/2, 1/q = 2/3, e = 1/2
-                sq = ax * np.sqrt(ax) + ay * np.sqrt(ay)
-                c3 = np.cbrt(sq)
-                nq = c3 * c3
-                vx = a * np.sqrt(ax / nq)
-                vy = b * np.sqrt(ay / nq)
+            # with e = 1 / (p - 1) and c = |u|^e: |u|^(p / (p - 1)) = |u| c, and the support point
+            # (|u| / ||u||_q)^e = c / S^(1/p), S = |u_x| c_x + |u_y| c_y (S in [1, 2]): three powers, by
+            # roots for p = 3 and 4 (a general power costs several times more)
+            if ip == 4:
+                cx = np.cbrt(ax)
+                cy = np.cbrt(ay)
+                r = 1.0 / np.sqrt(np.sqrt(ax * cx + ay * cy))
+            elif ip == 3:
+                cx = np.sqrt(ax)
+                cy = np.sqrt(ay)
+                r = 1.0 / np.cbrt(ax * cx + ay * cy)
             else:
-                q = p / (p - 1.0)
                 e = 1.0 / (p - 1.0)
-                nq = (ax**q + ay**q) ** (1.0 / q)
-                vx = a * (ax / nq) ** e
-                vy = b * (ay / nq) ** e
+                cx = ax**e
+                cy = ay**e
+                r = (ax * cx + ay * cy) ** (-1.0 / p)
+            vx = a * (cx * r)
+            vy = b * (cy * r)
             if ux < 0:
                 vx = -vx
             if uy < 0:
