@@ -420,6 +420,8 @@ _new = object.__new__
 _set_buf = DistanceResult._buf.__set__  # type: ignore[attr-defined]
 _empty = np.empty
 _ndarray = np.ndarray
+_NBUF = K.NBUF
+_pair_distance = K.pair_distance
 
 
 def min_distance(shape_a: Shape, pose_a: ArrayLike, shape_b: Shape, pose_b: ArrayLike,
@@ -446,13 +448,13 @@ def min_distance(shape_a: Shape, pose_a: ArrayLike, shape_b: Shape, pose_b: Arra
             if d.shape != (2,):
                 raise ValueError(f"warm_start: expected a DistanceResult or a direction of shape (2,), got {d.shape}")
         wx, wy = float(d[0]), float(d[1])
-    buf = _empty(K.NBUF)
+    buf = _empty(_NBUF)
     if type(pose_a) is not _ndarray:
         pose_a = as_pose(pose_a, "pose_a")
     if type(pose_b) is not _ndarray:
         pose_b = as_pose(pose_b, "pose_b")
     try:
-        code = K.pair_distance(ra, pose_a, rb, pose_b, wx, wy, buf)
+        code = _pair_distance(ra, pose_a, rb, pose_b, wx, wy, buf)
     except TypeError:  # another dtype or dimension, strided or read-only: checked copies (C-contiguous, writable)
         pose_a = as_pose(pose_a, "pose_a")
         pose_b = as_pose(pose_b, "pose_b")
