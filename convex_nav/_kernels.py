@@ -208,24 +208,26 @@ def _support_body(kind, cnt, row, bx, by):
             m = max(ax, ay)
             ax /= m
             ay /= m
-            # with e = 1 / (p - 1) and c = |u|^e: |u|^(p / (p - 1)) = |u| c, and the support point
-            # (|u| / ||u||_q)^e = c / S^(1/p), S = |u_x| c_x + |u_y| c_y (S in [1, 2]): three powers, by
-            # roots for p = 3 and 4 (a general power costs several times more)
-            if ip == 4:
-                cx = np.cbrt(ax)
-                cy = np.cbrt(ay)
-                r = 1.0 / np.sqrt(np.sqrt(ax * cx + ay * cy))
-            elif ip == 3:
-                cx = np.sqrt(ax)
-                cy = np.sqrt(ay)
-                r = 1.0 / np.cbrt(ax * cx + ay * cy)
+            if ip == 4 or ip == 3:
+                # with e = 1 / (p - 1) and c = |u|^e: |u|^(p / (p - 1)) = |u| c, and the support point
+                # (|u| / ||u||_q)^e = c / S^(1/p), S = |u_x| c_x + |u_y| c_y (S in [1, 2]): by roots, where a
+                # general power costs several times more
+                if ip == 4:
+                    cx = np.cbrt(ax)
+                    cy = np.cbrt(ay)
+                    r = 1.0 / np.sqrt(np.sqrt(ax * cx + ay * cy))
+                else:
+                    cx = np.sqrt(ax)
+                    cy = np.sqrt(ay)
+                    r = 1.0 / np.cbrt(ax * cx + ay * cy)
+                vx = a * (cx * r)
+                vy = b * (cy * r)
             else:
+                q = p / (p - 1.0)
                 e = 1.0 / (p - 1.0)
-                cx = ax**e
-                cy = ay**e
-                r = (ax * cx + ay * cy) ** (-1.0 / p)
-            vx = a * (cx * r)
-            vy = b * (cy * r)
+                nq = (ax**q + ay**q) ** (1.0 / q)
+                vx = a * (ax / nq) ** e
+                vy = b * (ay / nq) ** e
             if ux < 0:
                 vx = -vx
             if uy < 0:

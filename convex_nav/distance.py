@@ -14,8 +14,9 @@ For every pair class the result carries:
 * the index sets (20a), (20b), (22) through :meth:`DistanceResult.active`,
   :meth:`DistanceResult.strictly_active`, :meth:`DistanceResult.almost_active`;
 * overlap: ``intersecting`` True (touching counts: the sets are closed), ``h = 0``, multipliers zero, a
-  common point, and ``penetration``: the minimum translation distance (exact for polygon pairs; otherwise
-  every local maximum of the separation among 64 sampled directions, polished by golden section);
+  common point, and ``penetration``: the minimum translation distance (exact: polygon pairs by separating
+  axes; otherwise a certified branch and bound over directions, then a polygon edge normal where the
+  overlap has its kink minimum, or Newton's method);
 * ``grad_h_a``, ``grad_h_b``: the pose gradients of h per witness pair from the envelope (sensitivity)
   theorem, ``grad_x h = sum_k lambda*_k grad_x A_k(x, z*)`` (see ``../shared/notes/pose-derivatives.md``).
   Since ``sum_k lambda_k grad_z A_k(z_a) = 2 (z_b - z_a)`` and ``grad_p A_k = -grad_z A_k``,
