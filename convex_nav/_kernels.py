@@ -39,6 +39,8 @@ from convex_nav._layout import (
     DI_NS,
     DI_OWNER,
     DI_R,
+    COUNT_AT,
+    KIND_AT,
     KIND_DISCS,
     KIND_POLYGON,
     MAX_R,
@@ -128,6 +130,14 @@ STATUS_MAXITER = 1
 
 _INF = np.inf
 _NDIR = 96  # directions the penetration search may sample
+
+# scratch of one pair (the entry points hand it down, so that no kernel allocates per pair): the two local
+# poses, then _poly_poly's world polygons and nearest pairs (floats) and index lists (int64 in the same
+# memory), or _penetration's directions
+WS_POLY_F = 10 * MAX_R + 5 * MAX_PIECES  # vertices, normals, offsets of two polygons; nearest pairs
+WS_POLY = WS_POLY_F + 2 * MAX_R + 4  # + candidate vertices and edges, support faces
+WS_PEN = 7 * _NDIR
+NWS = 6 + max(WS_POLY, WS_PEN)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -233,11 +243,26 @@ def _support_body(kind, cnt, row, bx, by):
             m = max(ax, ay)
             ax /= m
             ay /= m
-            q = p / (p - 1.0)
-            e = 1.0 / (p - 1.0)
-            nq = (ax**q + ay**q) ** (1.0 / q)
-            vx = a * (ax / nq) ** e
-            vy = b * (ay / nq) ** e
+            if ip == 4 or ip == 3:
+                # with e = 1 / (p - 1) and c = |u|^e: |u|^(p / (p - 1)) = |u| c, and the support point
+                # (|u| / ||u||_q)^e = c / S^(1/p), S = |u_x| c_x + |u_y| c_y (S in [1, 2]): by roots, where a
+                # general power costs several times more
+                if ip == 4:
+                    cx = np.cbrt(ax)
+                    cy = np.cbrt(ay)
+                    r = 1.0 / np.sqrt(np.sqrt(ax * cx + ay * cy))
+                else:
+                    cx = np.sqrt(ax)
+                    cy = np.sqrt(ay)
+                    r = 1.0 / np.cbrt(ax * cx + ay * cy)
+                vx = a * (cx * r)
+                vy = b * (cy * r)
+            else:
+                q = p / (p - 1.0)
+                e = 1.0 / (p - 1.0)
+                nq = (ax**q + ay**q) ** (1.0 / q)
+                vx = a * (ax / nq) ** e
+                vy = b * (ay / nq) ** e
             if ux < 0:
                 vx = -vx
             if uy < 0:
@@ -283,17 +308,23 @@ def _eval(psi, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb):
 # 1-D optimisation over the direction angle
 # --------------------------------------------------------------------------------------------------
 @_inner
-def _refine(psi0, step0, scale, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb):
+def _refine(psi0, step0, scale, pre, f0, g0, rho0, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb):
     """Root of f'(psi) (a local maximum of f) near psi0 by bracketing + safeguarded Newton.
 
-    Returns (psi_lo, psi_hi, psi_best, iterations, converged). At a kink of f (polygon edge) the
-    bracket collapses on it with f' changing sign.
+    ``pre``: (f0, g0, rho0) are the caller's :func:`_eval` at psi0 (else evaluated here). Returns
+    (psi_lo, psi_hi, psi_best, iterations, converged, have, f, g, rho, ax, ay, bx, by, fa, fb): with
+    ``have`` the rest is :func:`_eval` at psi_best (else the caller evaluates it). At a kink of f (polygon
+    edge) the bracket collapses on it with f' changing sign.
     """
-    f0, g0, rho0, _, _, _, _, _, _ = _eval(psi0, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
+    if not pre:
+        f0, g0, rho0, _, _, _, _, _, _ = _eval(psi0, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
     gtol = 1e-15 * scale
     iters = 0
+    hb = False
+    bf = bg = brho = bax = bay = bbx = bby = 0.0
+    bfa = bfb = np.int64(0)
     if abs(g0) <= gtol:
-        return psi0, psi0, psi0, iters, True
+        return psi0, psi0, psi0, iters, True, hb, bf, bg, brho, bax, bay, bbx, bby, bfa, bfb
     sgn = 1.0 if g0 > 0 else -1.0
     # size the bracket search by a Newton step (1.5 x, so that it usually lands past the root) unless
     # that step is long (near a flat side the curvature term is small and Newton overshoots wildly)
@@ -305,17 +336,19 @@ def _refine(psi0, step0, scale, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb):
             step = max(nstep * 1.5, 1e-14)
     x0 = psi0
     x1 = psi0
-    g1 = g0
+    f1, g1, rho1 = f0, g0, rho0
+    fx0, gx0, rhox0 = f0, g0, rho0  # the evaluation at x0
     for _ in range(80):
         iters += 1
         x1 = x0 + sgn * step
-        _, g1, _, _, _, _, _, _, _ = _eval(x1, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
+        f1, g1, rho1, _, _, _, _, _, _ = _eval(x1, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
         if g1 == 0.0 or (g1 > 0) != (g0 > 0):
             break
         x0 = x1
+        fx0, gx0, rhox0 = f1, g1, rho1
         step = min(2.0 * step, 0.5)
     if g1 == 0.0:
-        return x1, x1, x1, iters, True
+        return x1, x1, x1, iters, True, hb, bf, bg, brho, bax, bay, bbx, bby, bfa, bfb
     if sgn > 0:
         lo, hi = x0, x1
     else:
@@ -324,14 +357,26 @@ def _refine(psi0, step0, scale, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb):
     best = x0
     gbest = abs(g0) if x0 == psi0 else _INF
     x = 0.5 * (lo + hi)
+    # start at the Newton step from the bracket's end with the smaller |f'| when it lands inside, else
+    # at the middle
+    if abs(g1) < abs(gx0):
+        xe, fe, ge, rhoe = x1, f1, g1, rho1
+    else:
+        xe, fe, ge, rhoe = x0, fx0, gx0, rhox0
+    den = rhoe + fe
+    if den > 0 and den < _INF:
+        cand = xe + ge / den
+        if cand > lo and cand < hi:
+            x = cand
     converged = False
     width_old = hi - lo
     for _ in range(200):
         iters += 1
-        f, g, rho, _, _, _, _, _, _ = _eval(x, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
+        f, g, rho, ax, ay, bx, by, fa, fb = _eval(x, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
         if abs(g) < gbest:
             gbest = abs(g)
             best = x
+            hb, bf, bg, brho, bax, bay, bbx, bby, bfa, bfb = True, f, g, rho, ax, ay, bx, by, fa, fb
         if abs(g) <= gtol:
             converged = True
             break
@@ -356,7 +401,7 @@ def _refine(psi0, step0, scale, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb):
         if xn == x:
             xn = 0.5 * (lo + hi)
         x = xn
-    return lo, hi, best, iters, converged
+    return lo, hi, best, iters, converged, hb, bf, bg, brho, bax, bay, bbx, bby, bfa, bfb
 
 
 # --------------------------------------------------------------------------------------------------
@@ -767,13 +812,27 @@ def _poly_lambda(n, V, N, OFF, zx, zy, edge, tol, tx, ty, out):
 
 
 @_inner
-def _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, lb):
-    VA = np.empty((na, _i8(2)))
-    NA = np.empty((na, _i8(2)))
-    OA = np.empty(na)
-    VB = np.empty((nb, _i8(2)))
-    NB = np.empty((nb, _i8(2)))
-    OB = np.empty(nb)
+def _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, lb, wrk):
+    # scratch (``wrk``, WS_POLY long): the world vertices, normals and offsets of both polygons and the
+    # nearest vertex-edge pairs (floats); the candidate index lists and the support faces (integers)
+    nab = na + nb
+    Wf = wrk
+    VA = Wf[: 2 * na].reshape((na, _i8(2)))
+    NA = Wf[2 * na : 4 * na].reshape((na, _i8(2)))
+    OA = Wf[4 * na : 5 * na]
+    b0 = 5 * na
+    VB = Wf[b0 : b0 + 2 * nb].reshape((nb, _i8(2)))
+    NB = Wf[b0 + 2 * nb : b0 + 4 * nb].reshape((nb, _i8(2)))
+    OB = Wf[b0 + 4 * nb : b0 + 5 * nb]
+    b1 = 5 * nab
+    tq = Wf[b1 : b1 + MAX_PIECES]
+    tw = Wf[b1 + MAX_PIECES : b1 + 5 * MAX_PIECES].reshape((_i8(MAX_PIECES), _i8(4)))
+    m = max(na, nb)
+    Wi = wrk[WS_POLY_F : WS_POLY_F + 2 * m + 4].view(np.int64)
+    cv = Wi[:m]
+    ce = Wi[m : 2 * m]
+    fa = Wi[2 * m : 2 * m + 2]
+    fb = Wi[2 * m + 2 : 2 * m + 4]
     _world_poly(na, ra, pa[0], pa[1], ca, sa, VA, NA, OA)
     _world_poly(nb, rb, pb[0], pb[1], cb, sb, VB, NB, OB)
     # separating axis test: sep(u) = min_B u.b - max_A u.a, u from A to B
@@ -787,10 +846,6 @@ def _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, 
         la[k] = 0.0
         lb[k] = 0.0
     tol = 1e-10 * scale
-    tq = np.empty(_i8(MAX_PIECES))
-    tw = np.empty((_i8(MAX_PIECES), _i8(4)))
-    cv = np.empty(max(na, nb), np.int64)
-    ce = np.empty(max(na, nb), np.int64)
     # exact distance over vertex-edge pairs when the separating axis says apart (a distance of 0 then
     # means touching by roundoff); candidates within an upper bound: the best axis' two support vertices
     # against the other polygon's two edges at its support vertex
@@ -799,6 +854,8 @@ def _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, 
     zay = 0.0
     zbx = 0.0
     zby = 0.0
+    lim = 0.0
+    nfound = 0
     if best > 0.0:
         ia = 0
         for i in range(na):
@@ -816,7 +873,8 @@ def _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, 
             i = (ia - 1 + e + na) % na
             q, _, _ = _point_segment(VB[jb, 0], VB[jb, 1], VA[i, 0], VA[i, 1], VA[(i + 1) % na, 0], VA[(i + 1) % na, 1])
             up = min(up, q)
-        lim = np.sqrt(up) * (1.0 + 1e-9) + 1e-12 * scale
+        # (found out to d + lookahead + tol as well: the almost-active pieces below are then the first of them)
+        lim = np.sqrt(up) * (1.0 + 1e-9) + 1e-12 * scale + tol + lookahead
         nfound = _vertex_edge_pairs(na, VA, nb, VB, bux, buy, lim, np.bool_(False), tq, tw, cv, ce)
         if nfound > 0:
             # a vertex-vertex nearest pair tied (to roundoff) with a vertex-edge pair whose foot is inside
@@ -858,7 +916,22 @@ def _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, 
         uy = buy
     # almost-active pieces: h = min over vertex-segment pairs of their squared distance, each C^1 in the
     # poses; the MAX_PIECES nearest within d + lookahead are returned with their own value and gradient
-    npc = min(_vertex_edge_pairs(na, VA, nb, VB, ux, uy, d + lookahead + tol, np.bool_(True), tq, tw, cv, ce), MAX_PIECES)
+    # the nearest pairs found above (sorted, every one within d + lookahead + tol included: the distance
+    # test above ran to at least that far) are the pieces up to that bound; else search again
+    lim_p = d + lookahead + tol
+    npc = -1
+    if lim_p <= lim:
+        npc = 0
+        lim_p2 = lim_p * lim_p
+        for t in range(min(nfound, MAX_PIECES)):
+            if tq[t] <= 0.0:
+                npc = -1
+                break
+            if tq[t] > lim_p2:
+                break
+            npc += 1
+    if npc < 0:
+        npc = min(_vertex_edge_pairs(na, VA, nb, VB, ux, uy, lim_p, np.bool_(True), tq, tw, cv, ce), MAX_PIECES)
     for t in range(npc):
         q = tq[t]
         wax, way, wbx, wby = tw[t, 0], tw[t, 1], tw[t, 2], tw[t, 3]
@@ -887,13 +960,11 @@ def _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, 
         v = ux * VB[j, 0] + uy * VB[j, 1]
         if v < bmin:
             bmin = v
-    fa = np.empty(_i8(2), np.int64)
     nfa = 0
     for i in range(na):
         if ux * VA[i, 0] + uy * VA[i, 1] >= amax - tol and nfa < 2:
             fa[nfa] = i
             nfa += 1
-    fb = np.empty(_i8(2), np.int64)
     nfb = 0
     for j in range(nb):
         if ux * VB[j, 0] + uy * VB[j, 1] <= bmin + tol and nfb < 2:
@@ -1059,47 +1130,66 @@ def _probe(U, Q, H, i, ux, uy, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb):
     H[i] = ux * (ax - bx) + uy * (ay - by)
 
 
+@_inner
+def _ccw_before(ax, ay, bx, by):
+    """Does direction a come before direction b counter-clockwise from angle 0 (angles in [0, 2 pi))?"""
+    ha = 0 if (ay > 0.0 or (ay == 0.0 and ax > 0.0)) else 1
+    hb = 0 if (by > 0.0 or (by == 0.0 and bx > 0.0)) else 1
+    if ha != hb:
+        return ha < hb
+    return ax * by - ay * bx > 0.0
+
+
 _PEN_TOL = 1e-12  # branch and bound gap (x size) before the Newton polish
 _C8 = np.cos(2.0 * np.pi * np.arange(8) / 8)
 _S8 = np.sin(2.0 * np.pi * np.arange(8) / 8)
 
 
 @_inner
-def _penetration(ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb, scale):
+def _penetration(ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb, scale, wrk):
     """Penetration depth min_u H(u), H(u) = h_A(u) + h_B(-u) (the support function of A - B, whose
     boundary the origin's nearest point lies on): (depth, u, certified).
 
     Branch and bound over directions (the 2-D EPA): arcs between sampled directions carry the lower
     bound of :func:`_arc_bound`; the arc with the least bound is split at its chord's normal (the
     bound's minimiser) until the best sampled H is within 1e-12 x the size of the least bound -- a
-    certificate of the global minimum. The best direction is then polished by the safeguarded Newton
-    iteration of :func:`_refine` on f = -H (its local maximum), which settles the last digits."""
-    U = np.empty((_i8(_NDIR), _i8(2)))
-    Q = np.empty((_i8(_NDIR), _i8(2)))
-    H = np.empty(_i8(_NDIR))
-    LB = np.empty(_i8(_NDIR))
+    certificate of the global minimum. A polygon edge normal next to the best direction where H has its
+    kink minimum (one-sided derivatives of opposite signs) is then the answer exactly; otherwise the best
+    direction is polished by the safeguarded Newton iteration of :func:`_refine` on f = -H (its local
+    maximum), which settles the last digits."""
+    # scratch (``wrk``, WS_PEN long): directions U, support points Q of A - B, H, the arcs' bounds LB and
+    # the ring order NXT (arc i runs from direction i to direction NXT[i], counter-clockwise; new directions
+    # are appended)
+    T = wrk
+    U = T[: 2 * _NDIR].reshape((_i8(_NDIR), _i8(2)))
+    Q = T[2 * _NDIR : 4 * _NDIR].reshape((_i8(_NDIR), _i8(2)))
+    H = T[4 * _NDIR : 5 * _NDIR]
+    LB = T[5 * _NDIR : 6 * _NDIR]
+    NXT = T[6 * _NDIR : 7 * _NDIR]
     n = np.int64(8)  # (np.int64: not a literal-typed index into _arc_bound)
     for i in range(n):
         _probe(U, Q, H, i, _C8[i], _S8[i], ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
+        NXT[i] = (i + 1) % n
     for i in range(n):
-        LB[i] = _arc_bound(U, Q, i, (i + 1) % n)
+        LB[i] = _arc_bound(U, Q, i, np.int64(NXT[i]))
     tol = _PEN_TOL * scale
     certified = False
     ib = np.int64(0)
+    for k in range(1, n):
+        if H[k] < H[ib]:
+            ib = k
     while True:
-        ib = np.int64(0)
         il = np.int64(0)
-        for k in range(n):
-            if H[k] < H[ib]:
-                ib = k
-            if LB[k] < LB[il]:
+        for k in range(1, n):
+            # the least bound, ties to the direction first counter-clockwise from angle 0 (as a sorted list)
+            if LB[k] < LB[il] or (LB[k] == LB[il] and _ccw_before(U[k, 0], U[k, 1], U[il, 0], U[il, 1])):
                 il = k
         if H[ib] - LB[il] <= tol:
             certified = True
             break
         if n == _NDIR:
             break
-        j = il + 1 if il + 1 < n else 0
+        j = np.int64(NXT[il])
         u1x, u1y, u2x, u2y = U[il, 0], U[il, 1], U[j, 0], U[j, 1]
         ex = Q[j, 0] - Q[il, 0]
         ey = Q[j, 1] - Q[il, 1]
@@ -1121,49 +1211,99 @@ def _penetration(ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb, scale):
             if u1x * ny - u1y * nx <= 1e-15 or nx * u2y - ny * u2x <= 1e-15:
                 LB[il] = min(H[il], H[j])  # the arc is too narrow to split: its ends decide
                 continue
-        for k in range(n, il + 1, -1):  # insert the new direction after il
-            U[k, 0], U[k, 1], Q[k, 0], Q[k, 1], H[k], LB[k] = U[k - 1, 0], U[k - 1, 1], Q[k - 1, 0], Q[k - 1, 1], H[k - 1], LB[k - 1]
+        k = n  # the new direction, between il and j
         n += 1
-        _probe(U, Q, H, il + 1, nx, ny, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
-        LB[il] = _arc_bound(U, Q, il, il + 1)
-        LB[il + 1] = _arc_bound(U, Q, il + 1, il + 2 if il + 2 < n else 0)
+        _probe(U, Q, H, k, nx, ny, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
+        NXT[k] = j
+        NXT[il] = k
+        LB[il] = _arc_bound(U, Q, il, k)
+        LB[k] = _arc_bound(U, Q, k, j)
+        if H[k] < H[ib] or (H[k] == H[ib] and _ccw_before(U[k, 0], U[k, 1], U[ib, 0], U[ib, 1])):
+            ib = k
+    ip = np.int64(0)
+    for k in range(n):
+        if np.int64(NXT[k]) == ib:
+            ip = k
     ux, uy, depth = U[ib, 0], U[ib, 1], H[ib]
-    psi0 = np.arctan2(uy, ux)
-    # the polish starts with a step of a quarter of the narrower neighbouring arc (the minimum lies
-    # within one of them)
-    step = _INF
-    for k in (ib - 1 if ib > 0 else n - 1, ib + 1 if ib + 1 < n else 0):
-        step = min(step, abs(np.arctan2(ux * U[k, 1] - uy * U[k, 0], ux * U[k, 0] + uy * U[k, 1])))
-    _, _, best, it, _ = _refine(psi0, max(0.25 * step, 1e-12), scale, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
-    f, _, _, _, _, _, _, _, _ = _eval(best, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
-    if -f < depth:
-        depth = -f
-        ux = np.cos(best)
-        uy = np.sin(best)
-    # a minimum at a kink of H (a polygon's edge normal: the overlap is least along it) is that normal
-    # exactly: probe the polygons' edge normals nearest the best direction
+    # a minimum at a kink of H (a polygon's edge normal n: the overlap is least along it) is n exactly:
+    # H'(psi) = t . q(psi) (t = u rotated by +90 degrees, q the support point of A - B), whose one-sided
+    # values at n take the edge's two ends, so t . q- <= 0 <= t . q+ (the other set's support point
+    # projects onto the edge) makes n a local minimum. Tried at the edge normal nearest the best direction
+    # when it is no worse than that direction; else the Newton polish below.
+    it = 0
+    kink = False
     for side in range(2):
         if side == 0 and ka == KIND_POLYGON:
-            _, nx, ny = _edge_toward(ka, na, ra, ca, sa, ux, uy)
+            e, nx, ny = _edge_toward(ka, na, ra, ca, sa, ux, uy)
+            row, cnt, c, s, p = ra, na, ca, sa, pa
+            qx, qy, _, _ = _support(kb, nb, rb, pb[0], pb[1], cb, sb, -nx, -ny)
+            sgn = 1.0
         elif side == 1 and kb == KIND_POLYGON:
-            _, nx, ny = _edge_toward(kb, nb, rb, cb, sb, -ux, -uy)
-            nx, ny = -nx, -ny
+            e, mx, my = _edge_toward(kb, nb, rb, cb, sb, -ux, -uy)
+            nx, ny = -mx, -my
+            row, cnt, c, s, p = rb, nb, cb, sb, pb
+            qx, qy, _, _ = _support(ka, na, ra, pa[0], pa[1], ca, sa, nx, ny)
+            sgn = -1.0
         else:
+            continue
+        e2 = (e + 1) % cnt
+        v0x = p[0] + c * row[POLY_V + 2 * e] - s * row[POLY_V + 2 * e + 1]
+        v0y = p[1] + s * row[POLY_V + 2 * e] + c * row[POLY_V + 2 * e + 1]
+        v1x = p[0] + c * row[POLY_V + 2 * e2] - s * row[POLY_V + 2 * e2 + 1]
+        v1y = p[1] + s * row[POLY_V + 2 * e2] + c * row[POLY_V + 2 * e2 + 1]
+        tx = -ny
+        ty = nx
+        # side 0: q = v - b (b = qx, qy) runs over the edge from v0 to v1; side 1: q = a - w, w from v0 to v1
+        d0 = sgn * (tx * (v0x - qx) + ty * (v0y - qy))  # H' just clockwise of n (the edge's first end)
+        d1 = sgn * (tx * (v1x - qx) + ty * (v1y - qy))  # and just counter-clockwise (its second end)
+        if not (d0 <= 0.0 and d1 >= 0.0):
             continue
         ax, ay, _, _ = _support(ka, na, ra, pa[0], pa[1], ca, sa, nx, ny)
         bx, by, _, _ = _support(kb, nb, rb, pb[0], pb[1], cb, sb, -nx, -ny)
         h = nx * (ax - bx) + ny * (ay - by)
-        if h < depth:
+        if h <= depth:
             depth, ux, uy = h, nx, ny
+            kink = True
+            break
+    if not kink:
+        psi0 = np.arctan2(uy, ux)
+        # the polish starts with a step of a quarter of the narrower neighbouring arc (the minimum lies
+        # within one of them)
+        step = _INF
+        for k in (ip, np.int64(NXT[ib])):
+            step = min(step, abs(np.arctan2(ux * U[k, 1] - uy * U[k, 0], ux * U[k, 0] + uy * U[k, 1])))
+        _, _, best, it, _, hb, f, _, _, _, _, _, _, _, _ = _refine(psi0, max(0.25 * step, 1e-12), scale, np.bool_(False),
+                                                                   0.0, 0.0, 0.0, ka, na, ra, pa, ca, sa, kb, nb, rb, pb,
+                                                                   cb, sb)
+        if not hb:
+            f, _, _, _, _, _, _, _, _ = _eval(best, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
+        if -f < depth:
+            depth = -f
+            ux = np.cos(best)
+            uy = np.sin(best)
+        # a kink next to the polished direction: the polygons' edge normals nearest it
+        for side in range(2):
+            if side == 0 and ka == KIND_POLYGON:
+                _, nx, ny = _edge_toward(ka, na, ra, ca, sa, ux, uy)
+            elif side == 1 and kb == KIND_POLYGON:
+                _, nx, ny = _edge_toward(kb, nb, rb, cb, sb, -ux, -uy)
+                nx, ny = -nx, -ny
+            else:
+                continue
+            ax, ay, _, _ = _support(ka, na, ra, pa[0], pa[1], ca, sa, nx, ny)
+            bx, by, _, _ = _support(kb, nb, rb, pb[0], pb[1], cb, sb, -nx, -ny)
+            h = nx * (ax - bx) + ny * (ay - by)
+            if h < depth:
+                depth, ux, uy = h, nx, ny
     return max(depth, 0.0), ux, uy, certified, n + it
 
 
 @_inner
-def _intersecting(ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb, zax, zay, zbx, zby, o):
+def _intersecting(ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb, zax, zay, zbx, zby, o, wrk):
     """Overlap (touching included): h = 0, a common point, and the penetration depth (exact, see
     :func:`_penetration`) with its direction in ``O_U``."""
     scale = ra[RADIUS] + rb[RADIUS]
-    pen, ux, uy, certified, evals = _penetration(ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb, scale)
+    pen, ux, uy, certified, evals = _penetration(ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb, scale, wrk)
     o[O_ITERS] = evals
     o[O_DIST] = 0.0
     o[O_H] = 0.0
@@ -1194,9 +1334,10 @@ def _convex_pair(ka, na, ra, pa, kb, nb, rb, pb, scale, warm, o, la, lb, ca_, cb
     # starting direction: warm start, else the centre line
     psi0 = 0.0
     have = False
+    f0 = g0 = rho0 = 0.0
     if np.isfinite(warm[0]) and np.isfinite(warm[1]) and (warm[0] != 0.0 or warm[1] != 0.0):
         psi0 = np.arctan2(warm[1], warm[0])
-        f0, _, _, _, _, _, _, _, _ = _eval(psi0, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
+        f0, g0, rho0, _, _, _, _, _, _ = _eval(psi0, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
         have = f0 > 0
     step0 = 1e-3
     if not have:
@@ -1204,11 +1345,12 @@ def _convex_pair(ka, na, ra, pa, kb, nb, rb, pb, scale, warm, o, la, lb, ca_, cb
         dy = pb[1] - pa[1]
         if dx != 0.0 or dy != 0.0:
             psi0 = np.arctan2(dy, dx)
-            f0, _, _, _, _, _, _, _, _ = _eval(psi0, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
+            f0, g0, rho0, _, _, _, _, _, _ = _eval(psi0, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
             have = f0 > 0
         step0 = 0.05
     iters = 0
     status = 0
+    pre = have  # f0, g0, rho0 are the evaluation at psi0
     if not have:
         d0x = pb[0] - pa[0]
         d0y = pb[1] - pa[1]
@@ -1230,10 +1372,13 @@ def _convex_pair(ka, na, ra, pa, kb, nb, rb, pb, scale, warm, o, la, lb, ca_, cb
         kink, psi_k = _kink_certificate(psi0, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
     if kink:
         lo, hi, best, it, conv = psi_k - KINK_DPSI, psi_k + KINK_DPSI, psi_k, 1, True
+        hb = False
     else:
-        lo, hi, best, it, conv = _refine(psi0, step0, scale, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
+        lo, hi, best, it, conv, hb, f, g, rho, ax, ay, bx, by, fa, fb = _refine(
+            psi0, step0, scale, pre, f0, g0, rho0, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
     iters += it
-    f, g, rho, ax, ay, bx, by, fa, fb = _eval(best, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
+    if not hb:
+        f, g, rho, ax, ay, bx, by, fa, fb = _eval(best, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb)
     edge_a = -1
     edge_b = -1
     # a polygon edge kink: the optimum direction is that edge's normal, exactly
@@ -1467,11 +1612,11 @@ def _mixed_pieces(kp, np_, rp, pp, kc, nc, rc, pc, poly_is_a, scale, lookahead, 
 
 
 @_inlined
-def _pair(ka, na, ra, xa, kb, nb, rb, xb, warm, lookahead, o, la, lb, con_a, con_b, loc):
+def _pair(ka, na, ra, xa, kb, nb, rb, xb, warm, lookahead, o, la, lb, con_a, con_b, ws):
     """One pair into its output row ``o`` (NOUT), multipliers and constraint values (MAX_R each).
 
-    The computation runs in a frame translated to A's position (``loc``: a (2, 3) scratch for the two
-    local poses), so the result keeps its digits however far from the origin the pair is; witness
+    The computation runs in a frame translated to A's position (the first 6 of the scratch ``ws``, NWS
+    long: the two local poses), so the result keeps its digits however far from the origin the pair is; witness
     points are translated back at the end."""
     for k in range(NOUT):
         o[k] = 0.0
@@ -1480,27 +1625,28 @@ def _pair(ka, na, ra, xa, kb, nb, rb, xb, warm, lookahead, o, la, lb, con_a, con
         con_b[k] = 0.0
     ox = xa[0]
     oy = xa[1]
-    loc[0, 0] = 0.0
-    loc[0, 1] = 0.0
-    loc[0, 2] = xa[2]
-    loc[1, 0] = xb[0] - ox
-    loc[1, 1] = xb[1] - oy
-    loc[1, 2] = xb[2]
-    pa = loc[0]
-    pb = loc[1]
+    pa = ws[:3]
+    pb = ws[3:6]
+    wrk = ws[6:]
+    pa[0] = 0.0
+    pa[1] = 0.0
+    pa[2] = xa[2]
+    pb[0] = xb[0] - ox
+    pb[1] = xb[1] - oy
+    pb[2] = xb[2]
     ca = np.cos(pa[2])
     sa = np.sin(pa[2])
     cb = np.cos(pb[2])
     sb = np.sin(pb[2])
     scale = ra[RADIUS] + rb[RADIUS]
     if ka == KIND_POLYGON and kb == KIND_POLYGON:
-        _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, lb)
+        _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, lb, wrk)
         _constraints(ka, na, ra, pa[0], pa[1], ca, sa, o[O_PA], o[O_PA + 1], con_a)
         _constraints(kb, nb, rb, pb[0], pb[1], cb, sb, o[O_PB], o[O_PB + 1], con_b)
     else:
         inter, zax, zay, zbx, zby = _convex_pair(ka, na, ra, pa, kb, nb, rb, pb, scale, warm, o, la, lb, con_a, con_b)
         if inter:
-            _intersecting(ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb, zax, zay, zbx, zby, o)
+            _intersecting(ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb, zax, zay, zbx, zby, o, wrk)
             for k in range(MAX_R):
                 la[k] = 0.0
                 lb[k] = 0.0
@@ -1529,18 +1675,18 @@ def batch_distance(kinds, counts, rows, poses, pairs, warm, lookahead, out, lam_
 
     out (P, NOUT) float, lam_*/con_* (P, MAX_R): multipliers and constraint values at z*.
     """
-    loc = np.empty((_i8(2), _i8(3)))
+    ws = np.empty(_i8(NWS))
     for q in range(pairs.shape[0]):
         i = pairs[q, 0]
         j = pairs[q, 1]
         _pair(kinds[i], counts[i], rows[i], poses[i], kinds[j], counts[j], rows[j], poses[j], warm[q], lookahead,
-              out[q], lam_a[q], lam_b[q], con_a[q], con_b[q], loc)
+              out[q], lam_a[q], lam_b[q], con_a[q], con_b[q], ws)
 
 
 COORD_MAX = 1e9  # m: the supported |px|, |py| (convex_nav.geometry.COORD_MAX)
 
 # error codes of the checking entry points (the Python side turns them into ValueErrors)
-E_OK, E_POSE_NAN, E_POSE_RANGE, E_PAIR_RANGE, E_PAIR_SELF = 0, 1, 2, 3, 4
+E_OK, E_POSE_NAN, E_POSE_RANGE, E_PAIR_RANGE, E_PAIR_SELF, E_POSE_SHAPE = 0, 1, 2, 3, 4, 5
 
 
 @_inner
@@ -1552,23 +1698,48 @@ def _check_pose(x):
     return E_OK
 
 
-@_lazy_jit(i8, *SHAPE, A1, *SHAPE, A1, f8, f8, f8, A2)
-def pair_distance(ka, na, ra, xa, kb, nb, rb, xb, wx, wy, lookahead, buf):
+# the flat buffer of the single-pair entry point: the output row, multipliers a, b, constraint values
+# a, b, the two counts, and the scratch of the call (warm start, NWS for _pair)
+B_LA = NOUT
+B_LB = B_LA + MAX_R
+B_CA = B_LB + MAX_R
+B_CB = B_CA + MAX_R
+B_NA = B_CB + MAX_R
+B_NB = B_NA + 1
+B_WARM = B_NB + 1
+B_WS = B_WARM + 2
+NBUF = B_WS + NWS
+
+
+@_lazy_jit(i8, A1, A1, A1, A1, f8, f8, A1)
+def pair_distance(ra, xa, rb, xb, wx, wy, buf):
     """One pair, checked: returns 0, or ``10 * which + code`` (which: 1 pose_a, 2 pose_b; code E_*)
-    without computing. A non-finite warm start (wx, wy) is ignored. ``buf`` (5, NOUT): rows out,
-    multipliers a, b, constraints a, b (the first MAX_R columns)."""
+    without computing. The shapes are their packed rows (kind and count in columns KIND_AT, COUNT_AT).
+    A non-finite warm start (wx, wy) is ignored. ``buf`` (NBUF,): see B_* (the output row first)."""
+    if xa.shape[0] != 3:
+        return 10 + E_POSE_SHAPE
     e = _check_pose(xa)
     if e != E_OK:
         return 10 + e
+    if xb.shape[0] != 3:
+        return 20 + E_POSE_SHAPE
     e = _check_pose(xb)
     if e != E_OK:
         return 20 + e
-    warm = np.zeros(_i8(2))
+    ka = np.int64(ra[KIND_AT])
+    na = np.int64(ra[COUNT_AT])
+    kb = np.int64(rb[KIND_AT])
+    nb = np.int64(rb[COUNT_AT])
+    warm = buf[B_WARM : B_WARM + 2]
+    warm[0] = 0.0
+    warm[1] = 0.0
     if np.isfinite(wx) and np.isfinite(wy):  # else no warm start (as in batches)
         warm[0] = wx
         warm[1] = wy
-    loc = np.empty((_i8(2), _i8(3)))
-    _pair(ka, na, ra, xa, kb, nb, rb, xb, warm, lookahead, buf[0], buf[1], buf[2], buf[3], buf[4], loc)
+    _pair(ka, na, ra, xa, kb, nb, rb, xb, warm, 0.0, buf[:NOUT], buf[B_LA:B_LB], buf[B_LB:B_CA], buf[B_CA:B_CB],
+          buf[B_CB:B_NA], buf[B_WS:])
+    buf[B_NA] = na
+    buf[B_NB] = nb
     return E_OK
 
 
