@@ -23,7 +23,7 @@ from conftest import (
     strictly_convex_shapes,
     superellipses,
 )
-from hypothesis import assume, given, settings
+from hypothesis import assume, example, given, settings
 from hypothesis import strategies as st
 
 from benchmarks import _reference as ref
@@ -552,7 +552,21 @@ def _edge_distance(S, xs, w0, w1) -> float:
     return min(_point_distance(S, xs, w0), _point_distance(S, xs, w1))
 
 
+# found by a local hypothesis run: edge 6's distance switches between the edge's interior and its end point
+# within 1e-4 (x L) of the pose, so the larger steps' difference quotient is off by 1.3e-4 (ours agrees with
+# the 1e-5 step's to 1e-11)
+_KINK = (DiscIntersection(np.array([[-0.3939231, -0.06945927], [0.25711504, -0.30641778], [0.54723223, 1.50350819]]),
+                          np.array([1.4, 1.1, 2.5])),
+         ConvexPolygon(np.array([[-1.15153198e-01, -5.98243975e-01], [4.72533835e-02, -5.57099814e-01],
+                                 [2.04004587e-01, -3.22431892e-01], [2.56295661e-01, 3.35905122e-05],
+                                 [1.10749785e-01, 4.95652819e-01], [-9.19585742e-02, 6.01225476e-01],
+                                 [-3.86755981e-01, 2.43635291e-01], [-4.15476253e-01, 9.16304855e-03]])),
+         (np.array([-2.70160116, 0.1333528, -3.08663394]), np.array([1.88975239e-03, 0.0, 3.05680201e+00])),
+         False, 1.5)
+
+
 @given(strictly_convex_shapes(), convex_polygons(), _pair_poses(), st.booleans(), st.sampled_from([0.2, 0.5, 1.5]))
+@example(*_KINK)
 @settings(max_examples=40, deadline=None)
 def test_mixed_pieces_are_the_edges_within_the_lookahead(S, P, xs, swap, la):
     """The pieces of a polygon / strictly convex pair are exactly the polygon's edges whose distance to
@@ -596,6 +610,10 @@ def test_mixed_pieces_are_the_edges_within_the_lookahead(S, P, xs, swap, la):
 
     for row in got:
         e = min(inside[:k], key=lambda t: abs(t[0] - math.sqrt(row[0])))[1]
-        fd = np.array([(4 * central(e, c, 1e-4 * L) - central(e, c, 2e-4 * L)) / 3 for c in range(6)])
         scale = 2 * max(d, 1e-3 * L) * max(1.0, L)
-        np.testing.assert_allclose(row[1:7], fd, atol=1e-5 * scale)
+        # the extrapolated difference at steps 2e-4 / 1e-4, or -- where the edge's distance switches
+        # between the edge's interior and an end point within those steps -- at 2e-5 / 1e-5 (x L)
+        for c in range(6):
+            fds = [(4 * central(e, c, h * L) - central(e, c, 2 * h * L)) / 3 for h in (1e-4, 1e-5)]
+            err = min(abs(row[1 + c] - fd) for fd in fds)
+            assert err <= 1e-5 * scale, (e, c, row[1 + c], fds)
