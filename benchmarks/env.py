@@ -189,9 +189,14 @@ def _steps_s(env: Any, seed: int, actions: list[dict[str, Any]]) -> float:
     return (time.perf_counter() - t0) / len(actions)
 
 
-def _certify_s(tr: dict[str, Any], raw: ConvexNavEnv, seed: int) -> float:
+def _fresh_filter(tr: dict[str, Any], raw: ConvexNavEnv, seed: int) -> Any:
+    """``raw`` reset with ``seed`` and a new filter for it, as the wrapper's after reset."""
     raw.reset(seed=seed)
-    filt = tr["env"].filter_for(raw.world, tr["env"]._config)  # fresh, as the wrapper's after reset
+    return tr["env"].filter_for(raw.world, tr["env"]._config)
+
+
+def _certify_s(tr: dict[str, Any], raw: ConvexNavEnv, seed: int) -> float:
+    filt = _fresh_filter(tr, raw, seed)
     t0 = time.perf_counter()
     for X, U in tr["states"]:
         filt.certify(X, U)
@@ -201,8 +206,7 @@ def _certify_s(tr: dict[str, Any], raw: ConvexNavEnv, seed: int) -> float:
 def _raw_and_certify_s(tr: dict[str, Any], raw: ConvexNavEnv, seed: int) -> float:
     """One loop over the episode that per step certifies the recorded state (a fresh filter) and steps the raw
     env with the recorded safe action: the two in the order and cache state the wrapper runs them in."""
-    raw.reset(seed=seed)
-    filt = tr["env"].filter_for(raw.world, tr["env"]._config)
+    filt = _fresh_filter(tr, raw, seed)
     t0 = time.perf_counter()
     for (X, U), a in zip(tr["states"], tr["applied"]):
         filt.certify(X, U)

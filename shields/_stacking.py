@@ -63,28 +63,9 @@ def correction_rows(a, b, corr, moved, tol):  # type: ignore[no-untyped-def]
 
 @njit(cache=True)
 def finish(u, u_nom, rows, cols, u_safe, corr, moved, tol):  # type: ignore[no-untyped-def]
-    """One world's :func:`unstack` of the safe inputs ``u`` (n_u,) into ``u_safe`` (n, m_max) and, per agent,
-    :func:`correction_rows` of the padded nominal ``u_nom`` against them (the padding adds zeros: the same
-    numbers as the two padded arrays give)."""
-    u_safe[:] = 0.0
-    n = u_safe.shape[0]
-    sq = np.zeros(n)
-    big = np.zeros(n)
-    for k in range(u.shape[0]):
-        i = rows[k]
-        u_safe[i, cols[k]] = u[k]
-        d = u[k] - u_nom[k]
-        sq[i] += d * d
-        big[i] = max(big[i], abs(d))
-    for i in range(n):
-        if sq[i] < 1e300:
-            c = math.sqrt(sq[i])
-        else:
-            s = 0.0
-            for k in range(u.shape[0]):
-                if rows[k] == i:
-                    t = (u[k] - u_nom[k]) / big[i]
-                    s += t * t
-            c = big[i] * math.sqrt(s)
-        corr[i] = c
-        moved[i] = c > tol
+    """One world's :func:`unstack` of the safe inputs ``u`` (n_u,) into ``u_safe`` (n, m_max) and
+    :func:`correction_rows` of the padded nominal ``u_nom`` (n_u,) against them, in one call."""
+    unstack(u.reshape(1, -1), rows, cols, u_safe)
+    nom = np.empty_like(u_safe)
+    unstack(u_nom.reshape(1, -1), rows, cols, nom)
+    correction_rows(nom, u_safe, corr, moved, tol)

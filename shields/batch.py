@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from shields._stacking import stack, unstack
 from shields.ncbf import NCBFFilter, correction, fill_drift_and_input
 
 Array = NDArray[np.float64]
@@ -187,7 +188,8 @@ class FilterBatch:
         B, n = len(self.filters), ref.n
         for f in self.filters:
             f.steps += 1
-        u_nom = np.clip(U[:, ref._mask], *ref._u_sat)  # NCBFFilter._stack, every world
+        u_nom = np.empty((B, ref.n_u))  # NCBFFilter._stack, every world
+        stack(np.ascontiguousarray(U).reshape(-1, U.shape[-1]), ref._rows, ref._cols, *ref._u_sat, u_nom)
         fill_drift_and_input(ref._pose_groups, X, self._F, self._G)
         steps = ref.formulation.step_batch(self, X, self._F, self._G)
         t1 = time.perf_counter() if timed else 0.0
@@ -205,10 +207,10 @@ class FilterBatch:
             num_rows[w] = st.blocks.C.shape[0]
             if h is not None:
                 held[w], fallback[w] = h, True
-        u_safe = np.zeros(U.shape)
-        u_safe[:, ref._mask] = u
-        U_sat = np.zeros(U.shape)
-        U_sat[:, ref._mask] = u_nom
+        u_safe = np.empty(U.shape)
+        unstack(u, ref._rows, ref._cols, u_safe.reshape(-1, U.shape[-1]))
+        U_sat = np.empty(U.shape)
+        unstack(u_nom, ref._rows, ref._cols, U_sat.reshape(-1, U.shape[-1]))
         corr, intervened = correction(U_sat, u_safe)
         timings = None
         if timed:

@@ -84,12 +84,12 @@ def _real(value: Any, name: str, *, low: float = 0.0, strict: bool = True, none:
 
 def fill_drift_and_input(pose_groups: Sequence[tuple[Any, Any]], X: Array, F: Array, G: Array) -> None:
     """f and g of the pose-dependent models at the poses ``X`` (..., n, 3) into ``F`` (..., n, 3) and ``G``
-    (..., n, 3, m_max), one call per model over every leading axis (worlds of a :class:`shields.batch.FilterBatch`)."""
+    (..., n, 3, m_max), one call per model over every leading axis (worlds of a :class:`shields.batch.FilterBatch`);
+    ``pose_groups``: (model, int64 agent indices)."""
     for d, ix in pose_groups:
         if d.closed_form >= 0 and G.flags.c_contiguous:  # drift-free (f = 0: F keeps its zeros), g compiled
-            n = X.shape[-2]
-            agents = np.arange(n)[ix]
-            input_rows(d.closed_form, np.ascontiguousarray(X).reshape(-1, 3), agents, n, G.reshape(-1, 3, G.shape[-1]))
+            input_rows(d.closed_form, np.ascontiguousarray(X).reshape(-1, 3), ix, X.shape[-2],
+                       G.reshape(-1, 3, G.shape[-1]))
             continue
         x = X[..., ix, :]
         flat = x.reshape(-1, 3)
@@ -316,7 +316,8 @@ class NCBFFilter:
             if d.pose_independent:
                 self._F[ix] = d.f_batch(origin[ix])
                 self._G[ix, :, : d.input_dim] = d.g_batch(origin[ix])
-        self._pose_groups = [(d, ix) for d, ix in self._groups if not d.pose_independent]
+        agent_ix = np.arange(n, dtype=np.int64)
+        self._pose_groups = [(d, agent_ix[ix]) for d, ix in self._groups if not d.pose_independent]
 
     # ------------------------------------------------------------------------------------------
     def __getstate__(self) -> dict[str, Any]:
