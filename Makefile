@@ -38,7 +38,8 @@ bench: $(VENV)/.installed
 
 # The oldest and newest PettingZoo / Gymnasium (and numba / numpy) the pins in pyproject.toml allow, each
 # in its own small venv, through the PettingZoo API tests and the registration tests (not the whole suite;
-# PettingZoo 1.24 has no environment registry, so the oldest job skips the test that uses one).
+# PettingZoo 1.24 has no environment registry, so the oldest job skips the test that uses one; mpe2 is not
+# installed in these venvs, so both skip the mpe2-names test, which the main suite runs).
 COMPAT_OLDEST := pettingzoo==1.24.3 gymnasium==1.0.0 numba==0.60.0 numpy==1.26.4
 COMPAT_NEWEST := pettingzoo==1.28.0 gymnasium==1.4.0
 COMPAT_TESTS := tests/test_env.py tests/test_shield_env.py tests/test_packaging.py
