@@ -3,7 +3,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 PYTHON ?= python3
 
-.PHONY: demo test bench install warm compat clean
+.PHONY: demo test bench install build warm compat clean
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -12,21 +12,25 @@ $(VENV)/.installed: pyproject.toml
 	# pull a multi-GB CUDA build)
 	$(PY) -m pip install -q torch==2.13.0
 	$(PY) -m pip install -q -e ".[dev,render,train,rllib,torchrl]"
-	# compile the numba kernels into their on-disk cache now (the first shielded step of a cold cache
-	# compiles them: see README, "Cold start")
-	$(PY) -m benchmarks.cold_start --warm-only
+	# compile the kernels ahead of time into convex_nav/_compiled*.so (numba's pycc), so that a first run
+	# loads them instead of compiling for a minute (README, "Cold start"); it fills numba's cache too
+	$(PY) -m convex_nav._build
 	touch $@
 
 install: $(VENV)/.installed
 
-# re-warm the kernel cache (after editing a kernel, or with another NUMBA_CACHE_DIR)
+# rebuild the compiled kernels when a kernel module changed (else they are not used: numba compiles)
+build: $(VENV)/.installed
+	$(PY) -m convex_nav._build --if-stale
+
+# re-warm numba's kernel cache (for the JIT fallback, e.g. with another NUMBA_CACHE_DIR)
 warm: $(VENV)/.installed
 	$(PY) -m benchmarks.cold_start --warm-only
 
-demo: $(VENV)/.installed
+demo: build
 	$(PY) -m train.demo
 
-test: $(VENV)/.installed
+test: build
 	$(PY) -m pytest -q -n 2
 
 bench: $(VENV)/.installed

@@ -6,9 +6,12 @@
 Two fresh interpreters run the same script, one after the other, with ``NUMBA_CACHE_DIR`` pointing at
 a new empty temporary directory:
 
-* ``cold``: the cache is empty, so every compiled kernel is compiled (the number a new user, a fresh CI
-  machine or a first ``make demo`` pays when the cache was not warmed at install);
-* ``warm``: the second process finds the first one's cache (the number every later run pays).
+* ``cold``: the cache is empty: with the kernels' compiled extension built (``make install`` builds it,
+  ``python -m convex_nav._build``; ``backend`` says which is used) nothing is compiled, else every kernel is
+  (the number a new user, a fresh CI machine or a first ``make demo`` pays);
+* ``warm``: the second process finds the first one's cache (the number every later run pays);
+* ``jit_cold``, ``jit_warm``: the same two with ``CONVEX_NAV_COMPILED=0`` (the extension not used: numba
+  compiles every kernel the step needs -- a machine without the extension; ``--no-jit`` skips them).
 
 Each reports ``import_s`` (``import convex_nav, shields``), ``reset_s`` (building
 ``shields.NCBFShield(convex_nav.parallel_env(scenario))`` and ``reset(seed=0)``), ``first_step_s`` (one
@@ -19,8 +22,7 @@ shield is, this measures it: the step goes through ``NCBFShield`` as a user call
 
 ``--warm-only`` runs the script once with the current cache (``NUMBA_CACHE_DIR`` or numba's default,
 next to the sources), filling it, and then also calls the distance entry points that are compiled on their
-first call (``min_distance``, a validated ``DistanceBatch.compute``): ``make install`` does this, so that a
-fresh install's first run loads instead of compiling.
+first call (``min_distance``, a validated ``DistanceBatch.compute``): for the JIT fallback (``make warm``).
 
 ``--profile`` also lists, for the cold process, each compiled function's compile time (numba's
 ``numba:compile`` events; ``self_s`` excludes the functions it compiled on the way, ``total_s``
@@ -94,15 +96,19 @@ if sys.argv[3] == "1":  # --warm-only: also the entry points compiled on first u
     shape = Ellipse(1.0, 0.5)
     min_distance(shape, np.zeros(3), shape, np.array([3.0, 0.0, 0.0]))
     DistanceBatch([shape, shape]).compute(np.array([[0.0, 0.0, 0.0], [3.0, 0.0, 0.0]]), np.array([[0, 1]]))
-print(json.dumps({"import_s": t1 - t0, "reset_s": t2 - t1, "first_step_s": t3 - t2, "total_s": t3 - t0,
+from convex_nav._jit import kernel_backend
+
+print(json.dumps({"backend": kernel_backend(), "import_s": t1 - t0, "reset_s": t2 - t1, "first_step_s": t3 - t2, "total_s": t3 - t0,
                   "import_cpu_s": c1 - c0, "reset_cpu_s": c2 - c1, "first_step_cpu_s": c3 - c2, "cpu_s": c3 - c0,
                   "compiled": rec}))
 """
 
 
 def _run(cache_dir: str | None, scenario: str, profile: bool, timeout: float,
-         warm_all: bool = False) -> dict[str, Any]:
+         warm_all: bool = False, jit: bool = False) -> dict[str, Any]:
     env = dict(os.environ)
+    if jit:
+        env["CONVEX_NAV_COMPILED"] = "0"
     if cache_dir is not None:
         env["NUMBA_CACHE_DIR"] = cache_dir
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -114,17 +120,23 @@ def _run(cache_dir: str | None, scenario: str, profile: bool, timeout: float,
     return json.loads(res.stdout.strip().splitlines()[-1])
 
 
-def run(scenario: str = "paper_convex", profile: bool = False, timeout: float = 1800.0) -> dict[str, Any]:
-    with tempfile.TemporaryDirectory(prefix="convex_nav_numba_") as cache:
-        cold = _run(cache, scenario, profile, timeout)
-        warm = _run(cache, scenario, False, timeout)
-    compiled = cold.pop("compiled")
-    warm.pop("compiled")
-    out: dict[str, Any] = {"scenario": scenario, "cold": cold, "warm": warm,
-                           "cold_total_s": cold["total_s"], "warm_total_s": warm["total_s"],
-                           "cold_cpu_s": cold["cpu_s"], "warm_cpu_s": warm["cpu_s"]}
-    if profile:
-        out["compile_profile"] = dict(sorted(compiled.items(), key=lambda kv: -kv[1]["self_s"]))
+def run(scenario: str = "paper_convex", profile: bool = False, timeout: float = 1800.0,
+        jit: bool = True) -> dict[str, Any]:
+    """``cold`` / ``warm``: as installed (the compiled extension when it is built and current, see
+    ``backend``); ``jit_cold`` / ``jit_warm`` (``jit=True``): the same with ``CONVEX_NAV_COMPILED=0``, numba
+    compiling every kernel (what a machine without the extension pays)."""
+    out: dict[str, Any] = {"scenario": scenario}
+    for prefix, use_jit in (("", False), ("jit_", True)) if jit else (("", False),):
+        with tempfile.TemporaryDirectory(prefix="convex_nav_numba_") as cache:
+            cold = _run(cache, scenario, profile, timeout, jit=use_jit)
+            warm = _run(cache, scenario, False, timeout, jit=use_jit)
+        compiled = cold.pop("compiled")
+        warm.pop("compiled")
+        out.update({f"{prefix}cold": cold, f"{prefix}warm": warm, f"{prefix}backend": cold["backend"],
+                    f"{prefix}cold_total_s": cold["total_s"], f"{prefix}warm_total_s": warm["total_s"],
+                    f"{prefix}cold_cpu_s": cold["cpu_s"], f"{prefix}warm_cpu_s": warm["cpu_s"]})
+        if profile:
+            out[f"{prefix}compile_profile"] = dict(sorted(compiled.items(), key=lambda kv: -kv[1]["self_s"]))
     return out
 
 
@@ -134,26 +146,32 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     ap.add_argument("--scenario", default="paper_convex", help="registered scenario to build (default paper_convex)")
     ap.add_argument("--profile", action="store_true", help="per-function compile times of the cold process")
     ap.add_argument("--warm-only", action="store_true", help="fill the current numba cache (one run, no temp dir)")
+    ap.add_argument("--no-jit", action="store_true", help="skip the JIT fallback's runs (CONVEX_NAV_COMPILED=0)")
     args = ap.parse_args(argv)
     if args.warm_only:
         r = _run(None, args.scenario, False, 1800.0, warm_all=True)
         print(f"numba cache warmed: first shielded step of {args.scenario} after {r['total_s']:.1f} s "
               f"(import {r['import_s']:.1f} s, reset {r['reset_s']:.1f} s, step {r['first_step_s']:.1f} s)")
         return r
-    out = run(args.scenario, args.profile)
+    out = run(args.scenario, args.profile, jit=not args.no_jit)
     if args.json:
         print(json.dumps(out, indent=1))
         return out
-    print(f"cold start, scenario {out['scenario']} (seconds)")
-    print(f"{'process':<8}{'import':>9}{'reset':>9}{'1st step':>10}{'total':>9}{'cpu':>9}")
-    for k in ("cold", "warm"):
+    print(f"cold start, scenario {out['scenario']} (seconds); backend {out['backend']}")
+    print(f"{'process':<10}{'import':>9}{'reset':>9}{'1st step':>10}{'total':>9}{'cpu':>9}")
+    for k in ("cold", "warm", "jit_cold", "jit_warm"):
+        if k not in out:
+            continue
         r = out[k]
-        print(f"{k:<8}{r['import_s']:>9.2f}{r['reset_s']:>9.2f}{r['first_step_s']:>10.2f}{r['total_s']:>9.2f}"
+        print(f"{k:<10}{r['import_s']:>9.2f}{r['reset_s']:>9.2f}{r['first_step_s']:>10.2f}{r['total_s']:>9.2f}"
               f"{r['cpu_s']:>9.2f}")
     if args.profile:
-        print(f"\n{'compiled function':<60}{'self s':>8}{'total s':>9}{'specs':>7}")
-        for name, r in out["compile_profile"].items():
-            print(f"{name:<60}{r['self_s']:>8.2f}{r['total_s']:>9.2f}{r['compiles']:>7d}")
+        for prefix in ("", "jit_"):
+            if f"{prefix}compile_profile" not in out:
+                continue
+            print(f"\n{prefix + 'compiled function':<60}{'self s':>8}{'total s':>9}{'specs':>7}")
+            for name, r in out[f"{prefix}compile_profile"].items():
+                print(f"{name:<60}{r['self_s']:>8.2f}{r['total_s']:>9.2f}{r['compiles']:>7d}")
     return out
 
 

@@ -25,7 +25,7 @@ from __future__ import annotations
 import functools
 
 import numpy as np
-from convex_nav._jit import njit
+from convex_nav._jit import ENTRIES, entry, njit, use_compiled
 from numba import types as nt
 
 from convex_nav._layout import (
@@ -53,10 +53,12 @@ from convex_nav._layout import (
     SE_P,
 )
 
-# The entry points (batch_distance, pair_distance, check_batch) have one explicit signature each
-# (arguments are cast to it): arrays C-contiguous and writable. batch_distance, which the environment and
-# the shields call, is compiled (or loaded from numba's cache) at import; pair_distance and check_batch on
-# their first call (_lazy_jit), so that a process that never calls them does not compile them. The
+# The entry points (batch_distance, pair_distance, check_batch) are called from Python with one signature
+# each: arrays C-contiguous and writable. They are the ahead-of-time extension's functions when it is built
+# (convex_nav._jit, "ahead-of-time compiled kernels"); else batch_distance, which the environment and the
+# shields call, is compiled (or loaded from numba's cache) on its first call (an entry: kernels call it too),
+# pair_distance and check_batch on theirs with an explicit signature (_lazy_jit: arguments are cast to it,
+# other types raise TypeError), so that a process that never calls them does not compile them. The
 # kernels inside are compiled into them lazily -- only their entry points are loaded from the cache --
 # and are only called with int64 / float64 / bool / C-contiguous arguments (np.int64(...)
 # and np.bool_(...) where a constant is passed: a literal-typed argument would compile another
@@ -83,15 +85,11 @@ _inner = njit(cache=True, no_cpython_wrapper=True)
 _inlined = njit(cache=True, no_cpython_wrapper=True, inline="always")
 
 
-def _jit(restype, *argtypes):
-    return njit(restype(*argtypes), cache=True)
-
-
 def _lazy_jit(restype, *argtypes):
-    """Like :func:`_jit`, but compiled (or loaded from the cache) on the first call from Python: the module
-    attribute is a stand-in until then, and afterwards the dispatcher itself, with that one signature (no
-    other is compiled, as with an eager signature: calls that do not match raise TypeError). Only for entry
-    points called from Python."""
+    """An entry (:func:`convex_nav._jit.entry`) with the signature ``restype(*argtypes)``, compiled (or loaded
+    from the cache) on the first call from Python: the module attribute is a stand-in until then, and
+    afterwards the dispatcher itself, with that one signature (no other is compiled, as with an eager
+    signature: calls that do not match raise TypeError). Only for entry points called from Python alone."""
     sig = restype(*argtypes)
 
     def deco(py_func):  # type: ignore[no-untyped-def]
@@ -107,6 +105,7 @@ def _lazy_jit(restype, *argtypes):
             return disp(*args)
 
         first_call.dispatcher = disp  # type: ignore[attr-defined]
+        ENTRIES[(py_func.__module__, name)] = disp
         return first_call
 
     return deco
@@ -1669,7 +1668,7 @@ def _pair(ka, na, ra, xa, kb, nb, rb, xb, warm, lookahead, o, la, lb, con_a, con
             o[c + 1] += oy
 
 
-@_jit(nt.none, I1, I1, A2, A2, I2, A2, f8, A2, A2, A2, A2, A2)
+@entry
 def batch_distance(kinds, counts, rows, poses, pairs, warm, lookahead, out, lam_a, lam_b, con_a, con_b):
     """Minimum distance for every pair (i, j) of ``pairs`` among the packed shapes.
 
@@ -1758,3 +1757,6 @@ def check_batch(poses, pairs, n):
         if i == j:
             return E_PAIR_SELF, q
     return E_OK, 0
+
+
+use_compiled(globals())

@@ -353,6 +353,9 @@ class DistanceBatch:
         else:
             X = poses  # type: ignore[assignment]
             P = pairs  # type: ignore[assignment]
+            if not (_is_c_array(X, np.float64, 2) and _is_c_array(P, np.int64, 2)):
+                raise TypeError("validate=False: poses and pairs must be C-contiguous writable float64 / int64 "
+                                "2-D arrays (the compiled kernel reads them as such); pass validate=True to convert")
         p = P.shape[0]
         out, la, lb, cna, cnb, zeros = self._buffers(p)
         if warm_start is None:
@@ -367,6 +370,10 @@ class DistanceBatch:
         if copy:
             out, la, lb, cna, cnb = out.copy(), la.copy(), lb.copy(), cna.copy(), cnb.copy()
         return BatchResult(P, out, la, lb, cna, cnb, self.counts, X)
+
+
+def _is_c_array(a: Any, dtype: Any, ndim: int) -> bool:
+    return type(a) is np.ndarray and a.dtype == dtype and a.ndim == ndim and a.flags.carray
 
 
 def _float_array(value: ArrayLike, name: str, shape: tuple[int, ...]) -> Array:
@@ -421,6 +428,7 @@ _new = object.__new__
 _set_buf = DistanceResult._buf.__set__  # type: ignore[attr-defined]
 _empty = np.empty
 _ndarray = np.ndarray
+_F8 = np.dtype(np.float64)
 _NBUF = K.NBUF
 
 
@@ -449,16 +457,13 @@ def min_distance(shape_a: Shape, pose_a: ArrayLike, shape_b: Shape, pose_b: Arra
                 raise ValueError(f"warm_start: expected a DistanceResult or a direction of shape (2,), got {d.shape}")
         wx, wy = float(d[0]), float(d[1])
     buf = _empty(_NBUF)
-    if type(pose_a) is not _ndarray:
+    # the kernel takes 1-D C-contiguous writable float64 arrays (the compiled extension does not check: see
+    # convex_nav._jit); anything else becomes a checked copy
+    if not (type(pose_a) is _ndarray and pose_a.dtype is _F8 and pose_a.ndim == 1 and pose_a.flags.carray):
         pose_a = as_pose(pose_a, "pose_a")
-    if type(pose_b) is not _ndarray:
+    if not (type(pose_b) is _ndarray and pose_b.dtype is _F8 and pose_b.ndim == 1 and pose_b.flags.carray):
         pose_b = as_pose(pose_b, "pose_b")
-    try:
-        code = K.pair_distance(ra, pose_a, rb, pose_b, wx, wy, buf)  # the dispatcher after its first call
-    except TypeError:  # another dtype or dimension, strided or read-only: checked copies (C-contiguous, writable)
-        pose_a = as_pose(pose_a, "pose_a")
-        pose_b = as_pose(pose_b, "pose_b")
-        code = K.pair_distance(ra, pose_a, rb, pose_b, wx, wy, buf)
+    code = K.pair_distance(ra, pose_a, rb, pose_b, wx, wy, buf)
     if code:
         name, x = ("pose_a", pose_a) if code < 20 else ("pose_b", pose_b)
         if code % 10 == K.E_POSE_SHAPE:

@@ -80,7 +80,7 @@ import gymnasium
 import numpy as np
 from gymnasium import spaces
 from gymnasium.utils import seeding
-from convex_nav._jit import njit
+from convex_nav._jit import entry, njit, use_compiled
 from numpy.typing import ArrayLike, NDArray
 from pettingzoo import ParallelEnv
 
@@ -820,7 +820,7 @@ def _broad_phase(P, pi, pj, n, rsum, radii, obs_vertices, obs_nv, obs_range, dis
     return k
 
 
-@njit(cache=True)
+@entry
 def _world_geometry(P, n, obs_range, layout, state):  # type: ignore[no-untyped-def]
     """Every pair distance of one world at poses ``P`` (agents, then obstacles): the broad phase, ONE
     batched call of the distance core for the pairs within ``obs_range``, the exact results scattered
@@ -897,7 +897,7 @@ def _rows(x: Any, n: int, m: int, name: str) -> Array:
     return a.reshape(-1, m)
 
 
-@njit(cache=True)
+@entry
 def _all_finite(A):  # type: ignore[no-untyped-def]
     """Whether every entry of the 2-D float64 array ``A`` is finite."""
     for r in range(A.shape[0]):
@@ -907,7 +907,7 @@ def _all_finite(A):  # type: ignore[no-untyped-def]
     return True
 
 
-@njit(cache=True)
+@entry
 def _scale_actions(A, mid, half, active, a_out, u_out):  # type: ignore[no-untyped-def]
     """Rows ``A`` (R, M) of normalised actions (row ``r`` is agent ``r % n``): ``a_out = clip(A, -1, 1) *
     active`` and the inputs ``u_out = (a * half + mid) * active`` (``a_out`` may be ``A`` itself)."""
@@ -920,7 +920,7 @@ def _scale_actions(A, mid, half, active, a_out, u_out):  # type: ignore[no-untyp
             u_out[r, k] = (a * half[i, k] + mid[i, k]) * active[i, k]
 
 
-@njit(cache=True)
+@entry
 def _step_agents(x, A, mid, half, active, codes, dt, u_out, new):  # type: ignore[no-untyped-def]
     """One period of every agent (row ``r`` is agent ``r % n``): the actions ``A`` clipped in place and
     scaled into ``u_out`` (:func:`_scale_actions`), the poses ``x`` (R, 3) stepped by each agent's closed
@@ -936,7 +936,7 @@ def _step_agents(x, A, mid, half, active, codes, dt, u_out, new):  # type: ignor
     return ok
 
 
-@njit(cache=True)
+@entry
 def _unscale_inputs(U, mid, half_or_1, active, a_out):  # type: ignore[no-untyped-def]
     """The inverse of :func:`_scale_actions`: ``a_out = clip((U - mid) / half, -1, 1) * active`` per row."""
     n = mid.shape[0]
@@ -951,7 +951,7 @@ def _clip1(x):  # type: ignore[no-untyped-def]
     return -1.0 if x < -1.0 else (min(x, 1.0))
 
 
-@njit(cache=True)
+@entry
 def _observe_kernel(P, n, goals, goal_inv, at_goal, last_action, D, DX, DY, radii, ka, ko, k_agent_slots,
                     obs_range, rel_inv, size_inv, obs):  # type: ignore[no-untyped-def]
     """Write the observation rows (layout in the module docstring) into ``obs`` (n, obs_dim)."""
@@ -1010,7 +1010,7 @@ def _observe_kernel(P, n, goals, goal_inv, at_goal, last_action, D, DX, DY, radi
                 row[o + 8] = 1.0
 
 
-@njit(cache=True)
+@entry
 def _outcome_kernel(pi, pj, n, contact, contact_prev, collisions, poses, goals, goal_headings, goal_dist,
                     reached, action, goal_tol, heading_tol, w_progress, goal_bonus, w_collision, w_effort,
                     reward, cost, at_goal):  # type: ignore[no-untyped-def]
@@ -1051,3 +1051,6 @@ def _outcome_kernel(pi, pj, n, contact, contact_prev, collisions, poses, goals, 
         reward[i] = r
         goal_dist[i] = gd
     return any_event
+
+
+use_compiled(globals())

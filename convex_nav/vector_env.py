@@ -63,9 +63,9 @@ from typing import Any, ClassVar
 
 import numpy as np
 from gymnasium import spaces
-from numba import njit
 from numpy.typing import NDArray
 
+from convex_nav._jit import entry, njit, use_compiled
 from convex_nav._layout import MAX_VERTS
 from convex_nav.env import ConvexNavEnv, World, _observe_kernel, _outcome_kernel, _world_geometry, recorded_reset
 from convex_nav.scenarios import Scenario
@@ -431,7 +431,7 @@ def world_bodies(poses, body_ptr, X, w):  # type: ignore[no-untyped-def]
     return P
 
 
-@njit(cache=True)
+@entry
 def _step_worlds(new, agents, bodies, pairs, mats, obstacles, params, k_agents, ka, reward, cost, any_event,
                  obs):  # type: ignore[no-untyped-def]
     """For every world w at its integrated poses ``new[w]``: the distances (:func:`_world_geometry`), the
@@ -475,3 +475,6 @@ def _step_worlds(new, agents, bodies, pairs, mats, obstacles, params, k_agents, 
         prev[:] = inter
         _observe_kernel(P, n, goals[w], params[7], at_goal[w], last_action[w], Dw, DXw, DYw, radii_all[b0:b1], ka,
                         ko[w], k_agents, obs_range, params[8], params[9], obs[w])
+
+
+use_compiled(globals())

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
-from convex_nav._jit import njit
+from convex_nav._jit import entry, njit, use_compiled
 
 from convex_nav import _kernels as K
 from convex_nav._layout import MAX_R
@@ -36,7 +36,7 @@ def _row(indices, data, p, ga, gb, i, j, F, G, offsets, mdims, n):
     return d, p
 
 
-@njit(cache=True)
+@entry
 def envelope_rows(pairs, keep, h, nwit, grad_a, grad_b, npiece, pieces, F, G, offsets, mdims, n):
     """Rows in compressed-row form ``(indptr, indices, data)`` over the stacked inputs, drift terms
     (R,), the value h of each row and its kept-pair index.
@@ -83,7 +83,7 @@ def envelope_rows(pairs, keep, h, nwit, grad_a, grad_b, npiece, pieces, F, G, of
     return indptr, indices, data, drift, hrow, owner
 
 
-@njit(cache=True)
+@entry
 def pairs_within(cand, poses, radii, radius):
     """The candidate pairs whose bounding discs are within ``radius`` of each other (broad phase)."""
     keep = np.empty(cand.shape[0], np.bool_)
@@ -122,7 +122,7 @@ def pair_distances(cand, poses, radii, radius, kinds, counts, rows, warm_tab, lo
     return pairs, out
 
 
-@njit(cache=True)
+@entry
 def envelope_step(pairs, out, warm_tab, margin, alpha, F, G, offsets, mdims, n):
     """The envelope formulation's step after :func:`pair_distances`: h per agent, warm starts, and the
     rows ``C u >= lo`` (compressed rows, linear class-K alpha). See :mod:`shields.formulations`."""
@@ -174,3 +174,6 @@ def envelope_step(pairs, out, warm_tab, margin, alpha, F, G, offsets, mdims, n):
     for r in range(owner.shape[0] - 1, -1, -1):
         starts[owner[r]] = r
     return h_min, colliding, keep, indptr, indices, data, lo, drift, starts
+
+
+use_compiled(globals())

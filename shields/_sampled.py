@@ -7,7 +7,7 @@ pair's separation along the direction fixed at the sample, at the end of the hel
 from __future__ import annotations
 
 import numpy as np
-from convex_nav._jit import njit
+from convex_nav._jit import entry, njit, use_compiled
 
 from convex_nav import _kernels as K
 from convex_nav._layout import KIND_POLYGON, POLY_N, POLY_V, RADIUS
@@ -278,7 +278,7 @@ def _target(sd, margin, gamma):
     return -np.sqrt(-ht)
 
 
-@njit(cache=True)
+@entry
 def period_bounds(indptr, indices, data, v, drift, base, owner, free):
     """Per pair the certified lower bound of the signed distance over the period at the inputs ``v``:
     the least row value at the end of the period and at its start (``base``), or ``free`` for pairs
@@ -293,7 +293,7 @@ def period_bounds(indptr, indices, data, v, drift, base, owner, free):
     return bound
 
 
-@njit(cache=True)
+@entry
 def floor_factor(indptr, indices, data, u, u_stop, drift, base, lo, owner, npairs):
     """The largest ``lam`` in [0, 1] (1: nothing to do) such that ``u_stop + lam (u - u_stop)`` gives every row
     at least ``min(T_q, g0_q)`` (its pair's target ``T = lo + drift + base`` or least value at the sample),
@@ -316,7 +316,7 @@ def floor_factor(indptr, indices, data, u, u_stop, drift, base, lo, owner, npair
     return min(max(lam, 0.0), 1.0)
 
 
-@njit(cache=True)
+@entry
 def sampled_step(pairs, out, poses, radii, kinds, counts, rows, warm_tab, margin, gamma, dt, turn, arc, vmax,
                  F, G, offsets, mdims, n):
     """The sampled-data rows of one step after :func:`shields._assembly.pair_distances` (see
@@ -431,7 +431,7 @@ def sampled_step(pairs, out, poses, radii, kinds, counts, rows, warm_tab, margin
     return h_min, colliding, indptr, indices, data, lo, drift, base, owner, sdist, free
 
 
-@njit(cache=True)
+@entry
 def pairs_batch(cand, cand_ptr, poses, body_ptr, radii, X, radius, warm, warm_ptr):
     """Every world's broad phase for a :class:`shields.batch.FilterBatch`: the bodies' poses end to end with
     world w's agents at ``X[w]`` (its bodies are ``body_ptr[w]:body_ptr[w + 1]``, agents first), the pairs
@@ -467,7 +467,7 @@ def pairs_batch(cand, cand_ptr, poses, body_ptr, radii, X, radius, warm, warm_pt
     return P_all, pairs, pair_ptr, wq
 
 
-@njit(cache=True)
+@entry
 def sampled_step_batch(pair_ptr, pairs, out, poses, body_ptr, radii, kinds, counts, rows, warm, warm_ptr, margin,
                        gamma, dt, turn, arc, vmax, F, G, offsets, mdims, n):
     """:func:`sampled_step` for every world of a :class:`shields.batch.FilterBatch` in one call, after
@@ -491,9 +491,9 @@ def sampled_step_batch(pair_ptr, pairs, out, poses, body_ptr, radii, kinds, coun
     row_ptr = np.zeros(B + 1, np.int64)
     nnz_ptr = np.zeros(B + 1, np.int64)
     for w in range(B):
-        r = res[w]
-        row_ptr[w + 1] = row_ptr[w] + r[5].shape[0]
-        nnz_ptr[w + 1] = nnz_ptr[w] + r[3].shape[0]
+        rw = res[w]
+        row_ptr[w + 1] = row_ptr[w] + rw[5].shape[0]
+        nnz_ptr[w + 1] = nnz_ptr[w] + rw[3].shape[0]
     Pn = pair_ptr[B]
     h = np.empty(Pn)
     sdist = np.empty(Pn)
@@ -529,3 +529,6 @@ def sampled_step_batch(pair_ptr, pairs, out, poses, body_ptr, radii, kinds, coun
             indices[z0 + k] = wind[k]
             data[z0 + k] = wdat[k]
     return h, sdist, free, h_min, colliding, row_ptr, nnz_ptr, indptr, indices, data, lo, drift, base, owner
+
+
+use_compiled(globals())

@@ -11,7 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from convex_nav._jit import njit
+from convex_nav._jit import entry, njit, use_compiled
 from numpy.typing import NDArray
 
 Array = NDArray[np.float64]
@@ -48,7 +48,7 @@ class RowMatrix:
         return cls(indptr, indices, data, int(C.shape[1]))
 
 
-@njit(cache=True)
+@entry
 def csr_matvec(indptr, indices, data, v):
     R = indptr.shape[0] - 1
     out = np.zeros(R)
@@ -60,7 +60,7 @@ def csr_matvec(indptr, indices, data, v):
     return out
 
 
-@njit(cache=True)
+@entry
 def csr_to_dense(indptr, indices, data, n_cols):
     R = indptr.shape[0] - 1
     out = np.zeros((R, n_cols))
@@ -70,7 +70,7 @@ def csr_to_dense(indptr, indices, data, n_cols):
     return out
 
 
-@njit(cache=True)
+@entry
 def dense_to_csr(C):
     R, n = C.shape
     indptr = np.zeros(R + 1, np.int64)
@@ -92,7 +92,7 @@ def dense_to_csr(C):
     return indptr, indices, data
 
 
-@njit(cache=True)
+@entry
 def mark_violated(indptr, indices, data, v, lo, hi, tol, in_set):
     """Add to ``in_set`` every row outside it that ``v`` violates by more than ``tol (1 + |bound|)``.
     Returns the number added; -1 if a violated row has no entries (the QP is infeasible), -2 if a row's
@@ -124,7 +124,7 @@ def _find(parent, a):
     return a
 
 
-@njit(cache=True)
+@entry
 def split_components(indptr, indices, data, rows, n_var):
     """The groups of variables that ``rows`` couple, each with its rows and its dense block.
 
@@ -198,7 +198,7 @@ def split_components(indptr, indices, data, rows, n_var):
     return var_ptr, vars_, row_ptr, grows, blk_ptr, blk
 
 
-@njit(cache=True)
+@entry
 def tighten(lo, hi, at_stop, rel):
     """Inequality rows moved inwards by ``rel (1 + |bound|)`` but never past ``at_stop`` (the rows' value at
     the stop input, so that stays feasible where it was); equality rows unchanged. Returns
@@ -220,7 +220,7 @@ def tighten(lo, hi, at_stop, rel):
     return lo_t, hi_t, scale
 
 
-@njit(cache=True)
+@entry
 def excess(indptr, indices, data, v, lo, hi, scale, vlo, vhi, tol):
     """The largest violation of ``lo <= A v <= hi`` (row r measured against ``tol scale[r]``) and of
     ``vlo <= v <= vhi`` (against ``tol (1 + |vlo| + |vhi|)``) beyond its tolerance: ``<= 0`` when every
@@ -239,3 +239,6 @@ def excess(indptr, indices, data, v, lo, hi, scale, vlo, vhi, tol):
         t = tol * (1.0 + abs(vlo[a]) + abs(vhi[a]))
         worst = max(worst, vlo[a] - v[a] - t, v[a] - vhi[a] - t)
     return worst
+
+
+use_compiled(globals())

@@ -12,12 +12,12 @@ import math
 
 import numpy as np
 
-from convex_nav._jit import njit
+from convex_nav._jit import entry, njit, use_compiled
 
 __all__ = ["stack", "unstack", "correction_rows", "finish"]
 
 
-@njit(cache=True)
+@entry
 def stack(U, rows, cols, lo, hi, out):  # type: ignore[no-untyped-def]
     """``out[w, k] = min(max(U[w * n + rows[k], cols[k]], lo[k]), hi[k])`` for worlds ``w`` (``U`` (B n, m_max),
     ``out`` (B, n_u)): the active entries, saturated."""
@@ -27,7 +27,7 @@ def stack(U, rows, cols, lo, hi, out):  # type: ignore[no-untyped-def]
             out[w, k] = min(max(U[w * n + rows[k], cols[k]], lo[k]), hi[k])
 
 
-@njit(cache=True)
+@entry
 def unstack(u, rows, cols, out):  # type: ignore[no-untyped-def]
     """The inverse of :func:`stack` without the saturation: ``out`` (B n, m_max) zero-padded from ``u``
     (B, n_u)."""
@@ -38,7 +38,7 @@ def unstack(u, rows, cols, out):  # type: ignore[no-untyped-def]
             out[w * n + rows[k], cols[k]] = u[w, k]
 
 
-@njit(cache=True)
+@entry
 def correction_rows(a, b, corr, moved, tol):  # type: ignore[no-untyped-def]
     """``corr[r] = ||b[r] - a[r]||`` per row (scaled by the largest entry when the squares could overflow)
     and ``moved[r] = corr[r] > tol``."""
@@ -61,7 +61,7 @@ def correction_rows(a, b, corr, moved, tol):  # type: ignore[no-untyped-def]
         moved[r] = c > tol
 
 
-@njit(cache=True)
+@entry
 def finish(u, u_nom, rows, cols, u_safe, corr, moved, tol):  # type: ignore[no-untyped-def]
     """One world's :func:`unstack` of the safe inputs ``u`` (n_u,) into ``u_safe`` (n, m_max) and
     :func:`correction_rows` of the padded nominal ``u_nom`` (n_u,) against them, in one call."""
@@ -69,3 +69,6 @@ def finish(u, u_nom, rows, cols, u_safe, corr, moved, tol):  # type: ignore[no-u
     nom = np.empty_like(u_safe)
     unstack(u_nom.reshape(1, -1), rows, cols, nom)
     correction_rows(nom, u_safe, corr, moved, tol)
+
+
+use_compiled(globals())

@@ -22,6 +22,11 @@ from __future__ import annotations
 
 import os
 
+# the kernels' ahead-of-time extension (when built, see convex_nav._jit) is used behind a check of every call's
+# argument types: the suite shows every call site passes the compiled signatures (set before any import of
+# convex_nav; subprocesses the tests start inherit it)
+os.environ.setdefault("CONVEX_NAV_CHECK_COMPILED", "1")
+
 from hypothesis import settings as _settings
 
 # CI runs once on a fresh clone: a fixed example stream there (the same every run); locally hypothesis

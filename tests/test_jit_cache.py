@@ -42,7 +42,7 @@ def test_project_kernels_use_the_stamped_locators():
     from shields import _sampled
 
     for kernel in (_kernels.batch_distance, _sampled.sampled_step):
-        impl = kernel._cache._impl
+        impl = getattr(kernel, "dispatcher", kernel)._cache._impl  # the JIT entry behind a compiled one
         assert isinstance(impl.locator, (_jit._ProjectLocator, _jit._ProjectUserLocator))
         assert impl.locator.get_source_stamp()[1] == _jit.kernel_stamp()
     assert not _jit._ours(caching.__file__)  # other packages keep numba's own locators

@@ -1,7 +1,7 @@
 """Cold start: every compiled distance kernel has exactly one specialisation (a literal-typed or
 other-width argument would compile the call tree below it again), checked in a fresh process with an
 empty numba cache; the entry points that the environment and the shields do not need are compiled on
-their first call only."""
+their first call only. (The JIT path: the compiled extension, when built, is turned off here.)"""
 
 from __future__ import annotations
 
@@ -45,7 +45,8 @@ print(json.dumps({"counts": counts, "compiled_at_import": lazy, "inlined": inlin
 def test_one_specialisation_per_kernel():
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     with tempfile.TemporaryDirectory() as cache:
-        env = dict(os.environ, NUMBA_CACHE_DIR=cache, PYTHONPATH=root + os.pathsep + os.environ.get("PYTHONPATH", ""))
+        # numba's JIT path (the compiled extension off: it compiles nothing)
+        env = dict(os.environ, NUMBA_CACHE_DIR=cache, CONVEX_NAV_COMPILED="0", PYTHONPATH=root + os.pathsep + os.environ.get("PYTHONPATH", ""))
         out = subprocess.run([sys.executable, "-c", CODE], capture_output=True, text=True, timeout=900, env=env, cwd=root)
     assert out.returncode == 0, out.stderr
     res = json.loads(out.stdout.strip().splitlines()[-1])

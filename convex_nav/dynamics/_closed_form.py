@@ -12,9 +12,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from convex_nav._jit import njit
+from convex_nav._jit import entry, njit, use_compiled
 
-__all__ = ["INTEGRATOR", "UNICYCLE", "input_rows", "step_row", "step_rows"]
+__all__ = ["INTEGRATOR", "UNICYCLE", "as_rows", "input_rows", "step_row", "step_rows"]
 
 INTEGRATOR = 0
 """Eq. (36): ``x + dt u``."""
@@ -23,6 +23,12 @@ UNICYCLE = 1
 
 # below this |omega dt| the arc formulas use their Taylor series
 _SERIES_BELOW = 1e-2
+
+
+def as_rows(a: object) -> np.ndarray:
+    """``a`` as the kernels here take it: C-contiguous writable float64 (no copy when it is one already)."""
+    x = np.ascontiguousarray(a, dtype=np.float64)
+    return x if x.flags.writeable else x.copy()
 
 
 @njit(cache=True)
@@ -49,7 +55,7 @@ def step_row(code, x0, x1, x2, u0, u1, u2, dt):  # type: ignore[no-untyped-def]
     return x0 + vdt * (A * c - B * s), x1 + vdt * (A * s + B * c), _wrap(x2 + d)
 
 
-@njit(cache=True)
+@entry
 def step_rows(code, x, u, dt, out):  # type: ignore[no-untyped-def]
     """:func:`step_row` for poses ``x`` (k, 3) and inputs ``u`` (k, m) of one model into ``out`` (k, 3)."""
     m = u.shape[1]
@@ -58,7 +64,7 @@ def step_rows(code, x, u, dt, out):  # type: ignore[no-untyped-def]
                                                    u[k, 2] if m > 2 else 0.0, dt)
 
 
-@njit(cache=True)
+@entry
 def input_rows(code, x, agents, n, G):  # type: ignore[no-untyped-def]
     """``g(x)`` of the drift-free model ``code`` (eq. (36) / (37); ``f = 0``) for the agents ``agents`` of
     every world: ``G[w * n + i, :, :m]`` at the pose ``x[w * n + i]`` (``x`` (B n, 3), ``G`` (B n, 3, m_max)),
@@ -78,3 +84,6 @@ def input_rows(code, x, agents, n, G):  # type: ignore[no-untyped-def]
                 G[r, 0, 1] = 0.0
                 G[r, 1, 1] = 0.0
                 G[r, 2, 1] = 1.0
+
+
+use_compiled(globals())

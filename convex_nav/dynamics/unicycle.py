@@ -7,7 +7,7 @@ from dataclasses import dataclass
 from typing import ClassVar
 
 import numpy as np
-from convex_nav.dynamics._closed_form import UNICYCLE, input_rows, step_rows
+from convex_nav.dynamics._closed_form import UNICYCLE, as_rows, input_rows, step_rows
 from convex_nav.dynamics.base import RATE_MAX, Array, Dynamics, _positive
 
 __all__ = ["Unicycle"]
@@ -76,7 +76,7 @@ class Unicycle(Dynamics):
         return np.zeros((x.shape[0], 3))
 
     def g_batch(self, x: Array) -> Array:
-        xx = np.ascontiguousarray(x, dtype=np.float64)
+        xx = as_rows(x)
         out = np.empty((xx.shape[0], 3, 2))
         input_rows(UNICYCLE, xx, _ZERO, 1, out)
         return out
@@ -89,6 +89,6 @@ class Unicycle(Dynamics):
         series ``A = 1 - d^2/6 + d^4/120``, ``B = d/2 - d^3/24 + d^5/720`` (truncation below 1e-16, no cancellation).
         """
         out = np.empty((x.shape[0], 3))
-        step_rows(UNICYCLE, np.ascontiguousarray(x, dtype=np.float64), np.ascontiguousarray(u, dtype=np.float64),
+        step_rows(UNICYCLE, as_rows(x), as_rows(u),
                   float(dt), out)
         return out

@@ -1,0 +1,188 @@
+"""Compile every kernel called from Python ahead of time into the extension ``convex_nav._compiled``.
+
+    python -m convex_nav._build              # for this machine's CPU (what ``make install`` runs)
+    python -m convex_nav._build --portable   # for any x86-64 / aarch64 CPU of this platform (a wheel)
+
+numba's ``pycc`` compiles each :func:`convex_nav._jit.entry` with its declared signature, and the kernels
+they call, into one shared library next to the sources, and writes ``_compiled.stamp`` (the kernel sources'
+hash and the numba, numpy and Python versions, :func:`convex_nav._jit.compiled_stamp`). Importing the
+package then loads the library instead of compiling (see the comment in :mod:`convex_nav._jit`); with
+another stamp it is not used. The build compiles what a first JIT run compiles (it reads numba's cache
+where the kernels are cached already), so it takes about as long as a cold first run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+
+def kernel_modules() -> list[str]:
+    """The project's modules that define kernels (those :func:`convex_nav._jit.kernel_stamp` hashes)."""
+    from convex_nav import _jit
+
+    root = _jit._ROOT
+    out = []
+    for pkg in _jit._PACKAGES:
+        for path in sorted((root / pkg).rglob("*.py")):
+            if path.name != "_jit.py" and _jit._MARK.encode() in path.read_bytes():
+                rel = path.relative_to(root).with_suffix("")
+                out.append(".".join(rel.parts))
+    return out
+
+
+def workload(steps: int = 3) -> None:
+    """Call every kernel from Python once, as the package calls them: every scenario raw, with each shield
+    (every formulation, both QP backends) and in a vector env; the distance entry points; every dynamics
+    model's batched maps. The build compiles the signatures this leaves (one per entry)."""
+    import numpy as np
+
+    import convex_nav
+    import shields
+    from convex_nav.distance import DistanceBatch, min_distance
+    from convex_nav.dynamics import Integrator, Unicycle
+    from convex_nav.geometry import ConvexPolygon, DiscIntersection, Ellipse, Superellipse
+    from convex_nav.scenarios import SCENARIOS
+    from shields.formulations import FORMULATIONS
+    from shields._sparse import RowMatrix, mark_violated, split_components
+    from shields.ncbf import NCBFFilter, ShieldConfig
+    from shields.qp import BACKENDS
+
+    def run(env: object, seed: int) -> None:
+        env.reset(seed=seed)  # type: ignore[attr-defined]
+        for _ in range(steps):
+            acts = {a: env.action_space(a).sample() for a in env.agents}  # type: ignore[attr-defined]
+            env.step(acts)  # type: ignore[attr-defined]
+
+    for name in SCENARIOS:
+        run(convex_nav.parallel_env(name), 0)
+        run(shields.NoShield(convex_nav.parallel_env(name)), 0)
+        run(shields.CircleCBFShield(convex_nav.parallel_env(name)), 0)
+        for form in FORMULATIONS:
+            for backend in BACKENDS:
+                run(shields.NCBFShield(convex_nav.parallel_env(name), formulation=form, backend=backend), 0)
+        for shield in (None, "ncbf", "circle"):
+            venv = convex_nav.vector_env(name, num_envs=2, shield=shield)
+            venv.reset(seed=0)
+            for _ in range(steps):
+                venv.step(venv.action_space.sample())
+    # a class-K function of the user's: the envelope rows from Python (the linear one builds them compiled)
+    filt = NCBFFilter([Ellipse(1.0, 0.6), Ellipse(1.0, 0.6)], [Integrator(), Unicycle()],
+                      config=ShieldConfig(formulation="envelope", dt=0.1), alpha_fn=lambda x: 2.0 * x)
+    u = np.zeros((2, filt.m_max))
+    u[:, 0] = (1.0, -1.0)  # toward each other
+    filt.certify(np.array([[0.0, 0.0, 0.0], [2.5, 0.0, 0.0]]), u)
+    shapes = [ConvexPolygon.regular(5, 1.0), Ellipse(1.0, 0.6), Superellipse(1.0, 0.7, 4.0),
+              DiscIntersection(np.array([[0.0, 0.0], [0.4, 0.0]]), np.array([1.0, 1.0]))]
+    poses = np.array([[0.0, 0.0, 0.1], [3.0, 0.5, 0.2], [-3.0, 0.2, 0.3], [0.0, 3.1, -0.4]])
+    for a in range(len(shapes)):
+        for b in range(len(shapes)):
+            r = min_distance(shapes[a], poses[a], shapes[b], poses[b])
+            min_distance(shapes[a], poses[a], shapes[b], poses[b], warm_start=r)
+    for model in (Integrator(), Unicycle()):  # the models' batched maps (the env steps all agents at once)
+        x = np.zeros((2, 3))
+        u = np.zeros((2, model.input_dim))
+        model.step_batch(x, u, 0.1)
+        model.g_batch(x)
+    # the sparse QP's paths past the dense solve (many variables; groups after a failed solve)
+    A = RowMatrix.from_dense(np.array([[1.0, 0.0], [0.0, 1.0]]))
+    mark_violated(A.indptr, A.indices, A.data, np.zeros(2), np.ones(2), np.full(2, np.inf), 1e-9,
+                  np.zeros(2, np.bool_))
+    split_components(A.indptr, A.indices, A.data, np.flatnonzero(np.ones(2)), 2)
+    batch = DistanceBatch(shapes)
+    pairs = np.array([[i, j] for i in range(4) for j in range(i + 1, 4)])
+    res = batch.compute(poses, pairs, lookahead=0.5)
+    batch.compute(poses, pairs, warm_start=res.direction, validate=False)
+
+
+def build(portable: bool = False, quiet: bool = False) -> Path:
+    """Build the extension (in a fresh interpreter: the package is imported there with
+    ``CONVEX_NAV_COMPILED=record``, so that the JIT entries note the types every call from Python passes, and
+    no older extension is used); returns its path."""
+    import subprocess
+
+    env = dict(os.environ, CONVEX_NAV_COMPILED="record")
+    root = str(Path(__file__).resolve().parent.parent)
+    env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
+    code = f"from convex_nav._build import _build_here; print(_build_here({portable!r}, {quiet!r}))"
+    res = subprocess.run([sys.executable, "-c", code], env=env, cwd=root, stdout=subprocess.PIPE, text=True)
+    if res.returncode != 0:
+        raise RuntimeError(f"convex_nav._build failed (exit {res.returncode}; its errors are above)")
+    return Path(res.stdout.strip().splitlines()[-1])
+
+
+def _build_here(portable: bool, quiet: bool) -> Path:
+    if os.environ.get("CONVEX_NAV_COMPILED") != "record":
+        raise RuntimeError("_build_here: run through build()")
+    from numba.core import types
+    from numba.pycc import CC
+
+    from convex_nav import _jit
+
+    record = _jit.recorded_calls()
+    for name in kernel_modules():
+        importlib.import_module(name)
+    pkg = Path(_jit.__file__).resolve().parent
+    stamp = _jit._stamp_path()
+    stamp.unlink(missing_ok=True)  # a half-built extension is never used
+    for old in pkg.glob("_compiled.*.so"):
+        old.unlink()
+    cc = CC(_jit.EXTENSION.rsplit(".", 1)[1])
+    cc.output_dir = str(pkg)
+    cc.target_cpu = "generic" if portable else "host"
+    cc.verbose = False
+    t0 = time.perf_counter()
+    workload()
+    t1 = time.perf_counter()
+    specs, missing = {}, []
+    for (module, name), disp in sorted(_jit.ENTRIES.items()):
+        calls = record.get((module, name), set())
+        if not calls:  # stays a JIT entry (compiled on its first call)
+            missing.append(f"{module}.{name}")
+            continue
+        # a read-only array the JIT compiled for is one the kernel never writes (numba refuses the write):
+        # the extension takes it as the writable type (its wrapper does not look at the flag)
+        canon = {tuple(t.copy(readonly=False) if isinstance(t, types.Array) else t for t in c) for c in calls}
+        if len(canon) != 1:
+            raise RuntimeError(f"{module}.{name} is called from Python with {len(canon)} signatures: {canon}; "
+                               "an entry has one (make the callers pass the same types)")
+        (args,) = canon
+        readonly_ok = [any(isinstance(c[k], types.Array) and not c[k].mutable for c in calls)
+                       for k in range(len(args))]
+        disp.compile(args)  # compiled by the workload already, unless only read-only arrays came
+        sig = disp.overloads[args].signature
+        key = _jit.export_name(module, name)
+        cc.export(key, sig)(disp.py_func)
+        specs[key] = [_jit.arg_spec(t, ro) for t, ro in zip(sig.args, readonly_ok)]
+    if missing and not quiet:
+        print(f"convex_nav._build: not called by the workload, left to the JIT: {missing}", file=sys.stderr)
+    cc.compile()
+    (out,) = pkg.glob("_compiled.*.so")
+    stamp.write_text(json.dumps({"stamp": _jit.compiled_stamp(), "entries": specs}, indent=0) + "\n")
+    if not quiet:
+        print(f"convex_nav._build: {len(specs)} kernels -> {out.name} in {time.perf_counter() - t0:.1f} s "
+              f"(the JIT workload {t1 - t0:.1f} s)", file=sys.stderr)
+    return out
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--portable", action="store_true", help="generic CPU (a wheel), not this machine's")
+    ap.add_argument("--if-stale", action="store_true", help="only when the extension is missing or stale")
+    args = ap.parse_args(argv)
+    if args.if_stale:
+        from convex_nav import _jit
+
+        if _jit.compiled_module() is not None:
+            print("convex_nav._build: the compiled kernels are up to date", file=sys.stderr)
+            return
+    build(portable=args.portable)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,242 @@
+"""The kernels' ahead-of-time extension (convex_nav._jit, convex_nav._build): used when built and current,
+nothing compiled at run time with it (a fresh install's first shielded step), the same numbers as numba's JIT
+bit for bit, every call site passing the compiled signatures (the suite runs behind the checker:
+tests/conftest.py), and a stale or missing extension left alone (the JIT path).
+
+``make install`` builds the extension, so CI (``CI`` set) requires it; elsewhere the tests that need it
+are skipped with the reason when it is not built or stale."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from convex_nav import _jit
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+BUILT = _jit.compiled_module() is not None
+if not BUILT and os.environ.get("CI"):
+    raise RuntimeError(f"CI: the compiled kernels must be built by make install ({_jit.kernel_backend()})")
+needs_extension = pytest.mark.skipif(not BUILT, reason=f"compiled kernels not in use: {_jit.kernel_backend()}")
+
+
+def _python(code: str, *args: str, **env: str) -> subprocess.CompletedProcess[str]:
+    e = dict(os.environ, PYTHONPATH=ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""), **env)
+    return subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True, timeout=1800, env=e,
+                          cwd=ROOT)
+
+
+@needs_extension
+def test_every_entry_is_compiled():
+    import importlib
+
+    from convex_nav._build import kernel_modules
+
+    for name in kernel_modules():
+        importlib.import_module(name)
+    names = {f"{m}.{n}" for m, n in _jit.ENTRIES}
+    exported = {f"{m}.{n}" for m, n in _jit.ENTRIES if hasattr(_jit.compiled_module(), _jit.export_name(m, n))}
+    assert len(names) >= 30
+    assert exported == names
+    import convex_nav._kernels as K
+
+    assert isinstance(K.batch_distance, _jit.Compiled) and K.batch_distance.dispatcher is _jit.ENTRIES[
+        ("convex_nav._kernels", "batch_distance")]
+
+
+COLD = r"""
+import json, os, sys, time
+import numba.core.event as ev
+
+events = []
+
+
+class L(ev.Listener):
+    def on_start(self, event):
+        events.append(f"{event.data['dispatcher'].py_func.__module__}.{event.data['dispatcher'].py_func.__qualname__}")
+
+    def on_end(self, event):
+        pass
+
+
+ev.register("numba:compile", L())
+t0 = time.perf_counter()
+import numpy as np
+import convex_nav, shields
+from convex_nav._jit import kernel_backend
+from convex_nav.distance import DistanceBatch, min_distance
+from convex_nav.geometry import ConvexPolygon, Ellipse
+
+for name in ("paper_convex", "circle_swap"):
+    for wrap in (shields.NCBFShield, shields.CircleCBFShield, shields.NoShield):
+        env = wrap(convex_nav.parallel_env(name))
+        env.reset(seed=0)
+        for _ in range(2):
+            env.step({a: env.action_space(a).sample() for a in env.agents})
+venv = convex_nav.vector_env("circle_swap", num_envs=3, shield="ncbf")
+venv.reset(seed=0)
+venv.step(venv.action_space.sample())
+shapes = [ConvexPolygon.regular(5, 1.0), Ellipse(1.0, 0.6)]
+min_distance(shapes[0], np.zeros(3), shapes[1], np.array([3.0, 0.5, 0.2]))
+DistanceBatch(shapes).compute(np.array([[0.0, 0.0, 0.1], [3.0, 0.5, 0.2]]), np.array([[0, 1]]))
+print(json.dumps({"backend": kernel_backend(), "compiled": events, "seconds": time.perf_counter() - t0}))
+"""
+
+
+@needs_extension
+def test_a_fresh_process_with_an_empty_numba_cache_compiles_nothing(tmp_path):
+    """Shielded and raw steps of two scenarios, a vector env with the shield, both distance entry points: with
+    the extension, numba compiles none of the project's kernels (the cold start is loading a library)."""
+    out = _python(COLD, NUMBA_CACHE_DIR=str(tmp_path))
+    assert out.returncode == 0, out.stderr
+    res = json.loads(out.stdout.strip().splitlines()[-1])
+    assert res["backend"] == "compiled"
+    assert [c for c in res["compiled"] if c.split(".")[0] in ("convex_nav", "shields")] == []
+
+
+SAME = r"""
+import sys
+import numpy as np
+import convex_nav, shields
+from convex_nav._jit import kernel_backend
+from convex_nav.distance import DistanceBatch, min_distance
+from convex_nav.geometry import ConvexPolygon, DiscIntersection, Ellipse, Superellipse
+
+arrays = []
+for name, form in (("paper_convex", "sampled"), ("paper_polytope", "envelope"), ("circle_swap", "paper")):
+    env = shields.NCBFShield(convex_nav.parallel_env(name), formulation=form)
+    obs, _ = env.reset(seed=5)
+    rng = np.random.default_rng(1)
+    for _ in range(12):
+        if not env.agents:
+            break
+        acts = {a: rng.uniform(-1, 1, env.action_space(a).shape).astype(np.float32) for a in env.agents}
+        obs, rew, term, trunc, infos = env.step(acts)
+        for a in sorted(obs):
+            arrays += [obs[a], np.array([rew[a], infos[a]["shield_h_min"]]), infos[a]["shield"]["u_safe"]]
+venv = convex_nav.vector_env("circle_swap", num_envs=4, shield="ncbf")
+obs, _ = venv.reset(seed=2)
+rng = np.random.default_rng(3)
+for _ in range(8):
+    obs, rew, term, trunc, infos = venv.step(rng.uniform(-1, 1, venv.action_space.shape).astype(np.float32))
+    arrays += [obs, rew, infos["shield_h_min"], infos["shield_correction"]]
+rng = np.random.default_rng(4)
+shapes = [ConvexPolygon.regular(5, 1.0), Ellipse(1.0, 0.6), Superellipse(1.0, 0.7, 4.0),
+          DiscIntersection(np.array([[0.0, 0.0], [0.4, 0.0]]), np.array([1.0, 1.0])), ConvexPolygon.regular(12, 0.5)]
+batch = DistanceBatch(shapes * 3)
+X = np.c_[rng.uniform(-4, 4, (15, 2)), rng.uniform(-3, 3, 15)]
+P = np.array([(i, j) for i in range(15) for j in range(i + 1, 15)])
+r = batch.compute(X, P, lookahead=0.3)
+arrays += [r.distance, r.h, r.direction, r.point_a, r.point_b, r.grad_a, r.grad_b]
+for i in range(5):
+    for j in range(5):
+        d = min_distance(shapes[i], X[i], shapes[j], X[j + 5])
+        arrays += [np.array([d.distance, d.h]), d.point_a, d.point_b, d.multipliers_a, d.multipliers_b, d.grad_h_a, d.grad_h_b]
+np.savez(sys.argv[1], backend=np.array(kernel_backend()), *arrays)
+"""
+
+
+@needs_extension
+def test_the_compiled_kernels_give_the_jit_numbers_bit_for_bit(tmp_path):
+    """Three scenarios and formulations through the shielded env, the shielded vector env, a batch of every
+    pair class and single calls: the same arrays with the extension and with numba's JIT."""
+    results = {}
+    for mode in ("1", "0"):
+        path = tmp_path / f"run{mode}.npz"
+        out = _python(SAME, str(path), CONVEX_NAV_COMPILED=mode)
+        assert out.returncode == 0, out.stderr
+        results[mode] = np.load(path)
+    a, b = results["1"], results["0"]
+    assert str(a["backend"]) == "compiled" and str(b["backend"]).startswith("jit")
+    keys = [k for k in a.files if k != "backend"]
+    assert len(keys) > 500 and keys == [k for k in b.files if k != "backend"]
+    for k in keys:
+        assert np.array_equal(a[k], b[k], equal_nan=True), k
+
+
+@needs_extension
+def test_the_checker_names_an_argument_of_another_type():
+    """The suite runs behind the checker (conftest): a call with a strided, read-only or other-dtype array
+    raises TypeError naming the entry and the argument, before the unchecked compiled code sees it."""
+    assert os.environ.get("CONVEX_NAV_CHECK_COMPILED") == "1"
+    import convex_nav._kernels as K
+
+    X = np.zeros((2, 3))
+    P = np.array([[0, 1]])
+    with pytest.raises(TypeError, match=r"check_batch: argument 0"):
+        K.check_batch(np.zeros((2, 6))[:, ::2], P, 2)
+    with pytest.raises(TypeError, match=r"check_batch: argument 1"):
+        K.check_batch(X, P.astype(np.int32), 2)
+    with pytest.raises(TypeError, match=r"check_batch: 2 arguments"):
+        K.check_batch(X, P)
+    assert K.check_batch(X, P, 2) == (K.E_OK, 0)
+
+
+@pytest.mark.parametrize("make", [
+    lambda p: p.astype(np.float32), lambda p: np.repeat(p, 2)[::2], lambda p: list(p),
+    lambda p: p.astype(np.int64), "readonly", lambda p: p.reshape(1, 3)[0], lambda p: p.astype(">f8")])
+def test_min_distance_converts_every_other_pose_type(make):
+    """min_distance hands the kernel only 1-D C-contiguous writable float64 poses (the extension reads what it
+    is given as that): every other array or sequence gives the numbers of the float64 pose (ints: of the
+    rounded pose)."""
+    from convex_nav.distance import min_distance
+    from convex_nav.geometry import ConvexPolygon, Ellipse
+
+    a, b = ConvexPolygon.regular(5, 1.0), Ellipse(1.0, 0.6)
+    pa, pb = np.array([0.0, 0.0, 1.0]), np.array([3.0, 1.0, 2.0])
+    ref = min_distance(a, pa, b, pb)
+    if make == "readonly":
+        qa, qb = pa.copy(), pb.copy()
+        qa.flags.writeable = qb.flags.writeable = False
+    else:
+        qa, qb = make(pa), make(pb)
+    got = min_distance(a, qa, b, qb)
+    assert got.distance == ref.distance and np.array_equal(got.point_a, ref.point_a)
+    with pytest.raises(ValueError, match="pose_a"):
+        min_distance(a, np.zeros(4), b, pb)
+    with pytest.raises(ValueError, match="pose_b"):
+        min_distance(a, pa, b, np.zeros((3, 1)))
+
+
+def test_validate_false_refuses_arrays_the_kernel_cannot_read():
+    from convex_nav.distance import DistanceBatch
+    from convex_nav.geometry import Ellipse
+
+    batch = DistanceBatch([Ellipse(1.0, 0.5), Ellipse(1.0, 0.5)])
+    X = np.array([[0.0, 0.0, 0.0], [3.0, 0.0, 0.0]])
+    P = np.array([[0, 1]])
+    ref = batch.compute(X, P, copy=True).distance
+    assert np.array_equal(batch.compute(X, P, validate=False, copy=True).distance, ref)
+    for bad_x, bad_p in ((X.astype(np.float32), P), (np.asfortranarray(np.c_[X, X])[:, :3], P),
+                         (X, P.astype(np.int32)), (X.tolist(), P)):
+        with pytest.raises(TypeError, match="validate=False"):
+            batch.compute(bad_x, bad_p, validate=False)
+
+
+def test_a_stale_or_missing_extension_is_not_used(tmp_path, monkeypatch):
+    """Another stamp (edited kernels, other numba / numpy / Python) or no stamp file: the JIT path, with the
+    reason in kernel_backend(); CONVEX_NAV_COMPILED=0 turns the extension off."""
+    saved = dict(_jit._STATE)
+    try:
+        stamp = tmp_path / "_compiled.json"
+        monkeypatch.setattr(_jit, "_stamp_path", lambda: stamp)
+        cases = [(None, "not built"), ("{", "not built"), (json.dumps({"stamp": "other", "entries": {}}), "other sources")]
+        for text, why in cases:
+            if text is not None:
+                stamp.write_text(text)
+            _jit._STATE.clear()
+            assert _jit.compiled_module() is None
+            assert _jit.kernel_backend().startswith("jit: ") and why in _jit.kernel_backend()
+        monkeypatch.setenv("CONVEX_NAV_COMPILED", "0")
+        stamp.write_text(json.dumps({"stamp": _jit.compiled_stamp(), "entries": {}}))
+        _jit._STATE.clear()
+        assert _jit.compiled_module() is None and _jit.kernel_backend() == "jit: CONVEX_NAV_COMPILED=0"
+    finally:
+        _jit._STATE.clear()
+        _jit._STATE.update(saved)
