@@ -240,3 +240,30 @@ def test_a_stale_or_missing_extension_is_not_used(tmp_path, monkeypatch):
     finally:
         _jit._STATE.clear()
         _jit._STATE.update(saved)
+
+
+@pytest.mark.parametrize("model", ["integrator", "unicycle"])
+def test_closed_form_batches_check_shapes_and_copy_what_the_kernel_cannot_read(model):
+    """The closed-form models' batched maps hand the compiled code (k, 3) / (k, m) C-contiguous writable float64
+    arrays: other dtypes, layouts and read-only arrays give the same numbers, other shapes a ValueError naming the
+    argument."""
+    from convex_nav.dynamics import Integrator, Unicycle
+
+    m = Integrator() if model == "integrator" else Unicycle()
+    rng = np.random.default_rng(0)
+    x = rng.uniform(-1, 1, (5, 3))
+    u = rng.uniform(-0.5, 0.5, (5, m.input_dim))
+    ref = m.step_batch(x, u, 0.1)
+    assert np.array_equal(ref, np.array([m.step(x[i], u[i], 0.1) for i in range(5)]))
+    ro = u.copy()
+    ro.flags.writeable = False
+    for xx, uu in ((np.asfortranarray(x), u), (x, ro), (x.astype(">f8"), u),
+                   (x.tolist(), u.tolist())):
+        assert np.array_equal(m.step_batch(xx, uu, 0.1), ref)
+    assert np.array_equal(m.g_batch(np.asfortranarray(x)), m.g_batch(x))
+    with pytest.raises(ValueError, match="x: expected poses of shape"):
+        m.step_batch(x[0], u, 0.1)
+    with pytest.raises(ValueError, match="u: expected inputs of shape"):
+        m.step_batch(x, u[:, :1], 0.1)
+    with pytest.raises(ValueError, match="u: expected inputs of shape"):
+        m.step_batch(x, u[:4], 0.1)

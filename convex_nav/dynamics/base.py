@@ -40,6 +40,23 @@ RATE_MAX = 1e6
 """Largest accepted speed (m/s) or turn rate (rad/s) bound."""
 
 
+def batch_rows(x: ArrayLike, u: ArrayLike | None, m: int) -> tuple[Array, Array | None]:
+    """Poses ``x`` (k, 3) and inputs ``u`` (k, m) as the compiled closed-form maps take them (C-contiguous
+    writable float64; the compiled code reads them as such without checking): ``ValueError`` naming the
+    argument for another shape."""
+    from convex_nav.dynamics._closed_form import as_rows
+
+    xx = as_rows(x)
+    if xx.ndim != 2 or xx.shape[1] != 3:
+        raise ValueError(f"x: expected poses of shape (k, 3), got {xx.shape}")
+    if u is None:
+        return xx, None
+    uu = as_rows(u)
+    if uu.shape != (xx.shape[0], m):
+        raise ValueError(f"u: expected inputs of shape ({xx.shape[0]}, {m}), got {uu.shape}")
+    return xx, uu
+
+
 def wrap_angle(theta: ArrayLike) -> Array:
     """Wrap angles to ``[-pi, pi)``."""
     return (np.asarray(theta, dtype=np.float64) + np.pi) % (2.0 * np.pi) - np.pi
@@ -145,7 +162,8 @@ class Dynamics(ABC):
         return self.step_batch(xx[None], uu[None], _positive(dt, "dt"), substeps)[0]
 
     def step_batch(self, x: Array, u: Array, dt: float, substeps: int = 1) -> Array:
-        """:meth:`step` for a batch: poses (k, 3), inputs (k, m) -> poses (k, 3). No validation.
+        """:meth:`step` for a batch: poses (k, 3), inputs (k, m) -> poses (k, 3). No validation here (the
+        closed-form models check the shapes: ValueError, as their compiled maps read them unchecked).
 
         Default: classical RK4 with ``substeps`` equal sub-steps. Models with a closed form for
         constant inputs override this (and then ignore ``substeps``).

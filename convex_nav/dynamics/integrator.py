@@ -7,8 +7,8 @@ from typing import ClassVar
 
 import numpy as np
 
-from convex_nav.dynamics._closed_form import INTEGRATOR, as_rows, step_rows
-from convex_nav.dynamics.base import RATE_MAX, Array, Dynamics, _positive
+from convex_nav.dynamics._closed_form import INTEGRATOR, step_rows
+from convex_nav.dynamics.base import RATE_MAX, Array, Dynamics, _positive, batch_rows
 
 __all__ = ["Integrator"]
 
@@ -65,7 +65,7 @@ class Integrator(Dynamics):
 
     def step_batch(self, x: Array, u: Array, dt: float, substeps: int = 1) -> Array:
         """Closed form for constant input: ``x + dt u`` (exact; ``substeps`` is ignored)."""
-        out = np.empty((x.shape[0], 3))
-        step_rows(INTEGRATOR, as_rows(x), as_rows(u),
-                  float(dt), out)
+        xx, uu = batch_rows(x, u, self.input_dim)
+        out = np.empty((xx.shape[0], 3))
+        step_rows(INTEGRATOR, xx, uu, float(dt), out)
         return out

@@ -7,8 +7,8 @@ from dataclasses import dataclass
 from typing import ClassVar
 
 import numpy as np
-from convex_nav.dynamics._closed_form import UNICYCLE, as_rows, input_rows, step_rows
-from convex_nav.dynamics.base import RATE_MAX, Array, Dynamics, _positive
+from convex_nav.dynamics._closed_form import UNICYCLE, input_rows, step_rows
+from convex_nav.dynamics.base import RATE_MAX, Array, Dynamics, _positive, batch_rows
 
 __all__ = ["Unicycle"]
 
@@ -76,7 +76,7 @@ class Unicycle(Dynamics):
         return np.zeros((x.shape[0], 3))
 
     def g_batch(self, x: Array) -> Array:
-        xx = as_rows(x)
+        xx, _ = batch_rows(x, None, 2)
         out = np.empty((xx.shape[0], 3, 2))
         input_rows(UNICYCLE, xx, _ZERO, 1, out)
         return out
@@ -88,7 +88,7 @@ class Unicycle(Dynamics):
         ``th' = th + d``, where ``A = sin(d)/d`` and ``B = (1 - cos d)/d``; for ``|d| < 1e-2`` their
         series ``A = 1 - d^2/6 + d^4/120``, ``B = d/2 - d^3/24 + d^5/720`` (truncation below 1e-16, no cancellation).
         """
-        out = np.empty((x.shape[0], 3))
-        step_rows(UNICYCLE, as_rows(x), as_rows(u),
-                  float(dt), out)
+        xx, uu = batch_rows(x, u, self.input_dim)
+        out = np.empty((xx.shape[0], 3))
+        step_rows(UNICYCLE, xx, uu, float(dt), out)
         return out
