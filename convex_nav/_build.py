@@ -26,14 +26,8 @@ def kernel_modules() -> list[str]:
     """The project's modules that define kernels (those :func:`convex_nav._jit.kernel_stamp` hashes)."""
     from convex_nav import _jit
 
-    root = _jit._ROOT
-    out = []
-    for pkg in _jit._PACKAGES:
-        for path in sorted((root / pkg).rglob("*.py")):
-            if path.name != "_jit.py" and _jit._MARK.encode() in path.read_bytes():
-                rel = path.relative_to(root).with_suffix("")
-                out.append(".".join(rel.parts))
-    return out
+    return [".".join(p.relative_to(_jit._ROOT).with_suffix("").parts) for p in _jit.kernel_files()
+            if p.name != "_jit.py"]
 
 
 def workload(steps: int = 3) -> None:

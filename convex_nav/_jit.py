@@ -25,16 +25,20 @@ _PACKAGES = ("convex_nav", "shields")
 _MARK = "from convex_nav._jit import"
 
 
+def kernel_files() -> list[Path]:
+    """The project's kernel modules (every ``.py`` file of the packages that imports this one), and this
+    file, sorted by path."""
+    return [path for pkg in _PACKAGES for path in sorted((_ROOT / pkg).rglob("*.py"))
+            if path.name == "_jit.py" or _MARK.encode() in path.read_bytes()]
+
+
 @functools.lru_cache(maxsize=1)
 def kernel_stamp() -> str:
     """SHA-256 over the sources of the project's kernel modules (sorted by path)."""
     h = hashlib.sha256()
-    for pkg in _PACKAGES:
-        for path in sorted((_ROOT / pkg).rglob("*.py")):
-            text = path.read_bytes()
-            if _MARK.encode() in text or path.name == "_jit.py":
-                h.update(str(path.relative_to(_ROOT)).encode())
-                h.update(text)
+    for path in kernel_files():
+        h.update(str(path.relative_to(_ROOT)).encode())
+        h.update(path.read_bytes())
     return h.hexdigest()
 
 
@@ -85,22 +89,22 @@ _install()
 
 # --- ahead-of-time compiled kernels -----------------------------------------------------------------------
 #
-# Every kernel called from Python is declared with :func:`entry` and its one signature. ``python -m
-# convex_nav._build`` (run by ``make install``) compiles them all ahead of time with numba's ``pycc`` into the
-# extension module ``convex_nav._compiled`` beside the sources, stamped with :func:`compiled_stamp`. When that
+# Every kernel called from Python is declared with :func:`entry`. ``python -m convex_nav._build`` (run by
+# ``make install``) records the one signature each is called with from Python (its workload, under the JIT)
+# and compiles them all ahead of time with numba's ``pycc`` into the extension module
+# ``convex_nav._compiled`` beside the sources, stamped with :func:`compiled_stamp`. When that
 # extension is present and its stamp matches (same kernel sources, numba, numpy and Python), each kernel
 # module's :func:`use_compiled` replaces its entries' module attributes by the extension's functions: nothing
 # is compiled at run time (a fresh install's first shielded step loads a shared library instead of compiling
 # for a minute). Otherwise (no extension, another environment, edited kernels, ``CONVEX_NAV_COMPILED=0``) the
-# entries stay numba dispatchers, compiled on their first call (or loaded from numba's cache) with the same
-# signature -- the JIT path, which is also what ``_build`` compiles from.
+# entries stay numba dispatchers, compiled on their first call for the arguments' types (or loaded from
+# numba's cache) -- the JIT path, which is also what ``_build`` compiles from.
 #
 # The extension's functions do not check their arguments' types (numba's AOT wrappers unbox what they are
-# given as the declared types): every call site passes exactly the declared types (float64 / int64 / bool,
-# C-contiguous, writable), which the JIT path enforces (an entry compiles nothing but its signature: another
-# type raises TypeError) and the test suite checks on the compiled path (``CONVEX_NAV_CHECK_COMPILED=1`` wraps
-# every compiled function in a checker of its signature; tests/conftest.py sets it). Entry points that take
-# user arrays check them in Python first (``convex_nav.distance``).
+# given as the compiled types): every call site passes exactly those (float64 / int64 / bool, C-contiguous,
+# writable), which the test suite checks on the compiled path (``CONVEX_NAV_CHECK_COMPILED=1`` wraps every
+# compiled function in a checker of its signature; tests/conftest.py sets it). Entry points that take user
+# arrays convert or check them in Python first (``convex_nav.distance``, the closed-form dynamics' batches).
 
 import json  # noqa: E402
 import os  # noqa: E402
@@ -177,26 +181,24 @@ def use_compiled(namespace: dict[str, Any]) -> None:
     """At the end of a kernel module: put the extension's function in place of each of its entries, when the
     extension is usable (see the module comment)."""
     module = namespace["__name__"]
-    record = _STATE.get("record")
-    if record is not None:  # the build's workload: note the types of every call from Python
-        for (m, name), disp in ENTRIES.items():
-            if m == module:
-                c = Compiled(_recorder(disp, record.setdefault((m, name), set())))
-                c.dispatcher = disp
-                namespace[name] = c
-        return
-    mod = compiled_module()
-    if mod is None:
+    record = _STATE.get("record")  # the build's workload: note the types of every call from Python
+    mod = None if record is not None else compiled_module()
+    if record is None and mod is None:
         return
     check = os.environ.get("CONVEX_NAV_CHECK_COMPILED") == "1"
     for (m, name), disp in ENTRIES.items():
         if m != module:
             continue
-        key = export_name(m, name)
-        fn = getattr(mod, key, None)
-        if fn is None:  # built without it: stays a JIT entry
-            continue
-        c = Compiled(_checked(fn, f"{m}.{name}", _STATE["specs"][key]) if check else fn)
+        if record is not None:
+            fn = _recorder(disp, record.setdefault((m, name), set()))
+        else:
+            key = export_name(m, name)
+            fn = getattr(mod, key, None)
+            if fn is None:  # built without it: stays a JIT entry
+                continue
+            if check:
+                fn = _checked(fn, f"{m}.{name}", _STATE["specs"][key])
+        c = Compiled(fn)
         c.dispatcher = disp
         namespace[name] = c
 
