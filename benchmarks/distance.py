@@ -17,7 +17,8 @@ which ours and coal alternate per class (interleaved, so background load hits bo
 are medians over all chunks (microseconds per pair) and the median of the per-round ratios.
 
 * ``single``: one pair per call from Python, separated pairs. Ours: ``min_distance(A, pose_a, B,
-  pose_b)`` (poses checked, full result with multipliers). coal ``call``: ``coal.distance`` with
+  pose_b)`` (poses checked, full result with multipliers), the poses (3,) arrays built beforehand as
+  coal's transforms are. coal ``call``: ``coal.distance`` with
   transforms, request and result built beforehand (the bare call); coal ``from_pose``: the same call
   plus building the two ``Transform3s`` from the poses (x, y, theta) and reading the nearest points --
   what a single call from a pose costs a coal user. A coal ``DistanceResult`` keeps the least distance
@@ -253,7 +254,7 @@ def run(pairs: int = 200, rounds: int = 5, seed: int = 0, mp_checks: int = 2) ->
             bt = DistanceBatch([A] * n + [B] * n) if n else None
             X = np.concatenate([xa, xb]) if n else None
             P = np.stack([np.arange(n), n + np.arange(n)], axis=1).astype(np.int64) if n else None
-            it = dict(n=n, xa=xa, xb=xb, batch=bt, X=X, P=P)
+            it = dict(n=n, xa=xa, xb=xb, pa=list(xa), pb=list(xb), batch=bt, X=X, P=P)
             if coal is not None and n:
                 ga, gb = coal_geometry(coal, A), coal_geometry(coal, B)
                 it.update(ga=ga, gb=gb, req=coal_request(coal), res=coal.DistanceResult(),
@@ -271,7 +272,8 @@ def run(pairs: int = 200, rounds: int = 5, seed: int = 0, mp_checks: int = 2) ->
                 xa, xb, n = it["xa"], it["xb"], it["n"]
                 s = sg.setdefault(name, {"ours": [], "coal_call": [], "coal_from_pose": []} if mode == "sep" else {"ours": [], "coal": []})
                 b = bt.setdefault(name, {"ours": [], "coal_functor": []})
-                s["ours"].append(_chunks(lambda k: min_distance(A, xa[k], B, xb[k]), n))
+                pa, pb = it["pa"], it["pb"]
+                s["ours"].append(_chunks(lambda k: min_distance(A, pa[k], B, pb[k]), n))
                 batch, X, P = it["batch"], it["X"], it["P"]
                 tb = []
                 for _ in range(8):

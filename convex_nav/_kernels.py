@@ -131,10 +131,10 @@ _INF = np.inf
 _NDIR = 96  # directions the penetration search may sample
 
 # scratch of one pair (the entry points hand it down, so that no kernel allocates per pair): the two local
-# poses, then _poly_poly's world polygons and nearest pairs (floats) and index lists (int64 in the same
-# memory), or _penetration's directions
+# poses, then _poly_poly's world polygons, nearest pairs and candidate indices (as floats), or
+# _penetration's directions
 WS_POLY_F = 10 * MAX_R + 5 * MAX_PIECES  # vertices, normals, offsets of two polygons; nearest pairs
-WS_POLY = WS_POLY_F + 2 * MAX_R + 4  # + candidate vertices and edges, support faces
+WS_POLY = WS_POLY_F + 2 * MAX_R  # + candidate vertices and edges
 WS_PEN = 7 * _NDIR
 NWS = 6 + max(WS_POLY, WS_PEN)
 
@@ -599,19 +599,26 @@ def _multipliers(kind, cnt, row, c, s, bx, by, feat, edge, tx, ty, out):
 # --------------------------------------------------------------------------------------------------
 # polygon - polygon
 # --------------------------------------------------------------------------------------------------
+# The polygon-polygon kernels work in one flat scratch ``w`` (see _poly_poly) addressed by offsets: a view
+# (slice, reshape) of it would cost two reference-count calls each, more than the arithmetic of a small
+# polygon. A polygon's world vertex i is (w[oV + 2 i], w[oV + 2 i + 1]), its outward normal k
+# (w[oN + 2 k], w[oN + 2 k + 1]) and that edge's offset w[oO + k].
 @_inner
-def _world_poly(cnt, row, px, py, c, s, V, N, off):
+def _world_poly(cnt, row, px, py, c, s, w, oV, oN, oO):
     for i in range(cnt):
         vx = row[POLY_V + 2 * i]
         vy = row[POLY_V + 2 * i + 1]
-        V[i, 0] = px + c * vx - s * vy
-        V[i, 1] = py + s * vx + c * vy
+        x = px + c * vx - s * vy
+        y = py + s * vx + c * vy
+        w[oV + 2 * i] = x
+        w[oV + 2 * i + 1] = y
         nx = row[POLY_N + 2 * i]
         ny = row[POLY_N + 2 * i + 1]
-        N[i, 0] = c * nx - s * ny
-        N[i, 1] = s * nx + c * ny
-    for i in range(cnt):
-        off[i] = N[i, 0] * V[i, 0] + N[i, 1] * V[i, 1]
+        mx = c * nx - s * ny
+        my = s * nx + c * ny
+        w[oN + 2 * i] = mx
+        w[oN + 2 * i + 1] = my
+        w[oO + i] = mx * x + my * y
 
 
 @_inner
@@ -631,32 +638,36 @@ def _point_segment(qx, qy, ax, ay, bx, by):
 
 
 @_inner
-def _best_axis(n, N, O, m, W):
-    """Separating-axis test over one polygon's n edge normals N (offsets O) against the other's m world
-    vertices W: the largest separation min_W n.w - o and its edge (the first on ties).
+def _best_axis(n, w, oN, oO, m, oW):
+    """Separating-axis test over one polygon's n edge normals (offsets) against the other's m world
+    vertices at oW: the largest separation min_W n.w - o and its edge (the first on ties).
 
     O(n + m): both vertex lists run counter-clockwise, so the vertex of W minimising n_k . w turns
     counter-clockwise with k; it is followed by a local descent from the previous edge's."""
     j = 0
     v = _INF
+    nx = w[oN]
+    ny = w[oN + 1]
     for t in range(m):
-        val = N[0, 0] * W[t, 0] + N[0, 1] * W[t, 1]
+        val = nx * w[oW + 2 * t] + ny * w[oW + 2 * t + 1]
         if val < v:
             v = val
             j = t
-    best = v - O[0]
+    best = v - w[oO]
     kbest = 0
     for k in range(1, n):
-        v = N[k, 0] * W[j, 0] + N[k, 1] * W[j, 1]
+        nx = w[oN + 2 * k]
+        ny = w[oN + 2 * k + 1]
+        v = nx * w[oW + 2 * j] + ny * w[oW + 2 * j + 1]
         for _ in range(m):
             j2 = j + 1 if j + 1 < m else 0
-            v2 = N[k, 0] * W[j2, 0] + N[k, 1] * W[j2, 1]
+            v2 = nx * w[oW + 2 * j2] + ny * w[oW + 2 * j2 + 1]
             if v2 < v:
                 j = j2
                 v = v2
             else:
                 break
-        sep = v - O[k]
+        sep = v - w[oO + k]
         if sep > best:
             best = sep
             kbest = k
@@ -664,137 +675,154 @@ def _best_axis(n, N, O, m, W):
 
 
 @_inner
-def _keep_smallest(q, wax, way, wbx, wby, tq, tw, k, kmax):
-    """Insert a candidate (q, witness pair) into the first k entries of (tq, tw), kept sorted by q
-    (stable: a later equal q goes after), at most kmax long."""
-    if k == kmax and q >= tq[k - 1]:
+def _keep_smallest(q, wax, way, wbx, wby, w, oq, ow, k, kmax):
+    """Insert a candidate (q, witness pair) into the first k entries of the sorted list (squared distances
+    w[oq + t], rows w[ow + 4 t : ow + 4 t + 4]), kept sorted by q (stable: a later equal q goes after), at
+    most kmax long."""
+    if k == kmax and q >= w[oq + k - 1]:
         return
     t = k if k < kmax else kmax - 1
-    while t > 0 and tq[t - 1] > q:
+    while t > 0 and w[oq + t - 1] > q:
         if t < kmax:
-            tq[t] = tq[t - 1]
-            tw[t, 0], tw[t, 1], tw[t, 2], tw[t, 3] = tw[t - 1, 0], tw[t - 1, 1], tw[t - 1, 2], tw[t - 1, 3]
+            w[oq + t] = w[oq + t - 1]
+            r = ow + 4 * t
+            w[r] = w[r - 4]
+            w[r + 1] = w[r - 3]
+            w[r + 2] = w[r - 2]
+            w[r + 3] = w[r - 1]
         t -= 1
-    tq[t] = q
-    tw[t, 0], tw[t, 1], tw[t, 2], tw[t, 3] = wax, way, wbx, wby
+    w[oq + t] = q
+    r = ow + 4 * t
+    w[r] = wax
+    w[r + 1] = way
+    w[r + 2] = wbx
+    w[r + 3] = wby
 
 
 @_inner
-def _vertex_edge_pairs(na, VA, nb, VB, ux, uy, lim, positive, tq, tw, cv, ce):
+def _vertex_edge_pairs(na, oVA, nb, oVB, w, ux, uy, lim, positive, oq, ow, kmax, oc):
     """The vertex-segment pairs (a vertex of one polygon, an edge of the other) at distance <= lim,
-    nearest first: the first ``len(tq)`` of them go to ``tq`` (squared distances) and ``tw`` (rows
-    z_a, z_b); returns how many were found (``positive``: only pairs at a positive distance).
+    nearest first: the first ``kmax`` of them go to the sorted list at (oq, ow) (squared distances, rows
+    z_a, z_b; see :func:`_keep_smallest`); returns how many were found (``positive``: only pairs at a
+    positive distance).
 
     Only candidates are tried: for any unit u and points a, b, |b - a| >= u.b - u.a, so a vertex a with
     min_B u.b - u.a > lim, or an edge e with min_e u.b - max_A u.a > lim, is farther than lim from the
     other polygon (and likewise from B's side): with u the pair's direction this leaves the vertices
-    and edges in two thin slabs. ``cv``, ``ce``: scratch index arrays (at least max(na, nb) long)."""
-    kmax = tq.shape[0]
+    and edges in two thin slabs. The candidates' indices go to w[oc:] (2 max(na, nb) entries, as floats)."""
     lim2 = lim * lim
     amax = -_INF
     for i in range(na):
-        amax = max(amax, ux * VA[i, 0] + uy * VA[i, 1])
+        amax = max(amax, ux * w[oVA + 2 * i] + uy * w[oVA + 2 * i + 1])
     bmin = _INF
     for j in range(nb):
-        bmin = min(bmin, ux * VB[j, 0] + uy * VB[j, 1])
+        bmin = min(bmin, ux * w[oVB + 2 * j] + uy * w[oVB + 2 * j + 1])
+    oce = oc + max(na, nb)
     k = 0
     for side in range(2):
         nv = na if side == 0 else nb
         ne = nb if side == 0 else na
-        V = VA if side == 0 else VB
-        W = VB if side == 0 else VA
+        oV = oVA if side == 0 else oVB
+        oW = oVB if side == 0 else oVA
         # candidate vertices of V and edges of W (projections measured towards the other set)
         ncv = 0
         for i in range(nv):
-            pv = ux * V[i, 0] + uy * V[i, 1]
+            pv = ux * w[oV + 2 * i] + uy * w[oV + 2 * i + 1]
             gap = bmin - pv if side == 0 else pv - amax
             if gap <= lim:
-                cv[ncv] = i
+                w[oc + ncv] = i
                 ncv += 1
         nce = 0
         for j in range(ne):
             j2 = j + 1 if j + 1 < ne else 0
-            p0 = ux * W[j, 0] + uy * W[j, 1]
-            p1 = ux * W[j2, 0] + uy * W[j2, 1]
+            p0 = ux * w[oW + 2 * j] + uy * w[oW + 2 * j + 1]
+            p1 = ux * w[oW + 2 * j2] + uy * w[oW + 2 * j2 + 1]
             gap = min(p0, p1) - amax if side == 0 else bmin - max(p0, p1)
             if gap <= lim:
-                ce[nce] = j
+                w[oce + nce] = j
                 nce += 1
         for a in range(ncv):
-            i = cv[a]
+            i = np.int64(w[oc + a])
+            vx = w[oV + 2 * i]
+            vy = w[oV + 2 * i + 1]
             for b in range(nce):
-                j = ce[b]
+                j = np.int64(w[oce + b])
                 j2 = j + 1 if j + 1 < ne else 0
-                q, cx, cy = _point_segment(V[i, 0], V[i, 1], W[j, 0], W[j, 1], W[j2, 0], W[j2, 1])
+                q, cx, cy = _point_segment(vx, vy, w[oW + 2 * j], w[oW + 2 * j + 1], w[oW + 2 * j2], w[oW + 2 * j2 + 1])
                 if q > lim2 or (positive and q <= 0.0):
                     continue
                 if side == 0:
-                    _keep_smallest(q, V[i, 0], V[i, 1], cx, cy, tq, tw, min(k, kmax), kmax)
+                    _keep_smallest(q, vx, vy, cx, cy, w, oq, ow, min(k, kmax), kmax)
                 else:
-                    _keep_smallest(q, cx, cy, V[i, 0], V[i, 1], tq, tw, min(k, kmax), kmax)
+                    _keep_smallest(q, cx, cy, vx, vy, w, oq, ow, min(k, kmax), kmax)
                 k += 1
     return k
 
 
 @_inner
-def _is_vertex(n, V, x, y):
+def _is_vertex(n, w, oV, x, y):
     for i in range(n):
-        if V[i, 0] == x and V[i, 1] == y:
+        if w[oV + 2 * i] == x and w[oV + 2 * i + 1] == y:
             return True
     return False
 
 
 @_inner
-def _vertex_inside(n, V, m, N, O, tol):
-    """The first of V's n vertices inside the polygon with m half-planes N . z <= O (within tol)."""
+def _vertex_inside(n, oV, m, oN, oO, w, tol):
+    """The first of the n vertices at oV inside the polygon with m half-planes (normals at oN, offsets at
+    oO: n_k . z <= o_k, within tol)."""
     for i in range(n):
+        x = w[oV + 2 * i]
+        y = w[oV + 2 * i + 1]
         inside = True
         for k in range(m):
-            if N[k, 0] * V[i, 0] + N[k, 1] * V[i, 1] - O[k] > tol:
+            if w[oN + 2 * k] * x + w[oN + 2 * k + 1] * y - w[oO + k] > tol:
                 inside = False
                 break
         if inside:
-            return True, V[i, 0], V[i, 1]
+            return True, x, y
     return False, 0.0, 0.0
 
 
 @_inner
-def _common_point(na, VA, nb, VB, NA, OA, NB, OB, tol):
+def _common_point(na, oVA, oNA, oOA, nb, oVB, oNB, oOB, w, tol):
     """A point in both (intersecting) polygons: a vertex of one inside the other, else an edge-edge
     crossing (O(na nb) in the worst case; the first vertex found inside ends it)."""
-    found, zx, zy = _vertex_inside(na, VA, nb, NB, OB, tol)
+    found, zx, zy = _vertex_inside(na, oVA, nb, oNB, oOB, w, tol)
     if not found:
-        found, zx, zy = _vertex_inside(nb, VB, na, NA, OA, tol)
+        found, zx, zy = _vertex_inside(nb, oVB, na, oNA, oOA, w, tol)
     if found:
         return zx, zy
     for i in range(na):
         i2 = (i + 1) % na
+        ax = w[oVA + 2 * i]
+        ay = w[oVA + 2 * i + 1]
         for j in range(nb):
             j2 = (j + 1) % nb
-            rx = VA[i2, 0] - VA[i, 0]
-            ry = VA[i2, 1] - VA[i, 1]
-            qx = VB[j2, 0] - VB[j, 0]
-            qy = VB[j2, 1] - VB[j, 1]
+            rx = w[oVA + 2 * i2] - ax
+            ry = w[oVA + 2 * i2 + 1] - ay
+            qx = w[oVB + 2 * j2] - w[oVB + 2 * j]
+            qy = w[oVB + 2 * j2 + 1] - w[oVB + 2 * j + 1]
             den = rx * qy - ry * qx
             if den == 0.0:
                 continue
-            wx = VB[j, 0] - VA[i, 0]
-            wy = VB[j, 1] - VA[i, 1]
+            wx = w[oVB + 2 * j] - ax
+            wy = w[oVB + 2 * j + 1] - ay
             t = (wx * qy - wy * qx) / den
             sp = (wx * ry - wy * rx) / den
             if t >= -1e-12 and t <= 1 + 1e-12 and sp >= -1e-12 and sp <= 1 + 1e-12:
-                return VA[i, 0] + t * rx, VA[i, 1] + t * ry
-    return 0.5 * (VA[0, 0] + VB[0, 0]), 0.5 * (VA[0, 1] + VB[0, 1])
+                return ax + t * rx, ay + t * ry
+    return 0.5 * (w[oVA] + w[oVB]), 0.5 * (w[oVA + 1] + w[oVB + 1])
 
 
 @_inner
-def _poly_lambda(n, V, N, OFF, zx, zy, edge, tol, tx, ty, out):
+def _poly_lambda(n, oN, oO, w, zx, zy, edge, tol, tx, ty, out):
     """sum_k lambda_k n_k = (tx, ty) over the rows active at z (an edge, or the two at a vertex)."""
     if edge < 0:
         act0 = -1
         act1 = -1
         for k in range(n):
-            if abs(N[k, 0] * zx + N[k, 1] * zy - OFF[k]) <= tol:
+            if abs(w[oN + 2 * k] * zx + w[oN + 2 * k + 1] * zy - w[oO + k]) <= tol:
                 if act0 < 0:
                     act0 = k
                 elif act1 < 0:
@@ -802,45 +830,37 @@ def _poly_lambda(n, V, N, OFF, zx, zy, edge, tol, tx, ty, out):
         if act1 < 0:
             edge = act0
         else:
-            l1, l2 = _solve2(N[act0, 0], N[act1, 0], N[act0, 1], N[act1, 1], tx, ty)
+            l1, l2 = _solve2(w[oN + 2 * act0], w[oN + 2 * act1], w[oN + 2 * act0 + 1], w[oN + 2 * act1 + 1], tx, ty)
             out[act0] = max(l1, 0.0)
             out[act1] = max(l2, 0.0)
             return
     if edge >= 0:
-        out[edge] = max(N[edge, 0] * tx + N[edge, 1] * ty, 0.0)
+        out[edge] = max(w[oN + 2 * edge] * tx + w[oN + 2 * edge + 1] * ty, 0.0)
 
 
 @_inner
-def _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, lb, wrk):
-    # scratch (``wrk``, WS_POLY long): the world vertices, normals and offsets of both polygons and the
-    # nearest vertex-edge pairs (floats); the candidate index lists and the support faces (integers)
+def _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, lb, w):
+    # scratch ``w`` (WS_POLY long), by offsets: the world vertices, normals and offsets of A then B, the
+    # nearest vertex-edge pairs (squared distances at oq, rows z_a, z_b at ow) and the candidate indices at oc
     nab = na + nb
-    Wf = wrk
-    VA = Wf[: 2 * na].reshape((na, _i8(2)))
-    NA = Wf[2 * na : 4 * na].reshape((na, _i8(2)))
-    OA = Wf[4 * na : 5 * na]
-    b0 = 5 * na
-    VB = Wf[b0 : b0 + 2 * nb].reshape((nb, _i8(2)))
-    NB = Wf[b0 + 2 * nb : b0 + 4 * nb].reshape((nb, _i8(2)))
-    OB = Wf[b0 + 4 * nb : b0 + 5 * nb]
-    b1 = 5 * nab
-    tq = Wf[b1 : b1 + MAX_PIECES]
-    tw = Wf[b1 + MAX_PIECES : b1 + 5 * MAX_PIECES].reshape((_i8(MAX_PIECES), _i8(4)))
-    m = max(na, nb)
-    Wi = wrk[WS_POLY_F : WS_POLY_F + 2 * m + 4].view(np.int64)
-    cv = Wi[:m]
-    ce = Wi[m : 2 * m]
-    fa = Wi[2 * m : 2 * m + 2]
-    fb = Wi[2 * m + 2 : 2 * m + 4]
-    _world_poly(na, ra, pa[0], pa[1], ca, sa, VA, NA, OA)
-    _world_poly(nb, rb, pb[0], pb[1], cb, sb, VB, NB, OB)
+    oVA = 0
+    oNA = 2 * na
+    oOA = 4 * na
+    oVB = 5 * na
+    oNB = oVB + 2 * nb
+    oOB = oVB + 4 * nb
+    oq = 5 * nab
+    ow = oq + MAX_PIECES
+    oc = WS_POLY_F
+    _world_poly(na, ra, pa[0], pa[1], ca, sa, w, oVA, oNA, oOA)
+    _world_poly(nb, rb, pb[0], pb[1], cb, sb, w, oVB, oNB, oOB)
     # separating axis test: sep(u) = min_B u.b - max_A u.a, u from A to B
-    best, ka_ = _best_axis(na, NA, OA, nb, VB)
-    bux, buy = NA[ka_, 0], NA[ka_, 1]
-    sep_b, kb_ = _best_axis(nb, NB, OB, na, VA)
+    best, ka_ = _best_axis(na, w, oNA, oOA, nb, oVB)
+    bux, buy = w[oNA + 2 * ka_], w[oNA + 2 * ka_ + 1]
+    sep_b, kb_ = _best_axis(nb, w, oNB, oOB, na, oVA)
     if sep_b > best:
         best = sep_b
-        bux, buy = -NB[kb_, 0], -NB[kb_, 1]
+        bux, buy = -w[oNB + 2 * kb_], -w[oNB + 2 * kb_ + 1]
     for k in range(MAX_R):
         la[k] = 0.0
         lb[k] = 0.0
@@ -858,35 +878,41 @@ def _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, 
     if best > 0.0:
         ia = 0
         for i in range(na):
-            if bux * VA[i, 0] + buy * VA[i, 1] > bux * VA[ia, 0] + buy * VA[ia, 1]:
+            if bux * w[oVA + 2 * i] + buy * w[oVA + 2 * i + 1] > bux * w[oVA + 2 * ia] + buy * w[oVA + 2 * ia + 1]:
                 ia = i
         jb = 0
         for j in range(nb):
-            if bux * VB[j, 0] + buy * VB[j, 1] < bux * VB[jb, 0] + buy * VB[jb, 1]:
+            if bux * w[oVB + 2 * j] + buy * w[oVB + 2 * j + 1] < bux * w[oVB + 2 * jb] + buy * w[oVB + 2 * jb + 1]:
                 jb = j
         up = _INF
         for e in range(2):
             j = (jb - 1 + e + nb) % nb
-            q, _, _ = _point_segment(VA[ia, 0], VA[ia, 1], VB[j, 0], VB[j, 1], VB[(j + 1) % nb, 0], VB[(j + 1) % nb, 1])
+            j2 = (j + 1) % nb
+            q, _, _ = _point_segment(w[oVA + 2 * ia], w[oVA + 2 * ia + 1], w[oVB + 2 * j], w[oVB + 2 * j + 1],
+                                     w[oVB + 2 * j2], w[oVB + 2 * j2 + 1])
             up = min(up, q)
             i = (ia - 1 + e + na) % na
-            q, _, _ = _point_segment(VB[jb, 0], VB[jb, 1], VA[i, 0], VA[i, 1], VA[(i + 1) % na, 0], VA[(i + 1) % na, 1])
+            i2 = (i + 1) % na
+            q, _, _ = _point_segment(w[oVB + 2 * jb], w[oVB + 2 * jb + 1], w[oVA + 2 * i], w[oVA + 2 * i + 1],
+                                     w[oVA + 2 * i2], w[oVA + 2 * i2 + 1])
             up = min(up, q)
         # (found out to d + lookahead + tol as well: the almost-active pieces below are then the first of them)
         lim = np.sqrt(up) * (1.0 + 1e-9) + 1e-12 * scale + tol + lookahead
-        nfound = _vertex_edge_pairs(na, VA, nb, VB, bux, buy, lim, np.bool_(False), tq, tw, cv, ce)
+        nfound = _vertex_edge_pairs(na, oVA, nb, oVB, w, bux, buy, lim, np.bool_(False), oq, ow, _i8(MAX_PIECES), oc)
         if nfound > 0:
             # a vertex-vertex nearest pair tied (to roundoff) with a vertex-edge pair whose foot is inside
             # the edge: the latter, whose direction is that edge's normal exactly (stationarity holds there)
             t0 = 0
-            if _is_vertex(na, VA, tw[0, 0], tw[0, 1]) and _is_vertex(nb, VB, tw[0, 2], tw[0, 3]):
+            if _is_vertex(na, w, oVA, w[ow], w[ow + 1]) and _is_vertex(nb, w, oVB, w[ow + 2], w[ow + 3]):
                 for t in range(1, min(nfound, MAX_PIECES)):
-                    if tq[t] > tq[0] * (1.0 + 1e-12):
+                    if w[oq + t] > w[oq] * (1.0 + 1e-12):
                         break
-                    if not (_is_vertex(na, VA, tw[t, 0], tw[t, 1]) and _is_vertex(nb, VB, tw[t, 2], tw[t, 3])):
+                    r = ow + 4 * t
+                    if not (_is_vertex(na, w, oVA, w[r], w[r + 1]) and _is_vertex(nb, w, oVB, w[r + 2], w[r + 3])):
                         t0 = t
                         break
-            d2, zax, zay, zbx, zby = tq[t0], tw[t0, 0], tw[t0, 1], tw[t0, 2], tw[t0, 3]
+            r = ow + 4 * t0
+            d2, zax, zay, zbx, zby = w[oq + t0], w[r], w[r + 1], w[r + 2], w[r + 3]
         if d2 <= (1e-15 * scale) ** 2:
             best = 0.0
     if best <= 0.0:
@@ -894,7 +920,7 @@ def _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, 
         o[O_INT] = 1.0
         o[O_PEN] = -best
         o[O_U], o[O_U + 1] = bux, buy
-        zx, zy = _common_point(na, VA, nb, VB, NA, OA, NB, OB, tol)
+        zx, zy = _common_point(na, oVA, oNA, oOA, nb, oVB, oNB, oOB, w, tol)
         o[O_PA], o[O_PA + 1], o[O_PB], o[O_PB + 1] = zx, zy, zx, zy
         o[O_NWIT] = 1.0
         o[O_W0A], o[O_W0A + 1], o[O_W0B], o[O_W0B + 1] = zx, zy, zx, zy
@@ -906,10 +932,10 @@ def _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, 
     # axis of the SAT (an edge normal, exact for vertex-edge contacts) when it separates better
     b_min = _INF
     for j in range(nb):
-        b_min = min(b_min, ux * VB[j, 0] + uy * VB[j, 1])
+        b_min = min(b_min, ux * w[oVB + 2 * j] + uy * w[oVB + 2 * j + 1])
     a_max = -_INF
     for i in range(na):
-        a_max = max(a_max, ux * VA[i, 0] + uy * VA[i, 1])
+        a_max = max(a_max, ux * w[oVA + 2 * i] + uy * w[oVA + 2 * i + 1])
     if b_min - a_max < best:
         ux = bux
         uy = buy
@@ -923,17 +949,19 @@ def _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, 
         npc = 0
         lim_p2 = lim_p * lim_p
         for t in range(min(nfound, MAX_PIECES)):
-            if tq[t] <= 0.0:
+            if w[oq + t] <= 0.0:
                 npc = -1
                 break
-            if tq[t] > lim_p2:
+            if w[oq + t] > lim_p2:
                 break
             npc += 1
     if npc < 0:
-        npc = min(_vertex_edge_pairs(na, VA, nb, VB, ux, uy, lim_p, np.bool_(True), tq, tw, cv, ce), MAX_PIECES)
+        npc = min(_vertex_edge_pairs(na, oVA, nb, oVB, w, ux, uy, lim_p, np.bool_(True), oq, ow, _i8(MAX_PIECES), oc),
+                  MAX_PIECES)
     for t in range(npc):
-        q = tq[t]
-        wax, way, wbx, wby = tw[t, 0], tw[t, 1], tw[t, 2], tw[t, 3]
+        q = w[oq + t]
+        r = ow + 4 * t
+        wax, way, wbx, wby = w[r], w[r + 1], w[r + 2], w[r + 3]
         dk = np.sqrt(q)
         kx = (wbx - wax) / dk
         ky = (wby - way) / dk
@@ -948,38 +976,48 @@ def _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, 
     o[O_NPIECE] = npc
     tx = -uy
     ty = ux
-    # support faces: A's vertices maximising u.a, B's minimising u.b
+    # support faces: A's vertices maximising u.a, B's minimising u.b (at most two each)
     amax = -_INF
     for i in range(na):
-        v = ux * VA[i, 0] + uy * VA[i, 1]
+        v = ux * w[oVA + 2 * i] + uy * w[oVA + 2 * i + 1]
         if v > amax:
             amax = v
     bmin = _INF
     for j in range(nb):
-        v = ux * VB[j, 0] + uy * VB[j, 1]
+        v = ux * w[oVB + 2 * j] + uy * w[oVB + 2 * j + 1]
         if v < bmin:
             bmin = v
     nfa = 0
+    fa0 = fa1 = 0
     for i in range(na):
-        if ux * VA[i, 0] + uy * VA[i, 1] >= amax - tol and nfa < 2:
-            fa[nfa] = i
+        if ux * w[oVA + 2 * i] + uy * w[oVA + 2 * i + 1] >= amax - tol and nfa < 2:
+            if nfa == 0:
+                fa0 = i
+            else:
+                fa1 = i
             nfa += 1
     nfb = 0
+    fb0 = fb1 = 0
     for j in range(nb):
-        if ux * VB[j, 0] + uy * VB[j, 1] <= bmin + tol and nfb < 2:
-            fb[nfb] = j
+        if ux * w[oVB + 2 * j] + uy * w[oVB + 2 * j + 1] <= bmin + tol and nfb < 2:
+            if nfb == 0:
+                fb0 = j
+            else:
+                fb1 = j
             nfb += 1
     # tangent intervals of the two faces; their overlap is the optimal set Z* (projected)
     alo = _INF
     ahi = -_INF
     for q in range(nfa):
-        v = tx * VA[fa[q], 0] + ty * VA[fa[q], 1]
+        i = fa0 if q == 0 else fa1
+        v = tx * w[oVA + 2 * i] + ty * w[oVA + 2 * i + 1]
         alo = min(alo, v)
         ahi = max(ahi, v)
     blo = _INF
     bhi = -_INF
     for q in range(nfb):
-        v = tx * VB[fb[q], 0] + ty * VB[fb[q], 1]
+        j = fb0 if q == 0 else fb1
+        v = tx * w[oVB + 2 * j] + ty * w[oVB + 2 * j + 1]
         blo = min(blo, v)
         bhi = max(bhi, v)
     lo = max(alo, blo)
@@ -992,18 +1030,16 @@ def _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, 
     if nfa == 2 and nfb == 2 and hi - lo > tol:
         # parallel edges face to face: a segment of optimal pairs
         o[O_NWIT] = 2.0
-        for w in range(2):
-            tau = lo if w == 0 else hi
+        for k in range(2):
+            tau = lo if k == 0 else hi
             wax = amax * ux + tau * tx
             way = amax * uy + tau * ty
-            base = O_W0A if w == 0 else O_W1A
+            base = O_W0A if k == 0 else O_W1A
             o[base], o[base + 1] = wax, way
             o[base + 2], o[base + 3] = wax + d * ux, way + d * uy
         # the edges' indices (edge k joins vertex k and k+1)
-        i0, i1 = fa[0], fa[1]
-        edge_a = i0 if (i0 + 1) % na == i1 else i1
-        j0, j1 = fb[0], fb[1]
-        edge_b = j0 if (j0 + 1) % nb == j1 else j1
+        edge_a = fa0 if (fa0 + 1) % na == fa1 else fa1
+        edge_b = fb0 if (fb0 + 1) % nb == fb1 else fb1
         zax, zay = o[O_W0A], o[O_W0A + 1]
         zbx, zby = o[O_W0B], o[O_W0B + 1]
     else:
@@ -1011,8 +1047,8 @@ def _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, 
         o[O_W0A], o[O_W0A + 1], o[O_W0B], o[O_W0B + 1] = zax, zay, zbx, zby
     o[O_PA], o[O_PA + 1], o[O_PB], o[O_PB + 1] = zax, zay, zbx, zby
     # active rows at the unique optimal point (or the common edge when Z* is a segment)
-    _poly_lambda(na, VA, NA, OA, zax, zay, edge_a, tol, 2.0 * d * ux, 2.0 * d * uy, la)
-    _poly_lambda(nb, VB, NB, OB, zbx, zby, edge_b, tol, -2.0 * d * ux, -2.0 * d * uy, lb)
+    _poly_lambda(na, oNA, oOA, w, zax, zay, edge_a, tol, 2.0 * d * ux, 2.0 * d * uy, la)
+    _poly_lambda(nb, oNB, oOB, w, zbx, zby, edge_b, tol, -2.0 * d * ux, -2.0 * d * uy, lb)
 
 
 # --------------------------------------------------------------------------------------------------

@@ -34,6 +34,7 @@ Inputs outside the supported range (``convex_nav.geometry``: shapes of 1e-6 .. 1
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -430,6 +431,10 @@ _empty = np.empty
 _ndarray = np.ndarray
 _F8 = np.dtype(np.float64)
 _NBUF = K.NBUF
+# the extension's function itself when pair_distance is compiled ahead of time (its convex_nav._jit.Compiled
+# partial adds a call layer); else (numba's JIT: a stand-in until its first call; the suite's argument
+# checker) the module's attribute at each call
+_PAIR = K.pair_distance.func if isinstance(K.pair_distance, functools.partial) else None
 
 
 def min_distance(shape_a: Shape, pose_a: ArrayLike, shape_b: Shape, pose_b: ArrayLike,
@@ -463,7 +468,7 @@ def min_distance(shape_a: Shape, pose_a: ArrayLike, shape_b: Shape, pose_b: Arra
         pose_a = as_pose(pose_a, "pose_a")
     if not (type(pose_b) is _ndarray and pose_b.dtype is _F8 and pose_b.ndim == 1 and pose_b.flags.carray):
         pose_b = as_pose(pose_b, "pose_b")
-    code = K.pair_distance(ra, pose_a, rb, pose_b, wx, wy, buf)
+    code = (_PAIR or K.pair_distance)(ra, pose_a, rb, pose_b, wx, wy, buf)
     if code:
         name, x = ("pose_a", pose_a) if code < 20 else ("pose_b", pose_b)
         if code % 10 == K.E_POSE_SHAPE:
