@@ -236,6 +236,11 @@ def _support_body(kind, cnt, row, bx, by):
             nq = np.sqrt(ux * ux + uy * uy)
             vx = a * ux / nq
             vy = b * uy / nq
+            # an ellipse's radius of curvature at its support point for the unit direction n:
+            # a^2 b^2 / (a^2 n_x^2 + b^2 n_y^2)^(3/2); here n = (bx, by) / |(bx, by)|
+            l2 = bx * bx + by * by
+            ab = a * b
+            return vx, vy, 0, ab * ab * l2 * np.sqrt(l2) / (nq * nq * nq)
         else:
             ax = abs(ux)
             ay = abs(uy)

@@ -617,3 +617,29 @@ def test_mixed_pieces_are_the_edges_within_the_lookahead(S, P, xs, swap, la):
             fds = [(4 * central(e, c, h * L) - central(e, c, 2 * h * L)) / 3 for h in (1e-4, 1e-5)]
             err = min(abs(row[1 + c] - fd) for fd in fds)
             assert err <= 1e-5 * scale, (e, c, row[1 + c], fds)
+
+
+@settings(max_examples=60, deadline=None)
+@given(a=st.floats(0.05, 20.0), b=st.floats(0.05, 20.0), p=st.sampled_from([2, 4, 6]),
+       psi=st.floats(-math.pi, math.pi), length=st.floats(1e-3, 1e3))
+def test_support_radius_of_curvature_vs_central_differences(a, b, p, psi, length):
+    """The kernel's radius of curvature at the support point (Newton's step size in the 1-D solve; the
+    ellipse's is a closed form) is |d sigma / d psi| of the support point sigma(psi) for the unit direction
+    at angle psi (central differences), whatever the length of the direction passed."""
+    from convex_nav import _kernels as K
+
+    S = Ellipse(a, b) if p == 2 else Superellipse(a, b, p)
+    kind, cnt, row = S._kernel
+    ux, uy = math.cos(psi), math.sin(psi)
+    # away from the zero-curvature tips of p >= 4 (the support point moves like |dpsi|^(1/(p-1)) there)
+    assume(p == 2 or min(abs(ux), abs(uy)) > 0.05)
+    vx, vy, _, rho = K._support_body(kind, cnt, row, length * ux, length * uy)
+    np.testing.assert_allclose([vx, vy], S.support_body(np.array([ux, uy])), rtol=1e-12, atol=1e-12 * max(a, b))
+    step = 1e-5
+    qx, qy, _, _ = K._support_body(kind, cnt, row, math.cos(psi + step), math.sin(psi + step))
+    rx, ry, _, _ = K._support_body(kind, cnt, row, math.cos(psi - step), math.sin(psi - step))
+    fd = math.hypot(qx - rx, qy - ry) / (2 * step)
+    assert rho == pytest.approx(fd, rel=1e-5, abs=1e-9 * max(a, b))
+    if p == 2:  # the closed form against the parametric one: (a^2 sin^2 t + b^2 cos^2 t)^(3/2) / (a b)
+        t = math.atan2(vy / b, vx / a)
+        assert rho == pytest.approx((a * a * math.sin(t) ** 2 + b * b * math.cos(t) ** 2) ** 1.5 / (a * b), rel=1e-12)
