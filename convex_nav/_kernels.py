@@ -848,7 +848,7 @@ def _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, 
     # scratch ``w`` (WS_POLY long), by offsets: the world vertices, normals and offsets of A then B, the
     # nearest vertex-edge pairs (squared distances at oq, rows z_a, z_b at ow) and the candidate indices at oc
     nab = na + nb
-    oVA = 0
+    oVA = _i8(0)  # (np.int64: a literal 0 would compile the callees a second time, for A's offsets)
     oNA = 2 * na
     oOA = 4 * na
     oVB = 5 * na
@@ -856,7 +856,7 @@ def _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, 
     oOB = oVB + 4 * nb
     oq = 5 * nab
     ow = oq + MAX_PIECES
-    oc = WS_POLY_F
+    oc = _i8(WS_POLY_F)
     _world_poly(na, ra, pa[0], pa[1], ca, sa, w, oVA, oNA, oOA)
     _world_poly(nb, rb, pb[0], pb[1], cb, sb, w, oVB, oNB, oOB)
     # separating axis test: sep(u) = min_B u.b - max_A u.a, u from A to B
