@@ -30,6 +30,7 @@ from typing import ClassVar
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from convex_nav.dynamics._closed_form import as_rows
 from convex_nav.geometry import _positive
 
 Array = NDArray[np.float64]
@@ -44,8 +45,6 @@ def batch_rows(x: ArrayLike, u: ArrayLike | None, m: int) -> tuple[Array, Array 
     """Poses ``x`` (k, 3) and inputs ``u`` (k, m) as the compiled closed-form maps take them (C-contiguous
     writable float64; the compiled code reads them as such without checking): ``ValueError`` naming the
     argument for another shape."""
-    from convex_nav.dynamics._closed_form import as_rows
-
     xx = as_rows(x)
     if xx.ndim != 2 or xx.shape[1] != 3:
         raise ValueError(f"x: expected poses of shape (k, 3), got {xx.shape}")
