@@ -142,6 +142,9 @@ def _build_here(portable: bool, quiet: bool) -> Path:
         # a read-only array the JIT compiled for is one the kernel never writes (numba refuses the write):
         # the extension takes it as the writable type (its wrapper does not look at the flag)
         canon = {tuple(t.copy(readonly=False) if isinstance(t, types.Array) else t for t in c) for c in calls}
+        declared = _jit.DECLARED.get((module, name))
+        if declared is not None:  # an explicit signature (the JIT casts every call to it): compiled as declared
+            canon = {tuple(declared.args)}
         if len(canon) != 1:
             raise RuntimeError(f"{module}.{name} is called from Python with {len(canon)} signatures: {canon}; "
                                "an entry has one (make the callers pass the same types)")

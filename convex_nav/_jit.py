@@ -102,7 +102,8 @@ _install()
 #
 # The extension's functions do not check their arguments' types (numba's AOT wrappers unbox what they are
 # given as the compiled types): every call site passes exactly those (float64 / int64 / bool, C-contiguous,
-# writable), which the test suite checks on the compiled path (``CONVEX_NAV_CHECK_COMPILED=1`` wraps every
+# writable; an entry with a declared signature, ``DECLARED``, is compiled with it as is: pair_distance's
+# poses are any 1-D float64 arrays), which the test suite checks on the compiled path (``CONVEX_NAV_CHECK_COMPILED=1`` wraps every
 # compiled function in a checker of its signature; tests/conftest.py sets it). Entry points that take user
 # arrays convert or check them in Python first (``convex_nav.distance``, the closed-form dynamics' batches).
 
@@ -112,6 +113,7 @@ import sys  # noqa: E402
 from typing import Any, Callable  # noqa: E402
 
 ENTRIES: dict[tuple[str, str], Any] = {}  # (module, name) -> dispatcher
+DECLARED: dict[tuple[str, str], Any] = {}  # (module, name) -> the signature an entry declares (compiled as is)
 EXTENSION = "convex_nav._compiled"
 
 

@@ -25,7 +25,7 @@ from __future__ import annotations
 import functools
 
 import numpy as np
-from convex_nav._jit import ENTRIES, entry, njit, use_compiled
+from convex_nav._jit import DECLARED, ENTRIES, entry, njit, use_compiled
 from numba import types as nt
 
 from convex_nav._layout import (
@@ -54,7 +54,7 @@ from convex_nav._layout import (
 )
 
 # The entry points (batch_distance, pair_distance, check_batch) are called from Python with one signature
-# each: arrays C-contiguous and writable. They are the ahead-of-time extension's functions when it is built
+# each: arrays C-contiguous and writable (pair_distance's poses: any 1-D float64 array, ``POSE``). They are the ahead-of-time extension's functions when it is built
 # (convex_nav._jit, "ahead-of-time compiled kernels"); else batch_distance, which the environment and the
 # shields call, is compiled (or loaded from numba's cache) on its first call (an entry: kernels call it too),
 # pair_distance and check_batch on theirs with an explicit signature (_lazy_jit: arguments are cast to it,
@@ -67,6 +67,7 @@ from convex_nav._layout import (
 f8, i8, b1 = nt.float64, nt.int64, nt.boolean
 A1 = nt.float64[::1]
 A2 = nt.float64[:, ::1]
+POSE = nt.Array(nt.float64, 1, "A", readonly=True, aligned=False)  # a pose as the user gave it (read only)
 I1 = nt.int64[::1]
 I2 = nt.int64[:, ::1]
 SHAPE = (i8, i8, A1)  # kind, count, packed row
@@ -106,6 +107,7 @@ def _lazy_jit(restype, *argtypes):
 
         first_call.dispatcher = disp  # type: ignore[attr-defined]
         ENTRIES[(py_func.__module__, name)] = disp
+        DECLARED[(py_func.__module__, name)] = sig
         return first_call
 
     return deco
@@ -705,23 +707,17 @@ def _keep_smallest(q, wax, way, wbx, wby, w, oq, ow, k, kmax):
 
 
 @_inner
-def _vertex_edge_pairs(na, oVA, nb, oVB, w, ux, uy, lim, positive, oq, ow, kmax, oc):
+def _vertex_edge_pairs(na, oVA, nb, oVB, w, ux, uy, amax, bmin, lim, positive, oq, ow, kmax, oc):
     """The vertex-segment pairs (a vertex of one polygon, an edge of the other) at distance <= lim,
     nearest first: the first ``kmax`` of them go to the sorted list at (oq, ow) (squared distances, rows
     z_a, z_b; see :func:`_keep_smallest`); returns how many were found (``positive``: only pairs at a
-    positive distance).
+    positive distance). ``amax``, ``bmin``: max_A u.a and min_B u.b (the caller's).
 
     Only candidates are tried: for any unit u and points a, b, |b - a| >= u.b - u.a, so a vertex a with
     min_B u.b - u.a > lim, or an edge e with min_e u.b - max_A u.a > lim, is farther than lim from the
     other polygon (and likewise from B's side): with u the pair's direction this leaves the vertices
     and edges in two thin slabs. The candidates' indices go to w[oc:] (2 max(na, nb) entries, as floats)."""
     lim2 = lim * lim
-    amax = -_INF
-    for i in range(na):
-        amax = max(amax, ux * w[oVA + 2 * i] + uy * w[oVA + 2 * i + 1])
-    bmin = _INF
-    for j in range(nb):
-        bmin = min(bmin, ux * w[oVB + 2 * j] + uy * w[oVB + 2 * j + 1])
     oce = oc + max(na, nb)
     k = 0
     for side in range(2):
@@ -874,6 +870,7 @@ def _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, 
     # means touching by roundoff); candidates within an upper bound: the best axis' two support vertices
     # against the other polygon's two edges at its support vertex
     d2 = _INF
+    amax_b = bmin_b = 0.0
     zax = 0.0
     zay = 0.0
     zbx = 0.0
@@ -889,6 +886,8 @@ def _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, 
         for j in range(nb):
             if bux * w[oVB + 2 * j] + buy * w[oVB + 2 * j + 1] < bux * w[oVB + 2 * jb] + buy * w[oVB + 2 * jb + 1]:
                 jb = j
+        amax_b = bux * w[oVA + 2 * ia] + buy * w[oVA + 2 * ia + 1]  # max_A and min_B along the best axis
+        bmin_b = bux * w[oVB + 2 * jb] + buy * w[oVB + 2 * jb + 1]
         up = _INF
         for e in range(2):
             j = (jb - 1 + e + nb) % nb
@@ -903,7 +902,8 @@ def _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, 
             up = min(up, q)
         # (found out to d + lookahead + tol as well: the almost-active pieces below are then the first of them)
         lim = np.sqrt(up) * (1.0 + 1e-9) + 1e-12 * scale + tol + lookahead
-        nfound = _vertex_edge_pairs(na, oVA, nb, oVB, w, bux, buy, lim, np.bool_(False), oq, ow, _i8(MAX_PIECES), oc)
+        nfound = _vertex_edge_pairs(na, oVA, nb, oVB, w, bux, buy, amax_b, bmin_b, lim, np.bool_(False), oq, ow,
+                                    _i8(MAX_PIECES), oc)
         if nfound > 0:
             # a vertex-vertex nearest pair tied (to roundoff) with a vertex-edge pair whose foot is inside
             # the edge: the latter, whose direction is that edge's normal exactly (stationarity holds there)
@@ -944,6 +944,8 @@ def _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, 
     if b_min - a_max < best:
         ux = bux
         uy = buy
+        a_max = amax_b
+        b_min = bmin_b
     # almost-active pieces: h = min over vertex-segment pairs of their squared distance, each C^1 in the
     # poses; the MAX_PIECES nearest within d + lookahead are returned with their own value and gradient
     # the nearest pairs found above (sorted, every one within d + lookahead + tol included: the distance
@@ -961,8 +963,8 @@ def _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, 
                 break
             npc += 1
     if npc < 0:
-        npc = min(_vertex_edge_pairs(na, oVA, nb, oVB, w, ux, uy, lim_p, np.bool_(True), oq, ow, _i8(MAX_PIECES), oc),
-                  MAX_PIECES)
+        npc = min(_vertex_edge_pairs(na, oVA, nb, oVB, w, ux, uy, a_max, b_min, lim_p, np.bool_(True), oq, ow,
+                                     _i8(MAX_PIECES), oc), MAX_PIECES)
     for t in range(npc):
         q = w[oq + t]
         r = ow + 4 * t
@@ -982,16 +984,8 @@ def _poly_poly(na, ra, pa, ca, sa, nb, rb, pb, cb, sb, scale, lookahead, o, la, 
     tx = -uy
     ty = ux
     # support faces: A's vertices maximising u.a, B's minimising u.b (at most two each)
-    amax = -_INF
-    for i in range(na):
-        v = ux * w[oVA + 2 * i] + uy * w[oVA + 2 * i + 1]
-        if v > amax:
-            amax = v
-    bmin = _INF
-    for j in range(nb):
-        v = ux * w[oVB + 2 * j] + uy * w[oVB + 2 * j + 1]
-        if v < bmin:
-            bmin = v
+    amax = a_max
+    bmin = b_min
     nfa = 0
     fa0 = fa1 = 0
     for i in range(na):
@@ -1360,14 +1354,11 @@ def _intersecting(ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb, zax, zay, zbx,
 
 
 @_inner
-def _convex_pair(ka, na, ra, pa, kb, nb, rb, pb, scale, warm, o, la, lb, ca_, cb_):
+def _convex_pair(ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb, scale, warm, o, la, lb, ca_, cb_):
     """A pair with a strictly convex shape (module docstring): the separated result into o, la, lb and
     the constraint values ca_, cb_; or, when the sets touch or overlap, only (True, a common point as
-    z_a, z_b) for :func:`_intersecting` (called once, by the caller)."""
-    ca = np.cos(pa[2])
-    sa = np.sin(pa[2])
-    cb = np.cos(pb[2])
-    sb = np.sin(pb[2])
+    z_a, z_b) for :func:`_intersecting` (called once, by the caller). (ca, sa), (cb, sb): the cosine and
+    sine of pa[2], pb[2] (the caller's, computed once)."""
     for k in range(MAX_R):
         la[k] = 0.0
         lb[k] = 0.0
@@ -1576,6 +1567,8 @@ def _mixed_pieces(kp, np_, rp, pp, kc, nc, rc, pc, poly_is_a, scale, lookahead, 
     d = o[O_DIST]
     c = np.cos(pp[2])
     s = np.sin(pp[2])
+    cc = np.cos(pc[2])
+    sc = np.sin(pc[2])
     kpoly = np.int64(KIND_POLYGON)  # (np.int64: no literal-typed specialisation of _convex_pair)
     two = np.int64(2)
     seg = np.zeros(rp.shape[0])
@@ -1638,9 +1631,9 @@ def _mixed_pieces(kp, np_, rp, pp, kc, nc, rc, pc, poly_is_a, scale, lookahead, 
         if warm[0] == 0.0 and warm[1] == 0.0:
             warm[0], warm[1] = ux, uy
         if poly_is_a:
-            inter, _, _, _, _ = _convex_pair(kpoly, two, seg, pp, kc, nc, rc, pc, scale, warm, tmp, la, lb, cn, cm)
+            inter, _, _, _, _ = _convex_pair(kpoly, two, seg, pp, c, s, kc, nc, rc, pc, cc, sc, scale, warm, tmp, la, lb, cn, cm)
         else:
-            inter, _, _, _, _ = _convex_pair(kc, nc, rc, pc, kpoly, two, seg, pp, scale, warm, tmp, la, lb, cn, cm)
+            inter, _, _, _, _ = _convex_pair(kc, nc, rc, pc, cc, sc, kpoly, two, seg, pp, c, s, scale, warm, tmp, la, lb, cn, cm)
         if inter or tmp[O_DIST] > d + lookahead:
             continue
         if poly_is_a:
@@ -1684,7 +1677,7 @@ def _pair(ka, na, ra, xa, kb, nb, rb, xb, warm, lookahead, o, la, lb, con_a, con
         _constraints(ka, na, ra, pa[0], pa[1], ca, sa, o[O_PA], o[O_PA + 1], con_a)
         _constraints(kb, nb, rb, pb[0], pb[1], cb, sb, o[O_PB], o[O_PB + 1], con_b)
     else:
-        inter, zax, zay, zbx, zby = _convex_pair(ka, na, ra, pa, kb, nb, rb, pb, scale, warm, o, la, lb, con_a, con_b)
+        inter, zax, zay, zbx, zby = _convex_pair(ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb, scale, warm, o, la, lb, con_a, con_b)
         if inter:
             _intersecting(ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb, zax, zay, zbx, zby, o, wrk)
             for k in range(MAX_R):
@@ -1730,10 +1723,10 @@ E_OK, E_POSE_NAN, E_POSE_RANGE, E_PAIR_RANGE, E_PAIR_SELF, E_POSE_SHAPE = 0, 1, 
 
 
 @_inner
-def _check_pose(x):
-    if not (np.isfinite(x[0]) and np.isfinite(x[1]) and np.isfinite(x[2])):
+def _check_pose(x0, x1, x2):
+    if not (np.isfinite(x0) and np.isfinite(x1) and np.isfinite(x2)):
         return E_POSE_NAN
-    if abs(x[0]) > COORD_MAX or abs(x[1]) > COORD_MAX:
+    if abs(x0) > COORD_MAX or abs(x1) > COORD_MAX:
         return E_POSE_RANGE
     return E_OK
 
@@ -1751,19 +1744,23 @@ B_WS = B_WARM + 2
 NBUF = B_WS + NWS
 
 
-@_lazy_jit(i8, A1, A1, A1, A1, f8, f8, A1)
+@_lazy_jit(i8, A1, POSE, A1, POSE, f8, f8, A1)
 def pair_distance(ra, xa, rb, xb, wx, wy, buf):
     """One pair, checked: returns 0, or ``10 * which + code`` (which: 1 pose_a, 2 pose_b; code E_*)
     without computing. The shapes are their packed rows (kind and count in columns KIND_AT, COUNT_AT).
-    A non-finite warm start (wx, wy) is ignored. ``buf`` (NBUF,): see B_* (the output row first)."""
+    A non-finite warm start (wx, wy) is ignored. ``buf`` (NBUF,): see B_* (the output row first).
+
+    The poses are any 1-D float64 arrays (``POSE``: any strides, read-only or not, any alignment; read
+    here once, as scalars): the caller checks the type, the dtype and the number of dimensions, which
+    the extension's argument conversion trusts."""
     if xa.shape[0] != 3:
         return 10 + E_POSE_SHAPE
-    e = _check_pose(xa)
+    e = _check_pose(xa[0], xa[1], xa[2])
     if e != E_OK:
         return 10 + e
     if xb.shape[0] != 3:
         return 20 + E_POSE_SHAPE
-    e = _check_pose(xb)
+    e = _check_pose(xb[0], xb[1], xb[2])
     if e != E_OK:
         return 20 + e
     ka = np.int64(ra[KIND_AT])
@@ -1787,7 +1784,8 @@ def pair_distance(ra, xa, rb, xb, wx, wy, buf):
 def check_batch(poses, pairs, n):
     """(code, index) of the first bad pose (E_POSE_*) or pair (E_PAIR_*), else (E_OK, 0)."""
     for i in range(poses.shape[0]):
-        e = _check_pose(poses[i])
+        x = poses[i]
+        e = _check_pose(x[0], x[1], x[2])
         if e != E_OK:
             return e, i
     for q in range(pairs.shape[0]):

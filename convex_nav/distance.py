@@ -462,11 +462,12 @@ def min_distance(shape_a: Shape, pose_a: ArrayLike, shape_b: Shape, pose_b: Arra
                 raise ValueError(f"warm_start: expected a DistanceResult or a direction of shape (2,), got {d.shape}")
         wx, wy = float(d[0]), float(d[1])
     buf = _empty(_NBUF)
-    # the kernel takes 1-D C-contiguous writable float64 arrays (the compiled extension does not check: see
-    # convex_nav._jit); anything else becomes a checked copy
-    if not (type(pose_a) is _ndarray and pose_a.dtype is _F8 and pose_a.ndim == 1 and pose_a.flags.carray):
+    # the kernel takes any 1-D float64 array as a pose (strided, read-only, misaligned: it reads three numbers;
+    # the compiled extension does not check the dtype or the number of dimensions: see convex_nav._jit);
+    # anything else becomes a checked copy
+    if not (type(pose_a) is _ndarray and pose_a.dtype is _F8 and pose_a.ndim == 1):
         pose_a = as_pose(pose_a, "pose_a")
-    if not (type(pose_b) is _ndarray and pose_b.dtype is _F8 and pose_b.ndim == 1 and pose_b.flags.carray):
+    if not (type(pose_b) is _ndarray and pose_b.dtype is _F8 and pose_b.ndim == 1):
         pose_b = as_pose(pose_b, "pose_b")
     code = (_PAIR or K.pair_distance)(ra, pose_a, rb, pose_b, wx, wy, buf)
     if code:

@@ -178,13 +178,23 @@ def test_the_checker_names_an_argument_of_another_type():
     assert K.check_batch(X, P, 2) == (K.E_OK, 0)
 
 
+def _misaligned(p: np.ndarray) -> np.ndarray:
+    raw = np.zeros(8 * p.size + 1, np.uint8)
+    out = np.ndarray(p.shape, np.float64, raw.data, 1)  # one byte past an 8-byte boundary
+    out[:] = p
+    assert not out.flags.aligned
+    return out
+
+
 @pytest.mark.parametrize("make", [
     lambda p: p.astype(np.float32), lambda p: np.repeat(p, 2)[::2], lambda p: list(p),
-    lambda p: p.astype(np.int64), "readonly", lambda p: p.reshape(1, 3)[0], lambda p: p.astype(">f8")])
+    lambda p: p.astype(np.int64), "readonly", lambda p: p.reshape(1, 3)[0], lambda p: p.astype(">f8"),
+    lambda p: p[::-1].copy()[::-1], _misaligned, lambda p: np.repeat(p, 3)[::-3][::-1]])
 def test_min_distance_converts_every_other_pose_type(make):
-    """min_distance hands the kernel only 1-D C-contiguous writable float64 poses (the extension reads what it
-    is given as that): every other array or sequence gives the numbers of the float64 pose (ints: of the
-    rounded pose)."""
+    """min_distance hands the kernel 1-D float64 poses as they are (the extension's pose type takes any strides,
+    read-only and misaligned arrays: it reads three numbers) and converts everything else (other dtypes, byte
+    orders, sequences): every one gives the numbers of the float64 pose (ints: of the rounded pose), bit for
+    bit, on the compiled path and on numba's JIT alike."""
     from convex_nav.distance import min_distance
     from convex_nav.geometry import ConvexPolygon, Ellipse
 
@@ -197,7 +207,10 @@ def test_min_distance_converts_every_other_pose_type(make):
     else:
         qa, qb = make(pa), make(pb)
     got = min_distance(a, qa, b, qb)
-    assert got.distance == ref.distance and np.array_equal(got.point_a, ref.point_a)
+    import convex_nav._kernels as K
+
+    assert got.distance == ref.distance > 0.5 and np.array_equal(got.point_a, ref.point_a)
+    assert np.array_equal(got._buf[: K.B_WS], ref._buf[: K.B_WS])  # every output (not the scratch)
     with pytest.raises(ValueError, match="pose_a"):
         min_distance(a, np.zeros(4), b, pb)
     with pytest.raises(ValueError, match="pose_b"):

@@ -27,7 +27,13 @@ batch.compute(np.array([[0.0, 0.0, 0.1], [3.0, 0.5, 0.2]]), np.array([[0, 1]])) 
 min_distance(shapes[0], np.array([0.0, 0.0, 0.1]), shapes[1], np.array([3.0, 0.5, 0.2]))  # pair_distance
 read_only = np.array([0.0, 0.0, 0.1])
 read_only.flags.writeable = False
-min_distance(shapes[0], read_only, shapes[1], [3, 0, 0])  # other argument types: cast, or a TypeError, a copy
+min_distance(shapes[0], read_only, shapes[1], [3, 0, 0])  # other argument types: cast, or a copy
+ref = min_distance(shapes[0], np.array([0.0, 0.0, 0.1]), shapes[1], np.array([3.0, 0.5, 0.2]))._buf[: K.B_WS]
+raw = np.zeros(25, np.uint8)
+misaligned = np.ndarray((3,), np.float64, raw.data, 1)
+misaligned[:] = [3.0, 0.5, 0.2]
+strided = np.repeat([0.0, 0.0, 0.1], 2)[::2]
+same_numbers = bool(np.array_equal(min_distance(shapes[0], strided, shapes[1], misaligned)._buf[: K.B_WS], ref))
 counts = {}
 inlined = []
 for name in dir(K):
@@ -38,7 +44,7 @@ for name in dir(K):
             assert not f.signatures, name
         else:
             counts[name] = len(f.signatures)
-print(json.dumps({"counts": counts, "compiled_at_import": lazy, "inlined": inlined}))
+print(json.dumps({"counts": counts, "compiled_at_import": lazy, "inlined": inlined, "same_numbers": same_numbers}))
 """
 
 
@@ -55,4 +61,5 @@ def test_one_specialisation_per_kernel():
     assert len(counts) > 30  # the whole call tree was compiled
     assert {"batch_distance", "pair_distance", "check_batch"} <= set(counts)
     assert res["inlined"] == ["_pair"]
+    assert res["same_numbers"]  # a strided and a misaligned pose: the numbers of contiguous ones (the JIT path)
     assert {n: c for n, c in counts.items() if c != 1} == {}
