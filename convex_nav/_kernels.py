@@ -82,7 +82,9 @@ _inner = njit(cache=True, no_cpython_wrapper=True)
 # a kernel with one caller (per entry point) whose callees are the whole distance core: inlined into that
 # caller by numba (its IR, before typing) instead of being compiled on its own, because numba links every
 # callee's code into a compiled function and optimises and compiles the linked whole again -- one
-# function fewer between the entry points and the core is one pass over all of it fewer
+# function fewer between the entry points and the core is one pass over all of it fewer. Also the two small
+# helpers of every support evaluation (_support, _eval): a called kernel increments and decrements the
+# reference count of each array argument per call (~1/10 of an ellipse pair's instructions went there)
 _inlined = njit(cache=True, no_cpython_wrapper=True, inline="always")
 
 
@@ -287,7 +289,7 @@ def _support_body(kind, cnt, row, bx, by):
         return vx, vy, 0, rho
 
 
-@njit(cache=True)
+@_inlined
 def _support(kind, cnt, row, px, py, c, s, dx, dy):
     """World support point of a shape at pose (px, py, angle with cos c, sin s) for direction d."""
     bx = c * dx + s * dy
@@ -296,7 +298,7 @@ def _support(kind, cnt, row, px, py, c, s, dx, dy):
     return px + c * vx - s * vy, py + s * vx + c * vy, feat, rho
 
 
-@_inner
+@_inlined
 def _eval(psi, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb):
     """f(psi), f'(psi), curvature term, witness points and features (see module docstring)."""
     ux = np.cos(psi)

@@ -60,6 +60,6 @@ def test_one_specialisation_per_kernel():
     assert res["compiled_at_import"] == {"pair_distance": False, "check_batch": False}
     assert len(counts) > 30  # the whole call tree was compiled
     assert {"batch_distance", "pair_distance", "check_batch"} <= set(counts)
-    assert res["inlined"] == ["_pair"]
+    assert res["inlined"] == ["_eval", "_pair", "_support"]
     assert res["same_numbers"]  # a strided and a misaligned pose: the numbers of contiguous ones (the JIT path)
     assert {n: c for n, c in counts.items() if c != 1} == {}
