@@ -141,10 +141,10 @@ def _build_here(portable: bool, quiet: bool) -> Path:
             continue
         # a read-only array the JIT compiled for is one the kernel never writes (numba refuses the write):
         # the extension takes it as the writable type (its wrapper does not look at the flag)
-        canon = {tuple(t.copy(readonly=False) if isinstance(t, types.Array) else t for t in c) for c in calls}
+        # an explicit signature (the JIT casts every call to it) is compiled as declared
         declared = _jit.DECLARED.get((module, name))
-        if declared is not None:  # an explicit signature (the JIT casts every call to it): compiled as declared
-            canon = {tuple(declared.args)}
+        canon = ({tuple(declared.args)} if declared is not None else
+                 {tuple(t.copy(readonly=False) if isinstance(t, types.Array) else t for t in c) for c in calls})
         if len(canon) != 1:
             raise RuntimeError(f"{module}.{name} is called from Python with {len(canon)} signatures: {canon}; "
                                "an entry has one (make the callers pass the same types)")

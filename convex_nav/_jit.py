@@ -103,8 +103,9 @@ _install()
 # The extension's functions do not check their arguments' types (numba's AOT wrappers unbox what they are
 # given as the compiled types): every call site passes exactly those (float64 / int64 / bool, C-contiguous,
 # writable; an entry with a declared signature, ``DECLARED``, is compiled with it as is: pair_distance's
-# poses are any 1-D float64 arrays), which the test suite checks on the compiled path (``CONVEX_NAV_CHECK_COMPILED=1`` wraps every
-# compiled function in a checker of its signature; tests/conftest.py sets it). Entry points that take user
+# poses are any 1-D float64 arrays), which the test suite checks on the compiled path
+# (``CONVEX_NAV_CHECK_COMPILED=1`` wraps every compiled function in a checker of its signature;
+# tests/conftest.py sets it). Entry points that take user
 # arrays convert or check them in Python first (``convex_nav.distance``, the closed-form dynamics' batches).
 
 import json  # noqa: E402

@@ -56,8 +56,8 @@ from convex_nav._layout import (
 # The entry points (batch_distance, pair_distance, check_batch) are called from Python with one signature
 # each: arrays C-contiguous and writable (pair_distance's poses: any 1-D float64 array, ``POSE``). They are
 # the ahead-of-time extension's functions when it is built (convex_nav._jit, "ahead-of-time compiled
-# kernels"); else batch_distance, which the environment and the
-# shields call, is compiled (or loaded from numba's cache) on its first call (an entry: kernels call it too),
+# kernels"); else batch_distance, which the environment and the shields call, is compiled (or loaded from
+# numba's cache) on its first call (an entry: kernels call it too),
 # pair_distance and check_batch on theirs with an explicit signature (_lazy_jit: arguments are cast to it,
 # other types raise TypeError), so that a process that never calls them does not compile them. The
 # kernels inside are compiled into them lazily -- only their entry points are loaded from the cache --

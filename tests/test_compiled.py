@@ -195,6 +195,7 @@ def test_min_distance_converts_every_other_pose_type(make):
     read-only and misaligned arrays: it reads three numbers) and converts everything else (other dtypes, byte
     orders, sequences): every one gives the numbers of the float64 pose (ints: of the rounded pose), bit for
     bit, on the compiled path and on numba's JIT alike."""
+    import convex_nav._kernels as K
     from convex_nav.distance import min_distance
     from convex_nav.geometry import ConvexPolygon, Ellipse
 
@@ -207,8 +208,6 @@ def test_min_distance_converts_every_other_pose_type(make):
     else:
         qa, qb = make(pa), make(pb)
     got = min_distance(a, qa, b, qb)
-    import convex_nav._kernels as K
-
     assert got.distance == ref.distance > 0.5 and np.array_equal(got.point_a, ref.point_a)
     assert np.array_equal(got._buf[: K.B_WS], ref._buf[: K.B_WS])  # every output (not the scratch)
     with pytest.raises(ValueError, match="pose_a"):
