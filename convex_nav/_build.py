@@ -20,6 +20,7 @@ import os
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 
 def kernel_modules() -> list[str]:
@@ -124,7 +125,7 @@ def _build_here(portable: bool, quiet: bool) -> Path:
     pkg = Path(_jit.__file__).resolve().parent
     stamp = _jit._stamp_path()
     stamp.unlink(missing_ok=True)  # a half-built extension is never used
-    for old in pkg.glob("_compiled.*.so"):
+    for old in [*pkg.glob("_compiled.*.so"), *pkg.glob("_fastpath.*.so")]:
         old.unlink()
     cc = CC(_jit.EXTENSION.rsplit(".", 1)[1])
     cc.output_dir = str(pkg)
@@ -158,13 +159,113 @@ def _build_here(portable: bool, quiet: bool) -> Path:
         specs[key] = [_jit.arg_spec(t, ro) for t, ro in zip(sig.args, readonly_ok)]
     if missing and not quiet:
         print(f"convex_nav._build: not called by the workload, left to the JIT: {missing}", file=sys.stderr)
-    cc.compile()
+    exports = _compile_exporting(cc, {f"{m}.{n}": _cfunc_prefix(m, n) for m, n in C_CALLERS})
     (out,) = pkg.glob("_compiled.*.so")
-    stamp.write_text(json.dumps({"stamp": _jit.compiled_stamp(), "entries": specs}, indent=0) + "\n")
+    cfuncs = {}
+    if (_jit.FASTPATH_SOURCE.exists() and len(exports.found) == len(C_CALLERS)
+            and all(len(v) == 1 for v in exports.found.values())):
+        cfuncs = {key: names[0] for key, names in exports.found.items()}
+        _compile_fastpath(pkg)
+    elif not quiet:
+        print(f"convex_nav._build: C entry points not found ({exports.found}): no C fast path", file=sys.stderr)
+    meta = {"stamp": _jit.compiled_stamp(), "entries": specs, "cfuncs": cfuncs}
+    stamp.write_text(json.dumps(meta, indent=0) + "\n")
+    if cfuncs and not _fastpath_agrees(quiet):
+        # the Python path only (the same numbers, slower single calls): never a fast path not checked
+        for so in pkg.glob("_fastpath.*.so"):
+            so.unlink()
+        stamp.write_text(json.dumps(dict(meta, cfuncs={}), indent=0) + "\n")
     if not quiet:
         print(f"convex_nav._build: {len(specs)} kernels -> {out.name} in {time.perf_counter() - t0:.1f} s "
               f"(the JIT workload {t1 - t0:.1f} s)", file=sys.stderr)
     return out
+
+
+# the entries called from C (convex_nav/_fastpath.c): the build keeps their C entry points visible
+C_CALLERS = (("convex_nav._kernels", "pair_distance"),)
+
+
+def _cfunc_prefix(module: str, name: str) -> str:
+    """The start of the symbol of numba's C entry point of ``module.name`` (its mangled name, before the ABI
+    tags and the argument types)."""
+    return "cfunc._ZN" + "".join(f"{len(p)}{p}" for p in (*module.split("."), name))
+
+
+class _Exports(list):  # type: ignore[type-arg]
+    """pycc's list of the symbols its library keeps visible (it hides every other function), answering yes
+    as well for the C entry points of ``prefixes`` (key -> symbol prefix), whose names it notes in ``found``."""
+
+    def __init__(self, prefixes: dict[str, str]):
+        super().__init__()
+        self.prefixes = prefixes
+        self.found: dict[str, list[str]] = {}
+
+    def __contains__(self, name: object) -> bool:
+        if isinstance(name, str):
+            for key, prefix in self.prefixes.items():
+                if name.startswith(prefix) and name[len(prefix) : len(prefix) + 1] in ("B", "E"):
+                    self.found.setdefault(key, []).append(name)
+                    return True
+        return super().__contains__(name)
+
+
+def _compile_exporting(cc: Any, prefixes: dict[str, str]) -> _Exports:
+    """``cc.compile()``, with pycc's module compiler keeping the C entry points of ``prefixes`` visible."""
+    import numba.pycc.cc as pycc_cc
+
+    exports = _Exports(prefixes)
+    base = pycc_cc.ModuleCompiler
+
+    class _Compiler(base):  # type: ignore[misc, valid-type]
+        def __init__(self, *args: Any, **kwargs: Any):
+            super().__init__(*args, **kwargs)
+            self.dll_exports = exports
+
+    pycc_cc.ModuleCompiler = _Compiler
+    try:
+        cc.compile()
+    finally:
+        pycc_cc.ModuleCompiler = base
+    return exports
+
+
+def _compile_fastpath(pkg: Path) -> Path:
+    """Compile ``convex_nav/_fastpath.c`` into the extension ``convex_nav._fastpath`` (numba's toolchain, the
+    one pycc uses; numpy's headers)."""
+    import sysconfig
+    import tempfile
+
+    import numpy as np
+    from numba.pycc.platform import Toolchain
+
+    from convex_nav import _jit
+
+    tc = Toolchain()
+    tc.verbose = False
+    out = pkg / ("_fastpath" + sysconfig.get_config_var("EXT_SUFFIX"))
+    with tempfile.TemporaryDirectory(prefix="convex-nav-fastpath-") as tmp:
+        objects = tc.compile_objects([str(_jit.FASTPATH_SOURCE)], tmp,
+                                     include_dirs=tc.get_python_include_dirs() + [np.get_include()])
+        tc.link_shared(str(out), objects, tc.get_python_libraries(), tc.get_python_library_dirs(),
+                       export_symbols=["PyInit__fastpath"])
+    return out
+
+
+def _fastpath_agrees(quiet: bool) -> bool:
+    """In a fresh process: the C fast path is in use and gives the Python path's outputs bit for bit
+    (:func:`convex_nav.distance._check_fast_path`)."""
+    import subprocess
+
+    root = str(Path(__file__).resolve().parent.parent)
+    env = {k: v for k, v in os.environ.items() if k != "CONVEX_NAV_COMPILED"}
+    env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
+    code = "from convex_nav.distance import _check_fast_path; print(_check_fast_path())"
+    res = subprocess.run([sys.executable, "-c", code], env=env, cwd=root, capture_output=True, text=True, check=False)
+    ok = res.returncode == 0 and res.stdout.strip().splitlines()[-1:] == ["0"]
+    if not ok:
+        print(f"convex_nav._build: the C fast path disagrees with the Python path or does not load; not used "
+              f"(single calls take the Python path):\n{res.stdout}{res.stderr}", file=sys.stderr)
+    return ok
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -133,12 +133,18 @@ def entry(py_func: Any) -> Any:
     return disp
 
 
+FASTPATH_SOURCE = _ROOT / "convex_nav" / "_fastpath.c"
+
+
 def compiled_stamp() -> str:
-    """What the extension must have been built from: the kernel sources, numba, numpy and Python."""
+    """What the extension must have been built from: the kernel sources, the C fast path's
+    (``convex_nav/_fastpath.c``, built with it), numba, numpy and Python."""
     import numba
     import numpy
 
-    return f"{kernel_stamp()} numba={numba.__version__} numpy={numpy.__version__} python={sys.version_info[:3]}"
+    fast = hashlib.sha256(FASTPATH_SOURCE.read_bytes()).hexdigest()[:16] if FASTPATH_SOURCE.exists() else "none"
+    return (f"{kernel_stamp()} fastpath={fast} numba={numba.__version__} numpy={numpy.__version__} "
+            f"python={sys.version_info[:3]}")
 
 
 def _stamp_path() -> Path:
@@ -152,7 +158,7 @@ def compiled_module() -> Any:
     """The extension module when it is usable here, else None; the reason is :func:`kernel_backend`'s."""
     if "module" in _STATE:
         return _STATE["module"]
-    mod, why, specs = None, "", {}
+    mod, why, specs, cfuncs = None, "", {}, {}
     if os.environ.get("CONVEX_NAV_COMPILED", "1") == "0":
         why = "CONVEX_NAV_COMPILED=0"
     else:
@@ -171,8 +177,26 @@ def compiled_module() -> Any:
                 except ImportError as e:
                     why = f"cannot be loaded ({e})"
                 specs = meta.get("entries", {})
-    _STATE["module"], _STATE["why"], _STATE["specs"] = mod, why, specs
+                cfuncs = meta.get("cfuncs", {})
+    _STATE["module"], _STATE["why"], _STATE["specs"], _STATE["cfuncs"] = mod, why, specs, cfuncs
     return mod
+
+
+def cfunc_address(module: str, name: str) -> int | None:
+    """The address of the C entry point numba generates beside the extension's Python wrapper of the entry
+    ``module.name`` (``int64 f(...)``, each array argument as numba's array structure by value), when the
+    build exported it (``cfuncs`` in the stamp file; only entries with a C caller are), else None. Used by
+    ``convex_nav._fastpath`` (see its source's comment)."""
+    mod = compiled_module()
+    symbol = _STATE.get("cfuncs", {}).get(f"{module}.{name}")
+    if mod is None or symbol is None:
+        return None
+    import ctypes
+
+    try:
+        return ctypes.cast(ctypes.CDLL(mod.__file__)[symbol], ctypes.c_void_p).value
+    except (OSError, AttributeError):
+        return None
 
 
 def kernel_backend() -> str:

@@ -25,7 +25,9 @@ For every pair class the result carries:
 
 :class:`DistanceBatch` packs shapes once and computes many pairs in one compiled call (the env and the
 shield use it); :func:`min_distance` is the single-pair call: one compiled call that also checks the
-poses, with each shape's packed row built once per shape. A :class:`DistanceResult` reads its fields
+poses, with each shape's packed row built once per shape (with the compiled kernels, its common case --
+native float64 1-D ndarray poses, no warm start or a :class:`DistanceResult` -- runs in C:
+``convex_nav/_fastpath.c``, the same kernel and numbers). A :class:`DistanceResult` reads its fields
 lazily from the kernel's output (read-only arrays).
 
 Inputs outside the supported range (``convex_nav.geometry``: shapes of 1e-6 .. 1e6 m, positions within
@@ -437,11 +439,41 @@ _NBUF = K.NBUF
 _PAIR = K.pair_distance.func if isinstance(K.pair_distance, functools.partial) else None
 
 
+def _fast_path() -> Any:
+    """``convex_nav._fastpath.fast_min_distance`` set up for this module, when the compiled kernels are in use
+    and the build made and checked it (``convex_nav._build``), else None."""
+    from convex_nav import _jit
+
+    address = _jit.cfunc_address("convex_nav._kernels", "pair_distance")
+    if address is None:
+        return None
+    try:
+        from convex_nav import _fastpath  # type: ignore[attr-defined]
+    except ImportError:
+        return None
+    _fastpath.setup(address, DistanceResult, K.NBUF, K.O_U, K.B_NA)
+    return _fastpath.fast_min_distance
+
+
+# min_distance's common case in C (None: the Python path below, always the reference)
+_FAST = _fast_path()
+
+
 def min_distance(shape_a: Shape, pose_a: ArrayLike, shape_b: Shape, pose_b: ArrayLike,
                  warm_start: DistanceResult | ArrayLike | None = None) -> DistanceResult:
     """Minimum distance, witness points and multipliers between ``shape_a`` at ``pose_a`` and
     ``shape_b`` at ``pose_b`` (poses ``(px, py, theta)``). ``warm_start``: a previous result (or its
     ``direction``) for the same pair."""
+    if _FAST is not None:
+        r = _FAST(shape_a, pose_a, shape_b, pose_b, warm_start)
+        if r is not None:
+            return r
+    return _min_distance_py(shape_a, pose_a, shape_b, pose_b, warm_start)
+
+
+def _min_distance_py(shape_a: Shape, pose_a: ArrayLike, shape_b: Shape, pose_b: ArrayLike,
+                     warm_start: DistanceResult | ArrayLike | None) -> DistanceResult:
+    """:func:`min_distance` in Python around the compiled kernel: every case, the reference of the C fast path."""
     # one compiled call checks the poses (shape, finite, range) and computes; this side only reads the
     # shapes' packed rows and turns other pose types and the error codes into arrays / ValueErrors
     try:
@@ -478,3 +510,33 @@ def min_distance(shape_a: Shape, pose_a: ArrayLike, shape_b: Shape, pose_b: Arra
     r = _new(DistanceResult)
     _set_buf(r, buf)
     return r
+
+
+def _check_fast_path(n: int = 300, seed: int = 0) -> int:
+    """The number of calls over ``n`` random pairs of every class of shapes (separated, touching and
+    overlapping; contiguous and strided poses; with and without a warm start) where the C fast path's
+    result differs from the Python path's in any output bit (not the scratch); -1 when it is not in use.
+    The build keeps the fast path only when this is 0; the test suite checks it too."""
+    from convex_nav.geometry import ConvexPolygon, DiscIntersection, Ellipse, Superellipse
+
+    if _FAST is None:
+        return -1
+    rng = np.random.default_rng(seed)
+    shapes = [ConvexPolygon.regular(6, 1.0), ConvexPolygon(np.array([[0.0, 0.0], [2.0, 0.0], [0.5, 0.8]])),
+              Ellipse(1.2, 0.5), Superellipse(1.0, 0.6, 4.0),
+              DiscIntersection(np.array([[0.0, 0.0], [0.6, 0.0]]), np.array([1.0, 1.0]))]
+    bad = 0
+    for k in range(n):
+        a, b = shapes[k % len(shapes)], shapes[(k // len(shapes)) % len(shapes)]
+        xa = np.array([rng.uniform(-5, 5), rng.uniform(-5, 5), rng.uniform(-4, 4)])
+        xb = xa + np.array([*rng.uniform(-3, 3, 2), rng.uniform(-4, 4)])
+        if k % 3 == 0:
+            xa = np.repeat(xa, 2)[::2]  # strided
+        ref = _min_distance_py(a, xa, b, xb, None)
+        got = _FAST(a, xa, b, xb, None)
+        warm_ref = _min_distance_py(a, xa, b, xb, ref)
+        warm = _FAST(a, xa, b, xb, ref)
+        for r, g in ((ref, got), (warm_ref, warm)):
+            if g is None or not np.array_equal(r._buf[: K.B_WS], g._buf[: K.B_WS]):
+                bad += 1
+    return bad

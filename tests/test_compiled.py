@@ -279,3 +279,108 @@ def test_closed_form_batches_check_shapes_and_copy_what_the_kernel_cannot_read(m
         m.step_batch(x, u[:, :1], 0.1)
     with pytest.raises(ValueError, match="u: expected inputs of shape"):
         m.step_batch(x, u[:4], 0.1)
+
+
+# --- the C fast path of min_distance (convex_nav/_fastpath.c) ---------------------------------------------
+
+def _fast():
+    import convex_nav.distance as D
+
+    if D._FAST is None:
+        if os.environ.get("CI"):
+            raise RuntimeError("CI: the build must make and keep the C fast path (convex_nav._build)")
+        pytest.skip("the C fast path is not in use")
+    return D
+
+
+@needs_extension
+def test_the_fast_path_is_in_use_and_gives_the_python_paths_bits():
+    """With the compiled kernels, min_distance's common case runs in C: the build kept it (it checked it), and
+    over 1,500 more random pairs of every class (separated, touching, overlapping; strided poses; with and
+    without a warm start) its every output equals the Python path's bit for bit."""
+    D = _fast()
+    json_meta = json.loads(_jit._stamp_path().read_text())
+    assert list(json_meta["cfuncs"]) == ["convex_nav._kernels.pair_distance"]
+    assert D._check_fast_path(n=1500, seed=7) == 0
+    from convex_nav.geometry import ConvexPolygon
+
+    a = ConvexPolygon(np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]]))
+    r = D.min_distance(a, np.array([0.0, 0.0, 0.0]), a, np.array([2.0, 0.0, 0.0]))  # face to face, touching
+    assert type(r) is D.DistanceResult and r.distance == 0.0 and r.intersecting
+    r = D.min_distance(a, np.array([0.0, 0.0, 0.0]), a, np.array([3.0, 0.0, 0.0]))
+    assert r.distance == pytest.approx(1.0, abs=1e-15) and not r.unique and r.witness_pairs.shape == (2, 2, 2)
+
+
+@needs_extension
+@pytest.mark.parametrize("bad", ["nan", "inf", "range", "long", "2d", "f4", ">f8", "list", "int"])
+def test_the_fast_path_leaves_every_other_case_to_python(bad):
+    """Anything but two Shapes, native float64 1-D ndarray poses and no warm start / a DistanceResult makes the
+    C function return None without computing (then min_distance takes the Python path: the same ValueError
+    naming the argument, or the converted pose's numbers)."""
+    D = _fast()
+    from convex_nav.geometry import ConvexPolygon, Ellipse
+
+    a, b = ConvexPolygon.regular(5, 1.0), Ellipse(1.0, 0.6)
+    pa, pb = np.array([0.0, 0.0, 0.3]), np.array([3.0, 1.0, 2.0])
+    x = {"nan": np.array([np.nan, 0.0, 0.0]), "inf": np.array([0.0, 0.0, np.inf]), "range": np.array([2e9, 0.0, 0.0]),
+         "long": np.zeros(4), "2d": pa.reshape(1, 3), "f4": pa.astype(np.float32), ">f8": pa.astype(">f8"),
+         "list": pa.tolist(), "int": pa.astype(np.int64)}[bad]
+    assert D._FAST(a, x, b, pb, None) is None and D._FAST(a, pa, b, x, None) is None
+    if bad in ("nan", "inf", "range", "long", "2d"):
+        with pytest.raises(ValueError, match="pose_a"):
+            D.min_distance(a, x, b, pb)
+        with pytest.raises(ValueError, match="pose_b"):
+            D.min_distance(a, pa, b, x)
+    else:
+        ref = D._min_distance_py(a, np.asarray(x, np.float64), b, pb, None)
+        assert np.array_equal(D.min_distance(a, x, b, pb)._buf[:64], ref._buf[:64])
+
+
+@needs_extension
+def test_the_fast_path_refuses_other_shapes_and_warm_starts():
+    D = _fast()
+    from convex_nav.geometry import Ellipse
+
+    a = Ellipse(1.0, 0.6)
+    pa, pb = np.array([0.0, 0.0, 0.3]), np.array([3.0, 1.0, 2.0])
+    ref = D.min_distance(a, pa, a, pb)
+    for shape in (object(), "ellipse", None):
+        assert D._FAST(shape, pa, a, pb, None) is None and D._FAST(a, pa, shape, pb, None) is None
+        with pytest.raises(ValueError, match="shape_a: expected a convex_nav.geometry.Shape"):
+            D.min_distance(shape, pa, a, pb)
+    # a warm start other than a DistanceResult (a direction), or one whose buffer is too short: Python
+    assert D._FAST(a, pa, a, pb, ref.direction) is None
+    assert D._FAST(a, pa, a, pb, D.DistanceResult(np.zeros(3))) is None
+    assert D.min_distance(a, pa, a, pb, warm_start=ref.direction).distance == ref.distance
+    with pytest.raises(ValueError, match="warm_start"):
+        D.min_distance(a, pa, a, pb, warm_start=np.zeros(3))
+    got = D._FAST(a, pa, a, pb, ref)
+    assert got is not None and got.distance == ref.distance
+
+
+@needs_extension
+def test_a_fast_path_result_is_a_whole_distance_result():
+    """The C function makes the same object as the Python path: immutable, picklable, read-only array fields,
+    its buffer owned by it alone; calls leak no references."""
+    import pickle
+
+    D = _fast()
+    from convex_nav.geometry import ConvexPolygon, Ellipse
+
+    a, b = ConvexPolygon.regular(5, 1.0), Ellipse(1.0, 0.6)
+    pa, pb = np.array([0.0, 0.0, 0.3]), np.array([3.0, 1.0, 2.0])
+    r = D._FAST(a, pa, b, pb, None)
+    ref = D._min_distance_py(a, pa, b, pb, None)
+    held = [sys.getrefcount(x._buf) for x in (r, ref)]  # the buffer is the result's alone, as in Python
+    assert type(r) is D.DistanceResult and held[0] == held[1]
+    with pytest.raises(AttributeError, match="immutable"):
+        r.distance = 1.0
+    assert not r.point_a.flags.writeable
+    q = pickle.loads(pickle.dumps(r))
+    assert np.array_equal(q._buf[: 64], r._buf[: 64]) and q.distance == r.distance > 0.5
+    counts = [sys.getrefcount(o) for o in (a, b, pa, pb, r, a._kernel[2])]
+    for _ in range(2000):
+        D._FAST(a, pa, b, pb, None)
+        D._FAST(a, pa, b, pb, r)
+        D._FAST(a, np.zeros(4), b, pb, None)
+    assert [sys.getrefcount(o) for o in (a, b, pa, pb, r, a._kernel[2])] == counts
