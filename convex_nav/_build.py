@@ -159,22 +159,35 @@ def _build_here(portable: bool, quiet: bool) -> Path:
         specs[key] = [_jit.arg_spec(t, ro) for t, ro in zip(sig.args, readonly_ok)]
     if missing and not quiet:
         print(f"convex_nav._build: not called by the workload, left to the JIT: {missing}", file=sys.stderr)
-    exports = _compile_exporting(cc, {f"{m}.{n}": _cfunc_prefix(m, n) for m, n in C_CALLERS})
+    try:
+        exports = _compile_exporting(cc, {f"{m}.{n}": _cfunc_prefix(m, n) for m, n in C_CALLERS})
+    except Exception as e:  # noqa: BLE001 -- pycc's internals moved: the extension without the C fast path
+        print(f"convex_nav._build: cannot export the C entry points ({e!r}): no C fast path", file=sys.stderr)
+        exports = _Exports({})
+        cc.compile()
     (out,) = pkg.glob("_compiled.*.so")
     cfuncs = {}
     if (_jit.FASTPATH_SOURCE.exists() and len(exports.found) == len(C_CALLERS)
             and all(len(v) == 1 for v in exports.found.values())):
-        cfuncs = {key: names[0] for key, names in exports.found.items()}
-        _compile_fastpath(pkg)
+        try:
+            _compile_fastpath(pkg)
+        except Exception as e:  # noqa: BLE001 -- the compiled kernels stand without it (the Python path)
+            print(f"convex_nav._build: the C fast path did not compile ({e}): not used", file=sys.stderr)
+        else:
+            cfuncs = {key: names[0] for key, names in exports.found.items()}
     elif not quiet:
         print(f"convex_nav._build: C entry points not found ({exports.found}): no C fast path", file=sys.stderr)
     meta = {"stamp": _jit.compiled_stamp(), "entries": specs, "cfuncs": cfuncs}
-    stamp.write_text(json.dumps(meta, indent=0) + "\n")
-    if cfuncs and not _fastpath_agrees(quiet):
-        # the Python path only (the same numbers, slower single calls): never a fast path not checked
-        for so in pkg.glob("_fastpath.*.so"):
-            so.unlink()
-        stamp.write_text(json.dumps(dict(meta, cfuncs={}), indent=0) + "\n")
+    stamp.write_text(json.dumps(meta, indent=0) + "\n")  # the check below loads the fast path through it
+    agrees = False
+    try:
+        agrees = not cfuncs or _fastpath_agrees(quiet)
+    finally:
+        if not agrees:
+            # the Python path only (the same numbers, slower single calls): never a fast path not checked
+            for so in pkg.glob("_fastpath.*.so"):
+                so.unlink()
+            stamp.write_text(json.dumps(dict(meta, cfuncs={}), indent=0) + "\n")
     if not quiet:
         print(f"convex_nav._build: {len(specs)} kernels -> {out.name} in {time.perf_counter() - t0:.1f} s "
               f"(the JIT workload {t1 - t0:.1f} s)", file=sys.stderr)

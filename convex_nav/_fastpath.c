@@ -17,7 +17,9 @@
  * fast_min_distance returns None for everything it does not handle (another pose type, an error code
  * of the kernel, a warm start other than None / a DistanceResult, anything unexpected): the caller then
  * takes the Python path, which gives the same result or raises the same ValueError as without this
- * module. It never raises itself, except MemoryError.
+ * module. It never raises itself, except MemoryError (an exception inside the kernel, which no valid
+ * input raises, is reported through sys.unraisablehook by numba's C entry point, then raised by the
+ * Python path).
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -51,7 +53,9 @@ f8_vector(PyObject *x)
     return a;
 }
 
-/* the shape's packed row (shape._kernel[2]: a C-contiguous float64 vector), borrowed, else NULL */
+/* the shape's packed row (shape._kernel[2]: a C-contiguous float64 vector), a new reference, else NULL
+ * (a Shape caches the tuple, but a getter may make a new one per access: the row is held until the call
+ * has returned) */
 static PyArrayObject *
 shape_row(PyObject *shape)
 {
@@ -65,8 +69,9 @@ shape_row(PyObject *shape)
         row = f8_vector(PyTuple_GET_ITEM(k, 2));
         if (row != NULL && !PyArray_IS_C_CONTIGUOUS(row))
             row = NULL;
+        Py_XINCREF(row);
     }
-    Py_DECREF(k);  /* the shape keeps the tuple, the tuple the row */
+    Py_DECREF(k);
     return row;
 }
 
@@ -79,44 +84,57 @@ fast_min_distance(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
     }
     if (kernel == NULL)
         Py_RETURN_NONE;
-    PyArrayObject *ra = shape_row(args[0]), *rb = shape_row(args[2]);
+    PyObject *r = Py_None;  /* the answer: None (not handled here), NULL (MemoryError) or the result */
+    PyArrayObject *buf = NULL;
+    PyArrayObject *ra = shape_row(args[0]);
+    PyArrayObject *rb = ra == NULL ? NULL : shape_row(args[2]);
+    /* the poses and the warm start are the caller's arguments (alive for the call); only their numbers are
+     * read, after the getters above and before anything else runs Python code */
     PyArrayObject *xa = f8_vector(args[1]), *xb = f8_vector(args[3]);
-    if (ra == NULL || rb == NULL || xa == NULL || xb == NULL)
-        Py_RETURN_NONE;
+    if (rb == NULL || xa == NULL || xb == NULL)
+        goto done;
     double wx = 0.0, wy = 0.0;
     PyObject *warm = args[4];
     if (warm != Py_None) {
         if (Py_TYPE(warm) != result_type)
-            Py_RETURN_NONE;
+            goto done;
         PyObject *wb = *(PyObject **)((char *)warm + buf_offset);
         PyArrayObject *w = wb == NULL ? NULL : f8_vector(wb);
         if (w == NULL || PyArray_DIM(w, 0) < o_u + 2)
-            Py_RETURN_NONE;
+            goto done;
         const char *p = PyArray_BYTES(w);
         npy_intp s = PyArray_STRIDE(w, 0);
         wx = *(const double *)(p + o_u * s);
         wy = *(const double *)(p + (o_u + 1) * s);
     }
-    PyArrayObject *buf = (PyArrayObject *)PyArray_SimpleNew(1, &nbuf, NPY_DOUBLE);
-    if (buf == NULL)
-        return NULL;
+    buf = (PyArrayObject *)PyArray_SimpleNew(1, &nbuf, NPY_DOUBLE);
+    if (buf == NULL) {
+        r = NULL;
+        goto done;
+    }
     double *b = (double *)PyArray_DATA(buf);
-    b[b_na] = -1.0;  /* the kernel writes the count last: still -1 means it stopped early */
+    /* the kernel writes the count last: still -1 means it stopped early (an exception inside the kernel,
+     * which numba's C entry point reports through sys.unraisablehook and returns 0 for): the Python path
+     * then computes again and raises it */
+    b[b_na] = -1.0;
     int64_t code = kernel(ARR(PyArray_DATA(ra), PyArray_DIM(ra, 0), 8),
                           ARR(PyArray_DATA(xa), PyArray_DIM(xa, 0), PyArray_STRIDE(xa, 0)),
                           ARR(PyArray_DATA(rb), PyArray_DIM(rb, 0), 8),
                           ARR(PyArray_DATA(xb), PyArray_DIM(xb, 0), PyArray_STRIDE(xb, 0)),
                           wx, wy, ARR(b, nbuf, 8));
-    if (code != 0 || !(b[b_na] >= 0.0)) {
-        Py_DECREF(buf);
+    if (code != 0 || !(b[b_na] >= 0.0))
+        goto done;
+    r = result_type->tp_alloc(result_type, 0);
+    if (r != NULL) {
+        *(PyObject **)((char *)r + buf_offset) = (PyObject *)buf;  /* the reference moves into the slot */
+        buf = NULL;
+    }
+done:
+    Py_XDECREF(buf);
+    Py_XDECREF(ra);
+    Py_XDECREF(rb);
+    if (r == Py_None)
         Py_RETURN_NONE;
-    }
-    PyObject *r = result_type->tp_alloc(result_type, 0);
-    if (r == NULL) {
-        Py_DECREF(buf);
-        return NULL;
-    }
-    *(PyObject **)((char *)r + buf_offset) = (PyObject *)buf;  /* the reference moves into the slot */
     return r;
 }
 
@@ -137,7 +155,8 @@ setup(PyObject *self, PyObject *args)
     PyObject *d = PyObject_GetAttrString(type, "_buf");
     if (d == NULL)
         return NULL;
-    if (!Py_IS_TYPE(d, &PyMemberDescr_Type) || ((PyMemberDescrObject *)d)->d_member->type != T_OBJECT_EX) {
+    if (!Py_IS_TYPE(d, &PyMemberDescr_Type) || ((PyMemberDescrObject *)d)->d_member->type != T_OBJECT_EX
+        || PyDescr_TYPE(d) != (PyTypeObject *)type) {
         Py_DECREF(d);
         PyErr_SetString(PyExc_TypeError, "setup: result_type._buf is not a __slots__ member");
         return NULL;

@@ -449,9 +449,14 @@ def _fast_path() -> Any:
         return None
     try:
         from convex_nav import _fastpath  # type: ignore[attr-defined]
-    except ImportError:
+
+        _fastpath.setup(address, DistanceResult, K.NBUF, K.O_U, K.B_NA)
+    except Exception as e:  # noqa: BLE001 -- the Python path stands without it
+        import warnings
+
+        warnings.warn(f"convex_nav.distance: the C fast path is not used ({e!r}); rebuild: python -m "
+                      "convex_nav._build", RuntimeWarning, stacklevel=2)
         return None
-    _fastpath.setup(address, DistanceResult, K.NBUF, K.O_U, K.B_NA)
     return _fastpath.fast_min_distance
 
 
@@ -536,7 +541,7 @@ def _check_fast_path(n: int = 300, seed: int = 0) -> int:
         got = _FAST(a, xa, b, xb, None)
         warm_ref = _min_distance_py(a, xa, b, xb, ref)
         warm = _FAST(a, xa, b, xb, ref)
-        for r, g in ((ref, got), (warm_ref, warm)):
-            if g is None or not np.array_equal(r._buf[: K.B_WS], g._buf[: K.B_WS]):
+        for r, g in ((ref, got), (warm_ref, warm)):  # bit patterns (-0.0 is not 0.0)
+            if g is None or not np.array_equal(r._buf[: K.B_WS].view(np.uint64), g._buf[: K.B_WS].view(np.uint64)):
                 bad += 1
     return bad

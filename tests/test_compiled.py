@@ -302,6 +302,18 @@ def test_the_fast_path_is_in_use_and_gives_the_python_paths_bits():
     json_meta = json.loads(_jit._stamp_path().read_text())
     assert list(json_meta["cfuncs"]) == ["convex_nav._kernels.pair_distance"]
     assert D._check_fast_path(n=1500, seed=7) == 0
+    # the public function takes the C path (the Python path made to fail is not reached) and falls back to it
+    from convex_nav.geometry import Ellipse
+
+    e = Ellipse(1.0, 0.6)
+    saved = D._min_distance_py
+    try:
+        D._min_distance_py = None  # calling it would raise TypeError
+        assert D.min_distance(e, np.zeros(3), e, np.array([3.0, 0.0, 0.0])).distance == pytest.approx(1.0, abs=1e-15)
+        with pytest.raises(TypeError):
+            D.min_distance(e, [0.0, 0.0, 0.0], e, np.array([3.0, 0.0, 0.0]))
+    finally:
+        D._min_distance_py = saved
     from convex_nav.geometry import ConvexPolygon
 
     a = ConvexPolygon(np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]]))
@@ -384,3 +396,116 @@ def test_a_fast_path_result_is_a_whole_distance_result():
         D._FAST(a, pa, b, pb, r)
         D._FAST(a, np.zeros(4), b, pb, None)
     assert [sys.getrefcount(o) for o in (a, b, pa, pb, r, a._kernel[2])] == counts
+
+
+def _bits(r):
+    import convex_nav._kernels as K
+
+    return r._buf[: K.B_WS].view(np.uint64)
+
+
+@needs_extension
+def test_the_fast_path_holds_rows_a_getter_makes_per_access():
+    """A shape whose ``_kernel`` getter builds a new tuple (and row) per access: the C function holds the row
+    until the kernel has returned (it reads no freed memory): the Python path's bits."""
+    D = _fast()
+    from convex_nav.geometry import ConvexPolygon, Ellipse
+
+    class Fresh(Ellipse):
+        @property
+        def _kernel(self):
+            kind, count, row = Ellipse(self.a, self.b)._kernel
+            return kind, count, row.copy()
+
+    class FreshPoly(ConvexPolygon):
+        @property
+        def _kernel(self):
+            kind, count, row = ConvexPolygon(self.vertices)._kernel
+            return kind, count, row.copy()
+
+    pa, pb = np.array([0.0, 0.0, 0.3]), np.array([2.2, 0.4, -1.0])
+    for a, b in ((Fresh(1.0, 0.6), Fresh(0.8, 0.5)), (FreshPoly.regular(6, 1.0), Fresh(1.0, 0.6)),
+                 (FreshPoly.regular(5, 1.0), FreshPoly.regular(7, 0.8))):
+        for _ in range(50):
+            got = D._FAST(a, pa, b, pb, None)
+            assert got is not None and np.array_equal(_bits(got), _bits(D._min_distance_py(a, pa, b, pb, None)))
+
+
+@needs_extension
+@pytest.mark.parametrize("layout", ["reversed", "zero_stride", "huge_stride", "readonly", "misaligned"])
+def test_the_fast_path_reads_every_pose_layout(layout):
+    D = _fast()
+    from convex_nav.geometry import ConvexPolygon, Superellipse
+
+    a, b = ConvexPolygon.regular(6, 1.0), Superellipse(1.0, 0.7, 4.0)
+    pa, pb = np.array([0.5, -0.2, 0.3]), np.array([2.4, 0.9, -1.0])
+    if layout == "reversed":
+        qa = pa[::-1].copy()[::-1]
+    elif layout == "zero_stride":
+        pa = np.full(3, 0.25)
+        qa = np.lib.stride_tricks.as_strided(np.array([0.25]), (3,), (0,))
+    elif layout == "huge_stride":
+        qa = np.zeros(3 * 4096)[:: 4096]
+        qa[:] = pa
+    elif layout == "readonly":
+        qa = pa.copy()
+        qa.flags.writeable = False
+    else:
+        qa = _misaligned(pa)
+    got = D._FAST(a, qa, b, pb, None)
+    assert got is not None and np.array_equal(_bits(got), _bits(D._min_distance_py(a, pa, b, pb, None)))
+    got = D._FAST(b, pb, a, qa, None)
+    assert got is not None and np.array_equal(_bits(got), _bits(D._min_distance_py(b, pb, a, pa, None)))
+
+
+@needs_extension
+def test_the_fast_path_allocates_nothing_it_keeps():
+    """No buffer, result or reference is kept by the C function over many calls (traced numpy memory and the
+    result type's reference count come back; a failing call frees its buffer too)."""
+    import gc
+    import tracemalloc
+
+    D = _fast()
+    from convex_nav.geometry import ConvexPolygon, Ellipse
+
+    a, b = ConvexPolygon.regular(5, 1.0), Ellipse(1.0, 0.6)
+    pa, pb, bad = np.array([0.0, 0.0, 0.3]), np.array([3.0, 1.0, 2.0]), np.array([np.nan, 0.0, 0.0])
+    r = D._FAST(a, pa, b, pb, None)
+    for _ in range(100):  # warm up
+        D._FAST(a, pa, b, pb, r)
+        D._FAST(a, bad, b, pb, None)
+    gc.collect()
+    type_refs = sys.getrefcount(D.DistanceResult)
+    tracemalloc.start()
+    before = tracemalloc.get_traced_memory()[0]
+    for _ in range(3000):
+        D._FAST(a, pa, b, pb, None)
+        D._FAST(a, pa, b, pb, r)
+        D._FAST(a, bad, b, pb, None)
+    gc.collect()
+    grown = tracemalloc.get_traced_memory()[0] - before
+    tracemalloc.stop()
+    type_refs_after = sys.getrefcount(D.DistanceResult)  # (outside the assert: pytest's rewriting holds one)
+    assert grown < 50_000  # 9,000 calls of a 10 kB buffer each: nothing kept
+    assert type_refs_after == type_refs
+
+
+def test_the_build_finds_numbas_c_entry_point_by_its_mangled_prefix():
+    """The build's symbol filter: the entry's C entry point (mangled name, then its ABI tags or arguments),
+    not a longer name nor another module's function of the same name."""
+    from convex_nav._build import _cfunc_prefix, _Exports
+
+    prefix = _cfunc_prefix("convex_nav._kernels", "pair_distance")
+    assert prefix == "cfunc._ZN10convex_nav8_kernels13pair_distance"
+    ex = _Exports({"k": prefix})
+    ex.append("PyInit__compiled")
+    assert "PyInit__compiled" in ex and "other" not in ex
+    assert prefix + "B4v248B40c8tJTIeFIE5ArrayIdLi1E1C7mutable7alignedE" in ex
+    assert prefix + "E5ArrayIdLi1E1C7mutable7alignedE" in ex
+    assert prefix + "2B4v1E" not in ex and "_ZN10convex_nav8_kernels13pair_distanceB4v1E" not in ex
+    assert "cfunc._ZN10convex_nav4env13pair_distanceB4v1E" not in ex
+    assert ex.found == {"k": [prefix + "B4v248B40c8tJTIeFIE5ArrayIdLi1E1C7mutable7alignedE",
+                              prefix + "E5ArrayIdLi1E1C7mutable7alignedE"]}
+    if BUILT:
+        symbol = json.loads(_jit._stamp_path().read_text()).get("cfuncs", {}).get("convex_nav._kernels.pair_distance")
+        assert symbol is None or symbol.startswith(prefix + "B")
