@@ -15,7 +15,11 @@ conflict enter, in small groups, so the work grows with the number of conflicts,
 ``OsqpBackend``: OSQP on the whole sparse problem, set up once per sparsity pattern and ``update()``-d
 while the pattern stays (it changes only when the set of rows -- pairs and pieces -- changes; a set-up
 is counted in ``rebuilds``); tight tolerances and polishing, since its default tolerance left inputs
-~1e-3 off.
+~1e-3 off. ADMM can stall on the tight, nearly degenerate QPs of robots pressed together (at margin 0):
+when it reaches ``max_iter`` it goes on once from where it stopped, and an iterate that still has not
+converged (or is "solved inaccurate") is handed back flagged as such -- the filter accepts it only if it
+meets every row and bound (``shields.ncbf``'s post-solve check, as for every solution), else it relaxes
+or holds as for any failed solve.
 
 Both are created lazily and hold no unpicklable state until the first solve, and drop it on pickling.
 """
@@ -135,6 +139,7 @@ class OsqpBackend(QPBackend):
     """OSQP on the whole sparse QP, set up once per sparsity pattern and updated in place afterwards."""
 
     eps: float = 1e-9
+    max_iter: int = 20000
     name: str = "osqp"
     rebuilds: int = 0
     _solver: Any = field(default=None, repr=False)
@@ -166,19 +171,24 @@ class OsqpBackend(QPBackend):
             if self._solver is None or pattern != self._pattern:
                 solver = osqp.OSQP()
                 solver.setup(P, c, M, lo_, hi_, verbose=False, eps_abs=self.eps, eps_rel=self.eps,
-                             polishing=True, max_iter=20000)
+                             polishing=True, max_iter=self.max_iter)
                 self._solver, self._pattern = solver, pattern
                 self.rebuilds += 1
             else:
                 self._solver.update(q=c, l=lo_, u=hi_, Px=np.asarray(Hd, dtype=np.float64), Ax=M.data)
             res = self._solver.solve(raise_error=False)
+            if _MAX_ITER in str(res.info.status):
+                res = self._solver.solve(raise_error=False)  # on from its last iterate (warm start)
         status = str(res.info.status)
-        if "solved" not in status or "inaccurate" in status:
+        if status not in ("solved", "solved inaccurate") and _MAX_ITER not in status:
             return QPSolution(None, f"osqp {status}")
         x = np.asarray(res.x, dtype=np.float64)
         if not np.all(np.isfinite(x)):
             return QPSolution(None, "osqp returned non-finite values")
-        return QPSolution(x, "solved")
+        return QPSolution(x, "solved" if status == "solved" else f"osqp {status} (not converged: checked by the filter)")
+
+
+_MAX_ITER = "maximum iterations reached"
 
 
 @contextlib.contextmanager

@@ -274,3 +274,44 @@ def test_osqp_sets_up_again_when_only_empty_rows_change():
     two = RowMatrix.from_dense(np.array([[1.0, 1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0]]))
     sol = be.solve(Hd, c, two, np.array([1.0, 1.0]), np.full(2, np.inf), vlo, vhi)
     assert sol.x is None and be.rebuilds == 2
+
+
+def test_osqp_iterate_that_has_not_converged_is_flagged_and_left_to_the_check():
+    """Found by an audit (robots pressed together at margin 0, backend='osqp': ADMM reached max_iter on 66 of
+    400 steps, each a fallback). OSQP now goes on once from its last iterate, and an iterate that still has not
+    converged comes back flagged (not 'solved'), for the filter's post-solve check to accept or refuse: here,
+    after 5 + 5 iterations, one far from the optimum that the check refuses; with the default iterations the
+    same QP is solved."""
+    from shields._sparse import excess
+
+    Hd, c, C, lo, hi, vlo, vhi = random_qp(3, 90, 90)
+    A = RowMatrix.from_dense(C)
+    ref = DaqpBackend(dense_below=0).solve(Hd, c, A, lo, hi, vlo, vhi)
+    short = OsqpBackend(max_iter=5).solve(Hd, c, A, lo, hi, vlo, vhi)
+    assert short.x is not None and np.all(np.isfinite(short.x))
+    assert short.status == "osqp maximum iterations reached (not converged: checked by the filter)"
+    worst = excess(A.indptr, A.indices, A.data, short.x, lo, hi, np.ones(lo.shape[0]), vlo, vhi, 1e-7)
+    assert worst > 1e-3  # 10 ADMM iterations do not reach the rows here: the check refuses it
+    full = OsqpBackend().solve(Hd, c, A, lo, hi, vlo, vhi)
+    assert full.status == "solved"
+    np.testing.assert_allclose(full.x, ref.x, atol=1e-6)
+
+
+def test_filter_with_an_unconverged_osqp_never_reports_an_unchecked_solution():
+    """The crowd's steps through a filter whose OSQP stops after 5 + 5 iterations: a step is 'solved' only with
+    inputs that meet every row (then no closer to the nominal than the exact optimum), else relaxed or held
+    and flagged, here every one refused by the post-solve check; never NaN."""
+    filt, X, goals = crowd(20)
+    fo = filt.__class__(filt.shapes, filt.dynamics, config=filt.config)
+    fo._backend = OsqpBackend(max_iter=5)
+    seen = set()
+    for X, U, Us, rep, _ in list(crowd_steps(filt, X, goals, 12))[::3]:
+        uo, ro = fo.certify(X, U)
+        assert np.all(np.isfinite(uo))
+        seen.add(ro.status)
+        if ro.status == "solved":
+            du = np.sum((uo - U) ** 2) - np.sum((Us - U) ** 2)
+            assert du >= -1e-6  # a feasible input is never closer to the nominal than the exact optimum
+        else:
+            assert ro.status in ("relaxed", "unconstrained") or (ro.fallback and ro.status.startswith("fallback"))
+    assert seen and all(s.startswith("fallback: constraint check failed by") for s in seen), seen
