@@ -159,24 +159,23 @@ def _build_here(portable: bool, quiet: bool) -> Path:
         specs[key] = [_jit.arg_spec(t, ro) for t, ro in zip(sig.args, readonly_ok)]
     if missing and not quiet:
         print(f"convex_nav._build: not called by the workload, left to the JIT: {missing}", file=sys.stderr)
+    found: dict[str, list[str]] | None = None  # the C entry points' symbols (None: not looked for)
     try:
-        exports = _compile_exporting(cc, {f"{m}.{n}": _cfunc_prefix(m, n) for m, n in C_CALLERS})
+        found = _compile_exporting(cc, {f"{m}.{n}": _cfunc_prefix(m, n) for m, n in C_CALLERS}).found
     except Exception as e:  # noqa: BLE001 -- pycc's internals moved: the extension without the C fast path
         print(f"convex_nav._build: cannot export the C entry points ({e!r}): no C fast path", file=sys.stderr)
-        exports = _Exports({})
         cc.compile()
     (out,) = pkg.glob("_compiled.*.so")
     cfuncs = {}
-    if (_jit.FASTPATH_SOURCE.exists() and len(exports.found) == len(C_CALLERS)
-            and all(len(v) == 1 for v in exports.found.values())):
+    if found is not None and len(found) == len(C_CALLERS) and all(len(v) == 1 for v in found.values()):
         try:
             _compile_fastpath(pkg)
         except Exception as e:  # noqa: BLE001 -- the compiled kernels stand without it (the Python path)
             print(f"convex_nav._build: the C fast path did not compile ({e}): not used", file=sys.stderr)
         else:
-            cfuncs = {key: names[0] for key, names in exports.found.items()}
-    elif not quiet:
-        print(f"convex_nav._build: C entry points not found ({exports.found}): no C fast path", file=sys.stderr)
+            cfuncs = {key: names[0] for key, names in found.items()}
+    elif found is not None and not quiet:
+        print(f"convex_nav._build: C entry points not found ({found}): no C fast path", file=sys.stderr)
     meta = {"stamp": _jit.compiled_stamp(), "entries": specs, "cfuncs": cfuncs}
     stamp.write_text(json.dumps(meta, indent=0) + "\n")  # the check below loads the fast path through it
     agrees = False

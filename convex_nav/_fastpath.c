@@ -12,14 +12,14 @@
  * AArch64 calling conventions lower to its fields one after another (meminfo, parent, nitems, itemsize,
  * data, shape, strides): ARR(...) below passes them so, with no MemInfo (the kernel allocates nothing
  * and reference counting a NULL MemInfo does nothing). The build checks this call against the Python
- * wrapper's bit for bit before it keeps this module (convex_nav._build), and the test suite again.
+ * path's bit for bit before it keeps this module (convex_nav._build), and the test suite again.
  *
  * fast_min_distance returns None for everything it does not handle (another pose type, an error code
  * of the kernel, a warm start other than None / a DistanceResult, anything unexpected): the caller then
  * takes the Python path, which gives the same result or raises the same ValueError as without this
- * module. It never raises itself, except MemoryError (an exception inside the kernel, which no valid
- * input raises, is reported through sys.unraisablehook by numba's C entry point, then raised by the
- * Python path).
+ * module. It raises nothing for any such input, only MemoryError (and TypeError for another number of
+ * arguments: it is private). An exception inside the kernel (which no valid input raises) is reported
+ * through sys.unraisablehook by numba's C entry point, then raised by the Python path.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>

@@ -40,6 +40,9 @@ from shields._sparse import RowMatrix, mark_violated, split_components
 Array = NDArray[np.float64]
 
 
+_MAX_ITER = "maximum iterations reached"  # OSQP's status when it stopped at max_iter
+
+
 @dataclass
 class QPSolution:
     x: Array | None
@@ -186,9 +189,6 @@ class OsqpBackend(QPBackend):
         if not np.all(np.isfinite(x)):
             return QPSolution(None, "osqp returned non-finite values")
         return QPSolution(x, "solved" if status == "solved" else f"osqp {status} (not converged: checked by the filter)")
-
-
-_MAX_ITER = "maximum iterations reached"
 
 
 @contextlib.contextmanager
