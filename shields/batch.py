@@ -47,7 +47,7 @@ class BatchReport:
     fields of :class:`shields.ncbf.ShieldReport` stacked."""
 
     status: tuple[str, ...]
-    """Per world: 'solved', 'relaxed', 'unconstrained' or 'fallback: <reason>' (see ShieldReport)."""
+    """Per world: 'solved', 'relaxed', 'recovering', 'unconstrained' or 'fallback: <reason>' (see ShieldReport)."""
     fallback: NDArray[np.bool_]
     """(B,) some agents of the world got their stop input because a solver failed (``held``)."""
     intervened: NDArray[np.bool_]
@@ -64,6 +64,12 @@ class BatchReport:
     """(B,) largest slack of the relaxed QP (0 unless the world's status is 'relaxed')."""
     held: NDArray[np.bool_]
     """(B, n) agents given their stop input by the fallback."""
+    pairs: tuple[NDArray[np.int64], ...] = ()
+    """Per world its enforced pairs (P_w, 2), as ``ShieldReport.pairs``."""
+    pair_distance: tuple[Array, ...] = ()
+    """Per world the signed distance of each enforced pair, as ``ShieldReport.pair_distance``."""
+    pair_direction: tuple[Array, ...] = ()
+    """Per world the direction of separation of each enforced pair (P_w, 2), as ``ShieldReport.pair_direction``."""
     timings: dict[str, float] | None = None
     """With ``ShieldConfig.timings``: wall-clock seconds of the whole batch (``distance_s``, ``qp_s``, ``total_s``)."""
 
@@ -178,10 +184,25 @@ class FilterBatch:
                 raise ValueError(f"{name}: non-finite {what} for world {w}, agent {ref.names[i]!r}")
         return X, U
 
-    def certify(self, states: ArrayLike, u_nominal: ArrayLike) -> tuple[Array, BatchReport]:
+    def _check_weights(self, weights: ArrayLike | None) -> Array | None:
+        if weights is None:
+            return None
+        B, n = len(self.filters), self.filters[0].n
+        try:
+            W = np.asarray(weights, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"weights: expected an array of shape ({B}, {n}), got {type(weights).__name__}") from None
+        if W.shape != (B, n) or not np.all(np.isfinite(W)) or not np.all(W > 0):
+            raise ValueError(f"weights: expected finite numbers > 0 of shape ({B}, {n}) (worlds, agents)")
+        return W
+
+    def certify(self, states: ArrayLike, u_nominal: ArrayLike, weights: ArrayLike | None = None
+                ) -> tuple[Array, BatchReport]:
         """World by world what ``NCBFFilter.certify`` does: ``states`` (B, n, 3) poses, ``u_nominal``
-        (B, n, m_max) padded physical inputs -> safe inputs (B, n, m_max) and a :class:`BatchReport`."""
+        (B, n, m_max) padded physical inputs, optional ``weights`` (B, n) (the QP's per-agent cost weights, see
+        ``NCBFFilter.certify``) -> safe inputs (B, n, m_max) and a :class:`BatchReport`."""
         X, U = self._check(states, u_nominal)
+        W = self._check_weights(weights)
         ref = self.filters[0]
         timed = ref.config.timings
         t0 = time.perf_counter() if timed else 0.0
@@ -202,7 +223,9 @@ class FilterBatch:
         for w, st in enumerate(steps):
             if st.blocks is None:
                 continue
-            v, status[w], slack[w], h = self.filters[w]._solve(st.blocks, u_nom[w])
+            f = self.filters[w]
+            v, status[w], slack[w], h = f._solve(st.blocks, u_nom[w], None if W is None else f.cost_diagonal(W[w]), st,
+                                                 X[w])
             u[w] = v[: ref.n_u]
             num_rows[w] = st.blocks.C.shape[0]
             if h is not None:
@@ -220,6 +243,8 @@ class FilterBatch:
             status=tuple(status), fallback=fallback, intervened=intervened, correction=corr,
             h_min=np.stack([st.h_min for st in steps]), colliding=np.array([st.colliding for st in steps]),
             num_pairs=np.array([st.pairs.shape[0] for st in steps], dtype=np.int64), num_rows=num_rows,
-            slack=slack, held=held, timings=timings,
+            slack=slack, held=held, pairs=tuple(st.pairs for st in steps),
+            pair_distance=tuple(st.distance for st in steps),
+            pair_direction=tuple(f.pair_directions(st.pairs) for f, st in zip(self.filters, steps)), timings=timings,
         )
         return u_safe, rep

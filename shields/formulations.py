@@ -91,6 +91,9 @@ class Blocks:
     floor: Callable[[Array, Array], Array] | None = None
     """``floor(u, u_stop)``: ``u`` moved towards the stop input as far as the formulation's guarantee needs
     (the sampled-data formulation; None for the others)."""
+    owner: NDArray[np.int64] | None = None
+    """Per row the index of its pair in the step's ``pairs`` (the sampled-data formulation; None for the
+    others): the filter's recovery stage (:meth:`shields.ncbf.NCBFFilter`) sets a pair's own rows aside."""
     branches: list[tuple[Array, Array, Array, Array]] | None = None
     """Disjunctive constraints: alternative ``(aux_lo, aux_hi, lo, hi)`` for the same C (the first equal
     to the fields above); the filter solves each and keeps the feasible solution of least cost."""

@@ -20,9 +20,19 @@
    (so that pair's bound can no longer drop below its value now) and keeps its target as a soft
    constraint with a slack penalised by ``recovery_weight``; the largest slack is reported. For models
    that can stop the relaxed QP is always feasible, so a world in trouble keeps moving out of it;
-6. only if a solver fails is the QP split into its independent groups of agents: each group is solved
+6. recovery (sampled formulation): when the relaxed QP leaves an overlapping pair without progress (two
+   unicycles side by side, every turn forbidden by the conservative rotation bound), one of its unicycles
+   is driven straight, forwards or backwards, its overlapping partners stopped; the relative motion is a
+   translation, along which the signed distance is convex, so a candidate whose exact signed distance at
+   the end of the period is not below the current one keeps the pair never deeper than now over the
+   whole period; every other row must keep its relaxed floor (status ``'recovering'``, :meth:`_recover`;
+   ``docs/deadlock-resolution.md`` has the argument);
+7. only if a solver fails is the QP split into its independent groups of agents: each group is solved
    on its own and the agents of a group that still fails get their stop input (``x_dot = 0``: no pair
    of theirs gets closer), flagged in the report (``fallback``, ``held``) and counted.
+
+The QP's cost may weight the agents (``certify(..., weights=w)``: ``sum_i w_i ||u_i - u_nom,i||^2``):
+:mod:`shields.deadlock` uses it for priorities; the rows, and every guarantee above, do not depend on it.
 
 Models: every agent's model must have a stop input (``Dynamics.stop_input``); a model that cannot stop
 (a unicycle with ``v_min > 0``) has no certified fallback and is rejected at construction. The sampled
@@ -51,7 +61,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from convex_nav.distance import BatchResult, DistanceBatch
-from convex_nav.dynamics._closed_form import input_rows
+from convex_nav.dynamics._closed_form import UNICYCLE, input_rows
 from convex_nav.geometry import ConvexPolygon, Shape
 from shields._assembly import pairs_within
 from shields._sparse import RowMatrix, excess, split_components, tighten
@@ -64,6 +74,11 @@ Array = NDArray[np.float64]
 __all__ = ["NCBFFilter", "ShieldConfig", "ShieldReport", "correction", "fill_drift_and_input", "min_safe_radius"]
 
 _SATURATE = 1e6  # nominal inputs beyond this many input ranges from the box are saturated there
+STALL_RISE = 1e-9
+"""The recovery stage takes an overlapping pair whose certified h rises by less than this (times the square of
+the bodies' bounding radii) over the period as stalled."""
+RECOVERY_TOL = 1e-12
+"""Roundoff allowance of the recovery stage's exact distances, relative to the larger bounding radius."""
 TIGHTEN = 1e-9
 """Relative tightening of the inequality rows in the solve (module docstring, step 4): an exact solver's
 solution then meets the untightened rows despite its own tolerance (daqp's is 1e-10)."""
@@ -179,6 +194,7 @@ class ShieldReport:
 
     status: str
     """'solved', 'relaxed' (the QP was infeasible; the relaxed QP of the module docstring was solved),
+    'recovering' (an overlapping pair the relaxed QP left stalled is driven apart, module docstring step 6),
     'unconstrained' (no pair in range), or 'fallback: <reason>' (a solver failed; see ``held``)."""
     fallback: bool
     """Some agents got their stop input because a solver failed (``held`` says which)."""
@@ -203,6 +219,10 @@ class ShieldReport:
     formulation: the secant bound over the period, see :mod:`shields.sampled`)."""
     pair_distance: Array = field(default_factory=lambda: np.zeros(0), repr=False)
     """Signed distance per enforced pair (minus the penetration depth for intersecting pairs)."""
+    pair_direction: Array = field(default_factory=lambda: np.zeros((0, 2)), repr=False)
+    """(P, 2) unit direction of separation per enforced pair, from its first body towards its second (the
+    distance core's optimal direction at this state; for a pair that intersects under a continuous-time
+    formulation, the last one before it did, or zero)."""
     period_bound: Array = field(default_factory=lambda: np.zeros(0), repr=False)
     """Sampled formulation: per enforced pair a certified lower bound of the signed distance over the held
     period at the returned input (empty for the continuous-time formulations)."""
@@ -303,6 +323,7 @@ class NCBFFilter:
         self.fallback_count = 0
         self.relaxed_count = 0
         self.steps = 0
+        self._recover_sign: dict[int, float] = {}  # per agent, the direction of its last recovery drive
         iu, ju = np.triu_indices(n, 1)
         self._aa_pairs = np.stack([iu, ju], axis=1).astype(np.int64)
         ia, ko = np.meshgrid(np.arange(n), np.arange(m), indexing="ij")
@@ -425,6 +446,10 @@ class NCBFFilter:
         res = self._batch.compute(P, pairs, warm_start=warm, validate=False, lookahead=self.config.lookahead)
         return res
 
+    def pair_directions(self, pairs: NDArray[np.int64]) -> Array:
+        """(P, 2) the direction of separation of each pair at the last step (``ShieldReport.pair_direction``)."""
+        return self._warm[pairs[:, 0], pairs[:, 1]]
+
     def drift_and_input(self, X: Array) -> tuple[Array, Array]:
         """f (n, 3) and g (n, 3, m_max) (zero-padded) at the poses X."""
         fill_drift_and_input(self._pose_groups, X, self._F, self._G)
@@ -437,17 +462,35 @@ class NCBFFilter:
         self._backend = None
         self.fallback_count = self.relaxed_count = self.steps = 0
         self._formulation = make_formulation(self.config.formulation, self)
+        self._recover_sign = {}
 
     # ------------------------------------------------------------------------------------------
-    def certify(self, state: ArrayLike, u_nominal: ArrayLike) -> tuple[Array, ShieldReport]:
+    def certify(self, state: ArrayLike, u_nominal: ArrayLike, weights: ArrayLike | None = None
+                ) -> tuple[Array, ShieldReport]:
         """Project ``u_nominal`` (n, m_max) padded physical inputs -- or a dict agent -> input -- onto
-        the NCBF-safe set at poses ``state`` (n, 3). Returns the safe inputs (n, m_max) and a report."""
-        X, U = self._check(state, u_nominal)
-        return self._certify(X, U)
+        the NCBF-safe set at poses ``state`` (n, 3). Returns the safe inputs (n, m_max) and a report.
 
-    def _certify(self, X: Array, U: Array) -> tuple[Array, ShieldReport]:
-        """:meth:`certify` on checked input: poses (n, 3) and padded inputs (n, m_max), finite float64 (the
-        shield wrappers pass the environment's own poses and validated actions)."""
+        ``weights`` (n,) positive, optional: the QP's cost becomes ``sum_i w_i ||u_i - u_nominal_i||^2``
+        (default all 1), so that agents of small weight give way to the others (:mod:`shields.deadlock`'s
+        priorities); the rows, and so the guarantee, do not depend on it."""
+        X, U = self._check(state, u_nominal)
+        return self._certify(X, U, self.check_weights(weights))
+
+    def check_weights(self, weights: ArrayLike | None) -> Array | None:
+        """``weights`` as a float64 (n,) array, or ``ValueError`` naming it (None stays None)."""
+        if weights is None:
+            return None
+        try:
+            w = np.asarray(weights, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"weights: expected {self.n} positive numbers, got {type(weights).__name__}") from None
+        if w.shape != (self.n,) or not np.all(np.isfinite(w)) or not np.all(w > 0):
+            raise ValueError(f"weights: expected {self.n} finite numbers > 0 (one per agent), got {weights!r}")
+        return w
+
+    def _certify(self, X: Array, U: Array, weights: Array | None = None) -> tuple[Array, ShieldReport]:
+        """:meth:`certify` on checked input: poses (n, 3), padded inputs (n, m_max), finite float64, and
+        checked weights or None (the shield wrappers pass the environment's own poses and validated actions)."""
         cfg = self.config
         t0 = time.perf_counter() if cfg.timings else 0.0
         self.steps += 1
@@ -460,31 +503,113 @@ class NCBFFilter:
             zero = {"distance_s": 0.0, "assembly_s": 0.0, "qp_s": 0.0}
             return self._finish(u_nom, u, "unconstrained", st, None, None, 0.0, None, t0, zero)
         blocks = st.blocks
-        v, status, slack, held = self._solve(blocks, u_nom)
+        v, status, slack, held = self._solve(blocks, u_nom, self.cost_diagonal(weights), st, X)
         t3 = time.perf_counter() if cfg.timings else 0.0
         timings = {"distance_s": t1 - t0, "assembly_s": 0.0, "qp_s": t3 - t1} if cfg.timings else {}
         return self._finish(u_nom, v[: self.n_u].copy(), status, st, blocks, v, slack, held, t0, timings)
 
+    def cost_diagonal(self, weights: Array | None) -> Array:
+        """The QP's Hessian diagonal over the stacked inputs: ``2 w_i`` on agent i's inputs (``2`` without weights)."""
+        return self._Hd if weights is None else 2.0 * np.repeat(weights, self.m_dims)
+
     # --- the QP stages of the module docstring -------------------------------------------------
-    def _solve(self, blocks: Blocks, u_nom: Array) -> tuple[Array, str, float, NDArray[np.bool_] | None]:
+    def _solve(self, blocks: Blocks, u_nom: Array, hd: Array | None = None, step: StepRows | None = None,
+               X: Array | None = None) -> tuple[Array, str, float, NDArray[np.bool_] | None]:
         """(solution vector, status, largest slack, held agents or None): the QP stages, then the
         formulation's floor (``Blocks.floor``: the sampled rows' values at the solution may fall short of
         what the stages promise by the solver's acceptance tolerance -- ~1e-13 m at contact -- and the
-        solution is then moved towards the stop input until they do not)."""
-        v, status, slack, held = self._solve_stages(blocks, u_nom)
+        solution is then moved towards the stop input until they do not), then -- given the step and the
+        poses -- the recovery stage of :meth:`_recover` for overlapping pairs the relaxed QP left stalled."""
+        v, status, slack, held = self._solve_stages(blocks, u_nom, self._Hd if hd is None else hd)
         if blocks.floor is not None:
             v[: self.n_u] = blocks.floor(v[: self.n_u], self.u_stop)
+        self._recovered: dict[int, float] = {}
+        if status == "relaxed" and step is not None and X is not None and step.colliding and blocks.owner is not None:
+            u = self._recover(blocks, step, X, v[: self.n_u])
+            if u is not None:
+                v[: self.n_u] = u
+                status = "recovering"
         return v, status, slack, held
 
-    def _solve_stages(self, blocks: Blocks, u_nom: Array) -> tuple[Array, str, float, NDArray[np.bool_] | None]:
+    RECOVERY_SPEEDS = (1.0, -1.0, 0.5, -0.5, 0.25, -0.25)
+    """Recovery candidates: a unicycle's speed as a fraction of its top speed (module docstring, step 5)."""
+
+    def _recover(self, blocks: Blocks, step: StepRows, X: Array, u: Array) -> Array | None:
+        """Overlapping pairs the relaxed QP leaves without progress (a unicycle whose every turn the rotation
+        bound forbids and whose straight motion the fixed-direction rows do not credit): try driving one of
+        their unicycles straight, forwards or backwards (``RECOVERY_SPEEDS``), its overlapping partners
+        stopped. The pair's relative motion is then a translation, along which the signed distance is convex
+        (a maximum of affine functions of the displacement, sampled-data notes of :mod:`shields.sampled`), so
+        it stays above ``min(s_now, s_end)`` over the whole period: a candidate is accepted when the exact
+        ``s_end`` of every such pair is at least ``s_now`` (to ``RECOVERY_TOL`` of the bodies' size: the
+        distance core's roundoff) -- never deeper than now -- and every other row keeps its relaxed floor
+        ``min(target, value at the stop input)`` exactly. The candidate with the largest total gain wins; on a
+        plateau (bodies sliding side by side, where the penetration stays constant until their ends pass)
+        the one that keeps the last recovery's direction, so that the slide goes on to where the distance
+        grows. Returns the inputs, or None (the relaxed answer stands); the accepted pairs' certified bounds
+        (``min(s_now, s_end)``) go to the report."""
+        pairs, sd = step.pairs, step.distance
+        n = self.n
+        over = np.flatnonzero(sd < 0.0)
+        if over.size == 0:
+            return None
+        gain_now = blocks.predicted_hdot(np.concatenate([u, np.zeros(blocks.n_aux)])) if blocks.predicted_hdot else None
+        size = self.radii[pairs[:, 0]] + self.radii[pairs[:, 1]]
+        # no progress: the certified h of the pair rises by less than STALL_RISE (size^2) over the period
+        stalled = [q for q in over if gain_now is None or not gain_now[q] * self.config.dt > STALL_RISE * size[q] ** 2]
+        movers = sorted({int(a) for q in stalled for a in pairs[q] if a < n
+                         and self.dynamics[a].closed_form == UNICYCLE})
+        if not movers:
+            return None
+        C = blocks.C if isinstance(blocks.C, RowMatrix) else RowMatrix.from_dense(blocks.C)
+        floor = np.minimum(blocks.lo, C @ self.u_stop)
+        owner = blocks.owner
+        best: tuple[tuple[float, float, float], Array, list[tuple[int, float]], int, float] | None = None
+        for i in movers:
+            mine = [int(q) for q in over if i in pairs[q]]
+            partners = {int(a) for q in mine for a in pairs[q] if a != i and a < n}
+            d = self.dynamics[i]
+            o = self.u_offsets[i]
+            tol = RECOVERY_TOL * float(np.max(self.radii[pairs[mine]]))
+            for f in self.RECOVERY_SPEEDS:
+                c = u.copy()
+                c[o: o + 2] = (float(np.clip(f * d.u_high[0], d.u_low[0], d.u_high[0])), 0.0)
+                for j in partners:
+                    c[self.u_offsets[j]: self.u_offsets[j + 1]] = self.u_stop[self.u_offsets[j]: self.u_offsets[j + 1]]
+                rest = ~np.isin(owner, mine)
+                if not np.all((C @ c)[rest] >= floor[rest]):
+                    continue
+                P = self._all_poses.copy()
+                P[: n] = X
+                P[i] = d.step_batch(X[i: i + 1], c[None, o: o + 2], self.config.dt)[0]
+                r = self._batch.compute(P, np.ascontiguousarray(pairs[mine]), validate=False)
+                s_end = np.where(r.intersecting, -r.penetration, r.distance)
+                gain = s_end - sd[mine]
+                if not np.all(gain >= -tol):
+                    continue
+                # a gain first; on a plateau (sliding side by side) keep the direction of the last recovery
+                same = float(np.sign(f) == self._recover_sign.get(i, 1.0))
+                key = (float(gain.sum()) if gain.sum() > tol else 0.0, same, abs(f))
+                if best is None or key > best[0]:
+                    best = (key, c, [(q, float(min(sd[q], s_end[k]))) for k, q in enumerate(mine)], i, float(np.sign(f)))
+        if best is None:
+            return None
+        self._recover_sign[best[3]] = best[4]
+        self._recovered = dict(best[2])
+        return best[1]
+
+    def _solve_stages(self, blocks: Blocks, u_nom: Array, hd: Array
+                      ) -> tuple[Array, str, float, NDArray[np.bool_] | None]:
+        """The stages for the cost ``1/2 u' diag(hd) u - (hd * u_nom)' u`` (``hd = 2 w``: the weighted distance
+        ``sum w_k (u_k - u_nom,k)^2`` up to a constant)."""
         n_aux = blocks.n_aux
         C = blocks.C if isinstance(blocks.C, RowMatrix) else RowMatrix.from_dense(blocks.C)
         if n_aux:
-            c = np.concatenate([-2.0 * u_nom, np.zeros(n_aux)])
-            Hd = np.concatenate([self._Hd, np.full(n_aux, 2.0 * blocks.aux_weight)])
+            c = np.concatenate([-hd * u_nom, np.zeros(n_aux)])
+            Hd = np.concatenate([hd, np.full(n_aux, 2.0 * blocks.aux_weight)])
             v_stop = np.concatenate([self.u_stop, np.zeros(n_aux)])
         else:
-            c, Hd, v_stop = -2.0 * u_nom, self._Hd, self.u_stop
+            c, Hd, v_stop = -hd * u_nom, hd, self.u_stop
         at_stop = C @ v_stop if self._stop_moves or n_aux else np.zeros(C.shape[0])
         # disjunctive constraints (the (23g) branches of shields.paper): solve every variant of the bounds,
         # keep the checked solution of least cost
@@ -599,6 +724,10 @@ class NCBFFilter:
         if blocks is not None and v is not None:
             pred = blocks.predicted_hdot(v) if blocks.predicted_hdot is not None else np.zeros(0)
             period = blocks.period_bound(v) if blocks.period_bound is not None else np.zeros(0)
+            if status == "recovering":  # the recovered pairs' exact bound (convexity, see _recover)
+                period = period.copy()
+                for q, bound in self._recovered.items():
+                    period[q] = bound
             rows = int(blocks.C.shape[0])
         else:
             pred, period, rows = np.zeros(0), np.zeros(0), 0
@@ -609,7 +738,8 @@ class NCBFFilter:
             status=status, fallback=held is not None, intervened=intervened, correction=corr, h_min=st.h_min,
             colliding=st.colliding, num_pairs=int(st.pairs.shape[0]), num_rows=rows,
             rebuilds=int(self._backend.rebuilds if self._backend is not None else 0),
-            pair_h=st.h, pairs=st.pairs, predicted_hdot=pred, pair_distance=st.distance, period_bound=period,
+            pair_h=st.h, pairs=st.pairs, predicted_hdot=pred, pair_distance=st.distance,
+            pair_direction=self.pair_directions(st.pairs), period_bound=period,
             slack=slack, held=held if held is not None else np.zeros(self.n, np.bool_),
             timings=timings if self.config.timings else None,
         )

@@ -198,7 +198,7 @@ class SampledFormulation(Formulation):
             return u_stop + lam * (1.0 - 1e-12) * (u - u_stop)  # (roundoff: strictly on the stop input's side)
 
         blocks = Blocks(C=C, lo=lo, hi=np.full(C.shape[0], np.inf), predicted_hdot=predicted, period_bound=period,
-                        floor=floor)
+                        floor=floor, owner=owner)
         return StepRows(pairs, h, sdist, h_min, colliding, blocks)
 
     def step_batch(self, batch: FilterBatch, X: Array, F: Array, G: Array) -> list[StepRows]:
