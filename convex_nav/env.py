@@ -398,6 +398,18 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
         self._require_reset()
         return _read_only(self._poses)
 
+    @property
+    def goals(self) -> Array:
+        """Goal positions (n, 2) of this episode, read-only."""
+        self._require_reset()
+        return _read_only(self._goals)
+
+    @property
+    def at_goal(self) -> NDArray[np.bool_]:
+        """(n,) which agents are at their goal now (``infos[a]["at_goal"]``), read-only."""
+        self._require_reset()
+        return _read_only(self._at_goal)
+
     def _check_action(self, agent: str, action: Any) -> NDArray[Any]:
         arr = action if type(action) is np.ndarray else np.asarray(action)
         if arr.shape != (self.action_dim,):

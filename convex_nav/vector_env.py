@@ -23,7 +23,7 @@ Spaces
 Automatic reset (Gymnasium's same-step mode, as SB3 expects): a world whose episode ended on this step is
 reset at once from its own generator (as ``env.reset()`` without a seed); the returned ``obs`` of that world
 is the first of its next episode and ``infos["final_obs"]`` (B, n, obs_dim) holds the last one, valid where
-``infos["_final_obs"]`` (B,) is True.
+``infos["_final_obs"]`` (B,) is True (``infos["final_poses"]`` (B, n, 3): the poses of that last step).
 
 Infos (arrays, one entry per world and agent; they describe the step just taken, for an ended world its
 final step -- SB3's convention; Gymnasium's same-step mode would put the reset infos there): ``cost`` (B, n) (1.0 while in contact), ``collisions`` (B, n) (events so far in the episode),
@@ -57,6 +57,7 @@ of one world for external checks.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import numbers
 from collections.abc import Sequence
 from typing import Any, ClassVar
@@ -164,6 +165,8 @@ class ConvexNavVectorEnv:
         self._shield_cls: Any = None
         self._shield_config: Any = None
         self._filters: Any = None
+        self._resolver: Any = None
+        self._contacts: list[Any] = [None] * B
         opts = dict(shield_options or {})
         if shield is not None:
             from shields.wrapper import SHIELDS, NoShield
@@ -176,7 +179,13 @@ class ConvexNavVectorEnv:
                     raise ValueError(f"shield_options: 'none' takes no options, got {sorted(opts)}")
             else:
                 self._shield_cls = SHIELDS[shield]
-                self._shield_config = self._shield_cls.shield_config(first, **opts)  # validates now
+                rest = {k: v for k, v in opts.items() if k != "deadlock"}
+                self._shield_config = self._shield_cls.shield_config(first, **rest)  # validates now
+                from shields.deadlock import DeadlockConfig, DeadlockResolver
+
+                dl = DeadlockConfig.from_option(opts.get("deadlock", self._shield_cls.DEADLOCK_DEFAULT))
+                if dl is not None:
+                    self._resolver = DeadlockResolver([a.dynamics for a in first.scenario.agents], dl, B)
         self.shield_options = opts
         self._reset_done = False
         self._starts: list[dict[str, Any] | None] = [None] * B
@@ -213,6 +222,9 @@ class ConvexNavVectorEnv:
             old = self._filters.filters if self._filters is not None else [None] * B
             self._filters = FilterBatch([self._shield_cls.filter_for(env.world, self._shield_config, prev)
                                          for env, prev in zip(self.worlds, old)])
+        if self._resolver is not None:
+            self._resolver.reset()
+            self._contacts = [None] * B
         self._reset_done = True
         infos: dict[str, Any] = {"cost": np.zeros((B, n)), "collisions": np.zeros((B, n), dtype=np.int64),
                                  "at_goal": self._at_goal.copy()}
@@ -244,6 +256,9 @@ class ConvexNavVectorEnv:
             new = self._shield_cls.filter_for(env.world, self._shield_config, old)
             if new is not old:
                 self._filters.replace(w, new)
+        if self._resolver is not None and not replayed:
+            self._resolver.reset([w])
+            self._contacts[w] = None
 
     # --- step ------------------------------------------------------------------------------------------
     def _read_actions(self, actions: Any) -> Array:
@@ -275,7 +290,19 @@ class ConvexNavVectorEnv:
         if self.shield is not None:
             U = ref.actions_to_inputs(A)
             if self._filters is not None:
-                Us, rep = self._filters.certify(self._poses, U)
+                res = self._resolver
+                if res is None:
+                    Us, rep = self._filters.certify(self._poses, U)
+                else:  # deadlock resolution, as the shield's wrapper does it for each world
+                    U2, W = res.adjust(self._poses, U, self._contacts, self._goals, self._at_goal)
+                    Us, rep = self._filters.certify(self._poses, U2, W)
+                    res.observe(U2, Us)
+                    self._contacts = list(zip(rep.pairs, rep.pair_distance, rep.pair_direction))
+                    if U2 is not U:
+                        from shields.ncbf import correction
+
+                        corr, moved = correction(U, Us)
+                        rep = dataclasses.replace(rep, correction=corr, intervened=moved)
                 A = ref.inputs_to_actions(Us)
             else:
                 Us, rep = U, None
@@ -310,6 +337,7 @@ class ConvexNavVectorEnv:
         done = terminated | truncated
         infos["final_obs"] = obs.copy()
         infos["_final_obs"] = done
+        infos["final_poses"] = self._poses.copy()  # (the last poses of the worlds that reset below)
         for w in range(B):
             self._episode_actions[w].append(A_nominal[w])
         for w in np.flatnonzero(done):
@@ -363,6 +391,10 @@ class ConvexNavVectorEnv:
             if not env.agents and len(self._episode_actions[w]):
                 raise ValueError(f"state: world {w}'s replayed episode ended; the saved actions do not match its start")
             self._adopt(w, replayed=True)
+            if self._resolver is not None and stepper is not env and stepper.resolver is not None:
+                self._resolver.load_world(w, stepper.resolver)
+                last = stepper.last_report
+                self._contacts[w] = None if last is None else (last.pairs, last.pair_distance, last.pair_direction)
         return obs
 
     # --- one world -------------------------------------------------------------------------------------
@@ -392,6 +424,20 @@ class ConvexNavVectorEnv:
         if isinstance(w, bool) or not isinstance(w, numbers.Integral) or not 0 <= w < self.num_envs:
             raise ValueError(f"world: an index in [0, {self.num_envs}), got {w!r}")
         return int(w)
+
+    @property
+    def poses(self) -> NDArray[np.float64]:
+        """(B, n, 3) every world's poses now (read-only view)."""
+        v = self._poses.view()
+        v.flags.writeable = False
+        return v
+
+    @property
+    def goals(self) -> NDArray[np.float64]:
+        """(B, n, 2) every world's goals of its current episode (read-only view)."""
+        v = self._goals.view()
+        v.flags.writeable = False
+        return v
 
     @property
     def filters(self) -> Any:

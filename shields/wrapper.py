@@ -28,7 +28,8 @@ from numpy.typing import NDArray
 from pettingzoo.utils.wrappers import BaseParallelWrapper
 
 from convex_nav.geometry import DiscIntersection, Shape
-from shields.ncbf import NCBFFilter, ShieldConfig, ShieldReport
+from shields.deadlock import DeadlockConfig, DeadlockResolver
+from shields.ncbf import NCBFFilter, ShieldConfig, ShieldReport, correction
 
 Array = NDArray[np.float64]
 
@@ -143,14 +144,26 @@ class NCBFShield(_ShieldBase):
 
     Keyword arguments are the fields of :class:`~shields.ncbf.ShieldConfig` (``alpha``, ``margin``,
     ``radius``, ``formulation``, ``backend``, ``eps``, ``big_m``, ``check_tol``, ``lookahead``,
-    ``recovery_weight``, ``timings``) except ``dt``, which is the environment's. ``radius=None`` uses
-    ``max(6 m, filter.min_safe_radius())``; a radius below ``min_safe_radius`` raises ``ValueError`` here,
-    as do models the filter rejects (no stop input).
+    ``recovery_weight``, ``timings``) except ``dt``, which is the environment's, and ``deadlock``.
+    ``radius=None`` uses ``max(6 m, filter.min_safe_radius())``; a radius below ``min_safe_radius`` raises
+    ``ValueError`` here, as do models the filter rejects (no stop input).
+
+    ``deadlock`` (default True): deadlock resolution (:mod:`shields.deadlock`) -- stalled agents detour by
+    the right-hand rule and agents give way by priority; only the point the QP projects and its cost
+    weights change, never its rows. False turns it off; a :class:`~shields.deadlock.DeadlockConfig` or a
+    dict of its fields tunes it. The infos' ``u_nominal``, ``correction`` and ``intervened`` are always
+    those of the action the wrapper received.
     """
 
-    def __init__(self, env: Any, radius: float | None = None, **config: Any):
+    DEADLOCK_DEFAULT: Any = True
+    """The ``deadlock`` option's default (the vector environment's too)."""
+
+    def __init__(self, env: Any, radius: float | None = None, deadlock: Any = DEADLOCK_DEFAULT, **config: Any):
         super().__init__(env)
         self._config = self.shield_config(env.unwrapped, radius=radius, **config)  # validates now
+        self.deadlock = DeadlockConfig.from_option(deadlock)
+        self.resolver = None if self.deadlock is None else DeadlockResolver(
+            [a.dynamics for a in env.unwrapped.scenario.agents], self.deadlock)
         self.filter: NCBFFilter | None = None
         self._key: tuple[Any, ...] | None = None
         self.last_report: ShieldReport | None = None
@@ -211,13 +224,29 @@ class NCBFShield(_ShieldBase):
         self.filter = self.filter_for(raw.world, self._config, self.filter)
         self._key = (id(raw._layout.obstacles), raw.config.dt)
         self.last_report = None
+        if self.resolver is not None:
+            self.resolver.reset()
 
     def _safe_actions(self, actions: Any) -> Array:
-        """Nominal joint action -> safe joint action (the filter's ``certify`` on the physical inputs)."""
+        """Nominal joint action -> safe joint action (the filter's ``certify`` on the physical inputs, with
+        deadlock resolution's inputs and weights when it is on)."""
         raw = self._raw
         U = self._nominal(actions)
         filt = self._ensure_filter()
-        Us, rep = filt._certify(raw._poses, U)  # the env's own poses and validated actions: checked already
+        res = self.resolver
+        if res is None:
+            Us, rep = filt._certify(raw._poses, U)  # the env's own poses and validated actions: checked already
+        else:
+            last = self.last_report
+            U1 = U[None]
+            U2, W = res.adjust(raw._poses[None], U1, [None if last is None else (last.pairs, last.pair_distance,
+                                                                                 last.pair_direction)],
+                               raw.goals[None], raw.at_goal[None])
+            Us, rep = filt._certify(raw._poses, U2[0], W[0])
+            res.observe(U2, Us[None])
+            if U2 is not U1:  # the report's correction is against what the filter was asked; the infos' against U
+                corr, moved = correction(U, Us)
+                rep = dataclasses.replace(rep, correction=corr, intervened=moved)
         self.last_report = rep
         self._last = (U, Us, rep)
         return raw.inputs_to_actions(Us)

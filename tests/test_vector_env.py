@@ -282,7 +282,7 @@ def test_info_arrays_and_spaces():
     assert set(infos) == keys
     assert (infos["shield_h_min"] == np.inf).all() and not infos["shield_intervened"].any()
     obs, rew, term, trunc, infos = vec.step(vec.action_space.sample())
-    assert set(infos) == keys | {"final_obs", "_final_obs"}
+    assert set(infos) == keys | {"final_obs", "_final_obs", "final_poses"}
     shapes = {"cost": (B, n), "collisions": (B, n), "at_goal": (B, n), "shield_correction": (B, n),
               "shield_intervened": (B, n), "shield_h_min": (B, n), "shield_fallback": (B,), "shield_status": (B,),
               "shield_u_nominal": (B, n, 3), "shield_u_safe": (B, n, 3), "final_obs": obs.shape, "_final_obs": (B,)}
