@@ -52,7 +52,7 @@ def _direct(env, controller, seeds):
 def test_json_matches_a_direct_count_without_shield(tmp_path):
     path = tmp_path / "e.json"
     code = evaluate.main(["--scenario", "circle_swap", "--env-options", "n_agents=3", "max_cycles=120",
-                          "--policy", "nominal", "--shield", "none", "--episodes", "3", "--seed", "7",
+                          "--policy", "proportional", "--shield", "none", "--episodes", "3", "--seed", "7",
                           "--json", str(path), "--no-progress-bar"])
     assert code == 0
     res = json.loads(path.read_text())
@@ -67,7 +67,7 @@ def test_json_matches_a_direct_count_without_shield(tmp_path):
     assert res["mean_length"] == pytest.approx(np.mean([e["steps"] for e in d]))
     assert res["min_h"] == 0.0 and res["fallbacks"] == 0 and res["intervention_rate"] == 0
     assert res["shield_step_ms_p50"] is None and res["shield_step_ms_p99"] is None
-    assert (res["scenario"], res["policy"], res["shield"], res["episodes"]) == ("circle_swap", "nominal", "none", 3)
+    assert (res["scenario"], res["policy"], res["shield"], res["episodes"]) == ("circle_swap", "proportional", "none", 3)
     rows = list(csv.DictReader(path.with_suffix(".csv").read_text().splitlines()))
     assert len(rows) == 1 and rows[0]["collision_events"] == str(res["collision_events"])
 

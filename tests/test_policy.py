@@ -7,6 +7,7 @@ import zipfile
 import numpy as np
 import pytest
 
+from agents.navigation import Navigator
 from agents.nominal import Proportional, StraightLine, ViaPoints
 from agents.policy import Policy, RandomPolicy, SB3Policy, ScriptedPolicy, make_policy, save_policy
 from convex_nav.env import parallel_env
@@ -63,7 +64,8 @@ def test_random_policy_is_seeded_and_in_bounds():
 
 def test_make_policy_names():
     env = parallel_env("circle_swap", n_agents=2)
-    assert isinstance(make_policy("nominal", env).controller, Proportional)
+    assert isinstance(make_policy("nominal", env).controller, Navigator)
+    assert isinstance(make_policy("proportional", env).controller, Proportional)
     assert isinstance(make_policy("straight", env).controller, StraightLine)
     assert isinstance(make_policy("random", env, seed=0), RandomPolicy)
     with pytest.raises(ValueError, match="unknown policy 'greedy'.*nominal"):

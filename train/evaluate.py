@@ -11,12 +11,17 @@ and the policy with seed ``seed + e``); the table prints the combinations side b
   pair here (``collision_events``) and per agent by the env (``agent_collision_events`` = the sum of
   ``infos[a]["collisions"]``, where an agent-agent event counts for both agents);
 * **safe** episode: zero collision events; **finish**: every agent at its goal at once before
-  truncation (the env terminates), collisions allowed; **success**: finish and safe.
+  truncation (the env terminates), collisions allowed; **success**: finish and safe;
+* per agent (the rates of GCBF+, Zhang et al. 2024, averaged over agents and episodes): **safety rate**,
+  the agent never collided (no collision event of its own); **reach rate**, the agent is at its goal at the
+  end of the episode; **agent success rate**, both; **time to goal**, the steps until an agent first
+  reached its goal (``dt`` times it in seconds), over the agents that did.
 
 Keys of each result: ``scenario``, ``env_options``, ``policy``, ``shield``, ``episodes``, ``seed``,
 ``collision_events``, ``agent_collision_events``, ``episodes_with_collision``, ``safe_rate``,
 ``finish_rate``, ``success_rate``, ``mean_return`` (undiscounted, averaged over agents and episodes),
-``mean_length`` (steps), ``intervention_rate`` (fraction of agent-steps the shield changed the
+``mean_length`` (steps), ``safety_rate``, ``reach_rate``, ``agent_success_rate``, ``time_to_goal_s`` (mean over the agents that
+reached their goal; ``null`` if none did), ``intervention_rate`` (fraction of agent-steps the shield changed the
 action), ``mean_correction`` (mean ``||u_safe - u_nominal||`` per agent-step, physical units),
 ``min_h`` (smallest squared distance over all pairs and steps, 0 in contact), ``fallbacks`` (steps
 on which a solver failed and agents of the failing group got their stop input; every step counts, the
@@ -69,8 +74,8 @@ from train.config import (
 __all__ = ["KEYS", "EpisodeRecord", "EvalConfig", "PairCheck", "evaluate", "main", "run"]
 
 KEYS = ("scenario", "env_options", "policy", "shield", "episodes", "seed", "collision_events", "agent_collision_events",
-        "episodes_with_collision", "safe_rate", "finish_rate", "success_rate", "mean_return", "mean_length",
-        "intervention_rate", "mean_correction", "min_h", "fallbacks", "shield_step_ms_p50", "shield_step_ms_p99")
+        "episodes_with_collision", "safe_rate", "finish_rate", "success_rate", "safety_rate", "reach_rate",
+        "agent_success_rate", "time_to_goal_s", "mean_return", "mean_length", "intervention_rate", "mean_correction", "min_h", "fallbacks", "shield_step_ms_p50", "shield_step_ms_p99")
 
 
 @dataclass
@@ -80,7 +85,8 @@ class EvalConfig:
     scenario: str
     """Scenario name (paper_convex, paper_polytope, circle_swap, narrow_gap, random)."""
     policy: tuple[str, ...] = ("nominal",)
-    """Policies: nominal (P control / polar CLF), straight (straight line through everyone), random,
+    """Policies: nominal (agents.navigation.Navigator: paths around the obstacles), proportional (the paper's
+    P control / polar CLF, straight at the goal), straight (straight line through everyone), random,
     ppo:PATH (a train.ppo run or checkpoint folder, or its policy.json; an SB3 .zip needs --trust).
     Several run side by side."""
     shield: tuple[str, ...] = ("ncbf",)
@@ -93,7 +99,8 @@ class EvalConfig:
     """Env/scenario options as KEY=VALUE; default: those a ppo:RUN policy was trained with (same
     scenario), else none."""
     shield_options: tuple[str, ...] = ()
-    """ShieldConfig fields as KEY=VALUE for the ncbf / circle shields (an error with --shield none alone)."""
+    """ShieldConfig fields as KEY=VALUE for the ncbf / circle shields (an error with --shield none alone);
+    deadlock=False turns the shields' deadlock resolution off (shields.deadlock; on by default)."""
     json: Path | None = None
     """Write the results as JSON here."""
     csv: Path | None = None
@@ -212,6 +219,13 @@ class EpisodeRecord:
     agent_steps: int
     min_h: float
     fallbacks: int
+    agent_safe: NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, np.bool_))
+    """Per agent: no collision event of its own in the episode."""
+    agent_reached: NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, np.bool_))
+    """Per agent: at its goal at the end of the episode."""
+    first_arrival: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64))
+    """Per agent: the step at which it first was at its goal (-1 if never)."""
+    dt: float = 0.1
     shield_ms: list[float] = field(default_factory=list)
     poses: NDArray[np.float64] | None = None  # (T + 1, n, 3)
     pair_h: NDArray[np.float64] | None = None  # (T + 1, P)
@@ -244,6 +258,7 @@ def run_episode(env: Any, policy: Any, seed: int, check: PairCheck | None = None
     shield_ms: list[float] = []
     terminated = False
     last_infos: dict[str, Any] = {}
+    first = np.full(n, -1, np.int64)
     while env.agents:
         actions = policy.act(obs, env)
         obs, rew, term, _, infos = env.step(actions)
@@ -268,11 +283,15 @@ def run_episode(env: Any, policy: Any, seed: int, check: PairCheck | None = None
             pair_h.append(h)
         terminated = any(term.values())
         last_infos = infos
-    agent_events = int(sum(int(last_infos[a]["collisions"]) for a in raw.possible_agents)) if last_infos else 0
-    finished = bool(terminated and last_infos and all(bool(last_infos[a]["at_goal"]) for a in raw.possible_agents))
-    rec = EpisodeRecord(seed, steps, events, agent_events, finished, float(returns.mean()), interventions, correction,
-                        steps * n, min_h, fallbacks, shield_ms,
-                        np.array(poses) if record else None, np.array(pair_h) if record else None)
+        at = np.fromiter((bool(infos[a]["at_goal"]) for a in raw.possible_agents), bool, n)
+        first[(first < 0) & at] = steps
+    per_agent = np.array([int(last_infos[a]["collisions"]) if last_infos else 0 for a in raw.possible_agents])
+    reached = np.array([bool(last_infos[a]["at_goal"]) if last_infos else False for a in raw.possible_agents])
+    finished = bool(terminated and reached.all())
+    rec = EpisodeRecord(seed, steps, events, int(per_agent.sum()), finished, float(returns.mean()), interventions,
+                        correction, steps * n, min_h, fallbacks, per_agent == 0, reached, first,
+                        float(raw.config.dt), shield_ms, np.array(poses) if record else None,
+                        np.array(pair_h) if record else None)
     return rec, check
 
 
@@ -283,6 +302,10 @@ def summarize(records: list[EpisodeRecord], scenario: str, env_options: dict[str
     agent_steps = sum(r.agent_steps for r in records)
     ms = np.concatenate([np.asarray(r.shield_ms) for r in records]) if records else np.zeros(0)
     min_h = min((r.min_h for r in records), default=float("inf"))
+    safe = np.concatenate([r.agent_safe for r in records])
+    reached = np.concatenate([r.agent_reached for r in records])
+    arrival = np.concatenate([r.first_arrival * r.dt for r in records if r.first_arrival.size] or [np.zeros(0)])
+    arrived = np.concatenate([r.first_arrival >= 0 for r in records] or [np.zeros(0, bool)])
     return {
         "scenario": scenario,
         "env_options": dict(env_options),
@@ -296,6 +319,10 @@ def summarize(records: list[EpisodeRecord], scenario: str, env_options: dict[str
         "safe_rate": sum(r.safe for r in records) / k,
         "finish_rate": sum(r.finished for r in records) / k,
         "success_rate": sum(r.success for r in records) / k,
+        "safety_rate": float(safe.mean()) if safe.size else 1.0,
+        "reach_rate": float(reached.mean()) if reached.size else 0.0,
+        "agent_success_rate": float((safe & reached).mean()) if safe.size else 0.0,
+        "time_to_goal_s": float(arrival[arrived].mean()) if arrived.any() else None,
         "mean_return": float(np.mean([r.mean_return for r in records])),
         "mean_length": float(np.mean([r.length for r in records])),
         "intervention_rate": sum(r.interventions for r in records) / agent_steps if shield != "none" else 0.0,

@@ -1,0 +1,443 @@
+"""A scripted nominal controller that plans around static obstacles: :class:`Navigator`.
+
+The paper's nominal controllers (:class:`agents.nominal.Proportional`) drive straight at the goal; behind
+a wall or a cluster of obstacles that is a local minimum no safety filter can leave (a CBF-QP only
+projects). :class:`Navigator` follows, for each robot, the shortest path to its goal on a grid around the
+episode's static obstacles instead (:class:`NavigationField`), and shapes its body to the passages on the way:
+
+* **the field**: the free space is every grid cell whose centre is farther than the robot's half-width
+  (half of its smallest width: the robot may turn to pass) from every obstacle; one Dijkstra run from the
+  goal over the 8-connected cells gives each cell its path length to the goal and its next cell on the
+  path. Cells near obstacles cost more (``1 + soft`` at the obstacle's inflated boundary, falling off
+  linearly over ``falloff`` times the robot's bounding radius), so paths keep to the middle of passages and
+  meet a doorway head on; cells closer than the half-width cost ``BLOCKED_COST`` per metre (a robot pushed
+  there by the shield is led out), cells inside obstacles are not traversable.
+* **the path**: the robot heads ``lookahead`` metres along the direction of steepest descent of the path
+  length (sampled on a circle of radius ``RING``), or for the goal when it is closer than that.
+* **passages**: when the narrowest point of the path within two bounding radii ahead is narrower than the
+  bounding radius (a doorway), the robot follows the passage's centre line instead (the line through the
+  widest point across it, along it), and an integrator turns so that its smallest width lies across the
+  passage, slowing down while it is not yet aligned (elongated integrators, half-width below ``ELONGATED``
+  times the bounding radius, turn their long axis along the path everywhere near obstacles).
+* **models**: integrators (eq. (36)) move at ``min(v_max, k_p * path length)`` towards the heading point;
+  unicycles (eq. (37)) use the polar control-Lyapunov law of :class:`~agents.nominal.Proportional` on the
+  heading point, turning in place (``v = 0``: the shield may then back them up to make room) while the
+  heading error's cosine is below ``turn_in_place``; before a passage its body does not fit through at its
+  current heading, a unicycle backs away until it is at least ``back_up`` beyond its bounding radius from
+  it, so that it has room to turn its body along the axis. Without obstacles the paths are straight lines.
+
+The fields are built once per episode (when the obstacles or goals change); a step costs a few
+microseconds per robot beyond the model's arithmetic. Scenarios with goal headings keep the paper's
+heading control (``-k_theta`` times the heading error) within ``heading_near`` of the goal.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
+
+from convex_nav.dynamics import Integrator, Unicycle, wrap_angle
+
+Array = NDArray[np.float64]
+
+__all__ = ["BLOCKED_COST", "ELONGATED", "GUIDANCE_FEATURES", "Guidance", "PASSAGE_CANDIDATES", "RING", "NavigationField", "Navigator", "half_width", "polygon_signed_distance"]
+
+BLOCKED_COST = 20.0
+"""Cost per metre of cells closer to an obstacle than the robot's half-width (leaving them is cheap)."""
+
+ELONGATED = 0.8
+"""An integrator turns its long axis along its path only when its half-width is below this fraction of its
+bounding radius (rounder bodies gain nothing from turning)."""
+
+PASSAGE_CANDIDATES = 8
+"""How many of the narrowest points ahead on a path are tested for being a passage (closed in on both sides)."""
+
+RING = 0.4
+"""Radius (m) of the circle on which the direction of steepest descent of the path length is sampled."""
+_RING = np.stack([np.cos(2 * np.pi * np.arange(32) / 32), np.sin(2 * np.pi * np.arange(32) / 32)], axis=1)
+
+_NEIGHBOURS = ((1, 0), (0, 1), (1, 1), (1, -1))  # the 8-connected grid's edges, each once
+
+
+def polygon_signed_distance(points: Array, vertices: Array) -> Array:
+    """Signed distance of ``points`` (N, 2) to the convex polygon ``vertices`` (k, 2, counter-clockwise,
+    world frame): the Euclidean distance outside, minus the distance to the boundary inside."""
+    edges = np.roll(vertices, -1, axis=0) - vertices
+    rel = points[:, None, :] - vertices[None]
+    t = np.clip((rel * edges[None]).sum(-1) / (edges * edges).sum(-1)[None], 0.0, 1.0)
+    foot = rel - t[..., None] * edges[None]
+    dist = np.sqrt((foot * foot).sum(-1)).min(axis=1)
+    inside = (edges[None, :, 0] * rel[..., 1] - edges[None, :, 1] * rel[..., 0] >= 0.0).all(axis=1)
+    return np.where(inside, -dist, dist)
+
+
+def half_width(shape: Any, directions: int = 180) -> tuple[float, float]:
+    """(half of the smallest width, body-frame angle of the direction in which it is measured) of a shape,
+    from its boundary points; the body's long axis is perpendicular to that direction."""
+    pts = shape.boundary(256)
+    ang = np.linspace(0.0, np.pi, directions, endpoint=False)
+    proj = pts @ np.stack([np.cos(ang), np.sin(ang)])
+    widths = proj.max(axis=0) - proj.min(axis=0)
+    k = int(np.argmin(widths))
+    return 0.5 * float(widths[k]), float(ang[k])
+
+
+class _Grid:
+    """Square grid of cell centres ``origin + resolution * (i, j)`` and the obstacles' clearance on it."""
+
+    def __init__(self, obstacles: Any, obstacle_poses: Array, half_extent: float, resolution: float):
+        self.resolution = float(resolution)
+        self.origin = -float(half_extent)
+        self.m = int(np.ceil(2.0 * half_extent / resolution)) + 1
+        g = self.origin + self.resolution * np.arange(self.m)
+        gx, gy = np.meshgrid(g, g, indexing="ij")
+        self.points = np.stack([gx.ravel(), gy.ravel()], axis=1)
+        clear = np.full(self.points.shape[0], np.inf)
+        for ob, pose in zip(obstacles, obstacle_poses):
+            c, s = np.cos(pose[2]), np.sin(pose[2])
+            world = ob.vertices @ np.array([[c, s], [-s, c]]) + pose[:2]
+            clear = np.minimum(clear, polygon_signed_distance(self.points, world))
+        self.clearance = clear
+        """Signed distance of every cell centre to the nearest obstacle (inf without obstacles)."""
+
+    def index(self, p: Array) -> int:
+        """The cell nearest to the point ``p`` (clamped to the grid)."""
+        i = int(np.clip(np.rint((p[0] - self.origin) / self.resolution), 0, self.m - 1))
+        j = int(np.clip(np.rint((p[1] - self.origin) / self.resolution), 0, self.m - 1))
+        return i * self.m + j
+
+    def sample(self, values: Array, points: Array) -> Array:
+        """Bilinear interpolation of per-cell ``values`` at ``points`` (N, 2) (clamped to the grid)."""
+        u = np.clip((points - self.origin) / self.resolution, 0.0, self.m - 1 - 1e-9)
+        i0 = np.floor(u).astype(np.int64)
+        f = u - i0
+        V = values.reshape(self.m, self.m)
+        i, j = i0[:, 0], i0[:, 1]
+        fx, fy = f[:, 0], f[:, 1]
+        return ((V[i, j] * (1 - fx) + V[i + 1, j] * fx) * (1 - fy)
+                + (V[i, j + 1] * (1 - fx) + V[i + 1, j + 1] * fx) * fy)
+
+
+class NavigationField:
+    """Shortest paths to one goal around static obstacles for a robot of a given half-width (module
+    docstring): ``distance`` per cell and the next cell on each cell's path (``next_cell``)."""
+
+    def __init__(self, grid: _Grid, goal: Array, half_width: float, soft: float, falloff: float):
+        self.grid = grid
+        m = grid.m
+        clear = grid.clearance
+        free = clear > half_width
+        open_ = clear > 0.0  # outside every obstacle
+        cost = np.where(free, 1.0 + soft * np.clip((half_width + falloff - clear) / falloff, 0.0, 1.0), BLOCKED_COST)
+        idx = np.arange(m * m).reshape(m, m)
+        rows, cols, weights = [], [], []
+        for di, dj in _NEIGHBOURS:
+            j0, j1 = (0, m - dj) if dj >= 0 else (-dj, m)
+            a = idx[0:m - di, j0:j1].ravel()
+            b = idx[di:m, j0 + dj:j1 + dj].ravel()
+            ok = open_[a] & open_[b]
+            step = grid.resolution * float(np.hypot(di, dj))
+            rows.append(a[ok])
+            cols.append(b[ok])
+            weights.append(step * 0.5 * (cost[a[ok]] + cost[b[ok]]))
+        r, c, w = (np.concatenate(v) for v in (rows, cols, weights))
+        graph = csr_matrix((np.concatenate([w, w]), (np.concatenate([r, c]), np.concatenate([c, r]))), shape=(m * m, m * m))
+        self.goal = np.asarray(goal, dtype=np.float64)
+        start = grid.index(self.goal)
+        if not free[start]:  # a goal beside an obstacle: from the nearest free cell
+            cand = np.flatnonzero(free if free.any() else open_)
+            start = int(cand[np.argmin(((grid.points[cand] - self.goal) ** 2).sum(axis=1))]) if cand.size else start
+        dist, pred = dijkstra(graph, indices=start, directed=False, return_predecessors=True)
+        dist = dist + float(np.hypot(*(grid.points[start] - self.goal)))
+        unreachable = ~np.isfinite(dist)
+        self.reachable = ~unreachable
+        # unreachable cells (inside obstacles, enclosed pockets): far, so that interpolation leads away
+        dist[unreachable] = 1e6
+        self.distance = dist
+        """Path length (cost-weighted, m) from each cell to the goal."""
+        pred[pred < 0] = -1
+        self.next_cell = pred
+        """The next cell on each cell's path to the goal (-1 at the goal and for unreachable cells)."""
+
+    def trace(self, p: Array, length: float) -> Array:
+        """Points of the path from ``p`` for ``length`` metres (one per cell, (k, 2), at least ``p`` itself)."""
+        g = self.grid
+        cell = g.index(p)
+        out = [np.asarray(p, dtype=np.float64)]
+        steps = max(1, int(np.ceil(length / g.resolution)))
+        travelled = 0.0
+        while steps > 0 and travelled < length:
+            nxt = self.next_cell[cell]
+            if nxt < 0:
+                break
+            q = g.points[nxt]
+            travelled += float(np.hypot(*(q - out[-1])))
+            out.append(q)
+            cell = int(nxt)
+            steps -= 1
+        if self.next_cell[cell] < 0 and self.reachable[cell] and len(out) > 1:
+            out[-1] = self.goal  # the path ends at the goal itself
+        return np.array(out)
+
+    def heading_point(self, p: Array, lookahead: float) -> tuple[Array, float]:
+        """(the point ``lookahead`` metres from ``p`` in the direction of steepest descent of the path length
+        -- the lowest of 32 points on a circle of radius ``RING`` about ``p`` -- or the goal when it is
+        closer; the path length from ``p``)."""
+        p = np.asarray(p, dtype=np.float64)
+        here = float(self.grid.sample(self.distance, p[None])[0])
+        if here >= 1e5:  # off the graph (inside an obstacle or an enclosed pocket): straight at the goal
+            return self.goal, float(np.hypot(*(self.goal - p)))
+        if here <= lookahead:
+            return self.goal, here
+        ring = self.grid.sample(self.distance, p[None] + RING * _RING)
+        return p + lookahead * _RING[int(np.argmin(ring))], here
+
+    def passage(self, p: Array, length: float, narrower_than: float) -> tuple[Array, Array, float] | None:
+        """(unit axis along the path, centre point, clearance there) of the narrowest point of the path within ``length``
+        ahead whose clearance is below ``narrower_than`` and which obstacles close in on both sides (within
+        30 degrees of opposite directions; of the ``PASSAGE_CANDIDATES`` narrowest points), else None. The axis is perpendicular to the line
+        between the two nearest obstacle points on either side;
+        the centre is the widest point across."""
+        g = self.grid
+        pts = self.trace(p, length)
+        if pts.shape[0] < 2:
+            return None
+        c = g.sample(g.clearance, pts)
+        ang = 2.0 * np.pi * np.arange(72) / 72
+        E = np.stack([np.cos(ang), np.sin(ang)], axis=1)
+        for k in np.argsort(c, kind="stable")[:PASSAGE_CANDIDATES]:
+            if not c[k] < narrower_than:
+                return None
+            q = pts[k]
+            ring = g.sample(g.clearance, q[None] + 1.05 * max(float(c[k]), g.resolution) * E)
+            k1 = int(np.argmin(ring))
+            other = np.abs(wrap_angle(ang - ang[k1] - np.pi)) <= np.pi / 6
+            k2 = int(np.flatnonzero(other)[np.argmin(ring[other])])
+            if ring[k2] <= 0.25 * float(c[k]):  # obstacles on both sides: a passage (else a wall or a corner)
+                break
+        else:
+            return None
+        ahead = pts[min(k + 1, pts.shape[0] - 1)] - pts[max(k - 1, 0)]
+        normal = E[k1] - E[k2]
+        nn = float(np.hypot(*normal))
+        if nn < 1e-9:
+            return None
+        normal /= nn
+        axis = np.array([-normal[1], normal[0]])
+        if axis @ ahead < 0.0:
+            axis = -axis
+        across = np.linspace(-narrower_than, narrower_than, 81)
+        line = q[None] + across[:, None] * normal[None]
+        across_clearance = g.sample(g.clearance, line)
+        best = int(np.argmax(across_clearance))
+        return axis, line[best], float(across_clearance[best])
+
+
+@dataclass
+class Navigator:
+    """Path-following nominal controller around static obstacles (module docstring). Stateful (the fields of
+    the current episode): one instance per environment; :meth:`reset` forgets them."""
+
+    k_p: float = 1.0
+    """Integrators: speed per metre of remaining path (saturated at the input bound)."""
+    k_theta: float = 2.0
+    """Integrators: turn rate per radian of heading error."""
+    k_rho: float = 0.6
+    """Unicycles: forward speed per metre of remaining path (polar law)."""
+    k_alpha: float = 1.5
+    """Unicycles: turn rate per radian of heading error (polar law)."""
+    resolution: float = 0.1
+    """Grid cell size (m)."""
+    soft: float = 3.0
+    """Extra cost per metre at an obstacle's inflated boundary (keeps paths in the middle of passages)."""
+    falloff: float = 2.0
+    """Distance over which the extra cost falls off, in bounding radii of the robot."""
+    lookahead: float = 1.0
+    """Distance (m) of the heading point ahead on the path."""
+    turn_in_place: float = 0.95
+    """Unicycles near obstacles turn in place while the cosine of their heading error is below this."""
+    back_up: float = 0.8
+    """Unicycles keep at least their bounding radius plus this (m) from a passage they do not fit through at
+    their heading."""
+    clearance: float = 0.35
+    """... fit: half the body's extent across the passage plus this (m; at least the shield's margin, sqrt of
+    its ``margin`` in m^2) within the passage's clearance."""
+    heading_near: float = 1.0
+    """With goal headings: within this distance (m) of the goal the heading is driven to the goal heading."""
+    margin: float = 3.0
+    """The grid extends this far (m) beyond every start, goal and obstacle."""
+
+    def __post_init__(self) -> None:
+        for name in ("k_p", "k_theta", "k_rho", "k_alpha", "resolution", "falloff", "lookahead", "margin"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v <= 0:
+                raise ValueError(f"{name}: must be a finite number > 0, got {v!r}")
+        for name in ("soft", "heading_near", "back_up", "clearance"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v < 0:
+                raise ValueError(f"{name}: must be a finite number >= 0, got {v!r}")
+        if not -1.0 <= self.turn_in_place <= 1.0:
+            raise ValueError(f"turn_in_place: must be a cosine in [-1, 1], got {self.turn_in_place!r}")
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the episode's fields (they are rebuilt when the obstacles or goals differ anyway)."""
+        self._key: tuple[Any, ...] | None = None
+        self._fields: list[NavigationField] | None = None
+        self._widths: list[tuple[float, float]] = []
+        self._boundaries: list[Array] = []
+
+    def fields(self, world: Any) -> list[NavigationField] | None:
+        """The fields of ``world``'s robots (None without obstacles: straight lines), built when first asked."""
+        key = (tuple(id(o) for o in world.obstacles), np.asarray(world.obstacle_poses).tobytes(),
+               np.asarray(world.goals).tobytes(), tuple(id(s) for s in world.shapes))
+        if key != self._key:
+            self._key = key
+            self._widths = [half_width(s) for s in world.shapes]
+            self._boundaries = [s.boundary(64) for s in world.shapes]
+            self._fields = None
+            if len(world.obstacles):
+                reach = [np.abs(world.poses[:, :2]).max(), np.abs(world.goals).max(),
+                         max(np.abs(p[:2]).max() + o.bounding_radius for o, p in zip(world.obstacles,
+                                                                                     world.obstacle_poses))]
+                grid = _Grid(world.obstacles, np.asarray(world.obstacle_poses), max(reach) + self.margin,
+                             self.resolution)
+                self._fields = [NavigationField(grid, world.goals[i], self._widths[i][0], self.soft,
+                                                self.falloff * s.bounding_radius) for i, s in enumerate(world.shapes)]
+        return self._fields
+
+    def __call__(self, world: Any) -> Array:
+        n = len(world.agents)
+        U = np.zeros((n, max(d.input_dim for d in world.dynamics)))
+        fields = self.fields(world)
+        headings = getattr(world, "goal_headings", None)
+        for i, dyn in enumerate(world.dynamics):
+            x = world.poses[i]
+            goal = world.goals[i]
+            to_goal = float(np.hypot(*(goal - x[:2])))
+            radius = world.shapes[i].bounding_radius
+            target, remaining, passage = goal, to_goal, None
+            if fields is not None:
+                target, remaining = fields[i].heading_point(x[:2], self.lookahead)
+                passage = fields[i].passage(x[:2], 2.0 * radius, radius)
+                if passage is not None:  # follow the passage's centre line
+                    axis, centre, _ = passage
+                    target = centre + (float((x[:2] - centre) @ axis) + self.lookahead) * axis
+            lo, hi = np.asarray(dyn.u_low, float), np.asarray(dyn.u_high, float)
+            if isinstance(dyn, Unicycle):
+                U[i, :2] = self._unicycle(x, target, remaining, to_goal, fields is not None, lo, hi)
+                if passage is not None:
+                    U[i, :2] = self._back_up(x, U[i, :2], passage, radius, self._boundaries[i], lo, hi)
+            elif isinstance(dyn, Integrator):
+                hd = None if headings is None else float(headings[i])
+                hw, angle = self._widths[i]
+                U[i, :3] = self._integrator(x, target, remaining, to_goal, passage, angle, hw < ELONGATED * radius,
+                                            hd, fields is not None, lo, hi)
+            else:
+                raise ValueError(f"world.dynamics[{i}]: no nominal controller for {type(dyn).__name__}")
+        return U
+
+    def _unicycle(self, x: Array, target: Array, remaining: float, to_goal: float, near_obstacles: bool,
+                  lo: Array, hi: Array) -> Array:
+        e = target - x[:2]
+        if to_goal < 1e-3 or not np.any(e):
+            return np.zeros(2)
+        a = float(wrap_angle(np.arctan2(e[1], e[0]) - x[2]))
+        ca = np.cos(a)
+        v = self.k_rho * max(remaining, 0.5 * float(np.hypot(*e))) * ca
+        if near_obstacles and self.turn_in_place < 1.0:
+            v *= max(0.0, (abs(ca) - self.turn_in_place) / (1.0 - self.turn_in_place))
+        w = self.k_alpha * a + self.k_rho * np.sin(a) * ca
+        return np.clip(np.array([v, w]), lo, hi)
+
+    def _back_up(self, x: Array, u: Array, passage: tuple[Array, Array, float], radius: float, boundary: Array,
+                 lo: Array, hi: Array) -> Array:
+        """A unicycle before a passage that its body does not fit through at its current heading (half its
+        extent across the passage plus ``clearance`` exceeds the passage's clearance) and that is too close to
+        turn there (nearer than its bounding radius plus ``back_up`` along the axis): back away from the
+        passage at ``k_rho`` m/s per metre missing, turning as ``u`` says."""
+        axis, centre, room = passage
+        s = float((x[:2] - centre) @ axis)  # negative before the passage
+        missing = radius + self.back_up + s
+        if s >= 0.0 or missing <= 0.0:
+            return u
+        c, sn = np.cos(x[2]), np.sin(x[2])
+        across = boundary @ np.array([[c, sn], [-sn, c]]) @ np.array([-axis[1], axis[0]])
+        if 0.5 * float(across.max() - across.min()) + self.clearance < room:
+            return u  # it fits as it is
+        toward = float(np.array([c, sn]) @ axis)
+        v = -np.sign(toward) * self.k_rho * missing if toward != 0.0 else 0.0
+        return np.clip(np.array([v, u[1]]), lo, hi)
+
+    def _integrator(self, x: Array, target: Array, remaining: float, to_goal: float,
+                    passage: tuple[Array, Array] | None, width_angle: float, elongated: bool,
+                    goal_heading: float | None, near_obstacles: bool, lo: Array, hi: Array) -> Array:
+        e = target - x[:2]
+        norm = float(np.hypot(*e))
+        speed = min(float(min(hi[0], hi[1])), self.k_p * remaining)
+        v = e / norm * speed if norm > 0 else np.zeros(2)
+        w = 0.0
+        if goal_heading is not None and to_goal <= self.heading_near:
+            w = -self.k_theta * float(wrap_angle(x[2] - goal_heading))
+        elif near_obstacles and elongated and speed > 1e-3 and norm > 0:
+            # the smallest width across the motion (or across the passage): the long axis along it
+            along = passage[0] if passage is not None else e / norm
+            want = float(np.arctan2(along[1], along[0])) + np.pi / 2 - width_angle
+            err = 0.5 * float(wrap_angle(2.0 * (x[2] - want)))  # the body is symmetric under a half turn
+            w = -self.k_theta * err
+            if passage is not None:
+                v = v * max(0.1, 1.0 - abs(err) / 0.3)
+        return np.clip(np.array([v[0], v[1], w]), lo, hi)
+
+
+GUIDANCE_FEATURES = 3
+"""Entries :class:`Guidance` appends to each agent's observation."""
+
+
+class Guidance:
+    """The path a :class:`Navigator` would take, as observation features for a learned policy: per agent the
+    unit direction to its heading point in its body frame (2) and its remaining path length divided by
+    ``scale`` (the scenario's extent), clipped to [0, 1] (1).
+
+    ``reset_world(w, world)`` builds world ``w``'s fields (once per episode); ``features(w, poses)`` gives
+    ``(n, GUIDANCE_FEATURES)`` float32 for the poses (n, 3) of that world. The features depend only on the
+    static obstacles and the goals of the episode and on the poses, so a policy trained with them acts the
+    same in any client that rebuilds them (``agents.policy.SB3Policy`` does, when its ``policy.json`` says so).
+    """
+
+    def __init__(self, num_worlds: int = 1, scale: float = 10.0, navigator: Navigator | None = None):
+        if isinstance(num_worlds, bool) or not isinstance(num_worlds, int) or num_worlds < 1:
+            raise ValueError(f"num_worlds: must be an integer >= 1, got {num_worlds!r}")
+        if not (isinstance(scale, (int, float)) and np.isfinite(scale) and scale > 0):
+            raise ValueError(f"scale: must be a finite number > 0, got {scale!r}")
+        self.scale = float(scale)
+        self._base = navigator or Navigator()
+        self._worlds: list[tuple[list[NavigationField] | None, Array]] = [(None, np.zeros((0, 2)))] * num_worlds
+
+    def reset_world(self, w: int, world: Any) -> None:
+        """World ``w``'s fields for the episode of ``world`` (a :class:`convex_nav.env.World`)."""
+        nav = Navigator(**{f: getattr(self._base, f) for f in self._base.__dataclass_fields__})
+        self._worlds[w] = (nav.fields(world), np.array(world.goals, dtype=np.float64, copy=True))
+
+    def features(self, w: int, poses: Array) -> NDArray[np.float32]:
+        fields, goals = self._worlds[w]
+        n = goals.shape[0]
+        out = np.empty((n, GUIDANCE_FEATURES), dtype=np.float32)
+        for i in range(n):
+            x = poses[i]
+            if fields is None:
+                target, remaining = goals[i], float(np.hypot(*(goals[i] - x[:2])))
+            else:
+                target, remaining = fields[i].heading_point(x[:2], 1.0)
+            e = target - x[:2]
+            norm = float(np.hypot(*e))
+            c, s = np.cos(x[2]), np.sin(x[2])
+            body = np.array([c * e[0] + s * e[1], -s * e[0] + c * e[1]]) / norm if norm > 1e-12 else np.zeros(2)
+            out[i, :2] = body
+            out[i, 2] = min(1.0, remaining / self.scale)
+        return out

@@ -1,0 +1,112 @@
+"""The planning nominal controller (agents.navigation): its geometry against shapely and closed forms, its
+paths against straight lines and walls, its passages at the doorway, its errors."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import convex_nav
+from agents.navigation import NavigationField, Navigator, _Grid, half_width, polygon_signed_distance
+from convex_nav.geometry import ConvexPolygon, DiscIntersection, Ellipse, Superellipse
+
+shapely = pytest.importorskip("shapely")
+from shapely.geometry import Point, Polygon  # noqa: E402
+
+
+@settings(max_examples=40, deadline=None)
+@given(k=st.integers(3, 8), r=st.floats(0.2, 5.0), phase=st.floats(0, 6.3), sx=st.floats(0.3, 1.0),
+       seed=st.integers(0, 2**31 - 1))
+def test_polygon_signed_distance_matches_shapely(k, r, phase, sx, seed):
+    V = ConvexPolygon.regular(k, r, phase=phase).vertices * np.array([1.0, sx])
+    pts = np.random.default_rng(seed).uniform(-2 * r, 2 * r, (50, 2))
+    got = polygon_signed_distance(pts, V)
+    poly = Polygon(V)
+    for p, g in zip(pts, got):
+        d = poly.exterior.distance(Point(p))
+        want = -d if poly.contains(Point(p)) else d
+        assert g == pytest.approx(want, abs=1e-12)
+
+
+def test_half_width_closed_forms():
+    hw, ang = half_width(ConvexPolygon.rectangle(2.8, 0.7))
+    assert hw == pytest.approx(0.35, abs=1e-9) and abs(np.sin(ang) - 1.0) < 1e-9  # measured along body y
+    assert half_width(Ellipse(1.5, 0.4))[0] == pytest.approx(0.4, abs=1e-4)
+    assert half_width(Superellipse(1.0, 0.5, 4))[0] == pytest.approx(0.5, abs=1e-4)
+    lens = DiscIntersection(np.array([[0.0, 0.5], [0.0, -0.5]]), np.array([1.0, 1.0]))
+    assert half_width(lens)[0] == pytest.approx(0.5, abs=1e-3)  # the lens is 1 m thick across y
+
+
+def _field(obstacles, poses, goal, hw=0.3, res=0.1):
+    grid = _Grid(obstacles, np.asarray(poses, float), 8.0, res)
+    return NavigationField(grid, np.asarray(goal, float), hw, soft=0.0, falloff=1.0)
+
+
+def test_free_space_path_lengths_are_euclidean_to_the_grid_error():
+    f = _field([ConvexPolygon.rectangle(0.2, 0.2)], [[7.5, 7.5, 0.0]], [0.0, 0.0])  # a far-away speck
+    rng = np.random.default_rng(0)
+    for p in rng.uniform(-5, 5, (20, 2)):
+        d = float(f.grid.sample(f.distance, p[None])[0])
+        e = float(np.hypot(*p))
+        # 8-connected grid paths: at most ~8.2 % longer than the straight line, plus a cell
+        assert e - 0.15 <= d <= 1.083 * e + 0.15
+
+
+def test_paths_go_around_a_wall_and_point_along_it():
+    wall = ConvexPolygon.rectangle(0.4, 8.0)
+    f = _field([wall], [[0.0, 0.0, 0.0]], [3.0, 0.0])
+    p = np.array([-3.0, 0.0])
+    d = float(f.grid.sample(f.distance, p[None])[0])
+    # over the wall's end (4 m up) with a clearance of the half-width (0.3): at least the two tangents to the
+    # inflated corners and the wall's width, at most that plus the arcs, times the 8-connected grid's excess
+    shortest = 2 * np.hypot(3.0 - 0.2, 4.0) + 0.4
+    assert shortest <= d <= 1.083 * (shortest + np.pi * 0.3) + 0.1
+    target, remaining = f.heading_point(p, 1.0)
+    step = target - p
+    assert abs(step[1]) > abs(step[0])  # heads along the wall towards its end, not into it
+    assert remaining == pytest.approx(d)
+
+
+def test_passage_at_the_doorway_and_none_beside_a_plain_wall():
+    env = convex_nav.parallel_env("narrow_gap", n_agents=2)
+    env.reset(seed=0)
+    w = env.unwrapped.world
+    nav = Navigator()
+    f = nav.fields(w)[1]  # the bar, starting east of the wall, going west
+    R = w.shapes[1].bounding_radius
+    axis, centre, room = f.passage(np.array([2.0, 0.0]), 2 * R, R)
+    np.testing.assert_allclose(axis, [-1.0, 0.0], atol=1e-9)  # along the doorway, westwards
+    assert abs(centre[1]) <= 0.1 and abs(centre[0]) <= 0.25  # the doorway's middle
+    assert room == pytest.approx(0.8, abs=0.02)  # half the 1.6 m doorway
+    assert f.passage(np.array([2.0, 3.5]), 1.0, R) is None  # beside the wall, far from the door
+
+
+def test_navigator_gets_the_bar_through_the_door_turned_across():
+    env = convex_nav.parallel_env("narrow_gap", n_agents=2)
+    env.reset(seed=0)
+    w = env.unwrapped.world
+    nav = Navigator()
+    U = nav(w)
+    # the bar (integrator, long axis vertical at the start) turns towards horizontal; the ellipse drives
+    assert U[1, 2] != 0.0
+    assert nav(w) is not U and np.array_equal(nav(w), U)  # deterministic, fields built once
+    nav.reset()
+    assert nav._fields is None
+
+
+@pytest.mark.parametrize("field, value", [("k_p", 0.0), ("resolution", -1.0), ("soft", -0.5), ("turn_in_place", 2.0),
+                                          ("lookahead", float("nan")), ("back_up", -1.0), ("clearance", -0.1)])
+def test_bad_parameters_raise_naming_them(field, value):
+    with pytest.raises(ValueError, match=field):
+        Navigator(**{field: value})
+
+
+def test_without_obstacles_it_is_the_straight_line_controller():
+    from agents.nominal import Proportional
+
+    env = convex_nav.parallel_env("circle_swap", n_agents=4)
+    env.reset(seed=3)
+    w = env.unwrapped.world
+    np.testing.assert_allclose(Navigator()(w), Proportional()(w), atol=1e-12)
