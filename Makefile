@@ -11,7 +11,8 @@ $(VENV)/.installed: pyproject.toml
 	# torch first, pinned: the CPU build of 2.13.0 lies on this machine's disk (a bare requirement would
 	# pull a multi-GB CUDA build)
 	$(PY) -m pip install -q torch==2.13.0
-	$(PY) -m pip install -q -e ".[dev,render,train,rllib,torchrl]"
+	$(PY) -m pip install -q -e ".[dev,render,train,rllib,torchrl,benchmarl]"
+	$(PY) -m pip install -q --no-deps benchmarl==1.5.2
 	# compile the kernels ahead of time into convex_nav/_compiled*.so (numba's pycc), so that a first run
 	# loads them instead of compiling for a minute (README, "Cold start"); it fills numba's cache too
 	$(PY) -m convex_nav._build

@@ -203,10 +203,15 @@ def _load_policy_files(folder: Path) -> Any:
 class SB3Policy:
     """A stable-baselines3 policy (or model) acting for every agent with shared parameters (deterministic)."""
 
-    def __init__(self, model: Any, deterministic: bool = True, path: str | Path | None = None):
+    def __init__(self, model: Any, deterministic: bool = True, path: str | Path | None = None,
+                 guidance: dict[str, Any] | None = None):
         self.model = model
         self.deterministic = deterministic
         self.path = None if path is None else Path(path)
+        self.guidance_spec = guidance
+        """``{"scale": ...}`` when the policy was trained with guided observations (train.ppo --guidance)."""
+        self._guidance: Any = None
+        self._guided_key: Any = None
 
     @classmethod
     def load(cls, path: str | Path, env: Any, algo: str = "PPO", deterministic: bool = True,
@@ -223,8 +228,19 @@ class SB3Policy:
             p = p.parent
         if p.is_dir() and (p / "policy.json").is_file():
             policy = _load_policy_files(p)
-            check_spaces(policy.observation_space, policy.action_space, env, what=f"policy {p}")
-            return cls(policy, deterministic, p)
+            guidance = read_json(p / "policy.json", "policy").get("guidance")
+            obs_space = policy.observation_space
+            if guidance is not None:  # the env's observation is the policy's without the guidance features
+                import gymnasium
+
+                from agents.navigation import GUIDANCE_FEATURES
+
+                if not isinstance(guidance, dict) or not isinstance(guidance.get("scale"), (int, float)):
+                    raise ValueError(f"policy: {p / 'policy.json'} has an unreadable 'guidance' entry")
+                k = obs_space.shape[0] - GUIDANCE_FEATURES
+                obs_space = gymnasium.spaces.Box(obs_space.low[:k], obs_space.high[:k], dtype=obs_space.dtype)
+            check_spaces(obs_space, policy.action_space, env, what=f"policy {p}")
+            return cls(policy, deterministic, p, guidance)
         if p.is_dir():
             p = p / "model.zip"
         if not p.exists() and p.suffix != ".zip" and p.with_suffix(".zip").exists():
@@ -256,28 +272,54 @@ class SB3Policy:
         if not agents:
             return {}
         obs = np.stack([observations[a] for a in agents])
+        if self.guidance_spec is not None:
+            obs = np.concatenate([obs, self._guidance_features(env, agents)], axis=1)
         actions, _ = self.model.predict(obs, deterministic=self.deterministic)
         actions = np.asarray(actions, dtype=np.float32)
         return {a: actions[i] for i, a in enumerate(agents)}
+
+    def _guidance_features(self, env: Any, agents: list[str]) -> NDArray[np.float32]:
+        """The guidance features (agents.navigation.Guidance) of ``agents`` now, the fields rebuilt per episode."""
+        from agents.navigation import Guidance
+
+        world = env.unwrapped.world
+        key = (tuple(id(o) for o in world.obstacles), world.obstacle_poses.tobytes(), world.goals.tobytes())
+        if self._guidance is None or key != self._guided_key:
+            self._guidance = Guidance(1, scale=float(self.guidance_spec["scale"]))
+            self._guidance.reset_world(0, world)
+            self._guided_key = key
+        feats = self._guidance.features(0, world.poses)
+        index = {a: i for i, a in enumerate(world.agents)}
+        return feats[[index[a] for a in agents]]
 
     def __repr__(self) -> str:
         return f"SB3Policy({self.path})"
 
 
-POLICY_NAMES = ("nominal", "straight", "random", "ppo:PATH")
+POLICY_NAMES = ("nominal", "proportional", "straight", "random", "ppo:PATH", "benchmarl:PATH")
 
 
 def make_policy(name: str, env: Any, seed: int | None = None, trust: bool = False) -> Any:
-    """``nominal`` (P control / polar CLF), ``straight`` (straight line through everyone), ``random``,
-    or ``ppo:PATH`` (see :meth:`SB3Policy.load`; ``trust`` allows SB3 zips); errors name the valid choices."""
+    """``nominal`` (:class:`agents.navigation.Navigator`: shortest paths around the static obstacles),
+    ``proportional`` (the paper's P control / polar CLF, straight at the goal), ``straight`` (straight line
+    through everyone), ``random``, ``ppo:PATH`` (see :meth:`SB3Policy.load`; ``trust`` allows SB3 zips) or
+    ``benchmarl:PATH`` (a ``train.benchmarl`` run, :class:`train.benchmarl_policy.BenchMARLPolicy`);
+    errors name the valid choices. A new policy object per call (scripted ones keep per-episode state)."""
+    from agents.navigation import Navigator
     from agents.nominal import Proportional, StraightLine
 
     if name == "nominal":
-        return ScriptedPolicy(Proportional(), "nominal")
+        return ScriptedPolicy(Navigator(), "nominal")
+    if name == "proportional":
+        return ScriptedPolicy(Proportional(), "proportional")
     if name == "straight":
         return ScriptedPolicy(StraightLine(), "straight")
     if name == "random":
         return RandomPolicy(seed)
     if name.startswith("ppo:"):
         return SB3Policy.load(name[len("ppo:"):], env, algo="PPO", trust=trust)
+    if name.startswith("benchmarl:"):
+        from train.benchmarl_policy import BenchMARLPolicy
+
+        return BenchMARLPolicy.load(name[len("benchmarl:"):], env)
     raise ValueError(f"policy: unknown policy {name!r}; valid: {', '.join(POLICY_NAMES)}")

@@ -440,6 +440,25 @@ class ConvexNavVectorEnv:
         return v
 
     @property
+    def at_goal(self) -> NDArray[np.bool_]:
+        """(B, n) which agents of every world are at their goal now (read-only view)."""
+        v = self._at_goal.view()
+        v.flags.writeable = False
+        return v
+
+    def reset_worlds(self, worlds: Sequence[int]) -> NDArray[np.float32]:
+        """Reset the given worlds alone, each from its own generator (as a finished world is reset inside
+        :meth:`step`); the other worlds keep their episodes. Returns their first observations (k, n, obs_dim)."""
+        if not self._reset_done:
+            raise RuntimeError("reset_worlds: the environment has not been reset: call reset() first")
+        idx = [self._world_index(w) for w in worlds]
+        out = np.empty((len(idx), self.num_agents, self._obs_dim), dtype=np.float32)
+        for k, w in enumerate(idx):
+            out[k] = self._reset_world(w, None, None)
+            self._adopt(w)
+        return out
+
+    @property
     def filters(self) -> Any:
         """The shield's :class:`shields.batch.FilterBatch` (None without a filtering shield or before reset)."""
         return self._filters
