@@ -18,7 +18,7 @@ For every pair class the result carries:
   axes; otherwise a certified branch and bound over directions, then a polygon edge normal where the
   overlap has its kink minimum, or Newton's method);
 * ``grad_h_a``, ``grad_h_b``: the pose gradients of h per witness pair from the envelope (sensitivity)
-  theorem, ``grad_x h = sum_k lambda*_k grad_x A_k(x, z*)`` (see ``../shared/notes/pose-derivatives.md``).
+  theorem, ``grad_x h = sum_k lambda*_k grad_x A_k(x, z*)`` (see ``docs/pose-derivatives.md``).
   Since ``sum_k lambda_k grad_z A_k(z_a) = 2 (z_b - z_a)`` and ``grad_p A_k = -grad_z A_k``,
   ``grad_theta A_k = cross(grad_z A_k, z - p)``, this is ``(-2 d u, 2 d cross(u, z_a - p_a))`` for A.
   For a non-unique polygon pair the directional derivative is the minimum over the witness rows.

@@ -3,7 +3,7 @@
 Every shape is described in its body frame by constraints ``phi_k(b) <= 0`` (paper eq. (10); for
 polygons the affine rows ``N b <= c`` of eq. (24)). For a pose ``x = (px, py, theta)`` a world point
 ``z`` has body coordinates ``b = R(theta)^T (z - p)`` and the world constraint is
-``A_k(x, z) = phi_k(R^T (z - p))`` (``../shared/notes/pose-derivatives.md``):
+``A_k(x, z) = phi_k(R^T (z - p))`` (derivation: ``docs/pose-derivatives.md``):
 
 =====================  ==========================================================
 ``grad_z``             ``R grad phi_k(b)``

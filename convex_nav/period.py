@@ -2,7 +2,7 @@
 
 The environment holds each input constant over ``[t, t + dt]`` and integrates the closed forms of
 :mod:`convex_nav.dynamics`. Checking a handful of sub-samples says nothing about the instants between
-them; this module bounds them (``../shared/notes/sampled-data.md``, section 3):
+them; this module bounds them (``docs/sampled-data.md``, section 3):
 
 every point of a body moves at most ``V = |p_dot| + r |theta_dot|`` per unit time (r its bounding radius;
 under a held input both speeds are constant for the models here), so the signed distance ``s`` of a pair

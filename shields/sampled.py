@@ -4,7 +4,7 @@ The environment holds each input constant over ``[t_k, t_k + dt]`` through its e
 integrator and unicycle arcs). The continuous-time condition ``h_dot(t_k) >= -alpha (h - margin)`` of the
 paper (eq. (7), Rem. 5) constrains the slope at the sample only; rotating flat sides (superellipse tips,
 polygon corners) can then close the gap within the period. This formulation instead bounds the distance
-over the whole period and constrains that bound (facts in ``../shared/notes/sampled-data.md``).
+over the whole period and constrains that bound (background in ``docs/sampled-data.md``).
 
 Notation: pair (A, B) = (agent i, agent or static obstacle j), signed distance ``s`` (the distance when
 apart, minus the penetration depth when they overlap), ``h = s^2`` the paper's NCBF, ``hs = s |s|`` its

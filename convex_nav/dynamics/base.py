@@ -10,7 +10,7 @@ lie in ``(0, RATE_MAX]`` (``RATE_MAX = 1e6`` m/s or rad/s): with the geometry's 
 environment's ``dt <= 1e3`` s nothing a step computes can overflow.
 
 What the sampled-data shield (:mod:`shields.sampled`) needs of a model held at a constant input ``u`` for
-``tau`` seconds (``../shared/notes/sampled-data.md``), declared by ``held_input_bounds = True``:
+``tau`` seconds (``docs/sampled-data.md``), declared by ``held_input_bounds = True``:
 
 * the heading turns at the constant rate ``theta_dot = (f(x) + g(x) u)[2]``;
 * the position leaves its tangent line by at most ``arc_bound * |theta_dot| * tau**2 / 2``:
