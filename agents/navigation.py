@@ -54,6 +54,9 @@ ELONGATED = 0.8
 """An integrator turns its long axis along its path only when its half-width is below this fraction of its
 bounding radius (rounder bodies gain nothing from turning)."""
 
+EXACT_WITHIN = 6.0
+"""Cells within this distance (m) of an obstacle's bounding disc get their exact distance to it."""
+
 PASSAGE_CANDIDATES = 8
 """How many of the narrowest points ahead on a path are tested for being a passage (closed in on both sides)."""
 
@@ -76,15 +79,25 @@ def polygon_signed_distance(points: Array, vertices: Array) -> Array:
     return np.where(inside, -dist, dist)
 
 
+_WIDTHS: dict[int, tuple[Any, tuple[float, float]]] = {}
+
+
 def half_width(shape: Any, directions: int = 180) -> tuple[float, float]:
     """(half of the smallest width, body-frame angle of the direction in which it is measured) of a shape,
-    from its boundary points; the body's long axis is perpendicular to that direction."""
+    from its boundary points; the body's long axis is perpendicular to that direction (cached per shape:
+    shapes are immutable)."""
+    got = _WIDTHS.get(id(shape))
+    if got is not None and got[0] is shape and directions == 180:
+        return got[1]
     pts = shape.boundary(256)
     ang = np.linspace(0.0, np.pi, directions, endpoint=False)
     proj = pts @ np.stack([np.cos(ang), np.sin(ang)])
     widths = proj.max(axis=0) - proj.min(axis=0)
     k = int(np.argmin(widths))
-    return 0.5 * float(widths[k]), float(ang[k])
+    out = (0.5 * float(widths[k]), float(ang[k]))
+    if directions == 180:
+        _WIDTHS[id(shape)] = (shape, out)
+    return out
 
 
 class _Grid:
@@ -101,9 +114,16 @@ class _Grid:
         for ob, pose in zip(obstacles, obstacle_poses):
             c, s = np.cos(pose[2]), np.sin(pose[2])
             world = ob.vertices @ np.array([[c, s], [-s, c]]) + pose[:2]
-            clear = np.minimum(clear, polygon_signed_distance(self.points, world))
+            # exact where it can matter; beyond EXACT_WITHIN of the bounding disc, the distance to the disc
+            # (a lower bound of the distance to the polygon, already larger than every threshold used)
+            disc = np.hypot(*(self.points - pose[:2]).T) - ob.bounding_radius
+            near = disc < EXACT_WITHIN
+            d = disc.copy()
+            d[near] = polygon_signed_distance(self.points[near], world)
+            clear = np.minimum(clear, d)
         self.clearance = clear
-        """Signed distance of every cell centre to the nearest obstacle (inf without obstacles)."""
+        """Signed distance of every cell centre to the nearest obstacle (inf without obstacles; beyond
+        ``EXACT_WITHIN`` of an obstacle's bounding disc a lower bound of it)."""
 
     def index(self, p: Array) -> int:
         """The cell nearest to the point ``p`` (clamped to the grid)."""
@@ -411,12 +431,14 @@ class Guidance:
     """
 
     def __init__(self, num_worlds: int = 1, scale: float = 10.0, navigator: Navigator | None = None):
+        """``navigator``: the planner's settings (default: :class:`Navigator` on a 0.2 m grid, enough for a
+        direction and cheap to rebuild at every reset)."""
         if isinstance(num_worlds, bool) or not isinstance(num_worlds, int) or num_worlds < 1:
             raise ValueError(f"num_worlds: must be an integer >= 1, got {num_worlds!r}")
         if not (isinstance(scale, (int, float)) and np.isfinite(scale) and scale > 0):
             raise ValueError(f"scale: must be a finite number > 0, got {scale!r}")
         self.scale = float(scale)
-        self._base = navigator or Navigator()
+        self._base = navigator or Navigator(resolution=0.2)
         self._worlds: list[tuple[list[NavigationField] | None, Array]] = [(None, np.zeros((0, 2)))] * num_worlds
 
     def reset_world(self, w: int, world: Any) -> None:

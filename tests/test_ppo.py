@@ -204,3 +204,75 @@ def test_learning_rate_annealing(tmp_path):
     res = train(_cfg(tmp_path / "time", total=10**6, anneal_lr=True, learning_rate=lr0, time_budget_min=0.05))
     assert res.stop_reason == "time_budget"
     assert _params(tmp_path / "time")[1]["param_groups"][0]["lr"] < 0.7 * lr0
+
+
+# --- PPO-Lagrangian and guided observations ---------------------------------------------------------------
+
+def test_lagrangian_shapes_the_reward_and_counts_episode_costs():
+    import convex_nav
+
+    def make():
+        v = BatchedSharedPolicyVecEnv(convex_nav.vector_env("circle_swap", 2, shield=None, n_agents=2, max_cycles=60,
+                                                            random_rotation=False))
+        v.seed(0)
+        v.reset()
+        return v
+
+    ref, vec = make(), make()
+    vec.cost_weight = 2.0
+    # agent 0 (integrator, at +x) drives towards -x, agent 1 (unicycle, at -x facing the centre) forwards: they
+    # meet in the middle and pass through each other (no contact response), in contact for a while
+    head_on = np.tile([[-1.0, 0.0, 0.0], [1.0, 0.0, 0.0]], (2, 1)).astype(np.float32)
+    contact = np.zeros(4)
+    for _ in range(60):
+        _, r_ref, _, i_ref = ref.step(head_on)
+        _, r, _, _ = vec.step(head_on)
+        c = np.array([i["cost"] for i in i_ref])
+        np.testing.assert_allclose(r, ((r_ref - 2.0 * c) / 3.0).astype(np.float32), rtol=1e-6)
+        contact += c
+    assert contact.min() > 0  # every agent was in contact
+    np.testing.assert_array_equal(vec.episode_costs, contact)  # both worlds ended at the time limit
+
+
+def test_lagrangian_run_updates_lambda_and_resumes_exactly(tmp_path):
+    kw = {"cost_limit": 0.0, "lagrangian_lr": 0.5, "lagrangian_init": 0.1, "env_options": ("n_agents=2", "max_cycles=16"),
+          "n_steps": 32, "batch_size": 32, "checkpoint_every": 64}
+    ref = train(_cfg(tmp_path / "ref", total=192, **kw))
+    lam = [json.loads((ck / "trainer.json").read_text())["vec_env"]["cost_weight"]
+           for ck in sorted((tmp_path / "ref" / "checkpoints").iterdir())]
+    assert lam[0] >= 0.1 and all(a <= b for a, b in zip(lam, lam[1:]))  # limit 0: costs only ever raise it
+    train(_cfg(tmp_path / "split", total=64, **kw))
+    res = train(_cfg(tmp_path / "split", total=192, resume=True, **kw))
+    assert res.num_timesteps == ref.num_timesteps
+    _assert_same_model(tmp_path / "split", tmp_path / "ref")
+
+
+def test_guided_observations_are_the_planner_features_and_the_policy_rebuilds_them(tmp_path):
+    import convex_nav
+    from agents.navigation import Guidance
+
+    opts = {"n_agents": 2, "n_obstacles": 2, "max_cycles": 12}
+    vec = BatchedSharedPolicyVecEnv(convex_nav.vector_env("random", 2, shield="ncbf", **opts), guidance=True)
+    vec.seed(5)
+    obs = vec.reset()
+    base = vec.venv.observation_space.shape[-1]
+    assert obs.shape == (4, base + 3) and vec.observation_space.shape == (base + 3,)
+    g = Guidance(1, scale=vec.guidance.scale)
+    g.reset_world(0, vec.venv.worlds[0].world)
+    np.testing.assert_array_equal(obs[:2, base:], g.features(0, vec.venv.poses[0]))
+    assert np.all(np.abs(obs[:, base:base + 2].astype(float) ** 2 @ np.ones(2) - 1.0) < 1e-5)  # unit directions
+    # a short guided run: the saved policy declares it, and SB3Policy rebuilds the features for any client
+    cfg = _cfg(tmp_path / "g", total=128, scenario="random", env_options=tuple(f"{k}={v}" for k, v in opts.items()),
+               shield="ncbf", n_steps=32, batch_size=32, guidance=True)
+    train(cfg)
+    meta = json.loads((tmp_path / "g" / "policy.json").read_text())
+    assert meta["guidance"]["scale"] == pytest.approx(vec.guidance.scale)
+    env = parallel_env("random", **opts)
+    o, _ = env.reset(seed=5)
+    pol = SB3Policy.load(tmp_path / "g", env)
+    a = pol.act(o, env)
+    stacked = np.concatenate([np.stack([o[k] for k in env.agents]), pol._guidance_features(env, env.agents)], axis=1)
+    want, _ = pol.model.predict(stacked, deterministic=True)
+    np.testing.assert_array_equal(np.stack([a[k] for k in env.agents]), want)
+    with pytest.raises(ValueError, match="guidance"):
+        _cfg(tmp_path / "x", guidance=True, vec_env="copies")

@@ -29,6 +29,22 @@ invocation, updates included) and ``time/rollout_agent_steps_per_s`` (collecting
   temporary folder and renamed, so an interrupted run never leaves a half-written checkpoint;
 * ``tb/`` -- TensorBoard logs (SB3's rollout/train scalars, plus ``safety/*`` and ``shield/*``).
 
+**PPO-Lagrangian** (``--cost-limit d --shield none``), the safe-RL baseline shields are compared against:
+maximise the return subject to ``E[episode cost per agent] <= d`` (``infos["cost"]``: 1 on every step an
+agent is in contact, the Safety-Gymnasium convention). The Lagrangian ``E[R] - lambda (E[C] - d)`` is
+maximised in the policy by PPO on the shaped reward ``(r - lambda c) / (1 + lambda)`` (the penalised
+advantage of Ray, Achiam and Amodei's PPO-Lagrangian, normalised as theirs; stable-baselines3 has one
+value head, so the critic learns the shaped return instead of separate reward and cost values) and
+minimised in ``lambda`` by projected dual ascent after every rollout, ``lambda <- max(0, lambda +
+lagrangian_lr (mean cost of the episodes finished in the rollout - d))``. ``lambda`` and the unread episode
+costs are part of the checkpoints (``--resume`` is exact).
+
+**Guided observations** (``--guidance``): every observation gets the three features of
+:class:`agents.navigation.Guidance` -- the direction to the heading point of the agent's shortest path
+around the static obstacles, in its body frame, and the remaining path length -- the waypoint input of
+navigation policies with a global planner. The saved ``policy.json`` says so, and
+:class:`agents.policy.SB3Policy` rebuilds the features in any client (``train.evaluate``).
+
 Nothing this command writes or reads is a pickle: tensors are read with ``torch.load(...,
 weights_only=True)`` and the rest is JSON, so a planted or corrupted file is an error, never code
 that runs. (SB3's own ``.zip`` format unpickles its ``data`` entry; it is not used.)
@@ -103,6 +119,19 @@ class PPOConfig:
     off_goal_penalty: float = 0.1
     """Reward penalty per step an agent is not at its goal (so arrived agents wait for the others; see
     train.vec_env)."""
+    guidance: bool = False
+    """Append the planner's guidance to every observation (agents.navigation.Guidance: the direction to the
+    heading point of the shortest path around the obstacles, in the body frame, and the remaining path
+    length); the saved policy says so and train.evaluate rebuilds it (batched VecEnv only)."""
+    cost_limit: float | None = None
+    """PPO-Lagrangian (the safe-RL baseline without a shield: pass --shield none): with a number d, maximise
+    the return subject to the expected cost per agent and episode (infos["cost"], steps in contact) <= d. The
+    reward becomes (r - lambda c) / (1 + lambda) and after every rollout lambda <- max(0, lambda +
+    lagrangian_lr (mean episode cost - d)) (batched VecEnv only; module docstring)."""
+    lagrangian_lr: float = 0.05
+    """PPO-Lagrangian: the multiplier's step size per unit of constraint violation."""
+    lagrangian_init: float = 0.0
+    """PPO-Lagrangian: the multiplier's initial value."""
     copies: int = 4
     """Worlds stepped together in the VecEnv (sub-environments = copies x agents)."""
     vec_env: Literal["batched", "copies"] = "batched"
@@ -176,7 +205,14 @@ class PPOConfig:
             raise ValueError(f"keep_checkpoints: must be >= 0, got {self.keep_checkpoints!r}")
         if self.time_budget_min is not None and not (np.isfinite(self.time_budget_min) and self.time_budget_min > 0):
             raise ValueError(f"time_budget_min: must be > 0, got {self.time_budget_min!r}")
+        if self.guidance and self.vec_env != "batched":
+            raise ValueError("guidance: the guided observations come from the batched VecEnv (--vec-env batched)")
+        if self.cost_limit is not None and self.vec_env != "batched":
+            raise ValueError("cost_limit: PPO-Lagrangian runs on the batched VecEnv (--vec-env batched)")
+        if self.cost_limit is not None and not (np.isfinite(self.cost_limit) and self.cost_limit >= 0):
+            raise ValueError(f"cost_limit: must be a finite number >= 0 or None, got {self.cost_limit!r}")
         for name, low, high, closed in (("correction_penalty", 0.0, np.inf, True), ("off_goal_penalty", 0.0, np.inf, True),
+                                        ("lagrangian_lr", 0.0, np.inf, True), ("lagrangian_init", 0.0, np.inf, True),
                                         ("learning_rate", 0.0, np.inf, False), ("gamma", 0.0, 1.0, False),
                                         ("gae_lambda", 0.0, 1.0, True), ("clip_range", 0.0, np.inf, False),
                                         ("ent_coef", 0.0, np.inf, True), ("vf_coef", 0.0, np.inf, True),
@@ -310,8 +346,11 @@ def _torch_bytes(obj: Any) -> bytes:
 def _save_policy(model: Any, folder: Path, cfg: PPOConfig) -> None:
     from agents.policy import save_policy
 
-    save_policy(folder, model.policy, _policy_kwargs_json(cfg),
-                {"algo": "PPO", "env": cfg.env_spec.to_dict(), "num_timesteps": int(model.num_timesteps)})
+    extra: dict[str, Any] = {"algo": "PPO", "env": cfg.env_spec.to_dict(), "num_timesteps": int(model.num_timesteps)}
+    vec = model.get_env()
+    if getattr(vec, "guidance", None) is not None:
+        extra["guidance"] = {"scale": vec.guidance.scale}
+    save_policy(folder, model.policy, _policy_kwargs_json(cfg), extra)
 
 
 def _write_checkpoint(model: Any, cfg: PPOConfig, elapsed_s: float) -> Path:
@@ -466,6 +505,15 @@ def _make_callback(cfg: PPOConfig, t_start: float, elapsed_before: float) -> Any
             if self._episodes:
                 self.logger.record("safety/collisions_per_agent_episode", s[3] / self._episodes)
             self.logger.record("time/wall_clock_min", self.elapsed() / 60.0)
+            if cfg.cost_limit is not None:  # PPO-Lagrangian: dual ascent on the multiplier
+                vec = self.model.get_env()
+                costs = vec.episode_costs
+                if costs:
+                    mean_cost = float(np.mean(costs))
+                    vec.cost_weight = max(0.0, vec.cost_weight + cfg.lagrangian_lr * (mean_cost - cfg.cost_limit))
+                    self.logger.record("lagrangian/episode_cost", mean_cost)
+                    vec.episode_costs = []
+                self.logger.record("lagrangian/lambda", vec.cost_weight)
             now = time.perf_counter()
             self._run_steps += int(s[0])
             self.logger.record("time/agent_steps_per_s", self._run_steps / max(now - t_start, 1e-9))  # updates included
@@ -539,8 +587,11 @@ def _make_vec_env(cfg: PPOConfig, spec: EnvSpec) -> Any:
     if cfg.vec_env == "batched":
         from train.vector_adapter import BatchedSharedPolicyVecEnv
 
-        return BatchedSharedPolicyVecEnv(spec.make_vector(cfg.copies), correction_penalty=cfg.correction_penalty,
-                                         off_goal_penalty=cfg.off_goal_penalty)
+        vec = BatchedSharedPolicyVecEnv(spec.make_vector(cfg.copies), correction_penalty=cfg.correction_penalty,
+                                        off_goal_penalty=cfg.off_goal_penalty, guidance=cfg.guidance)
+        if cfg.cost_limit is not None:
+            vec.cost_weight = cfg.lagrangian_init
+        return vec
     from train.vec_env import SharedPolicyVecEnv
 
     return SharedPolicyVecEnv([spec.make] * cfg.copies, correction_penalty=cfg.correction_penalty,

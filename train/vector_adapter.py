@@ -24,8 +24,15 @@ Per-slot infos are flat numbers: ``cost``, ``collisions``, ``at_goal`` and, with
 env; the ParallelEnv wrappers' nested ``infos[agent]["shield"]`` dict is not built here). ``reset_infos``
 hold the same keys after ``reset()`` and are empty for a world reset automatically.
 
+``guidance=True`` appends to every observation the features of :class:`agents.navigation.Guidance` (the
+direction to the planner's heading point in the body frame and the remaining path length, scaled by twice the
+scenario's extent), rebuilt at every world's reset.
+
 ``correction_penalty`` and ``off_goal_penalty`` are the training-side reward terms of
-:mod:`train.vec_env` (the env's own reward is unchanged).
+:mod:`train.vec_env` (the env's own reward is unchanged). ``cost_weight`` (lambda, settable between steps:
+PPO-Lagrangian's multiplier, see :mod:`train.ppo`) shapes the reward as ``(r - lambda c) / (1 + lambda)`` with
+``c = infos["cost"]`` (1 on every step an agent is in contact); every finished episode's cost per agent is
+appended to :attr:`BatchedSharedPolicyVecEnv.episode_costs`.
 """
 
 from __future__ import annotations
@@ -48,7 +55,8 @@ _WORLD_KEYS = ("shield_fallback",)
 class BatchedSharedPolicyVecEnv(VecEnv):
     """``B`` worlds x ``n`` agents of a vector env as one SB3 VecEnv of ``B * n`` slots (module docstring)."""
 
-    def __init__(self, env: Any, correction_penalty: float = 0.0, off_goal_penalty: float = 0.0):
+    def __init__(self, env: Any, correction_penalty: float = 0.0, off_goal_penalty: float = 0.0,
+                 guidance: bool = False):
         from convex_nav.vector_env import ConvexNavVectorEnv
 
         if not isinstance(env, ConvexNavVectorEnv):
@@ -66,11 +74,25 @@ class BatchedSharedPolicyVecEnv(VecEnv):
         self.correction_penalty = float(correction_penalty)
         self.off_goal_penalty = float(off_goal_penalty)
         obs_space, act_space = env.single_observation_space, env.single_action_space
+        self.guidance = None
+        if guidance:  # the planner's heading point and path length appended (agents.navigation.Guidance)
+            from agents.navigation import GUIDANCE_FEATURES, Guidance
+
+            self.guidance = Guidance(self.n_worlds, scale=2.0 * float(env.scenario.extent))
+            low = np.concatenate([obs_space.low, np.array([-1.0, -1.0, 0.0], dtype=np.float32)])
+            high = np.concatenate([obs_space.high, np.ones(GUIDANCE_FEATURES, dtype=np.float32)])
+            obs_space = gymnasium.spaces.Box(low, high, dtype=np.float32)
         self._obs_dim = int(obs_space.shape[0])
         super().__init__(self.n_worlds * self.n_agents, obs_space, act_space)
         self._actions: np.ndarray | None = None
         self._returns = np.zeros((self.n_worlds, self.n_agents))
+        self._costs = np.zeros((self.n_worlds, self.n_agents))
         self._lengths = np.zeros(self.n_worlds, dtype=np.int64)
+        self.cost_weight = 0.0
+        """PPO-Lagrangian's multiplier lambda (0: the reward as it is)."""
+        self.episode_costs: list[float] = []
+        """Each finished episode's cost (steps in contact) per agent, in the order they ended (the trainer
+        reads and clears it)."""
         self._t0 = time.time()
 
     def _slot_infos(self, infos: dict[str, Any]) -> list[dict[str, Any]]:
@@ -81,15 +103,32 @@ class BatchedSharedPolicyVecEnv(VecEnv):
         cols += [np.repeat(infos[k], n).tolist() for k in keys if k in _WORLD_KEYS]
         return [dict(zip(keys, vals)) for vals in zip(*cols)]
 
+    def _guided(self, obs: np.ndarray, poses: np.ndarray, worlds: Any = None) -> np.ndarray:
+        """``obs`` (B, n, d) with the guidance features of ``poses`` appended (only ``worlds``' are computed;
+        the others get zeros, e.g. final observations of worlds that did not end)."""
+        from agents.navigation import GUIDANCE_FEATURES
+
+        B, n = self.n_worlds, self.n_agents
+        out = np.zeros((B, n, obs.shape[-1] + GUIDANCE_FEATURES), dtype=np.float32)
+        out[..., : obs.shape[-1]] = obs
+        for w in (range(B) if worlds is None else worlds):
+            out[w, :, obs.shape[-1]:] = self.guidance.features(int(w), poses[w])
+        return out
+
     # --- the VecEnv contract -------------------------------------------------------------------------
     def reset(self) -> np.ndarray:
         n = self.n_agents
         seeds = [self._seeds[w * n] for w in range(self.n_worlds)]
         obs, infos = self.venv.reset(seed=seeds, options=self._options[0] or None)
+        if self.guidance is not None:
+            for w in range(self.n_worlds):
+                self.guidance.reset_world(w, self.venv.worlds[w].world)
+            obs = self._guided(obs, self.venv.poses)
         self.reset_infos = self._slot_infos(infos)
         self._reset_seeds()
         self._reset_options()
         self._returns[:] = 0.0
+        self._costs[:] = 0.0
         self._lengths[:] = 0
         return obs.reshape(self.num_envs, self._obs_dim)
 
@@ -103,11 +142,23 @@ class BatchedSharedPolicyVecEnv(VecEnv):
         A = self._actions.reshape(B, n, -1)
         self._actions = None
         obs, reward, terminated, truncated, infos = self.venv.step(A)
+        if self.guidance is not None:
+            done_w = terminated | truncated
+            if done_w.any():  # the last observation with the ended episode's fields, then the new fields
+                infos["final_obs"] = self._guided(infos["final_obs"], infos["final_poses"], np.flatnonzero(done_w))
+                for w in np.flatnonzero(done_w).tolist():
+                    self.guidance.reset_world(w, self.venv.worlds[w].world)
+            obs = self._guided(obs, self.venv.poses)
         rew = reward
         if self.correction_penalty:
             rew = rew - self.correction_penalty * infos["shield_correction"]
         if self.off_goal_penalty:
             rew = rew - self.off_goal_penalty * ~infos["at_goal"]
+        cost = infos["cost"]
+        self._costs += cost
+        if self.cost_weight:
+            lam = self.cost_weight
+            rew = (rew - lam * cost) / (1.0 + lam)
         self._returns += rew
         self._lengths += 1
         out_infos = self._slot_infos(infos)
@@ -129,6 +180,8 @@ class BatchedSharedPolicyVecEnv(VecEnv):
                     self.reset_infos[k] = {}
                 self._returns[w] = 0.0
                 self._lengths[w] = 0
+                self.episode_costs.extend(self._costs[w].tolist())
+                self._costs[w] = 0.0
         dones = np.repeat(done, n)
         return obs.reshape(self.num_envs, self._obs_dim), rew.astype(np.float32).reshape(-1), dones, out_infos
 
@@ -136,11 +189,12 @@ class BatchedSharedPolicyVecEnv(VecEnv):
     def state_dict(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
         """This VecEnv's state as (a JSON-able dict, arrays): the vector env's (every world's episode start
         and the actions since, :meth:`convex_nav.vector_env.ConvexNavVectorEnv.state_dict`), the running
-        returns and lengths, the pending seeds and options."""
+        returns, costs and lengths, the pending seeds and options, the cost weight and the unread episode costs."""
         venv_meta, venv_arrays = self.venv.state_dict()
         meta = {"agents": self.agents, "n_worlds": self.n_worlds, "venv": venv_meta, "seeds": list(self._seeds),
-                "options": copy.deepcopy(list(self._options)), "elapsed_s": time.time() - self._t0}
-        arrays = {"returns": self._returns.copy(), "lengths": self._lengths.copy(),
+                "options": copy.deepcopy(list(self._options)), "elapsed_s": time.time() - self._t0,
+                "cost_weight": self.cost_weight, "episode_costs": list(self.episode_costs)}
+        arrays = {"returns": self._returns.copy(), "lengths": self._lengths.copy(), "costs": self._costs.copy(),
                   **{f"venv_{k}": v for k, v in venv_arrays.items()}}
         return meta, arrays
 
@@ -152,7 +206,15 @@ class BatchedSharedPolicyVecEnv(VecEnv):
                              f"this VecEnv has {self.n_worlds} of {self.agents}")
         venv_arrays = {k[len("venv_"):]: v for k, v in arrays.items() if k.startswith("venv_")}
         obs = self.venv.load_state_dict(meta["venv"], venv_arrays)
+        if self.guidance is not None:
+            for w in range(self.n_worlds):
+                self.guidance.reset_world(w, self.venv.worlds[w].world)
+            obs = self._guided(obs, self.venv.poses)
         self._returns[:] = np.asarray(arrays["returns"], dtype=float).reshape(self._returns.shape)
+        if "costs" in arrays:
+            self._costs[:] = np.asarray(arrays["costs"], dtype=float).reshape(self._costs.shape)
+        self.cost_weight = float(meta.get("cost_weight", 0.0))
+        self.episode_costs = [float(c) for c in meta.get("episode_costs", [])]
         self._lengths[:] = np.asarray(arrays["lengths"], dtype=np.int64)
         if any(int(self._lengths[w]) != len(self.venv._episode_actions[w]) for w in range(self.n_worlds)):
             raise ValueError("state: episode lengths do not match the saved actions")
