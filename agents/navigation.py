@@ -21,10 +21,13 @@ episode's static obstacles instead (:class:`NavigationField`), and shapes its bo
   times the bounding radius, turn their long axis along the path everywhere near obstacles).
 * **models**: integrators (eq. (36)) move at ``min(v_max, k_p * path length)`` towards the heading point;
   unicycles (eq. (37)) use the polar control-Lyapunov law of :class:`~agents.nominal.Proportional` on the
-  heading point, turning in place (``v = 0``: the shield may then back them up to make room) while the
-  heading error's cosine is below ``turn_in_place``; before a passage its body does not fit through at its
+  heading point, turning in place near obstacles (closer than the bounding radius plus ``near``; ``v = 0``:
+  the shield may then back them up to make room) while the heading error's cosine is below
+  ``turn_in_place``; before a passage its body does not fit through at its
   current heading, a unicycle backs away until it is at least ``back_up`` beyond its bounding radius from
-  it, so that it has room to turn its body along the axis. Without obstacles the paths are straight lines.
+  it, so that it has room to turn its body along the axis; a unicycle turning in place near an obstacle
+  (closer than its bounding radius plus ``room``) drives along its heading away from it meanwhile (the
+  shield certifies a turn there only with some translation away). Without obstacles the paths are straight lines.
 
 The fields are built once per episode (when the obstacles or goals change); a step costs a few
 microseconds per robot beyond the model's arithmetic. Scenarios with goal headings keep the paper's
@@ -281,9 +284,14 @@ class Navigator:
     """Distance (m) of the heading point ahead on the path."""
     turn_in_place: float = 0.95
     """Unicycles near obstacles turn in place while the cosine of their heading error is below this."""
+    near: float = 1.5
+    """Near an obstacle: closer than the robot's bounding radius plus this (m)."""
     back_up: float = 0.8
     """Unicycles keep at least their bounding radius plus this (m) from a passage they do not fit through at
     their heading."""
+    room: float = 0.5
+    """Unicycles turning in place nearer to an obstacle than their bounding radius plus this (m) drive away
+    from it along their heading while they turn."""
     clearance: float = 0.35
     """... fit: half the body's extent across the passage plus this (m; at least the shield's margin, sqrt of
     its ``margin`` in m^2) within the passage's clearance."""
@@ -297,7 +305,7 @@ class Navigator:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v <= 0:
                 raise ValueError(f"{name}: must be a finite number > 0, got {v!r}")
-        for name in ("soft", "heading_near", "back_up", "clearance"):
+        for name in ("soft", "heading_near", "back_up", "clearance", "room", "near"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v < 0:
                 raise ValueError(f"{name}: must be a finite number >= 0, got {v!r}")
@@ -349,15 +357,19 @@ class Navigator:
                     axis, centre, _ = passage
                     target = centre + (float((x[:2] - centre) @ axis) + self.lookahead) * axis
             lo, hi = np.asarray(dyn.u_low, float), np.asarray(dyn.u_high, float)
+            near = fields is not None and float(fields[i].grid.sample(fields[i].grid.clearance, x[None, :2])[0]) < \
+                radius + self.near
             if isinstance(dyn, Unicycle):
-                U[i, :2] = self._unicycle(x, target, remaining, to_goal, fields is not None, lo, hi)
+                U[i, :2] = self._unicycle(x, target, remaining, to_goal, near, lo, hi)
+                if fields is not None and U[i, 0] == 0.0 and to_goal >= 1e-3:
+                    U[i, :2] = self._make_room(x, U[i, :2], fields[i].grid, radius, lo, hi)
                 if passage is not None:
                     U[i, :2] = self._back_up(x, U[i, :2], passage, radius, self._boundaries[i], lo, hi)
             elif isinstance(dyn, Integrator):
                 hd = None if headings is None else float(headings[i])
                 hw, angle = self._widths[i]
                 U[i, :3] = self._integrator(x, target, remaining, to_goal, passage, angle, hw < ELONGATED * radius,
-                                            hd, fields is not None, lo, hi)
+                                            hd, near, lo, hi)
             else:
                 raise ValueError(f"world.dynamics[{i}]: no nominal controller for {type(dyn).__name__}")
         return U
@@ -374,6 +386,22 @@ class Navigator:
             v *= max(0.0, (abs(ca) - self.turn_in_place) / (1.0 - self.turn_in_place))
         w = self.k_alpha * a + self.k_rho * np.sin(a) * ca
         return np.clip(np.array([v, w]), lo, hi)
+
+    def _make_room(self, x: Array, u: Array, grid: _Grid, radius: float, lo: Array, hi: Array) -> Array:
+        """A unicycle turning in place closer to an obstacle than its bounding radius plus ``room``: drive along
+        its heading, forwards or backwards, whichever way the obstacles' clearance grows, at ``k_rho`` m/s per
+        metre missing (near an obstacle the shield certifies a turn only with some translation away from it)."""
+        e = 0.5 * grid.resolution
+        probe = x[:2][None] + np.array([[e, 0.0], [-e, 0.0], [0.0, e], [0.0, -e], [0.0, 0.0]])
+        c = grid.sample(grid.clearance, probe)
+        missing = radius + self.room - float(c[4])
+        if missing <= 0.0:
+            return u
+        grad = np.array([c[0] - c[1], c[2] - c[3]])
+        along = float(grad @ np.array([np.cos(x[2]), np.sin(x[2])]))
+        if along == 0.0:
+            return u
+        return np.clip(np.array([np.sign(along) * self.k_rho * missing, u[1]]), lo, hi)
 
     def _back_up(self, x: Array, u: Array, passage: tuple[Array, Array, float], radius: float, boundary: Array,
                  lo: Array, hi: Array) -> Array:

@@ -28,11 +28,11 @@ Per world and step (the shield calls :meth:`DeadlockResolver.adjust` before the 
    nominal turn rate; unicycles turn towards it (or towards its opposite, to reverse) at ``turn_gain`` per
    radian and drive only once within ``align`` of it -- while they turn in place, the QP may back them up
    to make room for the turn.
-3. **Priorities.** The QP's cost becomes ``sum_i w_i ||u_i - u_nominal_i||^2`` with ``w`` falling by the
-   factor ``priority`` per rank (floored at ``min_weight``): agents that have not reached their goal rank
-   before those that have (an agent that has arrived once keeps the low rank, so that being nudged off
-   its goal does not make it push back), then by index. Where two agents' rows conflict, the one of
-   lower weight takes the larger share of the correction: it gives way.
+3. **Priorities.** The QP's cost becomes ``sum_i w_i ||u_i - u_nominal_i||^2``: agents that have not
+   reached their goal get weights falling by the factor ``priority`` per rank, by index (floored at
+   ``min_weight``), and agents that have reached it once get ``arrived_weight`` (kept for the episode, so
+   that being nudged off its goal does not make an agent push back). Where two agents' rows conflict, the
+   one of lower weight takes the larger share of the correction: it gives way.
 
 Agents that are not stalled keep their nominal input; the weights only matter where rows couple agents.
 The intended direction of an agent is its nominal velocity (integrators: the commanded velocity;
@@ -92,6 +92,9 @@ class DeadlockConfig:
     """Ratio of the cost weights of consecutive ranks (1: no priorities)."""
     min_weight: float = 1e-4
     """Smallest cost weight."""
+    arrived_weight: float | None = 0.05
+    """The cost weight of agents that have reached their goal (None: by rank, after the others). Small enough
+    that an arrived agent makes way, large enough that it is not swept along far from its goal."""
     turn_gain: float = 2.0
     """Unicycles: turn rate (rad/s) per radian between the heading and the detour direction."""
     align: float = 0.35
@@ -122,6 +125,11 @@ class DeadlockConfig:
         if not isinstance(self.obstacles, (bool, np.bool_)):
             raise ValueError(f"obstacles: must be True or False, got {self.obstacles!r}")
         object.__setattr__(self, "obstacles", bool(self.obstacles))
+        if self.arrived_weight is not None:
+            v = self.arrived_weight
+            if isinstance(v, bool) or not isinstance(v, numbers.Real) or not 0.0 < float(v) <= 1.0:
+                raise ValueError(f"arrived_weight: must be a number in (0, 1] or None, got {v!r}")
+            object.__setattr__(self, "arrived_weight", float(v))
         if self.priority <= 0.0 or self.min_weight <= 0.0:
             raise ValueError("priority, min_weight: must be > 0 (the QP's cost weights must be positive)")
         for name in ("block_distance", "retreat", "turn_gain", "align"):
@@ -216,7 +224,10 @@ class DeadlockResolver:
         n = self.n
         key = np.where(self.reached, n, 0) + np.arange(n)  # unfinished agents first, then by index
         rank = np.argsort(np.argsort(key, axis=1, kind="stable"), axis=1, kind="stable")
-        return self._by_rank[rank]
+        w = self._by_rank[rank]
+        if self.config.arrived_weight is not None:
+            w = np.where(self.reached, self.config.arrived_weight, w)
+        return w
 
     def adjust(self, poses: Array, u_nominal: Array, contacts: Sequence[Contacts | None],
                goals: Array | None = None, at_goal: NDArray[np.bool_] | None = None) -> tuple[Array, Array]:

@@ -22,7 +22,8 @@ from train.evaluate import run_episode
 
 @pytest.mark.parametrize("field, value", [("window", 0), ("window", 1.5), ("stall_ratio", 1.5), ("priority", 0.0),
                                           ("min_weight", -1.0), ("block_distance", -0.1), ("align", float("nan")),
-                                          ("min_detour", 100), ("corner_turns", True)])
+                                          ("min_detour", 100), ("corner_turns", True),
+                                          ("arrived_weight", 0.0), ("arrived_weight", 2.0), ("obstacles", "no")])
 def test_config_rejects_bad_values_naming_the_field(field, value):
     with pytest.raises(ValueError, match=field):
         DeadlockConfig(**{field: value})
@@ -126,11 +127,13 @@ def test_a_stalled_agent_detours_by_the_right_hand_rule():
 def test_priorities_rank_arrived_agents_last_and_keep_them_there():
     res = DeadlockResolver([Integrator()] * 3)
     w = res.weights(np.array([[False, True, False]]))
-    np.testing.assert_array_equal(w, [[1.0, 0.25, 0.5]])
-    w = res.weights(np.array([[False, False, False]]))  # nudged off its goal: still last
-    np.testing.assert_array_equal(w, [[1.0, 0.25, 0.5]])
+    np.testing.assert_array_equal(w, [[1.0, 0.05, 0.5]])
+    w = res.weights(np.array([[False, False, False]]))  # nudged off its goal: still an arrived agent
+    np.testing.assert_array_equal(w, [[1.0, 0.05, 0.5]])
     res.reset()
     np.testing.assert_array_equal(res.weights(np.zeros((1, 3), bool)), [[1.0, 0.5, 0.25]])
+    by_rank = DeadlockResolver([Integrator()] * 3, DeadlockConfig(arrived_weight=None))
+    np.testing.assert_array_equal(by_rank.weights(np.array([[False, True, False]])), [[1.0, 0.25, 0.5]])
 
 
 # --- closed loops: the jams of today's shield, resolved, without a collision ----------------------------------
