@@ -12,8 +12,8 @@ environment terminates), ``time_to_goal_s`` and the shield's ``intervention_rate
 :mod:`train.evaluate` for the definitions. Collisions are the environment's exact count.
 
 Tasks (:data:`TASKS`): the paper's two swaps with start jitter 0.45 rad, circle swaps of 8 and 16 robots,
-random worlds of 6 robots among 4 obstacles and 12 among 8 (``max_cycles`` 300), and the doorway with one
-and two robots, enclosed and open.
+random worlds of 6 robots among 4 obstacles (``max_cycles`` 300) and 12 among 8 (the environment's default
+500 steps, and 300), and the doorway with one and two robots, enclosed and open.
 
 Methods (:data:`METHODS`): the scripted nominal controllers -- ``nominal`` (:class:`agents.navigation.Navigator`,
 paths around the obstacles) and ``proportional`` (the paper's, straight at the goal) -- with no shield, the
@@ -45,7 +45,8 @@ TASKS: dict[str, tuple[str, dict[str, Any]]] = {
     "circle_swap_8": ("circle_swap", {"n_agents": 8}),
     "circle_swap_16": ("circle_swap", {"n_agents": 16}),
     "random_6_4": ("random", {"n_agents": 6, "n_obstacles": 4, "max_cycles": 300}),
-    "random_12_8": ("random", {"n_agents": 12, "n_obstacles": 8, "max_cycles": 300}),
+    "random_12_8": ("random", {"n_agents": 12, "n_obstacles": 8}),
+    "random_12_8_300": ("random", {"n_agents": 12, "n_obstacles": 8, "max_cycles": 300}),
     "narrow_gap_1": ("narrow_gap", {"n_agents": 1}),
     "narrow_gap_2": ("narrow_gap", {"n_agents": 2}),
     "narrow_gap_1_open": ("narrow_gap", {"n_agents": 1, "enclosed": False}),
