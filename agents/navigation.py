@@ -48,7 +48,7 @@ from convex_nav.dynamics import Integrator, Unicycle, wrap_angle
 
 Array = NDArray[np.float64]
 
-__all__ = ["BLOCKED_COST", "ELONGATED", "GUIDANCE_FEATURES", "Guidance", "PASSAGE_CANDIDATES", "RING", "NavigationField", "Navigator", "half_width", "polygon_signed_distance"]
+__all__ = ["BLOCKED_COST", "ELONGATED", "GUIDANCE_FEATURES", "EnvGuidance", "Guidance", "guided_space", "unguided_space", "PASSAGE_CANDIDATES", "RING", "NavigationField", "Navigator", "half_width", "polygon_signed_distance"]
 
 BLOCKED_COST = 20.0
 """Cost per metre of cells closer to an obstacle than the robot's half-width (leaving them is cheap)."""
@@ -474,7 +474,18 @@ class Guidance:
         nav = Navigator(**{f: getattr(self._base, f) for f in self._base.__dataclass_fields__})
         self._worlds[w] = (nav.fields(world), np.array(world.goals, dtype=np.float64, copy=True))
 
+    def append(self, obs: NDArray[Any], poses: Array, worlds: Any = None) -> NDArray[np.float32]:
+        """``obs`` (B, n, d) of every world with the features of ``poses`` (B, n, 3) appended, (B, n, d +
+        GUIDANCE_FEATURES) float32; only ``worlds`` (indices; default all) get features, the others zeros."""
+        B, n, d = obs.shape
+        out = np.zeros((B, n, d + GUIDANCE_FEATURES), dtype=np.float32)
+        out[..., :d] = obs
+        for w in (range(B) if worlds is None else worlds):
+            out[w, :, d:] = self.features(int(w), poses[w])
+        return out
+
     def features(self, w: int, poses: Array) -> NDArray[np.float32]:
+        """(n, GUIDANCE_FEATURES) of world ``w`` at ``poses`` (n, 3)."""
         fields, goals = self._worlds[w]
         n = goals.shape[0]
         out = np.empty((n, GUIDANCE_FEATURES), dtype=np.float32)
@@ -491,3 +502,43 @@ class Guidance:
             out[i, :2] = body
             out[i, 2] = min(1.0, remaining / self.scale)
         return out
+
+
+class EnvGuidance:
+    """:class:`Guidance` features for the current episode of a PettingZoo env of this package (wrapped or not):
+    what a policy trained with guided observations appends to the env's observations at evaluation. The
+    fields are rebuilt when the episode's obstacles or goals change."""
+
+    def __init__(self, scale: float):
+        self.scale = float(scale)
+        self._guidance: Guidance | None = None
+        self._key: Any = None
+
+    def __call__(self, env: Any, agents: list[str]) -> NDArray[np.float32]:
+        """(len(agents), GUIDANCE_FEATURES) for ``agents`` of ``env`` now."""
+        world = env.unwrapped.world
+        key = (tuple(id(o) for o in world.obstacles), world.obstacle_poses.tobytes(), world.goals.tobytes())
+        if self._guidance is None or key != self._key:
+            self._guidance = Guidance(1, scale=self.scale)
+            self._guidance.reset_world(0, world)
+            self._key = key
+        feats = self._guidance.features(0, world.poses)
+        index = {a: i for i, a in enumerate(world.agents)}
+        return feats[[index[a] for a in agents]]
+
+
+def guided_space(space: Any) -> Any:
+    """The observation ``space`` (a Box) with the :class:`Guidance` features' bounds appended."""
+    import gymnasium
+
+    low = np.concatenate([space.low, np.array([-1.0, -1.0, 0.0], dtype=space.dtype)])
+    high = np.concatenate([space.high, np.ones(GUIDANCE_FEATURES, dtype=space.dtype)])
+    return gymnasium.spaces.Box(low, high, dtype=space.dtype)
+
+
+def unguided_space(space: Any) -> Any:
+    """The inverse of :func:`guided_space`: ``space`` without its last ``GUIDANCE_FEATURES`` entries."""
+    import gymnasium
+
+    k = space.shape[0] - GUIDANCE_FEATURES
+    return gymnasium.spaces.Box(space.low[:k], space.high[:k], dtype=space.dtype)

@@ -211,7 +211,6 @@ class SB3Policy:
         self.guidance_spec = guidance
         """``{"scale": ...}`` when the policy was trained with guided observations (train.ppo --guidance)."""
         self._guidance: Any = None
-        self._guided_key: Any = None
 
     @classmethod
     def load(cls, path: str | Path, env: Any, algo: str = "PPO", deterministic: bool = True,
@@ -231,14 +230,11 @@ class SB3Policy:
             guidance = read_json(p / "policy.json", "policy").get("guidance")
             obs_space = policy.observation_space
             if guidance is not None:  # the env's observation is the policy's without the guidance features
-                import gymnasium
-
-                from agents.navigation import GUIDANCE_FEATURES
+                from agents.navigation import unguided_space
 
                 if not isinstance(guidance, dict) or not isinstance(guidance.get("scale"), (int, float)):
                     raise ValueError(f"policy: {p / 'policy.json'} has an unreadable 'guidance' entry")
-                k = obs_space.shape[0] - GUIDANCE_FEATURES
-                obs_space = gymnasium.spaces.Box(obs_space.low[:k], obs_space.high[:k], dtype=obs_space.dtype)
+                obs_space = unguided_space(obs_space)
             check_spaces(obs_space, policy.action_space, env, what=f"policy {p}")
             return cls(policy, deterministic, p, guidance)
         if p.is_dir():
@@ -280,17 +276,11 @@ class SB3Policy:
 
     def _guidance_features(self, env: Any, agents: list[str]) -> NDArray[np.float32]:
         """The guidance features (agents.navigation.Guidance) of ``agents`` now, the fields rebuilt per episode."""
-        from agents.navigation import Guidance
+        from agents.navigation import EnvGuidance
 
-        world = env.unwrapped.world
-        key = (tuple(id(o) for o in world.obstacles), world.obstacle_poses.tobytes(), world.goals.tobytes())
-        if self._guidance is None or key != self._guided_key:
-            self._guidance = Guidance(1, scale=float(self.guidance_spec["scale"]))
-            self._guidance.reset_world(0, world)
-            self._guided_key = key
-        feats = self._guidance.features(0, world.poses)
-        index = {a: i for i, a in enumerate(world.agents)}
-        return feats[[index[a] for a in agents]]
+        if self._guidance is None:
+            self._guidance = EnvGuidance(float(self.guidance_spec["scale"]))
+        return self._guidance(env, agents)
 
     def __repr__(self) -> str:
         return f"SB3Policy({self.path})"

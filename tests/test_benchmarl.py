@@ -199,7 +199,7 @@ def test_tasks_defaults_overrides_and_errors():
     t = make_task("random", options={"n_agents": 3, "max_cycles": 30})
     assert isinstance(t, ConvexNavClass) and t.name == "RANDOM"
     assert t.config == {"scenario": "random", "options": {"n_agents": 3, "max_cycles": 30}, "shield": "ncbf",
-                        "shield_options": {}, "max_steps": None}
+                        "shield_options": {}, "max_steps": None, "guidance": False}
     assert ConvexNavTask.RANDOM.get_task(config={"options": {"n_agents": 3, "max_cycles": 30}}) == t
     assert pickle.loads(pickle.dumps(t)) == t  # BenchMARL pickles the task
     env = t.get_env_fun(4, True, 0, "cpu")()
@@ -212,7 +212,7 @@ def test_tasks_defaults_overrides_and_errors():
     for args, kw, match in [("nope", {}, "task"), ("random", {"bogus": 1}, "bogus"), ("random", {"max_steps": 0}, "max_steps"),
                             ("random", {"options": {"foo": 1}}, "foo"), ("random", {"scenario": "circle_swap"}, "scenario"),
                             ("random", {"shield": None, "shield_options": {"margin": 0.1}}, "shield_options"),
-                            ("random", {"shield": "x"}, "shield")]:
+                            ("random", {"shield": "x"}, "shield"), ("random", {"guidance": 1}, "guidance")]:
         with pytest.raises(ValueError, match=match):
             make_task(args, **kw)
 
@@ -378,3 +378,49 @@ def test_command_refuses_to_replace_a_policy_without_overwrite(tmp_path, capsys)
     assert tb.main(["--out", str(tmp_path)]) == 2
     assert "exists" in capsys.readouterr().err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["policy.json"]
+
+
+# ------------------------------------------------------------------------------------------------------------
+# guided observations
+# ------------------------------------------------------------------------------------------------------------
+
+
+def test_guided_env_appends_the_planner_features_across_automatic_resets():
+    from agents.navigation import Guidance
+
+    B, T = 3, 12
+    plain = ConvexNavTorchEnv("random", B, seed=3, **DESYNC)
+    check_env_specs(ConvexNavTorchEnv("random", B, seed=3, guidance=True, **DESYNC))
+    env = ConvexNavTorchEnv("random", B, seed=3, guidance=True, **DESYNC)
+    assert env.full_observation_spec["agents", "observation"].shape == (B, 2, 83)
+    td, tp = env.reset(), plain.reset()
+    obs = td["agents", "observation"].numpy()
+    assert np.array_equal(obs[..., :80], tp["agents", "observation"].numpy())
+    ref = Guidance(1, scale=env.guidance.scale)
+    ref.reset_world(0, env.venv.worlds[1].world)
+    np.testing.assert_array_equal(obs[1, :, 80:], ref.features(0, env.venv.poses[1]))
+    A = _actions(T, B, 2, 3)
+    for t in range(T):
+        out, td = _step(env, td, A[t])
+        outp, tp = _step(plain, tp, A[t])
+        nxt = out["next"]["agents", "observation"].numpy()
+        assert np.array_equal(nxt[..., :80], outp["next"]["agents", "observation"].numpy())
+        assert np.array_equal(td["agents", "observation"].numpy()[..., :80], tp["agents", "observation"].numpy())
+        assert np.all(np.abs((nxt[..., 80:82].astype(float) ** 2).sum(-1) - 1.0) < 1e-5)  # unit directions
+        assert np.all((nxt[..., 82] >= 0) & (nxt[..., 82] <= 1))
+
+
+def test_guided_mappo_policy_rebuilds_its_features(tmp_path):
+    out = tmp_path / "g"
+    assert tb.main(TINY + ["--out", str(out), "--guidance"]) == 0
+    meta = json.loads((out / "policy.json").read_text())
+    assert meta["guidance"]["scale"] > 0
+    env = convex_nav.parallel_env("random", n_agents=3, n_obstacles=2, max_cycles=20)  # TINY's task
+    o, _ = env.reset(seed=1)
+    pol = BenchMARLPolicy.load(out, env)
+    a = pol.act(o, env)
+    obs = np.concatenate([np.stack([o[k] for k in env.agents]), pol.guidance(env, env.agents)], axis=1)
+    np.testing.assert_array_equal(np.stack([a[k] for k in env.agents]), pol.predict(obs))
+    with pytest.raises(ValueError, match="observation space"):  # an unguided env's policy would not fit
+        BenchMARLPolicy.load(tmp_path / "g", convex_nav.parallel_env("random", n_agents=3, n_obstacles=2,
+                                                                     n_neighbours=2))

@@ -18,7 +18,9 @@ rendering (off), the save folder (``--out``) and, when given, the run length and
 The task is :mod:`train.benchmarl_task`'s (``--task`` one of circle_swap, random, narrow_gap, paper_convex,
 paper_polytope; ``--env-options`` / ``--shield-options`` are ``KEY=VALUE`` Python literals over the task's
 defaults; ``--shield`` ncbf (the task default), circle, none (pass-through, the shield's info keys kept) or off
-(no shield)). ``--torch-threads`` (default 1) sets torch's thread count.
+(no shield)). ``--guidance`` appends the planner's guidance to the observations (``train.ppo --guidance``;
+the exported policy says so and :class:`train.benchmarl_policy.BenchMARLPolicy` rebuilds it).
+``--torch-threads`` (default 1) sets torch's thread count.
 
 ``--out DIR`` receives:
 
@@ -75,9 +77,10 @@ class RunConfig:
     loggers: str = "csv"
     torch_threads: int = 1
     overwrite: bool = False
+    guidance: bool = False
 
     def task_overrides(self) -> dict[str, Any]:
-        over: dict[str, Any] = {"options": dict(self.env_options)}
+        over: dict[str, Any] = {"options": dict(self.env_options), "guidance": bool(self.guidance)}
         if self.shield is not None:
             over["shield"] = None if self.shield == "off" else self.shield
         if self.shield_options:
@@ -121,6 +124,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--loggers", choices=("csv", "none"), default="csv")
     p.add_argument("--torch-threads", type=_positive("--torch-threads"), default=1)
     p.add_argument("--overwrite", action="store_true", help="replace the policy files of an earlier run in --out")
+    p.add_argument("--guidance", action="store_true",
+                   help="append the planner's guidance to the observations (as train.ppo --guidance)")
     return p
 
 
@@ -130,7 +135,7 @@ def parse_args(argv: list[str] | None) -> RunConfig:
                      shield_options=parse_options(a.shield_options), max_frames=a.max_frames,
                      frames_per_batch=a.frames_per_batch, n_envs=a.n_envs, eval_episodes=a.eval_episodes,
                      eval_interval=a.eval_interval, out=a.out, seed=a.seed, loggers=a.loggers,
-                     torch_threads=a.torch_threads, overwrite=a.overwrite)
+                     torch_threads=a.torch_threads, overwrite=a.overwrite, guidance=a.guidance)
 
 
 def _algorithm_config(name: str) -> Any:

@@ -187,8 +187,16 @@ def save_benchmarl_policy(experiment: Any, folder: str | Path, extra: Mapping[st
     torch.save(state, buf)
     write_bytes(folder / "policy.pt", buf.getvalue())
     task = experiment.task
+    obs_space = venv.single_observation_space
+    guided: dict[str, Any] = {}
+    if env.guidance is not None:  # the planner's features were appended (ConvexNavTorchEnv(guidance=True))
+        from agents.navigation import guided_space
+
+        obs_space = guided_space(obs_space)
+        guided = {"guidance": {"scale": env.guidance.scale}}
     write_json(folder / "policy.json", {
         **dict(extra or {}),
+        **guided,
         "format": POLICY_FORMAT,
         "algorithm": experiment.algorithm_name,
         "group": GROUP,
@@ -196,7 +204,7 @@ def save_benchmarl_policy(experiment: Any, folder: str | Path, extra: Mapping[st
         "task": {"name": task.name.lower(), "config": task.config},
         "observation_dim": env.obs_dim,
         "action_dim": env.action_dim,
-        "observation_space": space_to_json(venv.single_observation_space),
+        "observation_space": space_to_json(obs_space),
         "action_space": space_to_json(venv.single_action_space),
         "model": model,
         "distribution": dist,
@@ -214,6 +222,8 @@ class BenchMARLPolicy:
     """A saved BenchMARL actor acting for every agent, deterministically (module docstring)."""
 
     def __init__(self, meta: Mapping[str, Any], state: Mapping[str, Any], path: str | Path | None = None):
+        self.guidance: Any = None
+        """An :class:`agents.navigation.EnvGuidance` when the policy was trained with guided observations."""
         import torch
 
         self.meta = dict(meta)
@@ -296,9 +306,17 @@ class BenchMARLPolicy:
         agents are the saved ones (``ValueError`` otherwise)."""
         from agents.policy import check_spaces, space_from_json
 
+        from agents.navigation import EnvGuidance, unguided_space
+
         policy = cls.read(path)
-        check_spaces(space_from_json(policy.meta["observation_space"]), space_from_json(policy.meta["action_space"]),
-                     env, what=f"policy {policy.path}")
+        obs_space = space_from_json(policy.meta["observation_space"])
+        guidance = policy.meta.get("guidance")
+        if guidance is not None:  # trained with the planner's features appended: rebuilt per episode here
+            if not isinstance(guidance, dict) or not isinstance(guidance.get("scale"), (int, float)):
+                raise ValueError(f"policy {policy.path}: unreadable 'guidance' entry")
+            obs_space = unguided_space(obs_space)
+            policy.guidance = EnvGuidance(float(guidance["scale"]))
+        check_spaces(obs_space, space_from_json(policy.meta["action_space"]), env, what=f"policy {policy.path}")
         if not policy.share_params and list(env.possible_agents) != policy.agents:
             raise ValueError(f"policy {policy.path}: one network per agent for {policy.agents}, the env has "
                              f"{list(env.possible_agents)}")
@@ -350,7 +368,10 @@ class BenchMARLPolicy:
         if not agents:
             return {}
         index = None if self.share_params else [self.agents.index(a) for a in agents]
-        actions = self.predict(np.stack([observations[a] for a in agents]), index)
+        obs = np.stack([observations[a] for a in agents])
+        if self.guidance is not None:
+            obs = np.concatenate([obs, self.guidance(env, agents)], axis=1)
+        actions = self.predict(obs, index)
         return {a: actions[i] for i, a in enumerate(agents)}
 
     def reset(self, seed: int | None = None) -> None:

@@ -43,9 +43,10 @@ from train.torchrl_env import GROUP, ConvexNavTorchEnv
 
 __all__ = ["CONFIG_KEYS", "DEFAULTS", "ConvexNavClass", "ConvexNavTask", "make_task", "task_config"]
 
-CONFIG_KEYS = ("scenario", "options", "shield", "shield_options", "max_steps")
+CONFIG_KEYS = ("scenario", "options", "shield", "shield_options", "max_steps", "guidance")
 DEFAULTS: dict[str, dict[str, Any]] = {
-    name: {"scenario": name.lower(), "options": {}, "shield": "ncbf", "shield_options": {}, "max_steps": None}
+    name: {"scenario": name.lower(), "options": {}, "shield": "ncbf", "shield_options": {}, "max_steps": None,
+           "guidance": False}
     for name in ("CIRCLE_SWAP", "RANDOM", "NARROW_GAP", "PAPER_CONVEX", "PAPER_POLYTOPE")
 }
 """Each member's default config (the scenario's own options, the NCBF shield)."""
@@ -76,6 +77,8 @@ def task_config(name: str, config: Mapping[str, Any] | None = None) -> dict[str,
     ms = out["max_steps"]
     if ms is not None and (isinstance(ms, bool) or not isinstance(ms, numbers.Integral) or ms < 1):
         raise ValueError(f"task config: max_steps must be None or an int >= 1, got {ms!r}")
+    if not isinstance(out["guidance"], bool):
+        raise ValueError(f"task config: guidance must be True or False, got {out['guidance']!r}")
     if out["shield"] is None and out["shield_options"]:
         raise ValueError("task config: shield_options given without a shield")
     import convex_nav
@@ -97,7 +100,7 @@ def _base_env(env: Any) -> ConvexNavTorchEnv:
 def _make_env(config: Mapping[str, Any], num_envs: int, seed: int | None, device: Any) -> ConvexNavTorchEnv:
     return ConvexNavTorchEnv(config["scenario"], num_envs, shield=config["shield"],
                              shield_options=dict(config["shield_options"]) or None, seed=seed, device=device,
-                             **config["options"])
+                             guidance=bool(config.get("guidance", False)), **config["options"])
 
 
 class ConvexNavClass(TaskClass):

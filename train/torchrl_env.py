@@ -1,6 +1,7 @@
 """The batched worlds as a TorchRL env: :class:`ConvexNavTorchEnv` (what :mod:`train.benchmarl_task` trains on).
 
-``ConvexNavTorchEnv(scenario, num_envs=B, shield=None, shield_options=None, seed=None, info=True, **options)``
+``ConvexNavTorchEnv(scenario, num_envs=B, shield=None, shield_options=None, seed=None, info=True, guidance=False,
+**options)``
 wraps ONE :func:`convex_nav.vector_env` (B worlds stepped in one call, the shield inside) as a
 ``torchrl.envs.EnvBase`` of ``batch_size [B]`` with one agent group, ``"agents"`` (VMAS's / BenchMARL's layout):
 
@@ -18,6 +19,9 @@ key                                shape          meaning
 =================================  =============  ==========================================================
 
 The ``("agents", ...)`` sub-tensordicts have batch size (B, n). ``info=False`` drops the info entries.
+``guidance=True`` appends the three features of :class:`agents.navigation.Guidance` to every observation (the
+direction to the planner's heading point in the body frame and the remaining path length), as ``train.ppo
+--guidance`` does; the fields are rebuilt at every world's reset.
 
 Automatic resets. The vector env resets a finished world inside ``step`` (it returns the next episode's first
 observation and puts the last one in ``infos["final_obs"]``). Here ``_step`` returns the LAST observation for
@@ -71,11 +75,12 @@ class ConvexNavTorchEnv(EnvBase):
 
     def __init__(self, scenario: Any = "random", num_envs: int = 1, shield: str | None = None,
                  shield_options: dict[str, Any] | None = None, *, seed: int | None = None, info: bool = True,
-                 device: Any = "cpu", **options: Any):
+                 guidance: bool = False, device: Any = "cpu", **options: Any):
         import convex_nav
 
-        if not isinstance(info, bool):
-            raise ValueError(f"info: expected True or False, got {info!r}")  # noqa: TRY004
+        for name, flag in (("info", info), ("guidance", guidance)):
+            if not isinstance(flag, bool):
+                raise ValueError(f"{name}: expected True or False, got {flag!r}")
         seed = _check_seed(seed)
         try:
             device = torch.device(device)
@@ -94,11 +99,18 @@ class ConvexNavTorchEnv(EnvBase):
         self.with_info = info
         self.agents = list(venv.possible_agents)
         self.n_agents = venv.num_agents
-        self.obs_dim = int(venv.single_observation_space.shape[0])
+        so = venv.single_observation_space
+        self.guidance = None
+        if guidance:  # the planner's features appended, as train.ppo --guidance (agents.navigation.Guidance)
+            from agents.navigation import Guidance, guided_space
+
+            self.guidance = Guidance(venv.num_envs, scale=2.0 * float(venv.scenario.extent))
+            so = guided_space(so)
+        self.obs_dim = int(so.shape[0])
         self.action_dim = int(venv.action_dim)
         self.max_cycles = int(venv.config.max_cycles)
         n = self.n_agents
-        so, sa = venv.single_observation_space, venv.single_action_space
+        sa = venv.single_action_space
         obs_spec = Bounded(low=torch.as_tensor(np.tile(so.low, (n, 1))), high=torch.as_tensor(np.tile(so.high, (n, 1))),
                            shape=(n, self.obs_dim), dtype=torch.float32, device=device)
         group_obs: dict[str, Any] = {"observation": obs_spec}
@@ -142,6 +154,10 @@ class ConvexNavTorchEnv(EnvBase):
         info = self._neutral_info()
         if mask is None or not self._started or (mask.all() and self._seed is not None):
             obs, infos = venv.reset(seed=self._seed)
+            if self.guidance is not None:
+                for w in range(B):
+                    self.guidance.reset_world(w, venv.worlds[w].world)
+                obs = self.guidance.append(obs, venv.poses)
             self._seed = None
             self._started = True
             self._pending[:] = False
@@ -154,7 +170,11 @@ class ConvexNavTorchEnv(EnvBase):
                     info["at_goal"][w] = self._pending_at_goal[w]
                     self._pending[w] = False
                 else:  # not finished: reset alone from its generator, as the vector env resets finished worlds
-                    self._obs[w] = venv.reset_worlds([int(w)])[0]
+                    first = venv.reset_worlds([int(w)])[0]
+                    if self.guidance is not None:
+                        self.guidance.reset_world(int(w), venv.worlds[int(w)].world)
+                        first = np.concatenate([first, self.guidance.features(int(w), venv.poses[int(w)])], axis=-1)
+                    self._obs[w] = first
                     info["at_goal"][w] = venv.at_goal[w]
         false = np.zeros((B, 1), dtype=np.bool_)
         return self._output(self._obs, info, None, false, false)
@@ -170,6 +190,12 @@ class ConvexNavTorchEnv(EnvBase):
         obs, reward, terminated, truncated, infos = self.venv.step(action.detach().cpu().numpy())
         done = terminated | truncated
         final = infos["final_obs"]  # == obs where no episode ended
+        if self.guidance is not None:  # the ended episodes' last features, then the new episodes' fields
+            ended = np.flatnonzero(done)
+            final = self.guidance.append(final, np.where(done[:, None, None], infos["final_poses"], self.venv.poses))
+            for w in ended.tolist():
+                self.guidance.reset_world(w, self.venv.worlds[w].world)
+            obs = self.guidance.append(obs, self.venv.poses, ended)  # (read only where a new episode began)
         if done.any():
             self._pending_obs[done] = obs[done]
             self._pending_at_goal[done] = self.venv.at_goal[done]  # the next episode's first state

@@ -76,12 +76,10 @@ class BatchedSharedPolicyVecEnv(VecEnv):
         obs_space, act_space = env.single_observation_space, env.single_action_space
         self.guidance = None
         if guidance:  # the planner's heading point and path length appended (agents.navigation.Guidance)
-            from agents.navigation import GUIDANCE_FEATURES, Guidance
+            from agents.navigation import Guidance, guided_space
 
             self.guidance = Guidance(self.n_worlds, scale=2.0 * float(env.scenario.extent))
-            low = np.concatenate([obs_space.low, np.array([-1.0, -1.0, 0.0], dtype=np.float32)])
-            high = np.concatenate([obs_space.high, np.ones(GUIDANCE_FEATURES, dtype=np.float32)])
-            obs_space = gymnasium.spaces.Box(low, high, dtype=np.float32)
+            obs_space = guided_space(obs_space)
         self._obs_dim = int(obs_space.shape[0])
         super().__init__(self.n_worlds * self.n_agents, obs_space, act_space)
         self._actions: np.ndarray | None = None
@@ -103,18 +101,6 @@ class BatchedSharedPolicyVecEnv(VecEnv):
         cols += [np.repeat(infos[k], n).tolist() for k in keys if k in _WORLD_KEYS]
         return [dict(zip(keys, vals)) for vals in zip(*cols)]
 
-    def _guided(self, obs: np.ndarray, poses: np.ndarray, worlds: Any = None) -> np.ndarray:
-        """``obs`` (B, n, d) with the guidance features of ``poses`` appended (only ``worlds``' are computed;
-        the others get zeros, e.g. final observations of worlds that did not end)."""
-        from agents.navigation import GUIDANCE_FEATURES
-
-        B, n = self.n_worlds, self.n_agents
-        out = np.zeros((B, n, obs.shape[-1] + GUIDANCE_FEATURES), dtype=np.float32)
-        out[..., : obs.shape[-1]] = obs
-        for w in (range(B) if worlds is None else worlds):
-            out[w, :, obs.shape[-1]:] = self.guidance.features(int(w), poses[w])
-        return out
-
     # --- the VecEnv contract -------------------------------------------------------------------------
     def reset(self) -> np.ndarray:
         n = self.n_agents
@@ -123,7 +109,7 @@ class BatchedSharedPolicyVecEnv(VecEnv):
         if self.guidance is not None:
             for w in range(self.n_worlds):
                 self.guidance.reset_world(w, self.venv.worlds[w].world)
-            obs = self._guided(obs, self.venv.poses)
+            obs = self.guidance.append(obs, self.venv.poses)
         self.reset_infos = self._slot_infos(infos)
         self._reset_seeds()
         self._reset_options()
@@ -145,10 +131,10 @@ class BatchedSharedPolicyVecEnv(VecEnv):
         if self.guidance is not None:
             done_w = terminated | truncated
             if done_w.any():  # the last observation with the ended episode's fields, then the new fields
-                infos["final_obs"] = self._guided(infos["final_obs"], infos["final_poses"], np.flatnonzero(done_w))
+                infos["final_obs"] = self.guidance.append(infos["final_obs"], infos["final_poses"], np.flatnonzero(done_w))
                 for w in np.flatnonzero(done_w).tolist():
                     self.guidance.reset_world(w, self.venv.worlds[w].world)
-            obs = self._guided(obs, self.venv.poses)
+            obs = self.guidance.append(obs, self.venv.poses)
         rew = reward
         if self.correction_penalty:
             rew = rew - self.correction_penalty * infos["shield_correction"]
@@ -209,7 +195,7 @@ class BatchedSharedPolicyVecEnv(VecEnv):
         if self.guidance is not None:
             for w in range(self.n_worlds):
                 self.guidance.reset_world(w, self.venv.worlds[w].world)
-            obs = self._guided(obs, self.venv.poses)
+            obs = self.guidance.append(obs, self.venv.poses)
         self._returns[:] = np.asarray(arrays["returns"], dtype=float).reshape(self._returns.shape)
         if "costs" in arrays:
             self._costs[:] = np.asarray(arrays["costs"], dtype=float).reshape(self._costs.shape)
