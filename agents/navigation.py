@@ -297,8 +297,9 @@ class Navigator:
     its ``margin`` in m^2) within the passage's clearance."""
     heading_near: float = 1.0
     """With goal headings: within this distance (m) of the goal the heading is driven to the goal heading."""
-    margin: float = 3.0
-    """The grid extends this far (m) beyond every start, goal and obstacle."""
+    margin: float = 5.0
+    """The grid extends this far (m) beyond every goal and obstacle (robots beyond it follow the field at
+    its border)."""
 
     def __post_init__(self) -> None:
         for name in ("k_p", "k_theta", "k_rho", "k_alpha", "resolution", "falloff", "lookahead", "margin"):
@@ -330,7 +331,8 @@ class Navigator:
             self._boundaries = [s.boundary(64) for s in world.shapes]
             self._fields = None
             if len(world.obstacles):
-                reach = [np.abs(world.poses[:, :2]).max(), np.abs(world.goals).max(),
+                # the episode's goals and obstacles only (not the poses now: the same fields whenever built)
+                reach = [np.abs(world.goals).max(),
                          max(np.abs(p[:2]).max() + o.bounding_radius for o, p in zip(world.obstacles,
                                                                                      world.obstacle_poses))]
                 grid = _Grid(world.obstacles, np.asarray(world.obstacle_poses), max(reach) + self.margin,
@@ -450,7 +452,7 @@ GUIDANCE_FEATURES = 3
 class Guidance:
     """The path a :class:`Navigator` would take, as observation features for a learned policy: per agent the
     unit direction to its heading point in its body frame (2) and its remaining path length divided by
-    ``scale`` (the scenario's extent), clipped to [0, 1] (1).
+    ``scale`` (the clients pass twice the scenario's extent), clipped to [0, 1] (1).
 
     ``reset_world(w, world)`` builds world ``w``'s fields (once per episode); ``features(w, poses)`` gives
     ``(n, GUIDANCE_FEATURES)`` float32 for the poses (n, 3) of that world. The features depend only on the
@@ -494,7 +496,7 @@ class Guidance:
             if fields is None:
                 target, remaining = goals[i], float(np.hypot(*(goals[i] - x[:2])))
             else:
-                target, remaining = fields[i].heading_point(x[:2], 1.0)
+                target, remaining = fields[i].heading_point(x[:2], self._base.lookahead)
             e = target - x[:2]
             norm = float(np.hypot(*e))
             c, s = np.cos(x[2]), np.sin(x[2])

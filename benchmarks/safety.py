@@ -14,8 +14,10 @@ straight at its goal (:class:`agents.nominal.StraightLine`). Per combination it 
   of every step), and ``certified_min`` -- the smallest certified lower bound of the signed distance of
   any pair over any whole control period (:func:`convex_nav.period.world_period_bound`, independent of
   the shield's own bounds); the guarantee is ``collision_events == 0`` and ``certified_min > 0``;
-* ``relaxed_steps`` (the QP was infeasible and its relaxed form was solved) and ``fallback_steps`` (a
-  solver failed; agents held);
+* ``relaxed_steps`` (the QP was infeasible and its relaxed form was solved), ``recovering_steps`` (the
+  relaxed answer replaced by the recovery stage's, within the same rows) and ``fallback_steps`` (a
+  solver failed; agents held); ``finished_episodes`` (every robot at its goal at the end: the liveness the
+  shield's deadlock resolution buys, ``--deadlock on``, the default, or ``off``);
 * ``unshielded_collision_events`` -- the same seeded episodes (``--unshielded`` of them) through
   :class:`shields.NoShield`: the nominal policy does collide, so the counts above can fail.
 
@@ -90,15 +92,17 @@ def _scenario(name: str, speed: float) -> Scenario:
 
 
 def shielded_episodes(name: str, margin: float, dt: float, speed: float, episodes: int, steps: int,
-                      certify: int | None = None) -> dict[str, Any]:
+                      certify: int | None = None, deadlock: bool = True) -> dict[str, Any]:
     """``episodes`` seeded episodes; the independent certificate runs on the first ``certify`` of them
-    (all when None); the environment's collision count and the shield's own bound on every one."""
-    env = NCBFShield(convex_nav.parallel_env(_scenario(name, speed), dt=dt, max_cycles=steps), margin=margin)
+    (all when None); the environment's collision count and the shield's own bound on every one. ``deadlock``:
+    the shield's deadlock resolution (its default, on)."""
+    env = NCBFShield(convex_nav.parallel_env(_scenario(name, speed), dt=dt, max_cycles=steps), margin=margin,
+                     deadlock=deadlock)
     raw = env.unwrapped
     ctrl = StraightLine()
     out = {"collision_events": 0, "episodes_with_collision": 0, "certified_min": float("inf"),
            "sampled_min": float("inf"), "shield_bound_min": float("inf"), "relaxed_steps": 0, "fallback_steps": 0,
-           "steps": 0, "certified_episodes": 0}
+           "recovering_steps": 0, "steps": 0, "certified_episodes": 0, "finished_episodes": 0}
     for ep in range(episodes):
         env.reset(seed=ep)
         infos: dict[str, Any] = {}
@@ -111,6 +115,7 @@ def shielded_episodes(name: str, margin: float, dt: float, speed: float, episode
             rep = env.last_report
             out["steps"] += 1
             out["relaxed_steps"] += rep.status == "relaxed"
+            out["recovering_steps"] += rep.status == "recovering"
             out["fallback_steps"] += bool(rep.fallback)
             if audit:
                 us = np.array([infos[a]["shield"]["u_safe"] for a in raw.possible_agents])
@@ -122,6 +127,7 @@ def shielded_episodes(name: str, margin: float, dt: float, speed: float, episode
         events = sum(int(infos[a]["collisions"]) for a in infos)
         out["collision_events"] += events
         out["episodes_with_collision"] += events > 0
+        out["finished_episodes"] += all(bool(infos[a]["at_goal"]) for a in infos)
     return out
 
 
@@ -202,7 +208,7 @@ def cannot_stop() -> str:
 
 
 def run(episodes: int, steps: int, unshielded: int, scenarios: list[str], certify: int | None = None,
-        speeds: tuple[float, ...] = SPEEDS) -> dict[str, Any]:
+        speeds: tuple[float, ...] = SPEEDS, deadlock: bool = True) -> dict[str, Any]:
     t0 = time.perf_counter()
     rows = []
     for name in scenarios:
@@ -210,7 +216,7 @@ def run(episodes: int, steps: int, unshielded: int, scenarios: list[str], certif
             for dt in DTS:
                 base = unshielded_events(name, dt, speed, unshielded, steps) if unshielded else None
                 for margin in MARGINS:
-                    r = shielded_episodes(name, margin, dt, speed, episodes, steps, certify)
+                    r = shielded_episodes(name, margin, dt, speed, episodes, steps, certify, deadlock)
                     rows.append({"scenario": name, "speed": speed, "dt": dt, "margin": margin, "episodes": episodes,
                                  **r, "unshielded_collision_events": base})
     overlapped = {name: overlapped_episodes(name, episodes, steps) for name in scenarios}
@@ -225,7 +231,9 @@ def run(episodes: int, steps: int, unshielded: int, scenarios: list[str], certif
         "certified_min_margin_positive": min(r["certified_min"] for r in rows if r["margin"] > 0),
         "relaxed_steps": sum(r["relaxed_steps"] for r in rows),
         "fallback_steps": sum(r["fallback_steps"] for r in rows),
+        "recovering_steps": sum(r["recovering_steps"] for r in rows),
         "steps": sum(r["steps"] for r in rows),
+        "finished_episodes": sum(r["finished_episodes"] for r in rows),
         "combinations_where_unshielded_collides": sum(bool(r["unshielded_collision_events"]) for r in rows),
         "overlapped_episodes": sum(o["episodes"] for o in overlapped.values()),
         "overlapped_max_steps_to_separate": max(o["max_steps_to_separate"] for o in overlapped.values()),
@@ -245,6 +253,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--speeds", nargs="+", type=float, default=list(SPEEDS), help="input-bound factors")
     p.add_argument("--certify-episodes", type=int, default=None,
                    help="run the independent certificate on the first N episodes of each combination (default all)")
+    p.add_argument("--deadlock", choices=("on", "off"), default="on",
+                   help="the shield's deadlock resolution (shields.deadlock; on by default, as in the shield)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     a = p.parse_args(argv)
     for name in ("episodes", "steps"):
@@ -252,7 +262,7 @@ def main(argv: list[str] | None = None) -> int:
             p.error(f"--{name} must be at least 1")
     if a.unshielded < 0:
         p.error("--unshielded must be >= 0")
-    res = run(a.episodes, a.steps, a.unshielded, a.scenarios, a.certify_episodes, tuple(a.speeds))
+    res = run(a.episodes, a.steps, a.unshielded, a.scenarios, a.certify_episodes, tuple(a.speeds), a.deadlock == "on")
     if a.json:
         print(json.dumps(res))
     else:

@@ -165,7 +165,7 @@ def world_period_bound(shapes: Sequence[Shape], dynamics: Sequence[Any], poses: 
     for depth in range(max_depth + 1):
         bound = 0.5 * (s0 + s1 - V[q] * (t1 - t0))
         smin = np.minimum(s0, s1)
-        low = (bound <= threshold) | (bound < rel * smin)
+        low = (bound <= threshold) | ((rel > 0.0) & (bound < rel * smin))  # (rel 0: no tightness asked)
         # a sub-interval with an exact sample at or below the threshold cannot be certified above it
         final = ~low | (smin <= threshold) | (depth == max_depth)
         np.minimum.at(lower, q[final], np.minimum(bound[final], smin[final]))

@@ -57,7 +57,6 @@ of one world for external checks.
 from __future__ import annotations
 
 import copy
-import dataclasses
 import numbers
 from collections.abc import Sequence
 from typing import Any, ClassVar
@@ -294,15 +293,11 @@ class ConvexNavVectorEnv:
                 if res is None:
                     Us, rep = self._filters.certify(self._poses, U)
                 else:  # deadlock resolution, as the shield's wrapper does it for each world
-                    U2, W = res.adjust(self._poses, U, self._contacts, self._goals, self._at_goal)
-                    Us, rep = self._filters.certify(self._poses, U2, W)
-                    res.observe(U2, Us)
-                    self._contacts = list(zip(rep.pairs, rep.pair_distance, rep.pair_direction))
-                    if U2 is not U:
-                        from shields.ncbf import correction
+                    from shields.deadlock import resolved_certify
 
-                        corr, moved = correction(U, Us)
-                        rep = dataclasses.replace(rep, correction=corr, intervened=moved)
+                    Us, rep = resolved_certify(res, lambda A2, W: self._filters.certify(self._poses, A2, W), self._poses,
+                                               U, self._contacts, self._goals, self._at_goal)
+                    self._contacts = list(zip(rep.pairs, rep.pair_distance, rep.pair_direction))
                 A = ref.inputs_to_actions(Us)
             else:
                 Us, rep = U, None

@@ -34,7 +34,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from shields._stacking import stack, unstack
-from shields.ncbf import NCBFFilter, correction, fill_drift_and_input
+from shields.ncbf import NCBFFilter, correction, fill_drift_and_input, positive_weights
 
 Array = NDArray[np.float64]
 
@@ -61,7 +61,7 @@ class BatchReport:
     num_pairs: NDArray[np.int64]
     num_rows: NDArray[np.int64]
     slack: Array
-    """(B,) largest slack of the relaxed QP (0 unless the world's status is 'relaxed')."""
+    """(B,) largest slack of the relaxed QP (0 unless the world's status is 'relaxed' or 'recovering')."""
     held: NDArray[np.bool_]
     """(B, n) agents given their stop input by the fallback."""
     pairs: tuple[NDArray[np.int64], ...] = ()
@@ -185,16 +185,7 @@ class FilterBatch:
         return X, U
 
     def _check_weights(self, weights: ArrayLike | None) -> Array | None:
-        if weights is None:
-            return None
-        B, n = len(self.filters), self.filters[0].n
-        try:
-            W = np.asarray(weights, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise ValueError(f"weights: expected an array of shape ({B}, {n}), got {type(weights).__name__}") from None
-        if W.shape != (B, n) or not np.all(np.isfinite(W)) or not np.all(W > 0):
-            raise ValueError(f"weights: expected finite numbers > 0 of shape ({B}, {n}) (worlds, agents)")
-        return W
+        return positive_weights(weights, (len(self.filters), self.filters[0].n), "worlds, agents")
 
     def certify(self, states: ArrayLike, u_nominal: ArrayLike, weights: ArrayLike | None = None
                 ) -> tuple[Array, BatchReport]:

@@ -58,7 +58,7 @@ from convex_nav.dynamics import Integrator, Unicycle, wrap_angle
 
 Array = NDArray[np.float64]
 
-__all__ = ["DeadlockConfig", "DeadlockResolver", "Contacts"]
+__all__ = ["DeadlockConfig", "DeadlockResolver", "Contacts", "resolved_certify"]
 
 Contacts = tuple[NDArray[np.int64], Array, Array]
 """One world's enforced pairs at the last step: ``(pairs (P, 2), signed distance (P,), direction (P, 2))`` as
@@ -240,6 +240,7 @@ class DeadlockResolver:
         idle = self.reached if at_goal is None else at_goal
         started = (self.progress < cfg.stall_ratio) & ~idle & (self.detour_left == 0) & (self.kind != _OTHER)[None]
         self.detour_left[idle] = 0
+        self.progress[idle] = 1.0  # (at the goal nothing stalls: a fresh start when nudged off it)
         active = started | (self.detour_left > 0)
         if not active.any():
             return u_nominal, weights
@@ -249,7 +250,7 @@ class DeadlockResolver:
             if c is None:
                 continue
             self._detour(int(b), int(i), poses[b], U, c, None if goals is None else goals[b, i], bool(started[b, i]))
-        return np.minimum(np.maximum(U, self.u_low), self.u_high), weights
+        return U, weights
 
     def observe(self, u_asked: Array, u_safe: Array) -> None:
         """After the filter: update each agent's averaged fraction of nominal motion (``u_asked`` (B, n, m_max)
@@ -283,6 +284,8 @@ class DeadlockResolver:
             mine &= pairs[:, 1] < self.n
         other = np.where(pairs[mine, 0] == i, pairs[mine, 1], pairs[mine, 0])
         normal = np.where((pairs[mine, 0] == i)[:, None], direction[mine], -direction[mine])  # towards the other
+        unit = np.hypot(normal[:, 0], normal[:, 1]) > 0.5  # (a continuous-time formulation leaves overlapping
+        other, normal = other[unit], normal[unit]         # pairs without a direction: zero)
         intent = self._intent(i, X[i], U[b, i], goal)
         blocked = bool(np.any(normal @ intent >= cfg.block_cos))
         if start:
@@ -311,8 +314,31 @@ class DeadlockResolver:
         speed = cfg.speed * self.detour_speed[i]
         if self.kind[i] == _INTEGRATOR:
             U[b, i, :2] = speed * d
+            U[b, i] = np.minimum(np.maximum(U[b, i], self.u_low[i]), self.u_high[i])
         else:  # unicycle: turn towards d or, reversing, towards -d
             a = float(wrap_angle(np.arctan2(d[1], d[0]) - X[i, 2]))
             turn = a if abs(a) <= np.pi / 2 else float(wrap_angle(a - np.pi))
             U[b, i, 0] = speed * np.cos(a) if abs(turn) < cfg.align else 0.0
             U[b, i, 1] = cfg.turn_gain * turn
+            U[b, i] = np.minimum(np.maximum(U[b, i], self.u_low[i]), self.u_high[i])
+
+
+def resolved_certify(resolver: DeadlockResolver, certify: Any, poses: Array, u_nominal: Array,
+                     contacts: Sequence[Contacts | None], goals: Array | None, at_goal: NDArray[np.bool_] | None,
+                     batched: bool = True) -> tuple[Array, Any]:
+    """One shielded step with deadlock resolution: :meth:`DeadlockResolver.adjust` on the (B, n, ...) arrays,
+    ``certify(u_asked, weights)`` (the filter's: batched arrays in, or with ``batched=False`` one world's
+    ``(u_safe (n, m), ShieldReport)`` out), :meth:`DeadlockResolver.observe`; the report's ``correction`` and
+    ``intervened`` are made those of ``u_nominal`` (what the caller asked for), not of the adjusted input.
+    Returns ``(u_safe, report)`` as ``certify`` does."""
+    import dataclasses
+
+    from shields.ncbf import correction
+
+    asked, weights = resolver.adjust(poses, u_nominal, contacts, goals, at_goal)
+    u_safe, rep = certify(asked, weights)
+    resolver.observe(asked, u_safe if batched else u_safe[None])
+    if asked is not u_nominal:
+        corr, moved = correction(u_nominal if batched else u_nominal[0], u_safe)
+        rep = dataclasses.replace(rep, correction=corr, intervened=moved)
+    return u_safe, rep

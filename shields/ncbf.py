@@ -21,12 +21,11 @@
    constraint with a slack penalised by ``recovery_weight``; the largest slack is reported. For models
    that can stop the relaxed QP is always feasible, so a world in trouble keeps moving out of it;
 6. recovery (sampled formulation): when the relaxed QP leaves an overlapping pair without progress (two
-   unicycles side by side, every turn forbidden by the conservative rotation bound), one of its unicycles
-   is driven straight, forwards or backwards, its overlapping partners stopped; the relative motion is a
-   translation, along which the signed distance is convex, so a candidate whose exact signed distance at
-   the end of the period is not below the current one keeps the pair never deeper than now over the
-   whole period; every other row must keep its relaxed floor (status ``'recovering'``, :meth:`_recover`;
-   ``docs/deadlock-resolution.md`` has the argument);
+   unicycles side by side, every turn forbidden by the conservative rotation bound, the nominal input
+   pushing in), one of its unicycles is driven straight, forwards or backwards, its overlapping partners
+   stopped, if that input keeps every row at its relaxed floor -- a point of the relaxed QP's own feasible
+   set, which the QP's objective would not pick -- choosing the drive whose exact signed distance at the
+   end of the period gains most (status ``'recovering'``, :meth:`_recover`; ``docs/deadlock-resolution.md``);
 7. only if a solver fails is the QP split into its independent groups of agents: each group is solved
    on its own and the agents of a group that still fails get their stop input (``x_dot = 0``: no pair
    of theirs gets closer), flagged in the report (``fallback``, ``held``) and counted.
@@ -227,11 +226,27 @@ class ShieldReport:
     """Sampled formulation: per enforced pair a certified lower bound of the signed distance over the held
     period at the returned input (empty for the continuous-time formulations)."""
     slack: float = 0.0
-    """Largest slack of the relaxed QP (0 unless ``status == 'relaxed'``; units of the rows)."""
+    """Largest slack of the relaxed QP (0 unless ``status`` is ``'relaxed'`` or ``'recovering'``; units of the
+    rows)."""
     held: NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, np.bool_), repr=False)
     """Agents given their stop input by the fallback."""
     timings: dict[str, float] | None = None
 
+
+
+def positive_weights(weights: ArrayLike | None, shape: tuple[int, ...], meaning: str) -> Array | None:
+    """The QP's per-agent cost weights checked: a float64 array of ``shape`` of finite numbers > 0, or
+    ``ValueError`` naming ``weights`` (None stays None). ``meaning`` describes the axes for the message."""
+    if weights is None:
+        return None
+    try:
+        w = np.asarray(weights, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"weights: expected finite numbers > 0 of shape {shape} ({meaning}), "
+                         f"got {type(weights).__name__}") from None
+    if w.shape != shape or not np.all(np.isfinite(w)) or not np.all(w > 0):
+        raise ValueError(f"weights: expected finite numbers > 0 of shape {shape} ({meaning}), got {weights!r}")
+    return w
 
 class NCBFFilter:
     """NCBF-QP filter over agents with shapes and control-affine dynamics among static polygons."""
@@ -478,15 +493,7 @@ class NCBFFilter:
 
     def check_weights(self, weights: ArrayLike | None) -> Array | None:
         """``weights`` as a float64 (n,) array, or ``ValueError`` naming it (None stays None)."""
-        if weights is None:
-            return None
-        try:
-            w = np.asarray(weights, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise ValueError(f"weights: expected {self.n} positive numbers, got {type(weights).__name__}") from None
-        if w.shape != (self.n,) or not np.all(np.isfinite(w)) or not np.all(w > 0):
-            raise ValueError(f"weights: expected {self.n} finite numbers > 0 (one per agent), got {weights!r}")
-        return w
+        return positive_weights(weights, (self.n,), "one per agent")
 
     def _certify(self, X: Array, U: Array, weights: Array | None = None) -> tuple[Array, ShieldReport]:
         """:meth:`certify` on checked input: poses (n, 3), padded inputs (n, m_max), finite float64, and
@@ -523,7 +530,6 @@ class NCBFFilter:
         v, status, slack, held = self._solve_stages(blocks, u_nom, self._Hd if hd is None else hd)
         if blocks.floor is not None:
             v[: self.n_u] = blocks.floor(v[: self.n_u], self.u_stop)
-        self._recovered: dict[int, float] = {}
         if status == "relaxed" and step is not None and X is not None and step.colliding and blocks.owner is not None:
             u = self._recover(blocks, step, X, v[: self.n_u])
             if u is not None:
@@ -532,70 +538,71 @@ class NCBFFilter:
         return v, status, slack, held
 
     RECOVERY_SPEEDS = (1.0, -1.0, 0.5, -0.5, 0.25, -0.25)
-    """Recovery candidates: a unicycle's speed as a fraction of its top speed (module docstring, step 5)."""
+    """Recovery candidates: a unicycle's speed as a fraction of its top speed (module docstring, step 6)."""
 
     def _recover(self, blocks: Blocks, step: StepRows, X: Array, u: Array) -> Array | None:
         """Overlapping pairs the relaxed QP leaves without progress (a unicycle whose every turn the rotation
-        bound forbids and whose straight motion the fixed-direction rows do not credit): try driving one of
-        their unicycles straight, forwards or backwards (``RECOVERY_SPEEDS``), its overlapping partners
-        stopped. The pair's relative motion is then a translation, along which the signed distance is convex
-        (a maximum of affine functions of the displacement, sampled-data notes of :mod:`shields.sampled`), so
-        it stays above ``min(s_now, s_end)`` over the whole period: a candidate is accepted when the exact
-        ``s_end`` of every such pair is at least ``s_now`` (to ``RECOVERY_TOL`` of the bodies' size: the
-        distance core's roundoff) -- never deeper than now -- and every other row keeps its relaxed floor
-        ``min(target, value at the stop input)`` exactly. The candidate with the largest total gain wins; on a
-        plateau (bodies sliding side by side, where the penetration stays constant until their ends pass)
-        the one that keeps the last recovery's direction, so that the slide goes on to where the distance
-        grows. Returns the inputs, or None (the relaxed answer stands); the accepted pairs' certified bounds
-        (``min(s_now, s_end)``) go to the report."""
+        bound forbids, and whose nominal input pushes in): try driving one of their unicycles straight,
+        forwards or backwards (``RECOVERY_SPEEDS``, turn rate 0), its overlapping partners stopped. A
+        candidate is accepted only if every row it touches keeps its relaxed floor ``min(target, value at the
+        stop input)`` exactly -- the relaxed QP's own feasible set, so its certificate is the rows' (for the
+        pair itself, with no turn, the rows ask that the relative translation does not decrease the separation
+        along the direction fixed at the sample). Among those it takes the one whose exact signed distance at
+        the end of the period gains most; on a plateau (bodies sliding side by side along each other, where the
+        penetration stays the same until their ends pass) the one that keeps the last recovery's direction, so
+        that the slide goes on to where the distance grows. Returns the inputs, or None (the relaxed answer
+        stands)."""
         pairs, sd = step.pairs, step.distance
         n = self.n
         over = np.flatnonzero(sd < 0.0)
-        if over.size == 0:
+        if over.size == 0 or blocks.predicted_hdot is None:
             return None
-        gain_now = blocks.predicted_hdot(np.concatenate([u, np.zeros(blocks.n_aux)])) if blocks.predicted_hdot else None
+        gain_now = blocks.predicted_hdot(np.concatenate([u, np.zeros(blocks.n_aux)]))
         size = self.radii[pairs[:, 0]] + self.radii[pairs[:, 1]]
         # no progress: the certified h of the pair rises by less than STALL_RISE (size^2) over the period
-        stalled = [q for q in over if gain_now is None or not gain_now[q] * self.config.dt > STALL_RISE * size[q] ** 2]
+        stalled = [q for q in over if not gain_now[q] * self.config.dt > STALL_RISE * size[q] ** 2]
         movers = sorted({int(a) for q in stalled for a in pairs[q] if a < n
                          and self.dynamics[a].closed_form == UNICYCLE})
         if not movers:
             return None
         C = blocks.C if isinstance(blocks.C, RowMatrix) else RowMatrix.from_dense(blocks.C)
         floor = np.minimum(blocks.lo, C @ self.u_stop)
-        owner = blocks.owner
-        best: tuple[tuple[float, float, float], Array, list[tuple[int, float]], int, float] | None = None
+        row_of_entry = np.repeat(np.arange(C.shape[0]), np.diff(C.indptr))
+        best: tuple[tuple[float, float, float], Array, int, float] | None = None
         for i in movers:
             mine = [int(q) for q in over if i in pairs[q]]
-            partners = {int(a) for q in mine for a in pairs[q] if a != i and a < n}
+            partners = sorted({int(a) for q in mine for a in pairs[q] if a != i and a < n})
             d = self.dynamics[i]
             o = self.u_offsets[i]
+            changed = np.concatenate([np.arange(o, o + d.input_dim)] +
+                                     [np.arange(self.u_offsets[j], self.u_offsets[j + 1]) for j in partners])
+            touched = np.unique(row_of_entry[np.isin(C.indices, changed)])
             tol = RECOVERY_TOL * float(np.max(self.radii[pairs[mine]]))
+            tried: set[float] = set()
             for f in self.RECOVERY_SPEEDS:
+                v = float(np.clip(f * d.u_high[0], d.u_low[0], d.u_high[0]))
+                if v == 0.0 or v in tried:  # (a box without reversing clips the backward candidates to 0)
+                    continue
+                tried.add(v)
                 c = u.copy()
-                c[o: o + 2] = (float(np.clip(f * d.u_high[0], d.u_low[0], d.u_high[0])), 0.0)
+                c[o: o + 2] = (v, 0.0)
                 for j in partners:
                     c[self.u_offsets[j]: self.u_offsets[j + 1]] = self.u_stop[self.u_offsets[j]: self.u_offsets[j + 1]]
-                rest = ~np.isin(owner, mine)
-                if not np.all((C @ c)[rest] >= floor[rest]):
+                if not np.all((C @ c)[touched] >= floor[touched]):
                     continue
                 P = self._all_poses.copy()
                 P[: n] = X
                 P[i] = d.step_batch(X[i: i + 1], c[None, o: o + 2], self.config.dt)[0]
                 r = self._batch.compute(P, np.ascontiguousarray(pairs[mine]), validate=False)
-                s_end = np.where(r.intersecting, -r.penetration, r.distance)
-                gain = s_end - sd[mine]
-                if not np.all(gain >= -tol):
-                    continue
-                # a gain first; on a plateau (sliding side by side) keep the direction of the last recovery
-                same = float(np.sign(f) == self._recover_sign.get(i, 1.0))
-                key = (float(gain.sum()) if gain.sum() > tol else 0.0, same, abs(f))
+                gain = float((np.where(r.intersecting, -r.penetration, r.distance) - sd[mine]).sum())
+                # a gain first; on a plateau keep the direction of the last recovery, then the faster drive
+                same = float(np.sign(v) == self._recover_sign.get(i, 1.0))
+                key = (gain if gain > tol else 0.0, same, abs(v))
                 if best is None or key > best[0]:
-                    best = (key, c, [(q, float(min(sd[q], s_end[k]))) for k, q in enumerate(mine)], i, float(np.sign(f)))
+                    best = (key, c, i, float(np.sign(v)))
         if best is None:
             return None
-        self._recover_sign[best[3]] = best[4]
-        self._recovered = dict(best[2])
+        self._recover_sign[best[2]] = best[3]
         return best[1]
 
     def _solve_stages(self, blocks: Blocks, u_nom: Array, hd: Array
@@ -724,10 +731,6 @@ class NCBFFilter:
         if blocks is not None and v is not None:
             pred = blocks.predicted_hdot(v) if blocks.predicted_hdot is not None else np.zeros(0)
             period = blocks.period_bound(v) if blocks.period_bound is not None else np.zeros(0)
-            if status == "recovering":  # the recovered pairs' exact bound (convexity, see _recover)
-                period = period.copy()
-                for q, bound in self._recovered.items():
-                    period[q] = bound
             rows = int(blocks.C.shape[0])
         else:
             pred, period, rows = np.zeros(0), np.zeros(0), 0

@@ -28,8 +28,8 @@ from numpy.typing import NDArray
 from pettingzoo.utils.wrappers import BaseParallelWrapper
 
 from convex_nav.geometry import DiscIntersection, Shape
-from shields.deadlock import DeadlockConfig, DeadlockResolver
-from shields.ncbf import NCBFFilter, ShieldConfig, ShieldReport, correction
+from shields.deadlock import DeadlockConfig, DeadlockResolver, resolved_certify
+from shields.ncbf import NCBFFilter, ShieldConfig, ShieldReport
 
 Array = NDArray[np.float64]
 
@@ -238,15 +238,10 @@ class NCBFShield(_ShieldBase):
             Us, rep = filt._certify(raw._poses, U)  # the env's own poses and validated actions: checked already
         else:
             last = self.last_report
-            U1 = U[None]
-            U2, W = res.adjust(raw._poses[None], U1, [None if last is None else (last.pairs, last.pair_distance,
-                                                                                 last.pair_direction)],
-                               raw.goals[None], raw.at_goal[None])
-            Us, rep = filt._certify(raw._poses, U2[0], W[0])
-            res.observe(U2, Us[None])
-            if U2 is not U1:  # the report's correction is against what the filter was asked; the infos' against U
-                corr, moved = correction(U, Us)
-                rep = dataclasses.replace(rep, correction=corr, intervened=moved)
+            contacts = [None if last is None else (last.pairs, last.pair_distance, last.pair_direction)]
+            X = raw._poses
+            Us, rep = resolved_certify(res, lambda A, W: filt._certify(X, A[0], W[0]), X[None], U[None], contacts,
+                                       raw.goals[None], raw.at_goal[None], batched=False)
         self.last_report = rep
         self._last = (U, Us, rep)
         return raw.inputs_to_actions(Us)

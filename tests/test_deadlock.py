@@ -12,7 +12,7 @@ from agents.navigation import Navigator
 from agents.nominal import Proportional
 from agents.policy import ScriptedPolicy
 from convex_nav.dynamics import Integrator, Unicycle
-from convex_nav.geometry import ConvexPolygon, Ellipse
+from convex_nav.geometry import ConvexPolygon
 from shields import NCBFFilter, NCBFShield, ShieldConfig
 from shields.deadlock import DeadlockConfig, DeadlockResolver
 from train.evaluate import run_episode
@@ -192,7 +192,9 @@ def test_vector_env_with_deadlock_resolution_is_the_parallel_env_bit_for_bit():
     venv = convex_nav.vector_env("circle_swap", num_envs=B, shield="ncbf", **opts)
     obs_v, _ = venv.reset(seed=10)
     envs = [NCBFShield(convex_nav.parallel_env("circle_swap", **opts)) for _ in range(B)]
-    obs = [e.reset(seed=10 + w)[0] for w, e in enumerate(envs)]
+    for w, e in enumerate(envs):
+        o, _ = e.reset(seed=10 + w)
+        np.testing.assert_array_equal(np.stack([o[a] for a in e.possible_agents]), obs_v[w])
     ctrl = Proportional()
     detours = 0
     for _ in range(80):

@@ -1,6 +1,6 @@
-"""Overlapped starts separate for every model pair the shield accepts, never deeper than at the start: the
-filter's recovery stage drives a stalled unicycle straight (the signed distance is convex along a
-translation), where the relaxed QP alone would hold it forever."""
+"""Overlapped starts separate for every model pair the shield accepts, never deeper than at the start
+(audited independently over every period): the filter's recovery stage drives a stalled unicycle straight
+within the relaxed QP's own rows, where the relaxed QP's answer alone would hold it forever."""
 
 from __future__ import annotations
 
@@ -10,7 +10,12 @@ import pytest
 from convex_nav.distance import min_distance
 from convex_nav.dynamics import Integrator, Unicycle, wrap_angle
 from convex_nav.geometry import ConvexPolygon, DiscIntersection, Ellipse, Superellipse
+from convex_nav.period import world_period_bound
 from shields import NCBFFilter, ShieldConfig
+
+
+AUDIT_TOL = 1e-4
+"""The audit's tolerance (m): certified never deeper than the sample by more than this over the period."""
 
 
 def _signed(A, B, X):
@@ -32,18 +37,19 @@ def _push_in(dyn, X):
     return U
 
 
-def _run(A, B, dyn, X, steps=300, recovery=True):
+def _run(A, B, dyn, X, steps=300, recovery=True, audit=True):
     filt = NCBFFilter([A, B], dyn, config=ShieldConfig(margin=0.1, dt=0.1))
     if not recovery:
         filt.RECOVERY_SPEEDS = ()
     s0 = _signed(A, B, X)
     deepest, separated, statuses = s0, None, set()
     for t in range(steps):
+        s_now = _signed(A, B, X)
         us, rep = filt.certify(X, _push_in(dyn, X)[:, : filt.m_max])
         statuses.add(rep.status)
-        if rep.status == "recovering":
-            # the report's certified bound of the recovered pair is its signed distance now (exact, by convexity)
-            assert rep.period_bound.min() >= _signed(A, B, X) - 1e-12
+        if audit and s_now < 0.0:  # an independent certificate over the whole period: never deeper than now
+            b = world_period_bound([A, B], dyn, X, us, 0.1, threshold=s_now - AUDIT_TOL)
+            assert b.lower.min() > s_now - AUDIT_TOL, (rep.status, s_now, b.lower)
         X = np.stack([d.step_batch(X[i: i + 1], us[i: i + 1, : d.input_dim], 0.1)[0] for i, d in enumerate(dyn)])
         s = _signed(A, B, X)
         deepest = min(deepest, s)
@@ -57,7 +63,7 @@ def test_the_reported_unicycle_pair_separates():
     B = Ellipse(0.6405971351832044, 0.4120394848891977)
     X = np.array([[0.0, 0.0, -1.9289368510810219], [0.6911844001595027, 0.10553137054331074, -1.8673368006799804]])
     s0, deepest, separated, statuses = _run(A, B, [Unicycle(), Unicycle()], X.copy(), steps=150, recovery=False)
-    assert separated is None and statuses == {"relaxed"}  # the relaxed QP alone: held forever
+    assert separated is None and statuses == {"relaxed"}  # the relaxed QP alone: held forever (audit: 150 periods)
     s0, deepest, separated, statuses = _run(A, B, [Unicycle(), Unicycle()], X.copy(), steps=150)
     assert separated is not None and separated < 40 and "recovering" in statuses
     assert deepest >= s0 - 1e-9
@@ -103,6 +109,27 @@ def test_overlapped_starts_separate_never_deeper(side_by_side, count, seed):
         assert separated is not None, (A, B, dyn, X)
         assert deepest >= s0 - 1e-9, (A, B, dyn, X)
         if side_by_side:
-            stuck_without += _run(A, B, dyn, X.copy(), steps=120, recovery=False)[2] is None
+            stuck_without += _run(A, B, dyn, X.copy(), steps=120, recovery=False, audit=False)[2] is None
     if side_by_side:
         assert stuck_without >= count // 5  # the cases are hard: the relaxed QP alone holds many of them
+
+
+def test_recovery_never_drives_through_a_deeper_overlap():
+    """A small unicycle inside a large disc pinned against a wall: driving straight through the big disc's
+    centre would end less deep than it starts but pass deeper mid-period; the rows forbid it, and the
+    period, audited independently, never gets deeper."""
+    A = DiscIntersection(np.zeros((1, 2)), np.array([0.3]))
+    B = DiscIntersection(np.zeros((1, 2)), np.array([2.0]))
+    wall = ConvexPolygon.rectangle(0.4, 10.0)
+    dyn = [Unicycle(v_min=0.0), Integrator()]
+    for offset in (0.09, 0.10):
+        X = np.array([[0.0, 0.0, 0.0], [offset, 0.0, 0.0]])
+        filt = NCBFFilter([A, B], dyn, [wall], [[2.42, 0.0, 0.0]], ShieldConfig(margin=0.1, dt=0.1, alpha=5.0))
+        for _ in range(5):
+            s_now = _signed(A, B, X)
+            us, rep = filt.certify(X, np.zeros((2, 3)))
+            b = world_period_bound([A, B], dyn, X, us, 0.1, [wall], [[2.42, 0.0, 0.0]], pairs=[[0, 1]],
+                                   threshold=s_now - 1e-4)
+            assert b.lower.min() > s_now - 1e-4, (offset, rep.status, us)
+            assert rep.status != "recovering" or np.any(us)  # never a recovery that stands still
+            X = np.stack([d.step_batch(X[i: i + 1], us[i: i + 1, : d.input_dim], 0.1)[0] for i, d in enumerate(dyn)])

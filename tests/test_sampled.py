@@ -649,6 +649,24 @@ def test_world_period_bound_stops_at_its_work_limit():
         world_period_bound([A], [Integrator()], X, np.zeros((1, 3)), 0.1, [B], np.zeros((1, 3)), max_intervals=0)
 
 
+
+def test_world_period_bound_of_an_overlapped_pair_refines_only_to_its_threshold():
+    """An overlapped pair is certified above a threshold below its depth without bisecting to the work
+    limit (rel = 0 asks no tightness), and the bound is below every dense exact sample."""
+    A, B = Ellipse(1.0, 0.5), DiscIntersection(np.zeros((1, 2)), np.array([0.6]))
+    X = np.array([[0.0, 0.0, 0.3], [0.5, 0.2, 0.0]])
+    U = np.array([[1.0, 0.5, 0.0], [-0.5, 0.0, 0.2]])
+    dyn = [Unicycle(), Integrator()]
+    s0 = -DistanceBatch([A, B]).compute(X, np.array([[0, 1]])).penetration[0]
+    b = world_period_bound([A, B], dyn, X, U, 0.1, threshold=s0 - 0.5)
+    assert s0 - 0.5 < b.lower[0] <= b.sampled_min[0] < 0.0
+    assert b.evaluations <= 64
+    ts = np.linspace(0.0, 0.1, 201)
+    dense = [DistanceBatch([A, B]).compute(np.stack([d.step_batch(X[i: i + 1], U[i: i + 1, : d.input_dim], t)[0]
+                                                    for i, d in enumerate(dyn)]), np.array([[0, 1]]))
+             for t in ts]
+    assert min(-r.penetration[0] if r.intersecting[0] else r.distance[0] for r in dense) >= b.lower[0]
+
 def _sat(A, xa, B, xb):
     """Exact signed distance of two polygons by separating axes (independent of the distance core)."""
     from benchmarks._reference import world_vertices

@@ -375,7 +375,7 @@ class BenchMARLPolicy:
         return {a: actions[i] for i, a in enumerate(agents)}
 
     def reset(self, seed: int | None = None) -> None:
-        pass  # deterministic and stateless
+        pass  # deterministic; the guidance cache (if any) keys itself on the episode's obstacles and goals
 
     def __repr__(self) -> str:
         return f"BenchMARLPolicy({self.path}, {self.meta.get('algorithm')})"

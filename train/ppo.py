@@ -37,7 +37,9 @@ advantage of Ray, Achiam and Amodei's PPO-Lagrangian, normalised as theirs; stab
 value head, so the critic learns the shaped return instead of separate reward and cost values) and
 minimised in ``lambda`` by projected dual ascent after every rollout, ``lambda <- max(0, lambda +
 lagrangian_lr (mean cost of the episodes finished in the rollout - d))``. ``lambda`` and the unread episode
-costs are part of the checkpoints (``--resume`` is exact).
+costs are part of the checkpoints (``--resume`` is exact). ``--shield`` is not switched off for you (with a
+shield the cost is almost always 0 and ``lambda`` stays at its start); SB3's ``rollout/ep_rew_mean`` is then
+the shaped return, and ``lagrangian/episode_cost`` and ``lagrangian/lambda`` are logged per rollout.
 
 **Guided observations** (``--guidance``): every observation gets the three features of
 :class:`agents.navigation.Guidance` -- the direction to the heading point of the agent's shortest path
@@ -124,10 +126,11 @@ class PPOConfig:
     heading point of the shortest path around the obstacles, in the body frame, and the remaining path
     length); the saved policy says so and train.evaluate rebuilds it (batched VecEnv only)."""
     cost_limit: float | None = None
-    """PPO-Lagrangian (the safe-RL baseline without a shield: pass --shield none): with a number d, maximise
-    the return subject to the expected cost per agent and episode (infos["cost"], steps in contact) <= d. The
-    reward becomes (r - lambda c) / (1 + lambda) and after every rollout lambda <- max(0, lambda +
-    lagrangian_lr (mean episode cost - d)) (batched VecEnv only; module docstring)."""
+    """PPO-Lagrangian (the safe-RL baseline without a shield: pass --shield none yourself, it is not
+    implied): with a number d, maximise the return subject to the expected cost per agent and episode
+    (infos["cost"], steps in contact) <= d. The reward becomes (r - lambda c) / (1 + lambda) and after
+    every rollout lambda <- max(0, lambda + lagrangian_lr (mean episode cost - d)) (batched VecEnv only;
+    module docstring)."""
     lagrangian_lr: float = 0.05
     """PPO-Lagrangian: the multiplier's step size per unit of constraint violation."""
     lagrangian_init: float = 0.0
