@@ -100,17 +100,13 @@ def _format(rows: list[dict[str, Any]]) -> str:
     methods = list(dict.fromkeys(r["method"] for r in rows))
     tasks = list(dict.fromkeys(r["task"] for r in rows))
     cell = {(r["task"], r["method"]): r for r in rows}
+    text = {k: f"{r['success_rate']:.2f}/{r['safety_rate']:.2f}/{r['collision_events']}" for k, r in cell.items()}
     w0 = max(len(t) for t in tasks) + 2
-    ws = [max(14, len(m) + 2) for m in methods]
+    ws = [2 + max([len(m)] + [len(text[(t, m)]) for t in tasks if (t, m) in text]) for m in methods]
     lines = ["success rate (episodes) / safety rate (agents) / collisions",
              "".ljust(w0) + "".join(m.rjust(w) for m, w in zip(methods, ws))]
     for t in tasks:
-        parts = []
-        for m, w in zip(methods, ws):
-            r = cell.get((t, m))
-            parts.append(("-" if r is None else f"{r['success_rate']:.2f}/{r['safety_rate']:.2f}/{r['collision_events']}")
-                         .rjust(w))
-        lines.append(t.ljust(w0) + "".join(parts))
+        lines.append(t.ljust(w0) + "".join(text.get((t, m), "-").rjust(w) for m, w in zip(methods, ws)))
     return "\n".join(lines)
 
 
@@ -150,6 +146,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", nargs="?", const="-", default=None, help="print JSON (or write it to a file)")
     ap.add_argument("--plot", default=None, help="write a bar chart of the success rates here")
     ap.add_argument("--trust", action="store_true", help="allow SB3 .zip policies (see train.evaluate)")
+    ap.add_argument("--torch-threads", type=int, default=1,
+                    help="torch threads for learned policies (1: a tiny MLP per step gains nothing from more)")
     a = ap.parse_args(argv)
     try:
         if a.episodes < 1:
@@ -157,8 +155,14 @@ def main(argv: list[str] | None = None) -> int:
         bad = [t for t in a.tasks if t not in TASKS] + [m for m in a.methods if m not in METHODS]
         if bad:
             raise ValueError(f"unknown task(s) / method(s) {bad}; tasks: {list(TASKS)}; methods: {list(METHODS)}")
+        if a.torch_threads < 1:
+            raise ValueError(f"torch_threads: must be >= 1, got {a.torch_threads}")
         methods = {m: METHODS[m] for m in a.methods}
         methods.update(dict(_learned(p) for p in a.policy))
+        if a.policy or a.scale is not None:
+            import torch
+
+            torch.set_num_threads(a.torch_threads)
         t0 = time.perf_counter()
         rows = []
         for task in a.tasks:

@@ -463,7 +463,7 @@ def _plots(folder: Path, runs: list[tuple[dict[str, Any], list[EpisodeRecord], E
 def run(cfg: EvalConfig) -> list[dict[str, Any]]:
     """Evaluate every combination of ``cfg``; write JSON / CSV / plots as asked; return the results."""
     cfg.check_outputs()
-    if any(p.startswith("ppo:") for p in cfg.policy):
+    if any(p.startswith(("ppo:", "benchmarl:")) for p in cfg.policy):
         import torch
 
         torch.set_num_threads(cfg.torch_threads)
