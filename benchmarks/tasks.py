@@ -155,6 +155,8 @@ def main(argv: list[str] | None = None) -> int:
         bad = [t for t in a.tasks if t not in TASKS] + [m for m in a.methods if m not in METHODS]
         if bad:
             raise ValueError(f"unknown task(s) / method(s) {bad}; tasks: {list(TASKS)}; methods: {list(METHODS)}")
+        if not (a.tasks and (a.methods or a.policy)) and a.scale is None:
+            raise ValueError("nothing to run: give --tasks with --methods or --policy, or --scale")
         if a.torch_threads < 1:
             raise ValueError(f"torch_threads: must be >= 1, got {a.torch_threads}")
         methods = {m: METHODS[m] for m in a.methods}
@@ -185,7 +187,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     print(_format(rows + scale))
     if a.plot:
-        _plot(rows, a.plot)
+        _plot(rows + scale, a.plot)
         print(f"wrote {a.plot}")
     if a.json == "-":
         print(json.dumps(doc, indent=1))

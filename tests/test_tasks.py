@@ -38,7 +38,9 @@ def test_reduced_run_matches_train_evaluate(tmp_path):
 
 
 @pytest.mark.parametrize("argv, match", [(["--tasks", "nope"], "unknown task"), (["--methods", "x/y"], "unknown"),
-                                         (["--episodes", "0"], "episodes"), (["--policy", "ppo:/x"], "NAME=")])
+                                         (["--episodes", "0"], "episodes"), (["--policy", "ppo:/x"], "NAME="),
+                                         (["--tasks", "--methods"], "nothing to run"),
+                                         (["--torch-threads", "0"], "torch_threads")])
 def test_bad_arguments_fail_before_any_work(argv, match, capsys):
     assert tasks.main(argv) == 2
     assert match in capsys.readouterr().err
