@@ -36,12 +36,12 @@ def main(argv: list[str] | None = None) -> int:
         r = simulate(sc, 0, shield, Proportional(), steps=a.steps, config=cfg, timings=True)
         runs[shield] = r
         rows.append((shield, r.collision_events, r.steps_in_contact, float(r.min_h.min()), int(r.reached.sum()),
-                     r.fallbacks, float(np.median(r.step_us)) if r.step_us else float("nan")))
+                     r.fallbacks, f"{float(np.median(r.step_us)):.0f}" if r.step_us else "-"))
     print(f"paper_convex (Fig. 1b), nominal P / CLF controllers, {a.steps} steps of 0.05 s")
     print(f"{'shield':8s}{'collisions':>12s}{'contact steps':>15s}{'min h':>10s}{'at goal':>9s}{'fallbacks':>11s}"
           f"{'step us':>9s}")
     for s, ev, cs, mh, rc, fb, us in rows:
-        print(f"{s:8s}{ev:12d}{cs:15d}{mh:10.4f}{rc:7d}/5{fb:11d}{us:9.0f}")
+        print(f"{s:8s}{ev:12d}{cs:15d}{mh:10.4f}{rc:7d}/5{fb:11d}{us:>9s}")  # (no filter: no step time, "-")
     shapes = [ag.shape for ag in sc.agents]
     goals = sc.sample(np.random.default_rng(0)).goals
     r = runs["ncbf"]
