@@ -48,7 +48,7 @@ from convex_nav.dynamics import Integrator, Unicycle, wrap_angle
 
 Array = NDArray[np.float64]
 
-__all__ = ["BLOCKED_COST", "ELONGATED", "GUIDANCE_FEATURES", "EnvGuidance", "Guidance", "guided_space", "unguided_space", "PASSAGE_CANDIDATES", "RING", "NavigationField", "Navigator", "half_width", "polygon_signed_distance"]
+__all__ = ["BLOCKED_COST", "ELONGATED", "GUIDANCE_FEATURES", "EnvGuidance", "Guidance", "guidance_scale", "guided_space", "unguided_space", "PASSAGE_CANDIDATES", "RING", "NavigationField", "Navigator", "half_width", "polygon_signed_distance"]
 
 BLOCKED_COST = 20.0
 """Cost per metre of cells closer to an obstacle than the robot's half-width (leaving them is cheap)."""
@@ -528,6 +528,13 @@ class EnvGuidance:
         index = {a: i for i, a in enumerate(world.agents)}
         return feats[[index[a] for a in agents]]
 
+
+def guidance_scale(entry: Any, where: str) -> float:
+    """The ``scale`` of a saved policy's ``"guidance"`` entry (``{"scale": number}``, written by the trainers
+    for guided observations), or ``ValueError`` naming ``where`` (the file) when it is unreadable."""
+    if not isinstance(entry, dict) or not isinstance(entry.get("scale"), (int, float)):
+        raise ValueError(f"policy: {where} has an unreadable 'guidance' entry")
+    return float(entry["scale"])
 
 def guided_space(space: Any) -> Any:
     """The observation ``space`` (a Box) with the :class:`Guidance` features' bounds appended."""

@@ -230,10 +230,9 @@ class SB3Policy:
             guidance = read_json(p / "policy.json", "policy").get("guidance")
             obs_space = policy.observation_space
             if guidance is not None:  # the env's observation is the policy's without the guidance features
-                from agents.navigation import unguided_space
+                from agents.navigation import guidance_scale, unguided_space
 
-                if not isinstance(guidance, dict) or not isinstance(guidance.get("scale"), (int, float)):
-                    raise ValueError(f"policy: {p / 'policy.json'} has an unreadable 'guidance' entry")
+                guidance_scale(guidance, str(p / "policy.json"))
                 obs_space = unguided_space(obs_space)
             check_spaces(obs_space, policy.action_space, env, what=f"policy {p}")
             return cls(policy, deterministic, p, guidance)

@@ -46,6 +46,7 @@ vector environment (B worlds) alike; :meth:`DeadlockResolver.reset` forgets chos
 
 from __future__ import annotations
 
+import dataclasses
 import numbers
 from collections.abc import Sequence
 from dataclasses import dataclass, fields
@@ -55,6 +56,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from convex_nav.dynamics import Integrator, Unicycle, wrap_angle
+from shields.ncbf import correction
 
 Array = NDArray[np.float64]
 
@@ -331,10 +333,6 @@ def resolved_certify(resolver: DeadlockResolver, certify: Any, poses: Array, u_n
     ``(u_safe (n, m), ShieldReport)`` out), :meth:`DeadlockResolver.observe`; the report's ``correction`` and
     ``intervened`` are made those of ``u_nominal`` (what the caller asked for), not of the adjusted input.
     Returns ``(u_safe, report)`` as ``certify`` does."""
-    import dataclasses
-
-    from shields.ncbf import correction
-
     asked, weights = resolver.adjust(poses, u_nominal, contacts, goals, at_goal)
     u_safe, rep = certify(asked, weights)
     resolver.observe(asked, u_safe if batched else u_safe[None])

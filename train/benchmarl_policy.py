@@ -306,16 +306,15 @@ class BenchMARLPolicy:
         agents are the saved ones (``ValueError`` otherwise)."""
         from agents.policy import check_spaces, space_from_json
 
-        from agents.navigation import EnvGuidance, unguided_space
+        from agents.navigation import EnvGuidance, guidance_scale, unguided_space
 
         policy = cls.read(path)
         obs_space = space_from_json(policy.meta["observation_space"])
         guidance = policy.meta.get("guidance")
         if guidance is not None:  # trained with the planner's features appended: rebuilt per episode here
-            if not isinstance(guidance, dict) or not isinstance(guidance.get("scale"), (int, float)):
-                raise ValueError(f"policy {policy.path}: unreadable 'guidance' entry")
+            scale = guidance_scale(guidance, str(policy.path))
             obs_space = unguided_space(obs_space)
-            policy.guidance = EnvGuidance(float(guidance["scale"]))
+            policy.guidance = EnvGuidance(scale)
         check_spaces(obs_space, space_from_json(policy.meta["action_space"]), env, what=f"policy {policy.path}")
         if not policy.share_params and list(env.possible_agents) != policy.agents:
             raise ValueError(f"policy {policy.path}: one network per agent for {policy.agents}, the env has "
