@@ -6,7 +6,8 @@ projects). :class:`Navigator` follows, for each robot, the shortest path to its 
 episode's static obstacles instead (:class:`NavigationField`), and shapes its body to the passages on the way:
 
 * **the field**: the free space is every grid cell whose centre is farther than the robot's half-width
-  (half of its smallest width: the robot may turn to pass) from every obstacle; one Dijkstra run from the
+  (half of its smallest width: the robot may turn to pass) plus ``clearance`` (the shield keeps at least
+  its margin from every obstacle, so a gap only the bare body fits through is closed) from every obstacle; one Dijkstra run from the
   goal over the 8-connected cells gives each cell its path length to the goal and its next cell on the
   path. Cells near obstacles cost more (``1 + soft`` at the obstacle's inflated boundary, falling off
   linearly over ``falloff`` times the robot's bounding radius), so paths keep to the middle of passages and
@@ -25,7 +26,7 @@ episode's static obstacles instead (:class:`NavigationField`), and shapes its bo
   the shield may then back them up to make room) while the heading error's cosine is below
   ``turn_in_place``; before a passage its body does not fit through at its
   current heading, a unicycle backs away until it is at least ``back_up`` beyond its bounding radius from
-  it, so that it has room to turn its body along the axis; a unicycle turning in place near an obstacle
+  it, so that it has room to turn its body along the axis, and turns its heading onto the axis meanwhile; a unicycle turning in place near an obstacle
   (closer than its bounding radius plus ``room``) drives along its heading away from it meanwhile (the
   shield certifies a turn there only with some translation away). Without obstacles the paths are straight lines.
 
@@ -36,10 +37,12 @@ heading control (``-k_theta`` times the heading error) within ``heading_near`` o
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from numba import njit
 from numpy.typing import NDArray
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
@@ -48,7 +51,7 @@ from convex_nav.dynamics import Integrator, Unicycle, wrap_angle
 
 Array = NDArray[np.float64]
 
-__all__ = ["BLOCKED_COST", "ELONGATED", "GUIDANCE_FEATURES", "EnvGuidance", "Guidance", "guidance_scale", "guided_space", "unguided_space", "PASSAGE_CANDIDATES", "RING", "NavigationField", "Navigator", "half_width", "polygon_signed_distance"]
+__all__ = ["BLOCKED_COST", "ELONGATED", "GUIDANCE_FEATURES", "EnvGuidance", "Guidance", "PlannerActions", "guidance_scale", "guided_space", "unguided_space", "PASSAGE_CANDIDATES", "RING", "NavigationField", "Navigator", "half_width", "polygon_signed_distance"]
 
 BLOCKED_COST = 20.0
 """Cost per metre of cells closer to an obstacle than the robot's half-width (leaving them is cheap)."""
@@ -103,6 +106,45 @@ def half_width(shape: Any, directions: int = 180) -> tuple[float, float]:
     return out
 
 
+@njit(cache=True)
+def _bilinear(values: Array, points: Array, m: int, origin: float, resolution: float) -> Array:  # pragma: no cover
+    """:meth:`_Grid.sample` (compiled: the planner samples its fields ~25 times per robot and step)."""
+    out = np.empty(points.shape[0])
+    top = m - 1 - 1e-9
+    for k in range(points.shape[0]):
+        ux = min(max((points[k, 0] - origin) / resolution, 0.0), top)
+        uy = min(max((points[k, 1] - origin) / resolution, 0.0), top)
+        i = int(np.floor(ux))
+        j = int(np.floor(uy))
+        fx = ux - i
+        fy = uy - j
+        out[k] = ((values[i * m + j] * (1 - fx) + values[(i + 1) * m + j] * fx) * (1 - fy)
+                  + (values[i * m + j + 1] * (1 - fx) + values[(i + 1) * m + j + 1] * fx) * fy)
+    return out
+
+
+@njit(cache=True)
+def _trace(p: Array, cell: int, length: float, steps: int, next_cell: NDArray[np.int64], points: Array,
+           reachable: NDArray[np.bool_], goal: Array) -> Array:  # pragma: no cover
+    """:meth:`NavigationField.trace` (compiled)."""
+    out = np.empty((steps + 1, 2))
+    out[0] = p
+    k = 1
+    travelled = 0.0
+    while steps > 0 and travelled < length:
+        nxt = next_cell[cell]
+        if nxt < 0:
+            break
+        travelled += np.hypot(points[nxt, 0] - out[k - 1, 0], points[nxt, 1] - out[k - 1, 1])
+        out[k] = points[nxt]
+        k += 1
+        cell = nxt
+        steps -= 1
+    if next_cell[cell] < 0 and reachable[cell] and k > 1:
+        out[k - 1] = goal  # the path ends at the goal itself
+    return out[:k]
+
+
 class _Grid:
     """Square grid of cell centres ``origin + resolution * (i, j)`` and the obstacles' clearance on it."""
 
@@ -124,9 +166,38 @@ class _Grid:
             d = disc.copy()
             d[near] = polygon_signed_distance(self.points[near], world)
             clear = np.minimum(clear, d)
+        self._graph: Any = None
         self.clearance = clear
         """Signed distance of every cell centre to the nearest obstacle (inf without obstacles; beyond
         ``EXACT_WITHIN`` of an obstacle's bounding disc a lower bound of it)."""
+
+    def graph(self) -> tuple[NDArray[np.int64], NDArray[np.int64], Array, NDArray[np.int64], NDArray[Any], NDArray[Any]]:
+        """The 8-connected graph of the cells outside every obstacle, shared by every robot's field (built
+        once): each edge once as (first cell, second cell, length), and the symmetric sparse matrix's layout
+        -- ``order``, ``indices``, ``indptr``: the matrix of both directions' weights ``concatenate([w, w])``
+        is ``csr_matrix((concatenate([w, w])[order], indices, indptr))``, with sorted indices."""
+        if self._graph is None:
+            m = self.m
+            open_ = self.clearance > 0.0
+            idx = np.arange(m * m).reshape(m, m)
+            rows, cols, steps = [], [], []
+            for di, dj in _NEIGHBOURS:
+                j0, j1 = (0, m - dj) if dj >= 0 else (-dj, m)
+                a = idx[0:m - di, j0:j1].ravel()
+                b = idx[di:m, j0 + dj:j1 + dj].ravel()
+                ok = open_[a] & open_[b]
+                rows.append(a[ok])
+                cols.append(b[ok])
+                steps.append(np.full(int(ok.sum()), self.resolution * float(np.hypot(di, dj))))
+            r, c, step = (np.concatenate(v) for v in (rows, cols, steps))
+            E = r.size
+            # where each of the 2E directed entries lands in the sorted CSR layout (no cell pair twice)
+            layout = csr_matrix((np.arange(1, 2 * E + 1, dtype=np.float64), (np.concatenate([r, c]), np.concatenate([c, r]))),
+                                shape=(m * m, m * m))
+            layout.sort_indices()
+            order = layout.data.astype(np.int64) - 1
+            self._graph = (r, c, step, order, layout.indices, layout.indptr)
+        return self._graph
 
     def index(self, p: Array) -> int:
         """The cell nearest to the point ``p`` (clamped to the grid)."""
@@ -136,14 +207,9 @@ class _Grid:
 
     def sample(self, values: Array, points: Array) -> Array:
         """Bilinear interpolation of per-cell ``values`` at ``points`` (N, 2) (clamped to the grid)."""
-        u = np.clip((points - self.origin) / self.resolution, 0.0, self.m - 1 - 1e-9)
-        i0 = np.floor(u).astype(np.int64)
-        f = u - i0
-        V = values.reshape(self.m, self.m)
-        i, j = i0[:, 0], i0[:, 1]
-        fx, fy = f[:, 0], f[:, 1]
-        return ((V[i, j] * (1 - fx) + V[i + 1, j] * fx) * (1 - fy)
-                + (V[i, j + 1] * (1 - fx) + V[i + 1, j + 1] * fx) * fy)
+        return _bilinear(np.ascontiguousarray(values, dtype=np.float64),
+                         np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 2), self.m, self.origin,
+                         self.resolution)
 
 
 class NavigationField:
@@ -157,19 +223,9 @@ class NavigationField:
         free = clear > half_width
         open_ = clear > 0.0  # outside every obstacle
         cost = np.where(free, 1.0 + soft * np.clip((half_width + falloff - clear) / falloff, 0.0, 1.0), BLOCKED_COST)
-        idx = np.arange(m * m).reshape(m, m)
-        rows, cols, weights = [], [], []
-        for di, dj in _NEIGHBOURS:
-            j0, j1 = (0, m - dj) if dj >= 0 else (-dj, m)
-            a = idx[0:m - di, j0:j1].ravel()
-            b = idx[di:m, j0 + dj:j1 + dj].ravel()
-            ok = open_[a] & open_[b]
-            step = grid.resolution * float(np.hypot(di, dj))
-            rows.append(a[ok])
-            cols.append(b[ok])
-            weights.append(step * 0.5 * (cost[a[ok]] + cost[b[ok]]))
-        r, c, w = (np.concatenate(v) for v in (rows, cols, weights))
-        graph = csr_matrix((np.concatenate([w, w]), (np.concatenate([r, c]), np.concatenate([c, r]))), shape=(m * m, m * m))
+        r, c, step, order, indices, indptr = grid.graph()
+        w = step * 0.5 * (cost[r] + cost[c])
+        graph = csr_matrix((np.concatenate([w, w])[order], indices, indptr), shape=(m * m, m * m))
         self.goal = np.asarray(goal, dtype=np.float64)
         start = grid.index(self.goal)
         if not free[start]:  # a goal beside an obstacle: from the nearest free cell
@@ -190,22 +246,9 @@ class NavigationField:
     def trace(self, p: Array, length: float) -> Array:
         """Points of the path from ``p`` for ``length`` metres (one per cell, (k, 2), at least ``p`` itself)."""
         g = self.grid
-        cell = g.index(p)
-        out = [np.asarray(p, dtype=np.float64)]
-        steps = max(1, int(np.ceil(length / g.resolution)))
-        travelled = 0.0
-        while steps > 0 and travelled < length:
-            nxt = self.next_cell[cell]
-            if nxt < 0:
-                break
-            q = g.points[nxt]
-            travelled += float(np.hypot(*(q - out[-1])))
-            out.append(q)
-            cell = int(nxt)
-            steps -= 1
-        if self.next_cell[cell] < 0 and self.reachable[cell] and len(out) > 1:
-            out[-1] = self.goal  # the path ends at the goal itself
-        return np.array(out)
+        return _trace(np.asarray(p, dtype=np.float64), g.index(p), float(length),
+                      max(1, int(np.ceil(length / g.resolution))), self.next_cell, g.points, self.reachable,
+                      self.goal)
 
     def heading_point(self, p: Array, lookahead: float) -> tuple[Array, float]:
         """(the point ``lookahead`` metres from ``p`` in the direction of steepest descent of the path length
@@ -294,7 +337,8 @@ class Navigator:
     from it along their heading while they turn."""
     clearance: float = 0.35
     """... fit: half the body's extent across the passage plus this (m; at least the shield's margin, sqrt of
-    its ``margin`` in m^2) within the passage's clearance."""
+    its ``margin`` in m^2) within the passage's clearance. The field's free space keeps this much beyond the
+    half-width from every obstacle too."""
     heading_near: float = 1.0
     """With goal headings: within this distance (m) of the goal the heading is driven to the goal heading."""
     margin: float = 5.0
@@ -337,7 +381,7 @@ class Navigator:
                                                                                      world.obstacle_poses))]
                 grid = _Grid(world.obstacles, np.asarray(world.obstacle_poses), max(reach) + self.margin,
                              self.resolution)
-                self._fields = [NavigationField(grid, world.goals[i], self._widths[i][0], self.soft,
+                self._fields = [NavigationField(grid, world.goals[i], self._widths[i][0] + self.clearance, self.soft,
                                                 self.falloff * s.bounding_radius) for i, s in enumerate(world.shapes)]
         return self._fields
 
@@ -410,7 +454,7 @@ class Navigator:
         """A unicycle before a passage that its body does not fit through at its current heading (half its
         extent across the passage plus ``clearance`` exceeds the passage's clearance) and that is too close to
         turn there (nearer than its bounding radius plus ``back_up`` along the axis): back away from the
-        passage at ``k_rho`` m/s per metre missing, turning as ``u`` says."""
+        passage at ``k_rho`` m/s per metre missing, turning its heading onto the axis at ``k_alpha`` per radian."""
         axis, centre, room = passage
         s = float((x[:2] - centre) @ axis)  # negative before the passage
         missing = radius + self.back_up + s
@@ -422,7 +466,9 @@ class Navigator:
             return u  # it fits as it is
         toward = float(np.array([c, sn]) @ axis)
         v = -np.sign(toward) * self.k_rho * missing if toward != 0.0 else 0.0
-        return np.clip(np.array([v, u[1]]), lo, hi)
+        # turn the body along the axis (forwards through the passage), not only towards the heading point
+        w = -self.k_alpha * float(wrap_angle(x[2] - np.arctan2(axis[1], axis[0])))
+        return np.clip(np.array([v, w]), lo, hi)
 
     def _integrator(self, x: Array, target: Array, remaining: float, to_goal: float,
                     passage: tuple[Array, Array] | None, width_angle: float, elongated: bool,
@@ -527,6 +573,35 @@ class EnvGuidance:
         feats = self._guidance.features(0, world.poses)
         index = {a: i for i, a in enumerate(world.agents)}
         return feats[[index[a] for a in agents]]
+
+
+class PlannerActions:
+    """The :class:`Navigator`'s joint actions (normalised, as the env takes them) for each of ``num_worlds``
+    worlds: the base of a *residual* policy (``train.ppo --residual``), whose own output is added to them.
+
+    ``reset_world(w, world)`` starts world ``w``'s episode (a :class:`convex_nav.env.World`: its goals,
+    obstacles and shapes); ``actions(w, poses, env)`` gives the ``(n, M)`` actions at ``poses`` (n, 3), with
+    ``env`` (any env of this package) mapping the planner's physical inputs to actions. One Navigator of
+    default settings per world, the ``nominal`` controller of ``train.evaluate``, so a residual policy whose
+    output is zero acts exactly as the scripted planner."""
+
+    def __init__(self, num_worlds: int = 1):
+        if isinstance(num_worlds, bool) or not isinstance(num_worlds, int) or num_worlds < 1:
+            raise ValueError(f"num_worlds: must be an integer >= 1, got {num_worlds!r}")
+        self._navigators = [Navigator() for _ in range(num_worlds)]
+        self._worlds: list[Any] = [None] * num_worlds
+
+    def reset_world(self, w: int, world: Any) -> None:
+        self._navigators[w].reset()
+        self._worlds[w] = world
+
+    def actions(self, w: int, poses: Array, env: Any) -> Array:
+        world = self._worlds[w]
+        if world is None:
+            raise RuntimeError(f"PlannerActions: world {w} has no episode (call reset_world first)")
+        U = self._navigators[w](dataclasses.replace(world, poses=np.asarray(poses, dtype=np.float64)))
+        raw = env.unwrapped
+        return np.asarray(raw.inputs_to_actions(U[:, : raw.action_dim]), dtype=np.float64)
 
 
 def guidance_scale(entry: Any, where: str) -> float:

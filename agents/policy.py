@@ -204,13 +204,17 @@ class SB3Policy:
     """A stable-baselines3 policy (or model) acting for every agent with shared parameters (deterministic)."""
 
     def __init__(self, model: Any, deterministic: bool = True, path: str | Path | None = None,
-                 guidance: dict[str, Any] | None = None):
+                 guidance: dict[str, Any] | None = None, residual: bool = False):
         self.model = model
         self.deterministic = deterministic
         self.path = None if path is None else Path(path)
         self.guidance_spec = guidance
         """``{"scale": ...}`` when the policy was trained with guided observations (train.ppo --guidance)."""
         self._guidance: Any = None
+        self.residual = bool(residual)
+        """The policy's actions are added to the scripted planner's (train.ppo --residual)."""
+        self._planner: Any = None
+        self._planner_key: Any = None
 
     @classmethod
     def load(cls, path: str | Path, env: Any, algo: str = "PPO", deterministic: bool = True,
@@ -235,7 +239,11 @@ class SB3Policy:
                 guidance_scale(guidance, str(p / "policy.json"))
                 obs_space = unguided_space(obs_space)
             check_spaces(obs_space, policy.action_space, env, what=f"policy {p}")
-            return cls(policy, deterministic, p, guidance)
+            residual = read_json(p / "policy.json", "policy").get("residual")
+            if residual is not None and residual != {"planner": "Navigator"}:
+                raise ValueError(f"policy: {p / 'policy.json'} has an unknown 'residual' entry {residual!r} "
+                                 "(expected {'planner': 'Navigator'})")
+            return cls(policy, deterministic, p, guidance, residual is not None)
         if p.is_dir():
             p = p / "model.zip"
         if not p.exists() and p.suffix != ".zip" and p.with_suffix(".zip").exists():
@@ -260,7 +268,7 @@ class SB3Policy:
         return cls(model, deterministic, p)
 
     def reset(self, seed: int | None = None) -> None:
-        pass
+        self._planner_key = None
 
     def act(self, observations: Obs, env: Any) -> dict[str, NDArray[np.float32]]:
         agents = list(observations)
@@ -270,8 +278,26 @@ class SB3Policy:
         if self.guidance_spec is not None:
             obs = np.concatenate([obs, self._guidance_features(env, agents)], axis=1)
         actions, _ = self.model.predict(obs, deterministic=self.deterministic)
-        actions = np.asarray(actions, dtype=np.float32)
+        actions = np.asarray(actions, dtype=np.float64)
+        if self.residual:
+            actions = np.clip(np.clip(actions, -1.0, 1.0) + self._planner_actions(env, agents), -1.0, 1.0)
+        actions = actions.astype(np.float32)
         return {a: actions[i] for i, a in enumerate(agents)}
+
+    def _planner_actions(self, env: Any, agents: list[str]) -> NDArray[np.float64]:
+        """The scripted planner's actions (agents.navigation.PlannerActions) for ``agents`` now."""
+        from agents.navigation import PlannerActions
+
+        world = env.unwrapped.world
+        key = (tuple(id(o) for o in world.obstacles), world.obstacle_poses.tobytes(), world.goals.tobytes())
+        if self._planner is None:
+            self._planner = PlannerActions(1)
+        if key != self._planner_key:
+            self._planner.reset_world(0, world)
+            self._planner_key = key
+        base = self._planner.actions(0, world.poses, env)
+        index = {a: i for i, a in enumerate(world.agents)}
+        return base[[index[a] for a in agents]]
 
     def _guidance_features(self, env: Any, agents: list[str]) -> NDArray[np.float32]:
         """The guidance features (agents.navigation.Guidance) of ``agents`` now, the fields rebuilt per episode."""

@@ -110,3 +110,100 @@ def test_without_obstacles_it_is_the_straight_line_controller():
     env.reset(seed=3)
     w = env.unwrapped.world
     np.testing.assert_allclose(Navigator()(w), Proportional()(w), atol=1e-12)
+
+
+def test_gaps_narrower_than_the_shield_margin_cost_more_than_a_short_way_round():
+    """Two blocks 2 (hw + 0.2) apart: free for the half-width hw, but the shield keeps sqrt(margin) ~ 0.32 m
+    from each, so the robot cannot pass. With ``clearance`` (0.35) added to the half-width the path
+    goes round the blocks (longer than the straight line through the gap); without it, through the gap."""
+    hw = 0.3
+    block = ConvexPolygon.rectangle(1.0, 1.0)
+    gap = 2 * (hw + 0.2)
+    poses = [[0.0, 0.5 + gap / 2, 0.0], [0.0, -0.5 - gap / 2, 0.0]]
+    p, goal = np.array([-3.0, 0.0]), [3.0, 0.0]
+    through = _field([block, block], poses, goal, hw=hw)
+    inflated = _field([block, block], poses, goal, hw=hw + Navigator().clearance)
+    d_through = float(through.grid.sample(through.distance, p[None])[0])
+    d_round = float(inflated.grid.sample(inflated.distance, p[None])[0])
+    assert d_through <= 6.0 * 1.01 + 0.1  # straight through the gap
+    # round the pair of blocks (2 m + the gap tall): at least the tangents to the inflated outer corners
+    assert d_round >= 2 * np.hypot(3.0 - 0.5, 1.0 + gap / 2 + hw) + 1.0 - 0.2
+    target, _ = inflated.heading_point(p, 1.0)
+    assert abs(target[1]) > 0.3  # heads for one end, not into the gap
+
+
+def test_navigator_plans_with_the_shield_clearance_added_to_the_half_width():
+    env = convex_nav.parallel_env("random", n_agents=3, n_obstacles=3)
+    env.reset(seed=1)
+    w = env.unwrapped.world
+    nav = Navigator(clearance=0.35)
+    f = nav.fields(w)[0]
+    hw = half_width(w.shapes[0])[0]
+    blocked = f.grid.clearance <= hw + 0.35
+    inside = f.grid.clearance <= 0.0
+    # a cell within the half-width plus the clearance of an obstacle is dearer to cross than any free cell
+    ref = NavigationField(f.grid, w.goals[0], hw + 0.35, nav.soft, nav.falloff * w.shapes[0].bounding_radius)
+    np.testing.assert_array_equal(f.distance, ref.distance)
+    assert blocked.any() and (blocked & ~inside).any()
+
+
+def test_a_unicycle_backing_up_before_a_passage_turns_its_body_onto_the_axis():
+    from convex_nav.dynamics import Unicycle
+
+    nav = Navigator()
+    body = Ellipse(1.5, 0.4)
+    dyn = Unicycle()
+    lo, hi = np.asarray(dyn.u_low, float), np.asarray(dyn.u_high, float)
+    axis, centre, room = np.array([1.0, 0.0]), np.array([0.0, 0.0]), 0.8
+    for heading in (-0.3, 0.3):
+        x = np.array([-2.0, 0.2, heading])  # too close to turn, and too wide across at this heading
+        u = nav._back_up(x, np.array([1.0, 0.0]), (axis, centre, room), body.bounding_radius, body.boundary(64), lo, hi)
+        assert u[0] < 0.0  # backs away
+        assert np.sign(u[1]) == -np.sign(heading)  # and turns the long axis along the passage
+    x = np.array([-2.0, 0.0, 0.0])  # already along the axis: it fits, the input is left alone
+    u0 = np.array([1.0, 0.1])
+    np.testing.assert_array_equal(
+        nav._back_up(x, u0, (axis, centre, room), body.bounding_radius, body.boundary(64), lo, hi), u0)
+
+
+def _sample_reference(g, values, points):
+    u = np.clip((points - g.origin) / g.resolution, 0.0, g.m - 1 - 1e-9)
+    i0 = np.floor(u).astype(np.int64)
+    f = u - i0
+    V = values.reshape(g.m, g.m)
+    i, j = i0[:, 0], i0[:, 1]
+    fx, fy = f[:, 0], f[:, 1]
+    return ((V[i, j] * (1 - fx) + V[i + 1, j] * fx) * (1 - fy) + (V[i, j + 1] * (1 - fx) + V[i + 1, j + 1] * fx) * fy)
+
+
+def _trace_reference(f, p, length):
+    g = f.grid
+    cell = g.index(p)
+    out = [np.asarray(p, dtype=np.float64)]
+    steps = max(1, int(np.ceil(length / g.resolution)))
+    travelled = 0.0
+    while steps > 0 and travelled < length:
+        nxt = f.next_cell[cell]
+        if nxt < 0:
+            break
+        q = g.points[nxt]
+        travelled += float(np.hypot(*(q - out[-1])))
+        out.append(q)
+        cell = int(nxt)
+        steps -= 1
+    if f.next_cell[cell] < 0 and f.reachable[cell] and len(out) > 1:
+        out[-1] = f.goal
+    return np.array(out)
+
+
+def test_compiled_sampling_and_tracing_are_the_numpy_formulas_bit_for_bit():
+    wall = ConvexPolygon.rectangle(0.4, 8.0)
+    f = _field([wall], [[0.0, 0.0, 0.3]], [3.0, 0.5])
+    rng = np.random.default_rng(4)
+    pts = rng.uniform(-10.0, 10.0, (500, 2))  # some beyond the grid's 8 m (clamped)
+    for values in (f.distance, f.grid.clearance):
+        np.testing.assert_array_equal(f.grid.sample(values, pts), _sample_reference(f.grid, values, pts))
+    for p in pts[:100]:
+        for length in (0.05, 1.0, 3.0, 30.0):
+            np.testing.assert_array_equal(f.trace(p, length), _trace_reference(f, p, length))
+    np.testing.assert_array_equal(f.trace(np.array([3.0, 0.5]), 2.0)[-1], [3.0, 0.5])  # at the goal

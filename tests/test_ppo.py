@@ -276,3 +276,51 @@ def test_guided_observations_are_the_planner_features_and_the_policy_rebuilds_th
     np.testing.assert_array_equal(np.stack([a[k] for k in env.agents]), want)
     with pytest.raises(ValueError, match="guidance"):
         _cfg(tmp_path / "x", guidance=True, vec_env="copies")
+
+
+def test_residual_policy_adds_the_planners_actions_and_zero_output_is_the_planner(tmp_path):
+    import convex_nav
+    from agents.navigation import Navigator
+    from shields import NCBFShield
+
+    opts = {"n_agents": 3, "n_obstacles": 2, "max_cycles": 40}
+    vec = BatchedSharedPolicyVecEnv(convex_nav.vector_env("random", 2, shield="ncbf", **opts), residual=True)
+    vec.seed(7)
+    vec.reset()
+    # world 0 (seed 7) against the single shielded env driven by the Navigator itself
+    env = NCBFShield(parallel_env("random", **opts))
+    env.reset(seed=7)
+    raw, nav = env.unwrapped, Navigator()
+    zero = np.zeros((6, vec.action_space.shape[0]), np.float32)
+    moved = 0.0
+    for _ in range(25):
+        U = nav(raw.world)
+        A = raw.inputs_to_actions(U[:, : raw.action_dim])
+        before = raw.world.poses.copy()
+        env.step({a: A[i] for i, a in enumerate(raw.agents)})
+        vec.step(zero)
+        moved += float(np.abs(raw.world.poses - before).sum())
+        np.testing.assert_allclose(vec.venv.poses[0], raw.world.poses, atol=1e-9)
+    assert moved > 1.0  # the planner drove the robots
+    # a short residual run: the saved policy declares it and SB3Policy adds the planner's actions again
+    cfg = _cfg(tmp_path / "r", total=128, scenario="random", env_options=tuple(f"{k}={v}" for k, v in opts.items()),
+               shield="ncbf", n_steps=32, batch_size=32, residual=True)
+    train(cfg)
+    meta = json.loads((tmp_path / "r" / "policy.json").read_text())
+    assert meta["residual"] == {"planner": "Navigator"}
+    env2 = parallel_env("random", **opts)
+    o, _ = env2.reset(seed=5)
+    pol = SB3Policy.load(tmp_path / "r", env2)
+    assert pol.residual
+    a = pol.act(o, env2)
+    out, _ = pol.model.predict(np.stack([o[k] for k in env2.agents]), deterministic=True)
+    r2 = env2.unwrapped
+    base = r2.inputs_to_actions(Navigator()(r2.world)[:, : r2.action_dim])
+    np.testing.assert_allclose(np.stack([a[k] for k in env2.agents]), np.clip(np.clip(out, -1, 1) + base, -1, 1),
+                               atol=1e-6)
+    with pytest.raises(ValueError, match="residual"):
+        _cfg(tmp_path / "x", residual=True, vec_env="copies")
+    meta["residual"] = {"planner": "Proportional"}
+    (tmp_path / "r" / "policy.json").write_text(json.dumps(meta))
+    with pytest.raises(ValueError, match="residual"):
+        SB3Policy.load(tmp_path / "r", env2)

@@ -29,6 +29,12 @@ invocation, updates included) and ``time/rollout_agent_steps_per_s`` (collecting
   temporary folder and renamed, so an interrupted run never leaves a half-written checkpoint;
 * ``tb/`` -- TensorBoard logs (SB3's rollout/train scalars, plus ``safety/*`` and ``shield/*``).
 
+**Residual policies** (``--residual``): the policy's actions are added to those of the scripted planner
+(:class:`agents.navigation.Navigator`, through :class:`agents.navigation.PlannerActions`), clipped to the
+action box, so learning starts from the planner's behaviour (SB3 initialises the action head near zero) and
+corrects it -- residual policy learning (Silver et al. 2018; Johannink et al. 2019). The saved ``policy.json``
+says so and :class:`agents.policy.SB3Policy` adds the planner's actions in any client.
+
 **PPO-Lagrangian** (``--cost-limit d --shield none``), the safe-RL baseline shields are compared against:
 maximise the return subject to ``E[episode cost per agent] <= d`` (``infos["cost"]``: 1 on every step an
 agent is in contact, the Safety-Gymnasium convention). The Lagrangian ``E[R] - lambda (E[C] - d)`` is
@@ -125,6 +131,11 @@ class PPOConfig:
     """Append the planner's guidance to every observation (agents.navigation.Guidance: the direction to the
     heading point of the shortest path around the obstacles, in the body frame, and the remaining path
     length); the saved policy says so and train.evaluate rebuilds it (batched VecEnv only)."""
+    residual: bool = False
+    """A residual policy on the scripted planner: the policy's actions are added to those of
+    agents.navigation.Navigator (the nominal controller of train.evaluate), clipped to [-1, 1]; an untrained
+    policy (output near zero) acts as the planner. The saved policy says so and train.evaluate adds the
+    planner's actions again (batched VecEnv only)."""
     cost_limit: float | None = None
     """PPO-Lagrangian (the safe-RL baseline without a shield: pass --shield none yourself, it is not
     implied): with a number d, maximise the return subject to the expected cost per agent and episode
@@ -210,6 +221,8 @@ class PPOConfig:
             raise ValueError(f"time_budget_min: must be > 0, got {self.time_budget_min!r}")
         if self.guidance and self.vec_env != "batched":
             raise ValueError("guidance: the guided observations come from the batched VecEnv (--vec-env batched)")
+        if self.residual and self.vec_env != "batched":
+            raise ValueError("residual: the residual policy runs on the batched VecEnv (--vec-env batched)")
         if self.cost_limit is not None and self.vec_env != "batched":
             raise ValueError("cost_limit: PPO-Lagrangian runs on the batched VecEnv (--vec-env batched)")
         if self.cost_limit is not None and not (np.isfinite(self.cost_limit) and self.cost_limit >= 0):
@@ -353,6 +366,8 @@ def _save_policy(model: Any, folder: Path, cfg: PPOConfig) -> None:
     vec = model.get_env()
     if getattr(vec, "guidance", None) is not None:
         extra["guidance"] = {"scale": vec.guidance.scale}
+    if getattr(vec, "planner", None) is not None:
+        extra["residual"] = {"planner": "Navigator"}
     save_policy(folder, model.policy, _policy_kwargs_json(cfg), extra)
 
 
@@ -591,7 +606,8 @@ def _make_vec_env(cfg: PPOConfig, spec: EnvSpec) -> Any:
         from train.vector_adapter import BatchedSharedPolicyVecEnv
 
         vec = BatchedSharedPolicyVecEnv(spec.make_vector(cfg.copies), correction_penalty=cfg.correction_penalty,
-                                        off_goal_penalty=cfg.off_goal_penalty, guidance=cfg.guidance)
+                                        off_goal_penalty=cfg.off_goal_penalty, guidance=cfg.guidance,
+                                        residual=cfg.residual)
         if cfg.cost_limit is not None:
             vec.cost_weight = cfg.lagrangian_init
         return vec

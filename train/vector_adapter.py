@@ -28,6 +28,11 @@ hold the same keys after ``reset()`` and are empty for a world reset automatical
 direction to the planner's heading point in the body frame and the remaining path length, scaled by twice the
 scenario's extent), rebuilt at every world's reset.
 
+``residual=True`` makes the policy a residual on the scripted planner: the actions given to :meth:`step_async`
+are added to the :class:`agents.navigation.Navigator`'s actions for the current poses
+(:class:`agents.navigation.PlannerActions`), clipped to ``[-1, 1]``, and the sum is what the worlds (and
+their shield) get; a policy whose output is zero acts as the planner.
+
 ``correction_penalty`` and ``off_goal_penalty`` are the training-side reward terms of
 :mod:`train.vec_env` (the env's own reward is unchanged). ``cost_weight`` (lambda, settable between steps:
 PPO-Lagrangian's multiplier, see :mod:`train.ppo`) shapes the reward as ``(r - lambda c) / (1 + lambda)`` with
@@ -56,7 +61,7 @@ class BatchedSharedPolicyVecEnv(VecEnv):
     """``B`` worlds x ``n`` agents of a vector env as one SB3 VecEnv of ``B * n`` slots (module docstring)."""
 
     def __init__(self, env: Any, correction_penalty: float = 0.0, off_goal_penalty: float = 0.0,
-                 guidance: bool = False):
+                 guidance: bool = False, residual: bool = False):
         from convex_nav.vector_env import ConvexNavVectorEnv
 
         if not isinstance(env, ConvexNavVectorEnv):
@@ -80,6 +85,11 @@ class BatchedSharedPolicyVecEnv(VecEnv):
 
             self.guidance = Guidance(self.n_worlds, scale=2.0 * float(env.scenario.extent))
             obs_space = guided_space(obs_space)
+        self.planner = None
+        if residual:  # the policy's actions are added to the planner's (agents.navigation.PlannerActions)
+            from agents.navigation import PlannerActions
+
+            self.planner = PlannerActions(self.n_worlds)
         self._obs_dim = int(obs_space.shape[0])
         super().__init__(self.n_worlds * self.n_agents, obs_space, act_space)
         self._actions: np.ndarray | None = None
@@ -106,6 +116,9 @@ class BatchedSharedPolicyVecEnv(VecEnv):
         n = self.n_agents
         seeds = [self._seeds[w * n] for w in range(self.n_worlds)]
         obs, infos = self.venv.reset(seed=seeds, options=self._options[0] or None)
+        if self.planner is not None:
+            for w in range(self.n_worlds):
+                self.planner.reset_world(w, self.venv.worlds[w].world)
         if self.guidance is not None:
             for w in range(self.n_worlds):
                 self.guidance.reset_world(w, self.venv.worlds[w].world)
@@ -127,7 +140,14 @@ class BatchedSharedPolicyVecEnv(VecEnv):
         B, n = self.n_worlds, self.n_agents
         A = self._actions.reshape(B, n, -1)
         self._actions = None
+        if self.planner is not None:  # residual: the planner's actions plus the policy's, clipped to the box
+            poses = self.venv.poses
+            base = np.stack([self.planner.actions(w, poses[w], self.venv.worlds[w]) for w in range(B)])
+            A = np.clip(base + A, -1.0, 1.0)
         obs, reward, terminated, truncated, infos = self.venv.step(A)
+        if self.planner is not None:
+            for w in np.flatnonzero(terminated | truncated).tolist():
+                self.planner.reset_world(w, self.venv.worlds[w].world)
         if self.guidance is not None:
             done_w = terminated | truncated
             if done_w.any():  # the last observation with the ended episode's fields, then the new fields
@@ -192,6 +212,9 @@ class BatchedSharedPolicyVecEnv(VecEnv):
                              f"this VecEnv has {self.n_worlds} of {self.agents}")
         venv_arrays = {k[len("venv_"):]: v for k, v in arrays.items() if k.startswith("venv_")}
         obs = self.venv.load_state_dict(meta["venv"], venv_arrays)
+        if self.planner is not None:
+            for w in range(self.n_worlds):
+                self.planner.reset_world(w, self.venv.worlds[w].world)
         if self.guidance is not None:
             for w in range(self.n_worlds):
                 self.guidance.reset_world(w, self.venv.worlds[w].world)
