@@ -6,12 +6,12 @@ projects). :class:`Navigator` follows, for each robot, the shortest path to its 
 episode's static obstacles instead (:class:`NavigationField`), and shapes its body to the passages on the way:
 
 * **the field**: the free space is every grid cell whose centre is farther than the robot's half-width
-  (half of its smallest width: the robot may turn to pass) plus ``clearance`` (the shield keeps at least
-  its margin from every obstacle, so a gap only the bare body fits through is closed) from every obstacle; one Dijkstra run from the
+  (half of its smallest width: the robot may turn to pass) from every obstacle; one Dijkstra run from the
   goal over the 8-connected cells gives each cell its path length to the goal and its next cell on the
   path. Cells near obstacles cost more (``1 + soft`` at the obstacle's inflated boundary, falling off
   linearly over ``falloff`` times the robot's bounding radius), so paths keep to the middle of passages and
-  meet a doorway head on; cells closer than the half-width cost ``BLOCKED_COST`` per metre (a robot pushed
+  meet a doorway head on, and cells within ``narrow`` of the half-width cost up to ``BLOCKED_COST`` (the
+  shield keeps its margin from every obstacle, so a gap only the bare body fits through is a last resort); cells closer than the half-width cost ``BLOCKED_COST`` per metre (a robot pushed
   there by the shield is led out), cells inside obstacles are not traversable.
 * **the path**: the robot heads ``lookahead`` metres along the direction of steepest descent of the path
   length (sampled on a circle of radius ``RING``), or for the goal when it is closer than that.
@@ -216,13 +216,18 @@ class NavigationField:
     """Shortest paths to one goal around static obstacles for a robot of a given half-width (module
     docstring): ``distance`` per cell and the next cell on each cell's path (``next_cell``)."""
 
-    def __init__(self, grid: _Grid, goal: Array, half_width: float, soft: float, falloff: float):
+    def __init__(self, grid: _Grid, goal: Array, half_width: float, soft: float, falloff: float,
+                 narrow: float = 0.0):
         self.grid = grid
         m = grid.m
         clear = grid.clearance
         free = clear > half_width
         open_ = clear > 0.0  # outside every obstacle
         cost = np.where(free, 1.0 + soft * np.clip((half_width + falloff - clear) / falloff, 0.0, 1.0), BLOCKED_COST)
+        if narrow > 0.0:  # free, but within ``narrow`` of the half-width: rising linearly to BLOCKED_COST
+            band = free & (clear < half_width + narrow)
+            ramp = (half_width + narrow - clear[band]) / narrow
+            cost[band] = np.maximum(cost[band], 1.0 + soft + (BLOCKED_COST - 1.0 - soft) * ramp)
         r, c, step, order, indices, indptr = grid.graph()
         w = step * 0.5 * (cost[r] + cost[c])
         graph = csr_matrix((np.concatenate([w, w])[order], indices, indptr), shape=(m * m, m * m))
@@ -337,8 +342,12 @@ class Navigator:
     from it along their heading while they turn."""
     clearance: float = 0.35
     """... fit: half the body's extent across the passage plus this (m; at least the shield's margin, sqrt of
-    its ``margin`` in m^2) within the passage's clearance. The field's free space keeps this much beyond the
-    half-width from every obstacle too."""
+    its ``margin`` in m^2) within the passage's clearance."""
+    narrow: float = 0.5
+    """Cells closer to an obstacle than the half-width plus this (m) cost more, rising linearly from ``1 +
+    soft`` to ``BLOCKED_COST`` at the half-width: a gap that the bare body passes but that the shield's
+    margin (sqrt(0.1) ~ 0.32 m from every obstacle by default) closes is taken only when the way round is
+    much longer."""
     heading_near: float = 1.0
     """With goal headings: within this distance (m) of the goal the heading is driven to the goal heading."""
     margin: float = 5.0
@@ -350,7 +359,7 @@ class Navigator:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v <= 0:
                 raise ValueError(f"{name}: must be a finite number > 0, got {v!r}")
-        for name in ("soft", "heading_near", "back_up", "clearance", "room", "near"):
+        for name in ("soft", "heading_near", "back_up", "clearance", "room", "near", "narrow"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v < 0:
                 raise ValueError(f"{name}: must be a finite number >= 0, got {v!r}")
@@ -381,8 +390,8 @@ class Navigator:
                                                                                      world.obstacle_poses))]
                 grid = _Grid(world.obstacles, np.asarray(world.obstacle_poses), max(reach) + self.margin,
                              self.resolution)
-                self._fields = [NavigationField(grid, world.goals[i], self._widths[i][0] + self.clearance, self.soft,
-                                                self.falloff * s.bounding_radius) for i, s in enumerate(world.shapes)]
+                self._fields = [NavigationField(grid, world.goals[i], self._widths[i][0], self.soft,
+                                                self.falloff * s.bounding_radius, self.narrow) for i, s in enumerate(world.shapes)]
         return self._fields
 
     def __call__(self, world: Any) -> Array:

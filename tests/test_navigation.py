@@ -97,7 +97,8 @@ def test_navigator_gets_the_bar_through_the_door_turned_across():
 
 
 @pytest.mark.parametrize("field, value", [("k_p", 0.0), ("resolution", -1.0), ("soft", -0.5), ("turn_in_place", 2.0),
-                                          ("lookahead", float("nan")), ("back_up", -1.0), ("clearance", -0.1)])
+                                          ("lookahead", float("nan")), ("back_up", -1.0), ("clearance", -0.1),
+                                          ("narrow", -0.5)])
 def test_bad_parameters_raise_naming_them(field, value):
     with pytest.raises(ValueError, match=field):
         Navigator(**{field: value})
@@ -114,37 +115,46 @@ def test_without_obstacles_it_is_the_straight_line_controller():
 
 def test_gaps_narrower_than_the_shield_margin_cost_more_than_a_short_way_round():
     """Two blocks 2 (hw + 0.2) apart: free for the half-width hw, but the shield keeps sqrt(margin) ~ 0.32 m
-    from each, so the robot cannot pass. With ``clearance`` (0.35) added to the half-width the path
-    goes round the blocks (longer than the straight line through the gap); without it, through the gap."""
+    from each, so the robot cannot pass. With the ``narrow`` band (cells within 0.5 m of the half-width
+    cost up to BLOCKED_COST) the path goes round the blocks; without it, through the gap. An enclosed
+    gap stays the way through."""
     hw = 0.3
     block = ConvexPolygon.rectangle(1.0, 1.0)
     gap = 2 * (hw + 0.2)
     poses = [[0.0, 0.5 + gap / 2, 0.0], [0.0, -0.5 - gap / 2, 0.0]]
     p, goal = np.array([-3.0, 0.0]), [3.0, 0.0]
-    through = _field([block, block], poses, goal, hw=hw)
-    inflated = _field([block, block], poses, goal, hw=hw + Navigator().clearance)
+
+    def field(obstacles, poses, narrow):
+        grid = _Grid(obstacles, np.asarray(poses, float), 8.0, 0.1)
+        return NavigationField(grid, np.asarray(goal, float), hw, soft=0.0, falloff=1.0, narrow=narrow)
+
+    through, banded = field([block, block], poses, 0.0), field([block, block], poses, 0.5)
     d_through = float(through.grid.sample(through.distance, p[None])[0])
-    d_round = float(inflated.grid.sample(inflated.distance, p[None])[0])
+    d_round = float(banded.grid.sample(banded.distance, p[None])[0])
     assert d_through <= 6.0 * 1.01 + 0.1  # straight through the gap
     # round the pair of blocks (2 m + the gap tall): at least the tangents to the inflated outer corners
     assert d_round >= 2 * np.hypot(3.0 - 0.5, 1.0 + gap / 2 + hw) + 1.0 - 0.2
-    target, _ = inflated.heading_point(p, 1.0)
+    target, _ = banded.heading_point(p, 1.0)
     assert abs(target[1]) > 0.3  # heads for one end, not into the gap
+    # the same gap in a wall across the whole grid: no way round, the path goes through
+    wall = ConvexPolygon.rectangle(1.0, 20.0)
+    wposes = [[0.0, 10.0 + gap / 2, 0.0], [0.0, -10.0 - gap / 2, 0.0]]
+    enclosed = field([wall, wall], wposes, 0.5)
+    target, remaining = enclosed.heading_point(p, 1.0)
+    assert remaining < 1e5 and abs(target[1]) < 0.3
 
 
-def test_navigator_plans_with_the_shield_clearance_added_to_the_half_width():
+def test_navigator_fields_carry_the_narrow_band():
     env = convex_nav.parallel_env("random", n_agents=3, n_obstacles=3)
     env.reset(seed=1)
     w = env.unwrapped.world
-    nav = Navigator(clearance=0.35)
+    nav = Navigator()
     f = nav.fields(w)[0]
     hw = half_width(w.shapes[0])[0]
-    blocked = f.grid.clearance <= hw + 0.35
-    inside = f.grid.clearance <= 0.0
-    # a cell within the half-width plus the clearance of an obstacle is dearer to cross than any free cell
-    ref = NavigationField(f.grid, w.goals[0], hw + 0.35, nav.soft, nav.falloff * w.shapes[0].bounding_radius)
+    ref = NavigationField(f.grid, w.goals[0], hw, nav.soft, nav.falloff * w.shapes[0].bounding_radius, nav.narrow)
+    plain = NavigationField(f.grid, w.goals[0], hw, nav.soft, nav.falloff * w.shapes[0].bounding_radius)
     np.testing.assert_array_equal(f.distance, ref.distance)
-    assert blocked.any() and (blocked & ~inside).any()
+    assert nav.narrow == 0.5 and not np.array_equal(f.distance, plain.distance)
 
 
 def test_a_unicycle_backing_up_before_a_passage_turns_its_body_onto_the_axis():
