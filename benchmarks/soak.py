@@ -15,7 +15,10 @@ obstacles and starts -- changes at every reset, so whatever a reset builds (filt
 workspaces) is built again and again. Resident memory (``/proc/self/statm``) is sampled after a garbage
 collection at 10 evenly spaced points; reported per run: the samples, ``warm_mb`` (at the first quarter),
 ``end_mb`` and ``growth_after_warmup_mb`` (end minus warm-up) with the growth per 10,000 resets. Memory
-flat after warm-up means a growth of the order of the allocator's noise (well under 1 MB).
+flat after warm-up means a growth of the order of the allocator's noise (well under 1 MB). The
+ParallelEnv runs also report ``traced_growth_kb_per_1000_resets``: what ``tracemalloc`` sees still alive
+after 1,000 more episodes (past 300 of warm-up and 1,000 traced), which -- unlike resident memory -- a process's earlier
+frees cannot hide (:func:`traced_growth_kb`; the test suite bounds it).
 """
 
 from __future__ import annotations
@@ -29,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["rss_mb", "soak_parallel", "soak_vector", "main"]
+__all__ = ["rss_mb", "soak_parallel", "soak_vector", "traced_growth_kb", "main"]
 
 
 def rss_mb() -> float:
@@ -67,6 +70,44 @@ def soak_parallel(scenario: str, options: dict[str, Any], shield: bool, episodes
         if ep in marks:
             samples.append((ep + 1, rss_mb()))
     return _summary(samples, episodes, time.perf_counter() - t)
+
+
+def traced_growth_kb(scenario: str, options: dict[str, Any], shield: bool, warmup: int, episodes: int,
+                     episode_steps: int, seed: int = 0) -> float:
+    """Python-traced memory (``tracemalloc``: every object and numpy buffer still alive) that ``episodes``
+    episodes of the ParallelEnv add, in kB, after ``warmup`` untraced episodes and ``episodes`` traced ones. Unlike resident memory it does not
+    depend on what the process did before (freed memory the allocator keeps hides a leak from RSS)."""
+    import tracemalloc
+
+    import convex_nav
+    from shields import NCBFShield
+
+    raw = convex_nav.parallel_env(scenario, max_cycles=episode_steps, **options)
+    env = NCBFShield(raw) if shield else raw
+    rng = np.random.default_rng(seed)
+
+    def run(a: int, b: int) -> None:
+        for ep in range(a, b):
+            env.reset(seed=seed + ep)
+            while env.agents:
+                env.step({x: rng.uniform(-1.0, 1.0, env.action_space(x).shape).astype(np.float32) for x in env.agents})
+
+    run(0, warmup)
+    was_tracing = tracemalloc.is_tracing()
+    if not was_tracing:
+        tracemalloc.start()
+    try:
+        # one window traced first: the episode state alive at its end (filter, batches, arrays) replaces
+        # untraced objects and would count as growth; the growth is that of the second window
+        run(warmup, warmup + episodes)
+        gc.collect()
+        before = tracemalloc.get_traced_memory()[0]
+        run(warmup + episodes, warmup + 2 * episodes)
+        gc.collect()
+        return (tracemalloc.get_traced_memory()[0] - before) / 1024.0
+    finally:
+        if not was_tracing:
+            tracemalloc.stop()
 
 
 def soak_vector(scenario: str, options: dict[str, Any], shield: bool, steps: int, episode_steps: int,
@@ -113,6 +154,8 @@ def main(argv: list[str] | None = None) -> int:
     for shield in (True, False):
         tag = "ncbf" if shield else "none"
         out[f"parallel_{tag}"] = soak_parallel(args.scenario, options, shield, args.episodes, args.episode_steps)
+        out[f"parallel_{tag}"]["traced_growth_kb_per_1000_resets"] = round(
+            traced_growth_kb(args.scenario, options, shield, 300, 1000, args.episode_steps), 1)
         out[f"vector_{tag}"] = soak_vector(args.scenario, options, shield, args.steps, args.episode_steps)
         if not args.json:
             for kind in ("parallel", "vector"):
