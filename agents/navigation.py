@@ -601,7 +601,7 @@ class PlannerActions:
         self._worlds: list[Any] = [None] * num_worlds
 
     def reset_world(self, w: int, world: Any) -> None:
-        self._navigators[w].reset()
+        """World ``w``'s episode is ``world``'s (its Navigator rebuilds its fields when they differ)."""
         self._worlds[w] = world
 
     def actions(self, w: int, poses: Array, env: Any) -> Array:

@@ -214,7 +214,6 @@ class SB3Policy:
         self.residual = bool(residual)
         """The policy's actions are added to the scripted planner's (train.ppo --residual)."""
         self._planner: Any = None
-        self._planner_key: Any = None
 
     @classmethod
     def load(cls, path: str | Path, env: Any, algo: str = "PPO", deterministic: bool = True,
@@ -231,7 +230,8 @@ class SB3Policy:
             p = p.parent
         if p.is_dir() and (p / "policy.json").is_file():
             policy = _load_policy_files(p)
-            guidance = read_json(p / "policy.json", "policy").get("guidance")
+            meta = read_json(p / "policy.json", "policy")
+            guidance = meta.get("guidance")
             obs_space = policy.observation_space
             if guidance is not None:  # the env's observation is the policy's without the guidance features
                 from agents.navigation import guidance_scale, unguided_space
@@ -239,7 +239,7 @@ class SB3Policy:
                 guidance_scale(guidance, str(p / "policy.json"))
                 obs_space = unguided_space(obs_space)
             check_spaces(obs_space, policy.action_space, env, what=f"policy {p}")
-            residual = read_json(p / "policy.json", "policy").get("residual")
+            residual = meta.get("residual")
             if residual is not None and residual != {"planner": "Navigator"}:
                 raise ValueError(f"policy: {p / 'policy.json'} has an unknown 'residual' entry {residual!r} "
                                  "(expected {'planner': 'Navigator'})")
@@ -268,7 +268,7 @@ class SB3Policy:
         return cls(model, deterministic, p)
 
     def reset(self, seed: int | None = None) -> None:
-        self._planner_key = None
+        pass
 
     def act(self, observations: Obs, env: Any) -> dict[str, NDArray[np.float32]]:
         agents = list(observations)
@@ -289,12 +289,9 @@ class SB3Policy:
         from agents.navigation import PlannerActions
 
         world = env.unwrapped.world
-        key = (tuple(id(o) for o in world.obstacles), world.obstacle_poses.tobytes(), world.goals.tobytes())
         if self._planner is None:
             self._planner = PlannerActions(1)
-        if key != self._planner_key:
-            self._planner.reset_world(0, world)
-            self._planner_key = key
+        self._planner.reset_world(0, world)  # (the Navigator keeps its fields while the episode's are the same)
         base = self._planner.actions(0, world.poses, env)
         index = {a: i for i, a in enumerate(world.agents)}
         return base[[index[a] for a in agents]]

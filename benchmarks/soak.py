@@ -51,6 +51,14 @@ def _summary(samples: list[tuple[int, float]], resets: int, seconds: float) -> d
             "resets": resets, "seconds": round(seconds, 1)}
 
 
+def _episodes(env: Any, rng: np.random.Generator, seeds: range) -> None:
+    """One episode of random actions per seed (each runs to the env's time limit)."""
+    for seed in seeds:
+        env.reset(seed=seed)
+        while env.agents:
+            env.step({a: rng.uniform(-1.0, 1.0, env.action_space(a).shape).astype(np.float32) for a in env.agents})
+
+
 def soak_parallel(scenario: str, options: dict[str, Any], shield: bool, episodes: int, episode_steps: int,
                   seed: int = 0) -> dict[str, Any]:
     """``episodes`` episodes of at most ``episode_steps`` random steps of the ParallelEnv (shielded or not)."""
@@ -64,9 +72,7 @@ def soak_parallel(scenario: str, options: dict[str, Any], shield: bool, episodes
     samples: list[tuple[int, float]] = []
     t = time.perf_counter()
     for ep in range(episodes):
-        env.reset(seed=seed + ep)
-        while env.agents:
-            env.step({a: rng.uniform(-1.0, 1.0, env.action_space(a).shape).astype(np.float32) for a in env.agents})
+        _episodes(env, rng, range(seed + ep, seed + ep + 1))
         if ep in marks:
             samples.append((ep + 1, rss_mb()))
     return _summary(samples, episodes, time.perf_counter() - t)
@@ -87,10 +93,7 @@ def traced_growth_kb(scenario: str, options: dict[str, Any], shield: bool, warmu
     rng = np.random.default_rng(seed)
 
     def run(a: int, b: int) -> None:
-        for ep in range(a, b):
-            env.reset(seed=seed + ep)
-            while env.agents:
-                env.step({x: rng.uniform(-1.0, 1.0, env.action_space(x).shape).astype(np.float32) for x in env.agents})
+        _episodes(env, rng, range(seed + a, seed + b))
 
     run(0, warmup)
     was_tracing = tracemalloc.is_tracing()
