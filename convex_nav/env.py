@@ -86,6 +86,7 @@ from pettingzoo import ParallelEnv
 
 from convex_nav import _kernels as K
 from convex_nav._layout import MAX_R
+from convex_nav.broad_phase import grid_pairs, pair_index
 from convex_nav.dynamics import Dynamics, wrap_angle
 from convex_nav.dynamics._closed_form import step_row
 from convex_nav.geometry import ConvexPolygon, Shape
@@ -490,9 +491,6 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
         radii_all = np.concatenate([self._radii, [o.bounding_radius for o in layout.obstacles]])
         self._radii_all = radii_all
         self._rsum = radii_all[pi] + radii_all[pj]
-        self._D = np.full((n, N), np.inf)
-        self._DX = np.zeros((n, N))
-        self._DY = np.zeros((n, N))
         self._dist = np.zeros(pi.size)
         self._dir = np.zeros((pi.size, 2))
         self._warm = np.zeros((pi.size, 2))  # previous exact direction per pair (zeros: none yet)
@@ -545,7 +543,7 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
         cost = np.empty(n)
         at_goal = np.empty(n, dtype=bool)
         any_event = _outcome_kernel(
-            self._pi, self._pj, n, self._intersecting, self._contact_prev, self._collisions,
+            self._pi, self._pj, n, self._near, self._intersecting, self._contact_prev, self._collisions,
             new, self._goals, self._goal_headings_or_nan, self._goal_dist, self._reached, a,
             cfg.goal_tolerance, cfg.heading_tolerance, cfg.progress_weight, cfg.goal_bonus,
             cfg.collision_penalty, cfg.effort_weight, reward, cost, at_goal,
@@ -646,25 +644,25 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
 
     # --- geometry, observations -------------------------------------------------------------------
     def _geometry(self) -> None:
-        """All pair distances of this step: broad phase by bounding discs, then ONE batched call of
-        the distance core for the pairs within ``obs_range``; far pairs keep the lower bound
-        ``|p_i - p_j| - r_i - r_j`` (> obs_range) and the centre-line direction."""
+        """The pair distances of this step: a grid broad phase (:func:`grid_pairs`) and the pairs' bounds,
+        then ONE batched call of the distance core for the pairs within ``obs_range`` (listed in ``_near``);
+        the other pairs' entries are not read this step."""
         self._intersecting = np.zeros(self._pi.size, dtype=bool)
         _world_geometry(self._all_poses, self._n, self.config.obs_range, self._geometry_layout(),
-                        (self._dist, self._dir, self._near, self._warm, self._intersecting, self._D, self._DX, self._DY))
+                        (self._dist, self._dir, self._near, self._warm, self._intersecting))
 
     def _geometry_layout(self) -> tuple[Any, ...]:
         """What :func:`_world_geometry` reads of this episode's layout (fixed between resets)."""
         b = self._batch
-        return (self._pairs, self._pi, self._pj, self._rsum, self._radii, self._obs_vertices, self._obs_nv,
-                b.kinds, b.counts, b.rows)
+        return (self._pairs, self._pi, self._pj, self._rsum, self._radii, self._radii_all, self._obs_vertices,
+                self._obs_nv, b.kinds, b.counts, b.rows)
 
     def _observe(self) -> NDArray[np.float32]:
         obs = np.empty((self._n, self._obs_dim), dtype=np.float32)
         c = self.config
         _observe_kernel(
             self._all_poses, self._n, self._goals, 1.0 / self._goal_scale, self._at_goal, self._last_action,
-            self._D, self._DX, self._DY, self._radii_all, self._ka, self._ko, self._k_agents,
+            self._pi, self._pj, self._near, self._dist, self._dir, self._radii_all, self._ka, self._ko, self._k_agents,
             c.obs_range, 1.0 / self._rel_scale, 1.0 / c.size_scale, obs,
         )
         return obs
@@ -781,67 +779,86 @@ def parallel_env(scenario: str | Scenario = "paper_convex", render_mode: str | N
 
 
 @njit(cache=True)
-def _broad_phase(P, pi, pj, n, rsum, radii, obs_vertices, obs_nv, obs_range, dist, direction, near):  # type: ignore[no-untyped-def]
-    """A lower bound of the distance and a direction for every candidate pair; indices of pairs
-    within ``obs_range`` written to ``near``; returns their count.
+def _pair_bound(P, i, j, n, rsum_q, radii, obs_vertices, obs_nv):  # type: ignore[no-untyped-def]
+    """The broad phase's lower bound of pair (i, j)'s distance, the length of the vector it is measured along
+    and that vector: agent pairs ``|p_i - p_j| - r_i - r_j`` along the centre line; agent-obstacle pairs
+    (obstacles are static polygons, ``obs_vertices`` in the world frame) the distance from the agent's centre
+    to the polygon minus ``r_i``, toward the nearest point -- much tighter than a bounding disc for a long
+    wall."""
+    if j < n:
+        dx = P[j, 0] - P[i, 0]
+        dy = P[j, 1] - P[i, 1]
+        cd = np.sqrt(dx * dx + dy * dy)
+        return cd - rsum_q, cd, dx, dy
+    o = j - n
+    px, py = P[i, 0], P[i, 1]
+    best, bx, by = np.inf, 0.0, 0.0
+    inside = True
+    m = obs_nv[o]
+    for v in range(m):
+        ax, ay = obs_vertices[o, v, 0], obs_vertices[o, v, 1]
+        w = v + 1 if v + 1 < m else 0
+        ex, ey = obs_vertices[o, w, 0] - ax, obs_vertices[o, w, 1] - ay
+        if ex * (py - ay) - ey * (px - ax) < 0.0:  # right of a ccw edge: outside
+            inside = False
+        t = ((px - ax) * ex + (py - ay) * ey) / (ex * ex + ey * ey)
+        t = 0.0 if t < 0.0 else (min(t, 1.0))
+        cx, cy = ax + t * ex - px, ay + t * ey - py
+        dd = cx * cx + cy * cy
+        if dd < best:
+            best, bx, by = dd, cx, cy
+    cd = np.sqrt(best)
+    return (0.0 if inside else cd) - radii[i], cd, bx, by
 
-    Agent pairs: ``|p_i - p_j| - r_i - r_j`` along the centre line. Agent-obstacle pairs (obstacles
-    are static polygons, ``obs_vertices`` in the world frame): the distance from the agent's centre
-    to the polygon minus ``r_i``, toward the nearest point -- much tighter than a bounding disc for a
-    long wall.
-    """
+
+@njit(cache=True)
+def _broad_phase(P, n, rsum, radii, radii_all, obs_vertices, obs_nv, obs_range, dist, direction, near):  # type: ignore[no-untyped-def]
+    """The pairs that may be within ``obs_range``: :func:`grid_pairs` proposes, :func:`_pair_bound` decides
+    (``bound <= obs_range``); their indices go to ``near`` in ascending order (``-1`` after the last when
+    there is room), their bound and its direction to ``dist`` / ``direction``. Other pairs' entries are
+    left as they were (nothing reads them). Returns the count."""
+    N = P.shape[0]
+    m = N - n
+    c, cand = grid_pairs(P, n, radii_all, obs_range)
     k = 0
-    for q in range(pi.size):
-        i, j = pi[q], pj[q]
-        if j < n:
-            dx = P[j, 0] - P[i, 0]
-            dy = P[j, 1] - P[i, 1]
-            cd = np.sqrt(dx * dx + dy * dy)
-            d = cd - rsum[q]
-        else:
-            o = j - n
-            px, py = P[i, 0], P[i, 1]
-            best, bx, by = np.inf, 0.0, 0.0
-            inside = True
-            m = obs_nv[o]
-            for v in range(m):
-                ax, ay = obs_vertices[o, v, 0], obs_vertices[o, v, 1]
-                w = v + 1 if v + 1 < m else 0
-                ex, ey = obs_vertices[o, w, 0] - ax, obs_vertices[o, w, 1] - ay
-                if ex * (py - ay) - ey * (px - ax) < 0.0:  # right of a ccw edge: outside
-                    inside = False
-                t = ((px - ax) * ex + (py - ay) * ey) / (ex * ex + ey * ey)
-                t = 0.0 if t < 0.0 else (min(t, 1.0))
-                cx, cy = ax + t * ex - px, ay + t * ey - py
-                dd = cx * cx + cy * cy
-                if dd < best:
-                    best, bx, by = dd, cx, cy
-            cd = np.sqrt(best)
-            dx, dy = bx, by
-            d = (0.0 if inside else cd) - radii[i]
-        if cd > 1e-12:
-            direction[q, 0] = dx / cd
-            direction[q, 1] = dy / cd
-        else:
-            direction[q, 0] = 1.0
-            direction[q, 1] = 0.0
-        dist[q] = max(0.0, d)
+    for t in range(c):
+        i, j = cand[t, 0], cand[t, 1]
+        q = pair_index(i, j, n, m)
+        d, cd, dx, dy = _pair_bound(P, i, j, n, rsum[q], radii, obs_vertices, obs_nv)
         if d <= obs_range:
+            if cd > 1e-12:
+                direction[q, 0] = dx / cd
+                direction[q, 1] = dy / cd
+            else:
+                direction[q, 0] = 1.0
+                direction[q, 1] = 0.0
+            dist[q] = max(0.0, d)
             near[k] = q
             k += 1
+    near[:k] = np.sort(near[:k])
+    if k < near.size:
+        near[k] = -1
     return k
+
+
+@njit(cache=True)
+def near_count(near):  # type: ignore[no-untyped-def]
+    """The number of pairs a :func:`_broad_phase` wrote into ``near`` (up to its ``-1``)."""
+    for t in range(near.size):
+        if near[t] < 0:
+            return t
+    return near.size
 
 
 @entry
 def _world_geometry(P, n, obs_range, layout, state):  # type: ignore[no-untyped-def]
-    """Every pair distance of one world at poses ``P`` (agents, then obstacles): the broad phase, ONE
-    batched call of the distance core for the pairs within ``obs_range``, the exact results scattered
-    back (far pairs keep the broad phase's bound and direction), and the (n, N) matrices of the
-    observation. ``layout`` and ``state`` are the tuples of :meth:`ConvexNavEnv._geometry`; ``state`` is
-    written in place (``intersecting`` must come in all False)."""
-    pairs, pi, pj, rsum, radii, obs_vertices, obs_nv, kinds, counts, rows = layout
-    dist, direction, near, warm, intersecting, D, DX, DY = state
-    k = _broad_phase(P, pi, pj, n, rsum, radii, obs_vertices, obs_nv, obs_range, dist, direction, near)
+    """The distances of one world at poses ``P`` (agents, then obstacles): the broad phase, ONE batched call
+    of the distance core for the pairs within ``obs_range``, the exact results scattered into the pairs'
+    entries. ``layout`` and ``state`` are the tuples of :meth:`ConvexNavEnv._geometry`; ``state`` is written
+    in place (``intersecting`` must come in all False). Returns the number of near pairs."""
+    pairs, pi, pj, rsum, radii, radii_all, obs_vertices, obs_nv, kinds, counts, rows = layout
+    dist, direction, near, warm, intersecting = state
+    k = _broad_phase(P, n, rsum, radii, radii_all, obs_vertices, obs_nv, obs_range, dist, direction, near)
     if k:
         nr = near[:k]
         out = np.empty((k, K.NOUT))
@@ -852,7 +869,7 @@ def _world_geometry(P, n, obs_range, layout, state):  # type: ignore[no-untyped-
         K.batch_distance(kinds, counts, rows, P, pairs[nr], warm[nr], 0.0, out, la, lb, cna, cnb)
         _scatter_exact(nr, out[:, K.O_DIST], out[:, K.O_INT] > 0.5, out[:, K.O_U : K.O_U + 2], dist, direction,
                        intersecting, warm)
-    _pair_matrices(pi, pj, n, dist, direction, D, DX, DY)
+    return k
 
 
 @njit(cache=True)
@@ -867,20 +884,6 @@ def _scatter_exact(near, d_ex, int_ex, dir_ex, dist, direction, intersecting, wa
             direction[q, 1] = uy
             warm[q, 0] = ux
             warm[q, 1] = uy
-
-
-@njit(cache=True)
-def _pair_matrices(pi, pj, n, dist, direction, D, DX, DY):  # type: ignore[no-untyped-def]
-    """(n, N) views: agent i's distance to / unit direction toward body j (agents, then obstacles)."""
-    for q in range(pi.size):
-        i, j = pi[q], pj[q]
-        D[i, j] = dist[q]
-        DX[i, j] = direction[q, 0]
-        DY[i, j] = direction[q, 1]
-        if j < n:
-            D[j, i] = dist[q]
-            DX[j, i] = -direction[q, 0]
-            DY[j, i] = -direction[q, 1]
 
 
 def _stacked(actions: dict[str, Any], order: list[str], shape: tuple[int, int]) -> Array | None:
@@ -964,15 +967,37 @@ def _clip1(x):  # type: ignore[no-untyped-def]
 
 
 @entry
-def _observe_kernel(P, n, goals, goal_inv, at_goal, last_action, D, DX, DY, radii, ka, ko, k_agent_slots,
-                    obs_range, rel_inv, size_inv, obs):  # type: ignore[no-untyped-def]
-    """Write the observation rows (layout in the module docstring) into ``obs`` (n, obs_dim)."""
-    N = D.shape[1]
+def _observe_kernel(P, n, goals, goal_inv, at_goal, last_action, pi, pj, near, dist, direction, radii, ka, ko,
+                    k_agent_slots, obs_range, rel_inv, size_inv, obs):  # type: ignore[no-untyped-def]
+    """Write the observation rows (layout in the module docstring) into ``obs`` (n, obs_dim) from the step's
+    near pairs (``near`` up to its ``-1``: every pair within ``obs_range`` is among them)."""
     M = last_action.shape[1]
     S = 9
     base = 5 + M
     n_slots = (obs.shape[1] - base) // S
-    chosen = np.zeros(N, dtype=np.bool_)
+    k = near_count(near)
+    start = np.zeros(n + 1, np.int64)  # each agent's near pairs (compressed rows)
+    for t in range(k):
+        q = near[t]
+        start[pi[q] + 1] += 1
+        if pj[q] < n:
+            start[pj[q] + 1] += 1
+    for i in range(n):
+        start[i + 1] += start[i]
+    fill = start[:n].copy()
+    other = np.empty(start[n], np.int64)
+    pair = np.empty(start[n], np.int64)
+    for t in range(k):
+        q = near[t]
+        i, j = pi[q], pj[q]
+        other[fill[i]] = j
+        pair[fill[i]] = q
+        fill[i] += 1
+        if j < n:
+            other[fill[j]] = i
+            pair[fill[j]] = q
+            fill[j] += 1
+    chosen = np.zeros(start[n], dtype=np.bool_)
     for i in range(n):
         th = P[i, 2]
         c, s = np.cos(th), np.sin(th)
@@ -984,8 +1009,8 @@ def _observe_kernel(P, n, goals, goal_inv, at_goal, last_action, D, DX, DY, radi
         row[2] = _clip1((c * gx + s * gy) * goal_inv)
         row[3] = _clip1((c * gy - s * gx) * goal_inv)
         row[4] = 1.0 if at_goal[i] else 0.0
-        for k in range(M):
-            row[5 + k] = last_action[i, k]
+        for f in range(M):
+            row[5 + f] = last_action[i, f]
         for t in range(n_slots):  # empty slots
             o = base + t * S
             for f in range(S):
@@ -993,24 +1018,27 @@ def _observe_kernel(P, n, goals, goal_inv, at_goal, last_action, D, DX, DY, radi
             row[o + 6] = 1.0
         # nearest first, ties by index: agents in slots [0, ka), obstacles in [k_agent_slots, +ko)
         for group in range(2):
-            lo, hi = (0, n) if group == 0 else (n, N)
             count = ka if group == 0 else ko
             first_slot = 0 if group == 0 else k_agent_slots
-            for j in range(lo, hi):
-                chosen[j] = j == i
             for t in range(count):
-                best, bd = -1, np.inf
-                for j in range(lo, hi):
-                    if not chosen[j] and D[i, j] < bd:
-                        best, bd = j, D[i, j]
+                best, bj, bd = -1, -1, np.inf
+                for e in range(start[i], start[i + 1]):
+                    j = other[e]
+                    if chosen[e] or (j < n) != (group == 0):
+                        continue
+                    d = dist[pair[e]]
+                    if d < bd or (d == bd and j < bj):
+                        best, bj, bd = e, j, d
                 if best < 0 or bd > obs_range:
                     break
                 chosen[best] = True
+                q = pair[best]
+                sign = 1.0 if pi[q] == i else -1.0
                 o = base + (first_slot + t) * S
-                rx = P[best, 0] - P[i, 0]
-                ry = P[best, 1] - P[i, 1]
-                dth = P[best, 2] - th
-                wx, wy = DX[i, best], DY[i, best]
+                rx = P[bj, 0] - P[i, 0]
+                ry = P[bj, 1] - P[i, 1]
+                dth = P[bj, 2] - th
+                wx, wy = sign * direction[q, 0], sign * direction[q, 1]
                 row[o + 0] = _clip1((c * rx + s * ry) * rel_inv)
                 row[o + 1] = _clip1((c * ry - s * rx) * rel_inv)
                 row[o + 2] = np.cos(dth)
@@ -1018,21 +1046,23 @@ def _observe_kernel(P, n, goals, goal_inv, at_goal, last_action, D, DX, DY, radi
                 row[o + 4] = _clip1(c * wx + s * wy)
                 row[o + 5] = _clip1(c * wy - s * wx)
                 row[o + 6] = bd / obs_range
-                row[o + 7] = min(radii[best] * size_inv, 1.0)
+                row[o + 7] = min(radii[bj] * size_inv, 1.0)
                 row[o + 8] = 1.0
 
 
 @entry
-def _outcome_kernel(pi, pj, n, contact, contact_prev, collisions, poses, goals, goal_headings, goal_dist,
+def _outcome_kernel(pi, pj, n, near, contact, contact_prev, collisions, poses, goals, goal_headings, goal_dist,
                     reached, action, goal_tol, heading_tol, w_progress, goal_bonus, w_collision, w_effort,
                     reward, cost, at_goal):  # type: ignore[no-untyped-def]
     """Contacts, collision events (separated -> intersecting), goal arrival and the reward of one
-    step. Updates ``collisions``, ``goal_dist``, ``reached`` in place; returns whether any event
-    happened. A NaN goal heading means any heading will do."""
+    step (only the step's ``near`` pairs can be in contact). Updates ``collisions``, ``goal_dist``,
+    ``reached`` in place; returns whether any event happened. A NaN goal heading means any heading will
+    do."""
     for i in range(n):
         cost[i] = 0.0
     any_event = False
-    for q in range(pi.size):
+    for t in range(near_count(near)):
+        q = near[t]
         if contact[q]:
             i, j = pi[q], pj[q]
             cost[i] = 1.0

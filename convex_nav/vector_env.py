@@ -82,7 +82,6 @@ _BODY_FIELDS = (("all_poses", "_all_poses", True), ("radii_all", "_radii_all", F
 _PAIR_FIELDS = (("pairs", "_pairs", False), ("pi", "_pi", False), ("pj", "_pj", False), ("rsum", "_rsum", False),
                 ("dist", "_dist", True), ("direction", "_dir", True), ("near", "_near", True), ("warm", "_warm", True),
                 ("intersecting", "_intersecting", True), ("contact_prev", "_contact_prev", True))
-_MAT_FIELDS = (("D", "_D", True), ("DX", "_DX", True), ("DY", "_DY", True))
 
 
 class _EndToEnd:
@@ -118,7 +117,6 @@ def _parts(env: ConvexNavEnv) -> dict[str, dict[str, NDArray[Any]]]:
         "bodies": {**{k: getattr(env, a) for k, a, _ in _BODY_FIELDS}, "kinds": b.kinds, "counts": b.counts,
                    "rows": b.rows},
         "pairs": {k: getattr(env, a) for k, a, _ in _PAIR_FIELDS},
-        "mats": {k: getattr(env, a).ravel() for k, a, _ in _MAT_FIELDS},
         "obstacles": {"vertices": verts, "nv": env._obs_nv},
     }
 
@@ -309,7 +307,7 @@ class ConvexNavVectorEnv:
         any_event = np.zeros(B, dtype=np.bool_)
         obs = np.empty((B, n, self._obs_dim), dtype=np.float32)
         st = self._store
-        bo, pa, ma, ob = st["bodies"], st["pairs"], st["mats"], st["obstacles"]
+        bo, pa, ob = st["bodies"], st["pairs"], st["obstacles"]
         _step_worlds(
             new,
             (self._poses, self._goals, self._goal_headings, self._goal_dist, self._reached, self._collisions,
@@ -317,7 +315,6 @@ class ConvexNavVectorEnv:
             tuple(bo.arrays[k] for k in ("all_poses", "kinds", "counts", "rows", "radii_all")) + (bo.ptr,),
             tuple(pa.arrays[k] for k in ("pairs", "pi", "pj", "rsum", "dist", "direction", "near", "warm",
                                          "intersecting", "contact_prev")) + (pa.ptr,),
-            (ma.arrays["D"], ma.arrays["DX"], ma.arrays["DY"], ma.ptr),
             (ob.arrays["vertices"], ob.arrays["nv"], ob.ptr, self._ko),
             self._params, ref._k_agents, ref._ka, reward, cost, any_event, obs,
         )
@@ -401,7 +398,7 @@ class ConvexNavVectorEnv:
         for k, a, written in _AGENT_FIELDS:
             if written:
                 setattr(env, a, getattr(self, "_" + k)[w].copy())
-        for kind, fields in (("bodies", _BODY_FIELDS), ("pairs", _PAIR_FIELDS), ("mats", _MAT_FIELDS)):
+        for kind, fields in (("bodies", _BODY_FIELDS), ("pairs", _PAIR_FIELDS)):
             part = self._store[kind].part(w)
             for k, a, written in fields:
                 if written:
@@ -492,7 +489,7 @@ def world_bodies(poses, body_ptr, X, w):  # type: ignore[no-untyped-def]
 
 
 @entry
-def _step_worlds(new, agents, bodies, pairs, mats, obstacles, params, k_agents, ka, reward, cost, any_event,
+def _step_worlds(new, agents, bodies, pairs, obstacles, params, k_agents, ka, reward, cost, any_event,
                  obs):  # type: ignore[no-untyped-def]
     """For every world w at its integrated poses ``new[w]``: the distances (:func:`_world_geometry`), the
     outcome (contacts, collision events, goals, rewards) and the observations, exactly as
@@ -500,7 +497,6 @@ def _step_worlds(new, agents, bodies, pairs, mats, obstacles, params, k_agents, 
     poses, goals, goal_headings, goal_dist, reached, collisions, at_goal, last_action, radii = agents
     all_poses, kinds, counts, rows, radii_all, body_ptr = bodies
     pair2, pi, pj, rsum, dist, direction, near, warm, intersecting, contact_prev, pair_ptr = pairs
-    D, DX, DY, mat_ptr = mats
     obs_vertices, obs_nv, obs_ptr, ko = obstacles
     obs_range = params[0]
     B = new.shape[0]
@@ -508,32 +504,29 @@ def _step_worlds(new, agents, bodies, pairs, mats, obstacles, params, k_agents, 
     for w in range(B):
         b0 = body_ptr[w]
         b1 = body_ptr[w + 1]
-        N = b1 - b0
         P = world_bodies(all_poses, body_ptr, new, w)
         poses[w] = new[w]
         q0 = pair_ptr[w]
         q1 = pair_ptr[w + 1]
         o0 = obs_ptr[w]
         o1 = obs_ptr[w + 1]
-        m0 = mat_ptr[w]
-        m1 = mat_ptr[w + 1]
-        Dw = D[m0:m1].reshape((n, N))
-        DXw = DX[m0:m1].reshape((n, N))
-        DYw = DY[m0:m1].reshape((n, N))
         inter = intersecting[q0:q1]
         inter[:] = False
         wpi = pi[q0:q1]
         wpj = pj[q0:q1]
+        wnear = near[q0:q1]
+        wdist = dist[q0:q1]
+        wdir = direction[q0:q1]
         _world_geometry(P, n, obs_range,
-                        (pair2[q0:q1], wpi, wpj, rsum[q0:q1], radii, obs_vertices[o0:o1], obs_nv[o0:o1], kinds[b0:b1],
-                         counts[b0:b1], rows[b0:b1]),
-                        (dist[q0:q1], direction[q0:q1], near[q0:q1], warm[q0:q1], inter, Dw, DXw, DYw))
+                        (pair2[q0:q1], wpi, wpj, rsum[q0:q1], radii, radii_all[b0:b1], obs_vertices[o0:o1], obs_nv[o0:o1],
+                         kinds[b0:b1], counts[b0:b1], rows[b0:b1]),
+                        (wdist, wdir, wnear, warm[q0:q1], inter))
         prev = contact_prev[q0:q1]
-        any_event[w] = _outcome_kernel(wpi, wpj, n, inter, prev, collisions[w], new[w], goals[w], goal_headings[w],
+        any_event[w] = _outcome_kernel(wpi, wpj, n, wnear, inter, prev, collisions[w], new[w], goals[w], goal_headings[w],
                                        goal_dist[w], reached[w], last_action[w], params[1], params[2], params[3],
                                        params[4], params[5], params[6], reward[w], cost[w], at_goal[w])
         prev[:] = inter
-        _observe_kernel(P, n, goals[w], params[7], at_goal[w], last_action[w], Dw, DXw, DYw, radii_all[b0:b1], ka,
+        _observe_kernel(P, n, goals[w], params[7], at_goal[w], last_action[w], wpi, wpj, wnear, wdist, wdir, radii_all[b0:b1], ka,
                         ko[w], k_agents, obs_range, params[8], params[9], obs[w])
 
 

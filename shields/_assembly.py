@@ -7,6 +7,7 @@ from convex_nav._jit import entry, njit, use_compiled
 
 from convex_nav import _kernels as K
 from convex_nav._layout import MAX_R
+from convex_nav.broad_phase import pairs_within
 
 
 @njit(cache=True)
@@ -83,35 +84,12 @@ def envelope_rows(pairs, keep, h, nwit, grad_a, grad_b, npiece, pieces, F, G, of
     return indptr, indices, data, drift, hrow, owner
 
 
-@entry
-def pairs_within(cand, poses, radii, radius):
-    """The candidate pairs whose bounding discs are within ``radius`` of each other (broad phase)."""
-    keep = np.empty(cand.shape[0], np.bool_)
-    cnt = 0
-    for q in range(cand.shape[0]):
-        i = cand[q, 0]
-        j = cand[q, 1]
-        dx = poses[i, 0] - poses[j, 0]
-        dy = poses[i, 1] - poses[j, 1]
-        ok = np.sqrt(dx * dx + dy * dy) - radii[i] - radii[j] <= radius
-        keep[q] = ok
-        cnt += ok
-    out = np.empty((cnt, 2), np.int64)
-    r = 0
-    for q in range(cand.shape[0]):
-        if keep[q]:
-            out[r, 0] = cand[q, 0]
-            out[r, 1] = cand[q, 1]
-            r += 1
-    return out
-
-
-def pair_distances(cand, poses, radii, radius, kinds, counts, rows, warm_tab, lookahead):
+def pair_distances(poses, n, radii, radius, kinds, counts, rows, warm_tab, lookahead):
     """Broad phase (:func:`pairs_within`) and one batched distance call for the pairs in range, warm
     started from ``warm_tab``: ``pairs, out`` (see :func:`convex_nav._kernels.batch_distance`). Called from
     Python, so the distance core stays one compiled entry point (it is not compiled again into every
     kernel that uses it)."""
-    pairs = pairs_within(cand, poses, radii, radius)
+    pairs = pairs_within(poses, n, radii, radius)
     P = pairs.shape[0]
     out = np.empty((P, K.NOUT))
     la = np.empty((P, MAX_R))

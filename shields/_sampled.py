@@ -11,7 +11,8 @@ from convex_nav._jit import entry, njit, use_compiled
 
 from convex_nav import _kernels as K
 from convex_nav._layout import KIND_POLYGON, POLY_N, POLY_V, RADIUS
-from shields._assembly import _row, pairs_within
+from convex_nav.broad_phase import pairs_within
+from shields._assembly import _row
 
 MAX_FEATURES = 4
 """Polygon vertices that may become the support point within one period get a row each, up to this
@@ -432,7 +433,7 @@ def sampled_step(pairs, out, poses, radii, kinds, counts, rows, warm_tab, margin
 
 
 @entry
-def pairs_batch(cand, cand_ptr, poses, body_ptr, radii, X, radius, warm, warm_ptr):
+def pairs_batch(poses, body_ptr, radii, X, radius, warm, warm_ptr):
     """Every world's broad phase for a :class:`shields.batch.FilterBatch`: the bodies' poses end to end with
     world w's agents at ``X[w]`` (its bodies are ``body_ptr[w]:body_ptr[w + 1]``, agents first), the pairs
     within ``radius`` as global body indices (world w's are ``pair_ptr[w]:pair_ptr[w + 1]``) and their warm
@@ -448,7 +449,7 @@ def pairs_batch(cand, cand_ptr, poses, body_ptr, radii, X, radius, warm, warm_pt
         for a in range(na):
             for c in range(3):
                 P_all[b0 + a, c] = X[w, a, c]
-        pr = pairs_within(cand[cand_ptr[w]: cand_ptr[w + 1]], P_all[b0:b1], radii[b0:b1], radius)
+        pr = pairs_within(P_all[b0:b1], na, radii[b0:b1], radius)
         found.append(pr)
         pair_ptr[w + 1] = pair_ptr[w] + pr.shape[0]
     pairs = np.empty((pair_ptr[B], 2), np.int64)

@@ -114,18 +114,16 @@ class FilterBatch:
         self._pack()
 
     def _pack(self) -> None:
-        """The worlds' bodies, candidate pairs and warm-start tables end to end; each filter's ``_warm``
+        """The worlds' bodies and warm-start tables end to end; each filter's ``_warm``
         becomes a view of its part (its values kept)."""
         fs = self.filters
         sizes = np.array([f._all_poses.shape[0] for f in fs], dtype=np.int64)
         body_ptr = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
-        cand_ptr = np.concatenate([[0], np.cumsum([f._cand.shape[0] for f in fs])]).astype(np.int64)
         warm_ptr = np.concatenate([[0], np.cumsum(2 * sizes * sizes)]).astype(np.int64)
         warm = np.concatenate([f._warm.ravel() for f in fs])
         for w, f in enumerate(fs):
             f._warm = warm[warm_ptr[w]: warm_ptr[w + 1]].reshape(f._warm.shape)
         self.packed = (
-            np.ascontiguousarray(np.concatenate([f._cand for f in fs]), dtype=np.int64), cand_ptr,
             np.concatenate([f._all_poses for f in fs]), body_ptr, np.concatenate([f.radii for f in fs]),
             np.concatenate([f._batch.kinds for f in fs]), np.concatenate([f._batch.counts for f in fs]),
             np.concatenate([f._batch.rows for f in fs]),

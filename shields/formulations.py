@@ -169,7 +169,7 @@ class EnvelopeFormulation(Formulation):
         P = f._all_poses
         P[: f.n] = X
         b = f._batch
-        pairs, out = pair_distances(f._cand, P, f.radii, f.radius, b.kinds, b.counts, b.rows, f._warm, cfg.lookahead)
+        pairs, out = pair_distances(P, f.n, f.radii, f.radius, b.kinds, b.counts, b.rows, f._warm, cfg.lookahead)
         (h_min, colliding, _keep, indptr, indices, data, lo, drift,
          starts) = envelope_step(pairs, out, f._warm, float(cfg.margin), float(cfg.alpha), F, G, f.u_offsets,
                                  f.m_dims, f.n)

@@ -62,7 +62,7 @@ from numpy.typing import ArrayLike, NDArray
 from convex_nav.distance import BatchResult, DistanceBatch
 from convex_nav.dynamics._closed_form import UNICYCLE, input_rows
 from convex_nav.geometry import ConvexPolygon, Shape
-from shields._assembly import pairs_within
+from convex_nav.broad_phase import pairs_within
 from shields._sparse import RowMatrix, excess, split_components, tighten
 from shields._stacking import correction_rows, finish, stack, unstack
 from shields.formulations import FORMULATIONS, Blocks, Formulation, StepRows, make_formulation
@@ -339,11 +339,6 @@ class NCBFFilter:
         self.relaxed_count = 0
         self.steps = 0
         self._recover_sign: dict[int, float] = {}  # per agent, the direction of its last recovery drive
-        iu, ju = np.triu_indices(n, 1)
-        self._aa_pairs = np.stack([iu, ju], axis=1).astype(np.int64)
-        ia, ko = np.meshgrid(np.arange(n), np.arange(m), indexing="ij")
-        self._ao_pairs = np.stack([ia.ravel(), n + ko.ravel()], axis=1).astype(np.int64)
-        self._cand = np.ascontiguousarray(np.concatenate([self._aa_pairs, self._ao_pairs]), dtype=np.int64)
         self._F = np.zeros((n, 3))
         self._G = np.zeros((n, 3, self.m_max))
         # models whose f and g do not depend on the pose are evaluated once, here
@@ -452,7 +447,7 @@ class NCBFFilter:
         """Pairs (agent-agent, agent-obstacle) whose bounding discs are within the enforcement radius."""
         P = self._all_poses
         P[: self.n] = X
-        return pairs_within(self._cand, P, self.radii, self.radius)
+        return pairs_within(P, self.n, self.radii, self.radius)
 
     def distances(self, X: Array, pairs: NDArray[np.int64]) -> BatchResult:
         P = self._all_poses

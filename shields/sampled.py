@@ -159,7 +159,7 @@ class SampledFormulation(Formulation):
         P = f._all_poses
         P[: f.n] = X
         b = f._batch
-        pairs, out = pair_distances(f._cand, P, f.radii, f.radius, b.kinds, b.counts, b.rows, f._warm, 0.0)
+        pairs, out = pair_distances(P, f.n, f.radii, f.radius, b.kinds, b.counts, b.rows, f._warm, 0.0)
         (h_min, colliding, indptr, indices, data, lo, drift, base, owner, sdist,
          free) = sampled_step(pairs, out, P, f.radii, b.kinds, b.counts, b.rows, f._warm, float(cfg.margin),
                               self.gamma, float(cfg.dt), self.turn, self.arc, self.vmax, F, G, f.u_offsets,
@@ -210,9 +210,8 @@ class SampledFormulation(Formulation):
         cfg = f.config
         turn, arc, vmax = batch.per_body("sampled", lambda g: (g.formulation.turn, g.formulation.arc,
                                                               g.formulation.vmax))
-        cand, cand_ptr, poses, body_ptr, radii, kinds, counts, rows = batch.packed
-        P_all, pairs, pair_ptr, warm = pairs_batch(cand, cand_ptr, poses, body_ptr, radii, X, f.radius, batch.warm,
-                                                   batch.warm_ptr)
+        poses, body_ptr, radii, kinds, counts, rows = batch.packed
+        P_all, pairs, pair_ptr, warm = pairs_batch(poses, body_ptr, radii, X, f.radius, batch.warm, batch.warm_ptr)
         npairs = pairs.shape[0]
         out = np.empty((npairs, K.NOUT))
         lam = np.empty((npairs, K.MAX_R))

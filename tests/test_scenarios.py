@@ -58,11 +58,32 @@ def test_unknown_option_lists_the_valid_ones(name: str) -> None:
         ("narrow_gap", "gap", 0.5),  # narrower than the robots: infeasible
         ("narrow_gap", "gap", 3.5),  # wider than the bounding discs: no longer the point
         ("narrow_gap", "n_agents", 3),
+        ("circle_swap", "n_agents", 1025),
+        ("random", "n_agents", 1025),
+        ("random", "n_obstacles", 257),
     ],
 )
 def test_bad_option_values_name_the_option(name: str, option: str, value: object) -> None:
     with pytest.raises(ValueError, match=option):
         make_scenario(name, **{option: value})
+
+
+@pytest.mark.parametrize(("name", "options"), [("circle_swap", {"n_agents": 1024}),
+                                               ("random", {"n_agents": 1024, "n_obstacles": 128})])
+def test_scenarios_at_1024_agents_are_feasible(name: str, options: dict[str, int]) -> None:
+    """The scale of GCBF+'s evaluation: 1024 robots (random: at the constant density of its arena rule)."""
+    s = make_scenario(name, **options)
+    lay = s.sample(np.random.default_rng(0))
+    radii = np.array([a.shape.bounding_radius for a in s.agents])
+    for xy in (lay.starts[:, :2], lay.goals):
+        d = np.hypot(*(xy[:, None, :] - xy[None, :, :]).transpose(2, 0, 1))
+        np.fill_diagonal(d, np.inf)
+        assert (d > radii[:, None] + radii[None, :]).all()  # no two bounding discs overlap
+    if name == "random":
+        orad = np.array([o.bounding_radius for o in lay.obstacles])
+        d = np.hypot(*(lay.starts[:, None, :2] - lay.obstacle_poses[None, :, :2]).transpose(2, 0, 1))
+        assert (d > radii[:, None] + orad[None, :]).all()
+        assert s.arena_half_width == pytest.approx(2.5 * np.sqrt(1024 + 128))
 
 
 @pytest.mark.parametrize("name", NAMES)

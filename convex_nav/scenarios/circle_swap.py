@@ -48,7 +48,7 @@ class CircleSwap(Scenario):
     """Antipodal swap on a circle."""
 
     n_agents: int = 8
-    """Number of robots (2..64)."""
+    """Number of robots (2..1024)."""
     radius: float | None = None
     """Circle radius (m); ``None`` picks ``max(8, 0.45 n)``, wide enough for any ``n``."""
     random_rotation: bool = True
@@ -61,7 +61,7 @@ class CircleSwap(Scenario):
     name: ClassVar[str] = "circle_swap"
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "n_agents", option_count(self.n_agents, "n_agents", 2, 64))
+        object.__setattr__(self, "n_agents", option_count(self.n_agents, "n_agents", 2, 1024))
         if self.radius is not None:
             object.__setattr__(self, "radius", option_positive(self.radius, "radius"))
         for f in ("v_max", "omega_max"):

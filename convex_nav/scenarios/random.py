@@ -57,9 +57,9 @@ class RandomScenario(Scenario):
     """Random robots and obstacles in a square arena (seeded, feasible starts and goals)."""
 
     n_agents: int = 6
-    """Number of robots (1..64)."""
+    """Number of robots (1..1024)."""
     n_obstacles: int = 4
-    """Number of static polygon obstacles (0..64)."""
+    """Number of static polygon obstacles (0..256)."""
     arena: float | None = None
     """Half-width (m) of the square arena; ``None`` picks ``max(8, 2.5 sqrt(n_agents + n_obstacles))``."""
     shape_seed: int = 0
@@ -74,8 +74,8 @@ class RandomScenario(Scenario):
     name: ClassVar[str] = "random"
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "n_agents", option_count(self.n_agents, "n_agents", 1, 64))
-        object.__setattr__(self, "n_obstacles", option_count(self.n_obstacles, "n_obstacles", 0, 64))
+        object.__setattr__(self, "n_agents", option_count(self.n_agents, "n_agents", 1, 1024))
+        object.__setattr__(self, "n_obstacles", option_count(self.n_obstacles, "n_obstacles", 0, 256))
         object.__setattr__(self, "shape_seed", option_count(self.shape_seed, "shape_seed", 0, 2**63 - 1))
         if self.arena is not None:
             object.__setattr__(self, "arena", option_positive(self.arena, "arena"))
@@ -100,22 +100,28 @@ class RandomScenario(Scenario):
 
     def _place(self, rng: np.random.Generator, radii: Array, fixed: list[tuple[Array, float]], what: str) -> Array:
         A = self.arena_half_width
-        placed: list[tuple[Array, float]] = []
+        n_fixed = len(fixed)
+        centres = np.empty((n_fixed + len(radii), 2))  # the bodies placed so far (fixed ones first)
+        rad = np.empty(n_fixed + len(radii))
+        for k, (q, rq) in enumerate(fixed):
+            centres[k], rad[k] = q, rq
         out = np.empty((len(radii), 2))
         for i, r in enumerate(radii):
             lim = A - r
             if lim <= 0:
                 raise ValueError(f"arena: {A} m is too small for a body of radius {r:.2f} m")
+            k = n_fixed + i
             for _ in range(_MAX_TRIES):
                 p = rng.uniform(-lim, lim, 2)
-                if all(np.hypot(*(p - q)) > r + rq + self.margin for q, rq in fixed + placed):
+                d = p - centres[:k]
+                if (np.hypot(d[:, 0], d[:, 1]) > (r + rad[:k]) + self.margin).all():  # as r + r_k + margin
                     break
             else:
                 raise ValueError(
                     f"arena: could not place {what} {i} without overlap after {_MAX_TRIES} tries; "
                     f"enlarge arena (now {A} m) or lower n_agents / n_obstacles / margin"
                 )
-            placed.append((p, float(r)))
+            centres[k], rad[k] = p, float(r)
             out[i] = p
         return out
 
