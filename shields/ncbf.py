@@ -100,10 +100,12 @@ def fill_drift_and_input(pose_groups: Sequence[tuple[Any, Any]], X: Array, F: Ar
     """f and g of the pose-dependent models at the poses ``X`` (..., n, 3) into ``F`` (..., n, 3) and ``G``
     (..., n, 3, m_max), one call per model over every leading axis (worlds of a :class:`shields.batch.FilterBatch`);
     ``pose_groups``: (model, int64 agent indices)."""
+    Xc = np.ascontiguousarray(X)
+    if not Xc.flags.writeable:  # a read-only view (the env's ``poses``): the compiled kernel takes writeable arrays
+        Xc = Xc.copy()
     for d, ix in pose_groups:
         if d.closed_form >= 0 and G.flags.c_contiguous:  # drift-free (f = 0: F keeps its zeros), g compiled
-            input_rows(d.closed_form, np.ascontiguousarray(X).reshape(-1, 3), ix, X.shape[-2],
-                       G.reshape(-1, 3, G.shape[-1]))
+            input_rows(d.closed_form, Xc.reshape(-1, 3), ix, X.shape[-2], G.reshape(-1, 3, G.shape[-1]))
             continue
         x = X[..., ix, :]
         flat = x.reshape(-1, 3)

@@ -3,14 +3,16 @@
 :class:`~shields._sparse.RowMatrix`.
 
 ``DaqpBackend`` (default): daqp's dense dual active-set solver (exact multipliers, no set-up cost) on
-small dense sub-problems. Small QPs go to it whole. Larger ones are solved by constraint generation:
+small dense sub-problems. Small QPs (``dense_below`` variables) go to it whole. Larger ones are solved by constraint generation:
 start from the box-clipped unconstrained optimum, put every row it violates into a working set, solve
 the working-set QP, add the rows its solution violates, repeat. The working set only grows, so this ends;
 the last solution is optimal for a relaxation of the QP and feasible for all of it, hence optimal for
 the QP (and an infeasible working set proves the QP infeasible). Because the cost is separable, each
-working-set QP splits into independent groups of variables coupled by its rows; each group is one small
-dense daqp solve, and a group whose rows did not change is not solved again. In a crowd only the pairs in
-conflict enter, in small groups, so the work grows with the number of conflicts, not with n^2.
+working-set QP splits into independent groups of variables coupled by its rows; all groups of a round are
+solved in ONE compiled call (:func:`shields._dense_qp.solve_groups`, the dual active-set method of Goldfarb
+and Idnani, as daqp's: a world of hundreds of agents has hundreds of groups per round, and a daqp call from
+Python costs ~50 us each). In a crowd only the pairs in conflict enter, in small groups, so the work grows
+with the number of conflicts, not with n^2.
 
 ``OsqpBackend``: OSQP on the whole sparse problem, set up once per sparsity pattern and ``update()``-d
 while the pattern stays (it changes only when the set of rows -- pairs and pieces -- changes; a set-up
@@ -35,6 +37,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from shields._dense_qp import solve_groups
 from shields._sparse import RowMatrix, mark_violated, split_components
 
 Array = NDArray[np.float64]
@@ -70,6 +73,10 @@ class DaqpBackend(QPBackend):
     266 variables)."""
     add_tol: float = 1e-11
     """A row joins the working set when violated by more than ``add_tol (1 + |bound|)``."""
+    group_tol: float = 1e-12
+    """Feasibility tolerance (relative, ``(1 + |bound|)``) of the working set's group solves."""
+    group_max_iter: int = 100_000
+    """Active-set iterations per group before it counts as failed (never reached in the tests)."""
     name: str = "daqp"
     rebuilds: int = 0
     last_rounds: int = field(default=0, repr=False)
@@ -108,7 +115,6 @@ class DaqpBackend(QPBackend):
             return self._dense(Hd, c, A.toarray(), lo, hi, vlo, vhi)
         v = np.clip(-c / Hd, vlo, vhi)
         in_set = np.zeros(A.shape[0], np.bool_)
-        solved: dict[bytes, Array] = {}
         while True:
             added = mark_violated(A.indptr, A.indices, A.data, v, lo, hi, self.add_tol, in_set)
             if added == -1:
@@ -123,18 +129,10 @@ class DaqpBackend(QPBackend):
                                                                              n_var)
             self.last_groups = var_ptr.shape[0] - 1
             self.last_largest = int(np.max(np.diff(var_ptr), initial=0))
-            for g in range(var_ptr.shape[0] - 1):
-                vi = vars_[var_ptr[g]: var_ptr[g + 1]]
-                ri = grows[row_ptr[g]: row_ptr[g + 1]]
-                key = ri.tobytes()
-                x = solved.get(key)
-                if x is None:
-                    Cg = blk[blk_ptr[g]: blk_ptr[g + 1]].reshape(ri.shape[0], vi.shape[0])
-                    sol = self._dense(Hd[vi], c[vi], Cg, lo[ri], hi[ri], vlo[vi], vhi[vi])
-                    if sol.x is None:
-                        return sol
-                    x = solved[key] = sol.x
-                v[vi] = x
+            failed = solve_groups(Hd, c, lo, hi, vlo, vhi, var_ptr, vars_, row_ptr, grows, blk_ptr, blk,
+                                  self.group_tol, self.group_max_iter, v)
+            if failed >= 0:
+                return QPSolution(None, f"group {failed} of the working set: infeasible or not converged")
 
 
 @dataclass

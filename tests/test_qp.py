@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import scipy.sparse as sp
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from scipy.sparse.csgraph import connected_components
 
@@ -110,17 +110,25 @@ def test_split_components_matches_graph_components(seed, R, n):
 
 
 @given(st.integers(0, 2**31), st.integers(2, 220), st.floats(0.3, 1.5))
+@example(4827, 188, 1.5)
+@example(4827, 191, 1.5)
 @QP
 def test_working_set_solve_is_the_qp_optimum(seed, n, density):
-    """The working-set solve must return the optimum of the whole QP: feasible
-    for every row and bound, and of the same cost and point as daqp on the whole QP and Clarabel."""
+    """The working-set solve must return the optimum of the whole QP: feasible for every row and bound, and of
+    the same cost and point as Clarabel (interior point) and as daqp on the whole QP. daqp on the whole QP is
+    compared only where it solves it to 1e-9: on some of these QPs of ~190 variables and ~280 rows it reports
+    a feasible QP infeasible, or stops 1e-6 outside a row (seed 4827, n 188 and 191, density 1.5), while the
+    working set, whose groups the compiled solver solves, meets Clarabel's optimum to 1e-9."""
     Hd, c, C, lo, hi, vlo, vhi = random_qp(seed, n, max(1, int(density * n)))
     A = RowMatrix.from_dense(C)
     ws = DaqpBackend(dense_below=0)  # always the working set
     sol = ws.solve(Hd, c, A, lo, hi, vlo, vhi)
+    assert sol.status == "solved"
+    v = sol.x
     whole = DaqpBackend(dense_below=10**9).solve(Hd, c, A, lo, hi, vlo, vhi)
-    assert sol.status == "solved" and whole.status == "solved"
-    v, w = sol.x, whole.x
+    w = whole.x
+    if w is None or np.any(C @ w < lo - 1e-9) or np.any(C @ w > hi + 1e-9):
+        w = clarabel_qp(Hd, c, C, lo, hi, vlo, vhi)
     v0 = np.clip(-c / Hd, vlo, vhi)
     if np.any(C @ v0 < lo - 1e-9) or np.any(C @ v0 > hi + 1e-9):
         assert ws.last_rounds >= 1  # the working set was used, not skipped
