@@ -241,4 +241,80 @@ def excess(indptr, indices, data, v, lo, hi, scale, vlo, vhi, tol):
     return worst
 
 
+@entry
+def split_rows(indptr, indices, data, lo, hi, v_stop, agent_of_var, share):
+    """Every row that couples two agents split into one row per agent, whose sum is the row (the
+    decentralised split of :mod:`shields.ncbf`, ``coupling='split'``). Row ``lo <= a_i.u_i + a_j.u_j <= hi``
+    (agents i < j by variable order) with values ``s_i = a_i.u_i^stop``, ``s_j`` at the stop input and room
+    ``e_lo = s_i + s_j - lo``, ``e_hi = hi - s_i - s_j`` becomes
+
+        s_i - share e_lo <= a_i.u_i <= s_i + share e_hi,   s_j - (1 - share) e_lo <= a_j.u_j <= s_j + (1 - share) e_hi
+
+    so any u meeting both halves meets the row, and the stop input meets both halves whenever it meets the
+    row (with negative room -- a row the stop input violates -- both halves are violated at the stop input
+    too, and the relaxed stage relaxes each to pass through it, so their sum passes through the row's value
+    there). Rows of one agent (agent-obstacle pairs) are kept. Variables past ``agent_of_var`` (auxiliary
+    ones) count as agent -1: a row with them is kept whole. Returns ``indptr, indices, data, lo, hi`` of
+    the split rows."""
+    R = indptr.shape[0] - 1
+    nv = agent_of_var.shape[0]
+    out_ptr = np.zeros(2 * R + 1, np.int64)
+    out_ind = np.empty(indices.shape[0], np.int64)
+    out_dat = np.empty(indices.shape[0])
+    out_lo = np.empty(2 * R)
+    out_hi = np.empty(2 * R)
+    k = 0  # rows written
+    p = 0  # entries written
+    for r in range(R):
+        a0 = -2
+        a1 = -2
+        whole = False
+        for t in range(indptr[r], indptr[r + 1]):
+            col = indices[t]
+            ag = agent_of_var[col] if col < nv else -1
+            if ag < 0:
+                whole = True
+            elif a0 == -2 or ag == a0:
+                a0 = ag
+            elif a1 == -2 or ag == a1:
+                a1 = ag
+            else:
+                whole = True
+        if whole or a1 == -2:
+            for t in range(indptr[r], indptr[r + 1]):
+                out_ind[p] = indices[t]
+                out_dat[p] = data[t]
+                p += 1
+            out_lo[k] = lo[r]
+            out_hi[k] = hi[r]
+            k += 1
+            out_ptr[k] = p
+            continue
+        first = min(a0, a1)
+        s0 = 0.0
+        s1 = 0.0
+        for t in range(indptr[r], indptr[r + 1]):
+            col = indices[t]
+            if agent_of_var[col] == first:
+                s0 += data[t] * v_stop[col]
+            else:
+                s1 += data[t] * v_stop[col]
+        e_lo = s0 + s1 - lo[r]
+        e_hi = hi[r] - s0 - s1
+        for half in range(2):
+            for t in range(indptr[r], indptr[r + 1]):
+                col = indices[t]
+                if (agent_of_var[col] == first) == (half == 0):
+                    out_ind[p] = col
+                    out_dat[p] = data[t]
+                    p += 1
+            f = share if half == 0 else 1.0 - share
+            base = s0 if half == 0 else s1
+            out_lo[k] = base - f * e_lo if np.isfinite(lo[r]) else lo[r]
+            out_hi[k] = base + f * e_hi if np.isfinite(hi[r]) else hi[r]
+            k += 1
+            out_ptr[k] = p
+    return out_ptr[: k + 1].copy(), out_ind[:p].copy(), out_dat[:p].copy(), out_lo[:k].copy(), out_hi[:k].copy()
+
+
 use_compiled(globals())

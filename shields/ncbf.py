@@ -30,6 +30,18 @@
    on its own and the agents of a group that still fails get their stop input (``x_dot = 0``: no pair
    of theirs gets closer), flagged in the report (``fallback``, ``held``) and counted.
 
+Coupling (``ShieldConfig.coupling``). Every row couples at most two agents, ``a_i.u_i + a_j.u_j >= lo``. In
+a jammed crowd the rows chain hundreds of agents into one group, and the central QP becomes one dense QP of
+hundreds of variables. With ``'split'`` each such row is replaced by one row per agent,
+``a_i.u_i >= a_i.u_i^stop - s e`` and ``a_j.u_j >= a_j.u_j^stop - (1 - s) e`` with ``e = a.u^stop - lo`` the
+row's room at the stop input and ``s = split_share`` (:func:`shields._sparse.split_rows`): whatever meets both
+halves meets the row, so every pair's certificate (the sampled formulation's period bound included) is
+unchanged, and the stop input meets both halves whenever it meets the row, so each agent's QP is feasible
+wherever the central one is at the stop input (and the relaxed stage relaxes each half to pass through the
+stop input, so their sum passes through the row's value there). The QP is then one small QP per agent; it
+is more conservative than the central one (a pair's room is shared by a fixed rule, not by the optimum).
+``'auto'`` (default) splits above ``SPLIT_ABOVE`` = 64 agents. ``docs/decentralised-split.md`` derives it.
+
 The QP's cost may weight the agents (``certify(..., weights=w)``: ``sum_i w_i ||u_i - u_nom,i||^2``):
 :mod:`shields.deadlock` uses it for priorities; the rows, and every guarantee above, do not depend on it.
 
@@ -50,6 +62,7 @@ be hidden); finite out-of-bound nominal inputs are projected into U by the QP (e
 
 from __future__ import annotations
 
+import dataclasses
 import numbers
 import time
 from collections.abc import Callable, Sequence
@@ -63,7 +76,7 @@ from convex_nav.distance import BatchResult, DistanceBatch
 from convex_nav.dynamics._closed_form import UNICYCLE, input_rows
 from convex_nav.geometry import ConvexPolygon, Shape
 from convex_nav.broad_phase import pairs_within
-from shields._sparse import RowMatrix, excess, split_components, tighten
+from shields._sparse import RowMatrix, excess, split_components, split_rows, tighten
 from shields._stacking import correction_rows, finish, stack, unstack
 from shields.formulations import FORMULATIONS, Blocks, Formulation, StepRows, make_formulation
 from shields.qp import QPBackend, make_backend
@@ -73,6 +86,10 @@ Array = NDArray[np.float64]
 __all__ = ["NCBFFilter", "ShieldConfig", "ShieldReport", "correction", "fill_drift_and_input", "min_safe_radius"]
 
 _SATURATE = 1e6  # nominal inputs beyond this many input ranges from the box are saturated there
+COUPLINGS = ("auto", "central", "split")
+SPLIT_ABOVE = 64
+"""``coupling='auto'`` splits the rows of worlds with more agents than this (the central QP of a jammed crowd
+of hundreds of agents is one dense QP of hundreds of variables: ~1 s a step at 256 agents here)."""
 STALL_RISE = 1e-9
 """The recovery stage takes an overlapping pair whose certified h rises by less than this (times the square of
 the bodies' bounding radii) over the period as stalled."""
@@ -168,6 +185,13 @@ class ShieldConfig:
     (set it to at least the closing distance of a pair within one control period)."""
     recovery_weight: float = 1e4
     """Weight of the squared slack in the relaxed QP (used only when the QP is infeasible)."""
+    coupling: str = "auto"
+    """'central' (one QP over all agents, paper Rem. 6), 'split' (every two-agent row split into one row per
+    agent that sum to it, so the QP falls apart into one small QP per agent: module docstring, step 4) or
+    'auto' (default): 'split' above ``SPLIT_ABOVE`` agents for the formulations without auxiliary variables
+    ('sampled', 'envelope'), else 'central'."""
+    split_share: float = 0.5
+    """'split': the share of a row's room at the stop input given to its first agent (the other gets the rest)."""
     timings: bool = False
     """Record wall-clock timings in the report (off by default: reports stay deterministic)."""
 
@@ -187,6 +211,15 @@ class ShieldConfig:
         if not isinstance(self.backend, str):
             raise ValueError(f"backend: must be a string, got {self.backend!r}")
         make_backend(self.backend)  # validates the name
+        if self.coupling not in COUPLINGS:
+            raise ValueError(f"coupling: must be one of {', '.join(map(repr, COUPLINGS))}, got {self.coupling!r}")
+        if self.coupling == "split" and self.formulation == "paper":
+            raise ValueError("coupling: 'split' needs a formulation without auxiliary variables ('sampled' or "
+                             "'envelope'); the 'paper' formulation's big-M rows couple through them")
+        share = _real(self.split_share, "split_share", strict=False)
+        if not 0.0 <= share <= 1.0:  # type: ignore[operator]
+            raise ValueError(f"split_share: must be in [0, 1], got {self.split_share!r}")
+        object.__setattr__(self, "split_share", share)
 
 
 @dataclass(frozen=True)
@@ -337,6 +370,9 @@ class NCBFFilter:
         self._mask = np.arange(self.m_max)[None, :] < self.m_dims[:, None]
         self._rows, self._cols = (np.ascontiguousarray(k, dtype=np.int64) for k in np.nonzero(self._mask))
         self._agent_of_var = np.repeat(np.arange(n), self.m_dims)
+        c = self.config.coupling
+        self.split = c == "split" or (c == "auto" and n > SPLIT_ABOVE and self.config.formulation != "paper")
+        """Whether the rows are split per agent (``ShieldConfig.coupling``)."""
         self.fallback_count = 0
         self.relaxed_count = 0
         self.steps = 0
@@ -524,7 +560,8 @@ class NCBFFilter:
         what the stages promise by the solver's acceptance tolerance -- ~1e-13 m at contact -- and the
         solution is then moved towards the stop input until they do not), then -- given the step and the
         poses -- the recovery stage of :meth:`_recover` for overlapping pairs the relaxed QP left stalled."""
-        v, status, slack, held = self._solve_stages(blocks, u_nom, self._Hd if hd is None else hd)
+        v, status, slack, held = self._solve_stages(self._split_blocks(blocks) if self.split else blocks, u_nom,
+                                                    self._Hd if hd is None else hd)
         if blocks.floor is not None:
             v[: self.n_u] = blocks.floor(v[: self.n_u], self.u_stop)
         if status == "relaxed" and step is not None and X is not None and step.colliding and blocks.owner is not None:
@@ -533,6 +570,17 @@ class NCBFFilter:
                 v[: self.n_u] = u
                 status = "recovering"
         return v, status, slack, held
+
+    def _split_blocks(self, blocks: Blocks) -> Blocks:
+        """``blocks`` with every two-agent row split into one row per agent (:func:`shields._sparse.split_rows`);
+        the QP is then one small QP per agent, which the working set solves in one compiled call."""
+        C = blocks.C if isinstance(blocks.C, RowMatrix) else RowMatrix.from_dense(blocks.C)
+        n_aux = blocks.n_aux
+        v_stop = np.concatenate([self.u_stop, np.zeros(n_aux)]) if n_aux else self.u_stop
+        indptr, indices, data, lo, hi = split_rows(C.indptr, C.indices, C.data, blocks.lo, blocks.hi, v_stop,
+                                                   self._agent_of_var, self.config.split_share)
+        return dataclasses.replace(blocks, C=RowMatrix(indptr, indices, data, C.n_cols), lo=lo, hi=hi, branches=None,
+                                   owner=None)
 
     RECOVERY_SPEEDS = (1.0, -1.0, 0.5, -0.5, 0.25, -0.25)
     """Recovery candidates: a unicycle's speed as a fraction of its top speed (module docstring, step 6)."""
