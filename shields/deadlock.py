@@ -247,12 +247,27 @@ class DeadlockResolver:
         if not active.any():
             return u_nominal, weights
         U = u_nominal.copy()
+        by_agent: dict[int, tuple[NDArray[np.int64], NDArray[np.int64]]] = {}
         for b, i in zip(*np.nonzero(active)):
             c = contacts[b] if b < len(contacts) else None
             if c is None:
                 continue
-            self._detour(int(b), int(i), poses[b], U, c, None if goals is None else goals[b, i], bool(started[b, i]))
+            if b not in by_agent:
+                by_agent[int(b)] = self._pairs_by_agent(c[0])
+            order, start = by_agent[int(b)]
+            self._detour(int(b), int(i), poses[b], U, c, order[start[i]: start[i + 1]],
+                         None if goals is None else goals[b, i], bool(started[b, i]))
         return U, weights
+
+    def _pairs_by_agent(self, pairs: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+        """The pairs of each agent, in pair order: agent i's are ``order[start[i]:start[i + 1]]`` (one sort
+        per world, so that a crowd's detours cost O(pairs), not O(agents x pairs))."""
+        P = pairs.shape[0]
+        ends = pairs.T.ravel()  # first bodies, then second bodies
+        idx = np.tile(np.arange(P), 2)
+        order = np.lexsort((idx, ends))
+        start = np.searchsorted(ends[order], np.arange(self.n + 1))
+        return idx[order], start
 
     def observe(self, u_asked: Array, u_safe: Array) -> None:
         """After the filter: update each agent's averaged fraction of nominal motion (``u_asked`` (B, n, m_max)
@@ -277,11 +292,12 @@ class DeadlockResolver:
             return e / np.hypot(*e)
         return np.array([np.cos(x[2]), np.sin(x[2])])
 
-    def _detour(self, b: int, i: int, X: Array, U: Array, contacts: Contacts, goal: Array | None,
-                start: bool) -> None:
+    def _detour(self, b: int, i: int, X: Array, U: Array, contacts: Contacts, own: NDArray[np.int64],
+                goal: Array | None, start: bool) -> None:
+        """Agent i's detour in world b; ``own`` lists its pairs among the ``contacts``, in pair order."""
         cfg = self.config
-        pairs, dist, direction = contacts
-        mine = ((pairs[:, 0] == i) | (pairs[:, 1] == i)) & (dist <= cfg.block_distance)
+        pairs, dist, direction = (a[own] for a in contacts)
+        mine = dist <= cfg.block_distance
         if not cfg.obstacles:
             mine &= pairs[:, 1] < self.n
         other = np.where(pairs[mine, 0] == i, pairs[mine, 1], pairs[mine, 0])
