@@ -110,9 +110,7 @@ class Case:
         return dt
 
     def near_pairs(self) -> int:
-        near = self.raw._near  # the step's near list, up to its -1 (convex_nav.broad_phase)
-        stop = np.flatnonzero(near < 0)
-        return int(stop[0]) if stop.size else int(near.size)
+        return int(self.raw.near_pairs.shape[0])
 
 
 def run(sizes: tuple[int, ...], rounds: int, steps: int, warmup: int, families: tuple[str, ...]) -> dict[str, Any]:

@@ -387,6 +387,16 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
         return _read_only(self._last_inputs)
 
     @property
+    def near_pairs(self) -> NDArray[np.int64]:
+        """The pairs that got exact distances at the last reset or step (bounding discs within ``obs_range``:
+        ``convex_nav.broad_phase``), as (k, 2) body indices ``(i, j)``, ``i`` an agent, ``j`` an agent ``> i``
+        or ``n + o`` for obstacle ``o``, in pair-list order (``broad_phase.pair_index``)."""
+        self._require_reset()
+        stop = np.flatnonzero(self._near < 0)
+        q = self._near[: stop[0] if stop.size else self._near.size]
+        return np.stack([self._pi[q], self._pj[q]], axis=1)
+
+    @property
     def last_action(self) -> Array:
         """The joint action applied in the last step (n, M): clipped, normalised, zeros in the padding (zeros
         after reset), read-only. ``actions_to_inputs(last_action)`` are the inputs the models held."""

@@ -76,6 +76,10 @@ class Renderer:
         self.ax = self.fig.add_axes((0.0, 0.0, 1.0, 1.0))
         self.ax.set_axis_off()
         L = float(env.scenario.extent) + 1.0
+        # line widths and marks shrink with the arena (points per metre), so that a world of a thousand robots
+        # stays readable: unchanged up to ~9 m half-width (the default scenarios), ~0.1x at 1024 robots
+        k = min(1.0, self.size_px * 72.0 / dpi / (2.0 * L) / 25.0)
+        lw = self._lw = max(k, 0.3)
         self.ax.set_xlim(-L, L)
         self.ax.set_ylim(-L, L)
         self.ax.set_aspect("equal")
@@ -87,21 +91,21 @@ class Renderer:
         darker = [tuple(0.6 * np.array(c)) for c in self.colors]
         self._trails: list[list[tuple[float, float]]] = [[] for _ in range(n)]
         self._trail_lines = [
-            self.ax.add_line(Line2D([], [], color=self.colors[i], lw=1.2, alpha=0.6, zorder=2)) for i in range(n)
+            self.ax.add_line(Line2D([], [], color=self.colors[i], lw=1.2 * lw, alpha=0.6, zorder=2)) for i in range(n)
         ]
         self._goal_outlines: list[Any] = [
-            self.ax.add_patch(Polygon(np.zeros((3, 2)), closed=True, fill=False, ec=self.colors[i], ls="--", lw=0.8, zorder=1))
+            self.ax.add_patch(Polygon(np.zeros((3, 2)), closed=True, fill=False, ec=self.colors[i], ls="--", lw=0.8 * lw, zorder=1))
             for i in range(n)
         ]
         self._goal_marks = [
-            self.ax.add_line(Line2D([], [], marker="x", ms=8, mew=2, color=self.colors[i], ls="none", zorder=3))
+            self.ax.add_line(Line2D([], [], marker="x", ms=max(8 * k, 2.0), mew=max(2 * k, 0.5), color=self.colors[i], ls="none", zorder=3))
             for i in range(n)
         ]
         self._patches: list[Any] = [
-            self.ax.add_patch(Polygon(np.zeros((3, 2)), closed=True, fc=self.colors[i], ec=darker[i], lw=1.0, zorder=5))
+            self.ax.add_patch(Polygon(np.zeros((3, 2)), closed=True, fc=self.colors[i], ec=darker[i], lw=1.0 * lw, zorder=5))
             for i in range(n)
         ]
-        self._headings = [self.ax.add_line(Line2D([], [], color="white", lw=1.5, zorder=6)) for _ in range(n)]
+        self._headings = [self.ax.add_line(Line2D([], [], color="white", lw=1.5 * lw, zorder=6)) for _ in range(n)]
         self._obstacle_patches: list[Any] = []
         self._obstacles_drawn: tuple[Any, ...] | None = None
         self._label = self.ax.text(0.01, 0.99, "", transform=self.ax.transAxes, va="top", ha="left", fontsize=9, zorder=10)
@@ -119,7 +123,7 @@ class Renderer:
         for p in self._obstacle_patches:
             p.remove()
         self._obstacle_patches = [
-            self.ax.add_patch(Polygon(_place(np.asarray(ob.vertices), pose), closed=True, fc=_OBSTACLE_FACE, ec="black", lw=0.8, zorder=4))
+            self.ax.add_patch(Polygon(_place(np.asarray(ob.vertices), pose), closed=True, fc=_OBSTACLE_FACE, ec="black", lw=0.8 * self._lw, zorder=4))
             for ob, pose in zip(world.obstacles, world.obstacle_poses)
         ]
         self._obstacles_drawn = world.obstacles

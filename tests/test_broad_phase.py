@@ -94,8 +94,8 @@ def test_env_near_pairs_are_the_all_pairs_bound_test() -> None:
         env.step({a: rng.uniform(-1, 1, env.action_dim) for a in env.agents})
         w = env.world
         n, N = len(w.agents), len(w.agents) + len(w.obstacles)
-        near = env._near
-        k = int(np.argmax(near < 0)) if (near < 0).any() else near.size
+        near = np.array([pair_index(int(i), int(j), n, N - n) for i, j in env.near_pairs], dtype=np.int64)
+        k = near.size
         from shapely.geometry import Point, Polygon
 
         want = []

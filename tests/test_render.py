@@ -83,6 +83,24 @@ def test_obstacles_are_drawn() -> None:
         assert np.linalg.norm(px - np.array([0.45, 0.45, 0.48]) * 255) < 30
 
 
+def test_a_thousand_robots_render_readably() -> None:
+    """At 1024 robots among 128 obstacles (random, a 170 m arena) the marks and lines shrink with the arena
+    instead of covering it: at least 80 % of the robots show their own colour within 2 pixels of their centre
+    and at most 20 % of the frame is ink (with the marks and lines of a 9 m arena: 27 % and 34 %)."""
+    env = ConvexNavEnv("random", n_agents=1024, n_obstacles=128, render_mode="rgb_array")
+    env.reset(seed=0)
+    frame = env.render().astype(float)
+    r = env.renderer
+
+    def seen(i: int, p: np.ndarray) -> bool:
+        y, x = r.world_to_pixel(p[:2])
+        win = frame[max(0, y - 2): y + 3, max(0, x - 2): x + 3].reshape(-1, 3)
+        return bool(np.min(np.linalg.norm(win - 255 * np.array(r.colors[i]), axis=1)) < 40)
+
+    assert sum(seen(i, p) for i, p in enumerate(env.world.poses)) >= 0.8 * 1024
+    assert (frame.sum(-1) < 3 * 250).mean() <= 0.2
+
+
 def test_render_without_mode_returns_none() -> None:
     env = ConvexNavEnv("paper_convex")
     env.reset(seed=0)
