@@ -33,6 +33,7 @@ each, every robot straight at its goal through the shield; per combination the e
 count, the shield's relaxed / recovering / fallback steps (a fallback would hold robots: "frozen") and the
 smallest certified lower bound of the signed distance over a held period, by the independent
 :func:`convex_nav.period.world_period_bound` over the shield's enforced pairs every ``--certify-every`` steps
+(default: every step; ``shield_bound_min`` is the shield's own period bound, every step)
 (pairs outside the enforcement radius cannot touch within a period: ``NCBFFilter.min_safe_radius``); beside
 it the same seeded episodes without the shield (their collisions show the check can fail).
 """
@@ -176,7 +177,7 @@ def safety(sizes: tuple[int, ...], margins: tuple[float, ...], episodes: int, st
             row: dict[str, Any] = {"family": "navigation", "n": n, "margin": margin, "episodes": episodes,
                                    "steps": steps, "collisions": 0, "unshielded_collisions": 0, "relaxed_steps": 0,
                                    "recovering_steps": 0, "fallback_steps": 0, "certified_min": float("inf"),
-                                   "certified_periods": 0, "split": None}
+                                   "certified_periods": 0, "shield_bound_min": float("inf"), "split": None}
             for e in range(episodes):
                 env = NCBFShield(make("navigation", n, False), margin=margin)
                 env.reset(seed=e)
@@ -192,6 +193,8 @@ def safety(sizes: tuple[int, ...], margins: tuple[float, ...], episodes: int, st
                     row["relaxed_steps"] += rep.status == "relaxed"
                     row["recovering_steps"] += rep.status == "recovering"
                     row["fallback_steps"] += bool(rep.fallback)
+                    if rep.period_bound.shape[0]:
+                        row["shield_bound_min"] = min(row["shield_bound_min"], float(rep.period_bound.min()))
                     if k % certify_every == certify_every - 1 and rep.pairs.shape[0]:
                         pb = world_period_bound(w.shapes, w.dynamics, before, raw.last_inputs, w.dt, w.obstacles,
                                                 w.obstacle_poses, pairs=rep.pairs)
@@ -228,7 +231,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--safety-sizes", default="256,1024")
     p.add_argument("--episodes", type=int, default=2)
     p.add_argument("--safety-steps", type=int, default=200)
-    p.add_argument("--certify-every", type=int, default=25)
+    p.add_argument("--certify-every", type=int, default=1)
     a = p.parse_args(argv)
     if a.safety:
         try:

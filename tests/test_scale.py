@@ -27,12 +27,14 @@ def test_scale_benchmark_reports_every_size_and_no_shielded_collision() -> None:
 
 def test_safety_at_scale_section_counts_certifies_and_can_fail() -> None:
     """The ``--safety`` section at reduced counts (72 robots: the split rows): the shielded episodes never
-    collide, every audited period certifies >= 0, no fallback; the same seeded episodes without the shield
+    collide, every audited period certifies > 0, the shield's own bound keeps the margin, no fallback; the same seeded episodes without the shield
     collide (so the count can fail)."""
     res = scale.safety((72,), (0.0, 0.1), episodes=1, steps=40, certify_every=5)
     assert [r["margin"] for r in res["rows"]] == [0.0, 0.1]
     for r in res["rows"]:
         assert r["split"] is True and r["certified_periods"] == 8
-        assert r["collisions"] == 0 and r["fallback_steps"] == 0 and r["certified_min"] >= r["margin"] - 1e-9
+        assert r["collisions"] == 0 and r["fallback_steps"] == 0 and r["relaxed_steps"] == 0
+        # the independent bound certifies no contact; the shield's own bound keeps the margin (h = d^2 >= margin)
+        assert r["certified_min"] > 0 and r["shield_bound_min"] >= r["margin"] ** 0.5 - 1e-9
         assert r["unshielded_collisions"] > 0
     assert res["holds"] is True and res["unshielded_collisions"] > 0
