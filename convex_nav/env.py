@@ -393,8 +393,8 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
         or ``n + o`` for obstacle ``o``, in pair-list order (``broad_phase.pair_index``)."""
         self._require_reset()
         stop = np.flatnonzero(self._near < 0)
-        q = self._near[: stop[0] if stop.size else self._near.size]
-        return np.stack([self._pi[q], self._pj[q]], axis=1)
+        k = int(stop[0]) if stop.size else self._near.size
+        return np.stack([self._ni[:k], self._nj[:k]], axis=1)
 
     @property
     def last_action(self) -> Array:
@@ -466,7 +466,6 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
         self._reached = np.zeros(n, dtype=bool)
         self.agents = list(self.possible_agents)
         self._geometry()
-        self._contact_prev = self._intersecting.copy()
         self._goal_dist = np.hypot(*(self._goals - self._poses[:, :2]).T)
         self._at_goal = self._goal_check(self._goal_dist)
         obs = self._observe()
@@ -490,21 +489,14 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
         self._batch = DistanceBatch(list(self._shapes) + list(obstacles))
         self._batch_obstacles = obstacles
 
+    NEAR_FIELDS = ("_near", "_ni", "_nj", "_dist", "_dir", "_warm", "_intersecting", "_was_contact", "_prev_near",
+                   "_prev_warm", "_prev_intersecting")
+    """The near list's buffers (one entry per pair within ``obs_range``: :func:`_world_geometry`), in its order."""
+
     def _setup_pairs(self, layout: Any) -> None:
         n, m, N = self._n, self._m, self._N
-        ii, jj = np.triu_indices(n, 1)
-        oi, oj = np.repeat(np.arange(n), m), np.tile(np.arange(n, N), n)
-        pi = np.concatenate([ii, oi]).astype(np.int64)
-        pj = np.concatenate([jj, oj]).astype(np.int64)
-        self._pairs = np.ascontiguousarray(np.stack([pi, pj], axis=1))
-        self._pi, self._pj = pi, pj
-        radii_all = np.concatenate([self._radii, [o.bounding_radius for o in layout.obstacles]])
-        self._radii_all = radii_all
-        self._rsum = radii_all[pi] + radii_all[pj]
-        self._dist = np.zeros(pi.size)
-        self._dir = np.zeros((pi.size, 2))
-        self._warm = np.zeros((pi.size, 2))  # previous exact direction per pair (zeros: none yet)
-        self._near = np.zeros(pi.size, dtype=np.int64)
+        self._radii_all = np.concatenate([self._radii, [o.bounding_radius for o in layout.obstacles]])
+        self._near_buffers(4 * N + 16, keep=False)
         nv = np.array([o.num_constraints for o in layout.obstacles], dtype=np.int64)
         verts = np.zeros((m, int(nv.max()) if m else 1, 2))
         for k, (ob, pose) in enumerate(zip(layout.obstacles, layout.obstacle_poses)):
@@ -513,6 +505,25 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
         self._obs_vertices, self._obs_nv = verts, nv
         self._ka = min(self._k_agents, n - 1)
         self._ko = min(self._k_obstacles, m)
+
+    def _near_buffers(self, capacity: int, keep: bool = True) -> None:
+        """(Re)allocate the near list's buffers with room for ``capacity`` pairs, keeping the previous step's list
+        if ``keep`` (memory linear in the number of near pairs, not in the number of pairs: at bounded density,
+        in n)."""
+        old = {a: getattr(self, a) for a in ("_prev_near", "_prev_warm", "_prev_intersecting")} if keep else None
+        c = int(capacity)
+        self._near, self._ni, self._nj, self._prev_near = (np.zeros(c, dtype=np.int64) for _ in range(4))
+        self._dist = np.zeros(c)
+        self._dir, self._warm, self._prev_warm = (np.zeros((c, 2)) for _ in range(3))
+        self._intersecting, self._was_contact, self._prev_intersecting = (np.zeros(c, dtype=bool) for _ in range(3))
+        self._near[0] = self._prev_near[0] = -1
+        if old is not None:
+            k = old["_prev_near"].size
+            self._prev_near[:k] = old["_prev_near"]
+            self._prev_warm[:k] = old["_prev_warm"]
+            self._prev_intersecting[:k] = old["_prev_intersecting"]
+            if k < c:
+                self._prev_near[k] = -1
 
     # --- step ------------------------------------------------------------------------------------
     def step(
@@ -553,12 +564,11 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
         cost = np.empty(n)
         at_goal = np.empty(n, dtype=bool)
         any_event = _outcome_kernel(
-            self._pi, self._pj, n, self._near, self._intersecting, self._contact_prev, self._collisions,
+            self._ni, self._nj, n, self._near, self._intersecting, self._was_contact, self._collisions,
             new, self._goals, self._goal_headings_or_nan, self._goal_dist, self._reached, a,
             cfg.goal_tolerance, cfg.heading_tolerance, cfg.progress_weight, cfg.goal_bonus,
             cfg.collision_penalty, cfg.effort_weight, reward, cost, at_goal,
         )
-        self._contact_prev = self._intersecting
         self._at_goal = at_goal
         terminated = bool(at_goal.all()) or (cfg.terminate_on_collision and any_event)
         truncated = (not terminated) and self._cycles >= cfg.max_cycles
@@ -655,24 +665,26 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
     # --- geometry, observations -------------------------------------------------------------------
     def _geometry(self) -> None:
         """The pair distances of this step: a grid broad phase (:func:`grid_pairs`) and the pairs' bounds,
-        then ONE batched call of the distance core for the pairs within ``obs_range`` (listed in ``_near``);
-        the other pairs' entries are not read this step."""
-        self._intersecting = np.zeros(self._pi.size, dtype=bool)
-        _world_geometry(self._all_poses, self._n, self.config.obs_range, self._geometry_layout(),
-                        (self._dist, self._dir, self._near, self._warm, self._intersecting))
+        then ONE batched call of the distance core for the pairs within ``obs_range`` (the near list:
+        :func:`_world_geometry`; its buffers grow when a step has more near pairs than they hold)."""
+        while True:
+            k = _world_geometry(self._all_poses, self._n, self.config.obs_range, self._geometry_layout(),
+                                tuple(getattr(self, a) for a in self.NEAR_FIELDS))
+            if k >= 0:
+                return
+            self._near_buffers(max(2 * self._near.size, -k), keep=True)
 
     def _geometry_layout(self) -> tuple[Any, ...]:
         """What :func:`_world_geometry` reads of this episode's layout (fixed between resets)."""
         b = self._batch
-        return (self._pairs, self._pi, self._pj, self._rsum, self._radii, self._radii_all, self._obs_vertices,
-                self._obs_nv, b.kinds, b.counts, b.rows)
+        return (self._radii, self._radii_all, self._obs_vertices, self._obs_nv, b.kinds, b.counts, b.rows)
 
     def _observe(self) -> NDArray[np.float32]:
         obs = np.empty((self._n, self._obs_dim), dtype=np.float32)
         c = self.config
         _observe_kernel(
             self._all_poses, self._n, self._goals, 1.0 / self._goal_scale, self._at_goal, self._last_action,
-            self._pi, self._pj, self._near, self._dist, self._dir, self._radii_all, self._ka, self._ko, self._k_agents,
+            self._near, self._ni, self._nj, self._dist, self._dir, self._radii_all, self._ka, self._ko, self._k_agents,
             c.obs_range, 1.0 / self._rel_scale, 1.0 / c.size_scale, obs,
         )
         return obs
@@ -822,30 +834,46 @@ def _pair_bound(P, i, j, n, rsum_q, radii, obs_vertices, obs_nv):  # type: ignor
 
 
 @njit(cache=True)
-def _broad_phase(P, n, rsum, radii, radii_all, obs_vertices, obs_nv, obs_range, dist, direction, near):  # type: ignore[no-untyped-def]
+def _broad_phase(P, n, radii, radii_all, obs_vertices, obs_nv, obs_range, near, ni, nj, dist, direction):  # type: ignore[no-untyped-def]
     """The pairs that may be within ``obs_range``: :func:`grid_pairs` proposes, :func:`_pair_bound` decides
-    (``bound <= obs_range``); their indices go to ``near`` in ascending order (``-1`` after the last when
-    there is room), their bound and its direction to ``dist`` / ``direction``. Other pairs' entries are
-    left as they were (nothing reads them). Returns the count."""
+    (``bound <= obs_range``). The k pairs go to the first k entries of the buffers in ascending pair index
+    (``broad_phase.pair_index``): the index to ``near`` (``-1`` after the last when there is room), the bodies
+    to ``ni`` / ``nj``, the bound and its direction to ``dist`` / ``direction``. Returns k, or ``-k`` when k
+    exceeds the buffers' capacity (nothing is written then)."""
     N = P.shape[0]
     m = N - n
     c, cand = grid_pairs(P, n, radii_all, obs_range)
+    qs = np.empty(c, np.int64)
+    src = np.empty(c, np.int64)
+    ds = np.empty(c)
+    ux = np.empty(c)
+    uy = np.empty(c)
     k = 0
     for t in range(c):
         i, j = cand[t, 0], cand[t, 1]
-        q = pair_index(i, j, n, m)
-        d, cd, dx, dy = _pair_bound(P, i, j, n, rsum[q], radii, obs_vertices, obs_nv)
+        d, cd, dx, dy = _pair_bound(P, i, j, n, radii_all[i] + radii_all[j], radii, obs_vertices, obs_nv)
         if d <= obs_range:
+            qs[k] = pair_index(i, j, n, m)
+            src[k] = t
+            ds[k] = max(0.0, d)
             if cd > 1e-12:
-                direction[q, 0] = dx / cd
-                direction[q, 1] = dy / cd
+                ux[k] = dx / cd
+                uy[k] = dy / cd
             else:
-                direction[q, 0] = 1.0
-                direction[q, 1] = 0.0
-            dist[q] = max(0.0, d)
-            near[k] = q
+                ux[k] = 1.0
+                uy[k] = 0.0
             k += 1
-    near[:k] = np.sort(near[:k])
+    if k > near.size:
+        return -k
+    order = np.argsort(qs[:k])  # (the indices are distinct)
+    for s in range(k):
+        t = order[s]
+        near[s] = qs[t]
+        ni[s] = cand[src[t], 0]
+        nj[s] = cand[src[t], 1]
+        dist[s] = ds[t]
+        direction[s, 0] = ux[t]
+        direction[s, 1] = uy[t]
     if k < near.size:
         near[k] = -1
     return k
@@ -863,37 +891,62 @@ def near_count(near):  # type: ignore[no-untyped-def]
 @entry
 def _world_geometry(P, n, obs_range, layout, state):  # type: ignore[no-untyped-def]
     """The distances of one world at poses ``P`` (agents, then obstacles): the broad phase, ONE batched call
-    of the distance core for the pairs within ``obs_range``, the exact results scattered into the pairs'
-    entries. ``layout`` and ``state`` are the tuples of :meth:`ConvexNavEnv._geometry`; ``state`` is written
-    in place (``intersecting`` must come in all False). Returns the number of near pairs."""
-    pairs, pi, pj, rsum, radii, radii_all, obs_vertices, obs_nv, kinds, counts, rows = layout
-    dist, direction, near, warm, intersecting = state
-    k = _broad_phase(P, n, rsum, radii, radii_all, obs_vertices, obs_nv, obs_range, dist, direction, near)
+    of the distance core for the pairs within ``obs_range``, the exact results into the near list's entries.
+    ``layout`` and ``state`` are the tuples of :meth:`ConvexNavEnv._geometry`, every array of ``state`` one
+    entry per near pair (capacity ``near.size``): this step's list (``near``, ``ni``, ``nj``, ``dist``,
+    ``direction``, ``warm``, ``intersecting``, and ``was_contact``: whether the pair was in contact at the previous
+    step) and the previous step's (``prev_near``, ``prev_warm``, ``prev_intersecting``), which seeds the warm
+    starts and ``was_contact`` (both lists are in ascending pair index: one merge) and is then replaced by this
+    step's. Memory and time are linear in the number of near pairs. Returns their count, or ``-k`` when the
+    buffers are too small for the k pairs (the previous list is left as it was: grow the buffers, call again)."""
+    radii, radii_all, obs_vertices, obs_nv, kinds, counts, rows = layout
+    near, ni, nj, dist, direction, warm, intersecting, was_contact, prev_near, prev_warm, prev_intersecting = state
+    k = _broad_phase(P, n, radii, radii_all, obs_vertices, obs_nv, obs_range, near, ni, nj, dist, direction)
+    if k < 0:
+        return k
+    kp = near_count(prev_near)
+    s = 0
+    for t in range(k):
+        q = near[t]
+        while s < kp and prev_near[s] < q:
+            s += 1
+        if s < kp and prev_near[s] == q:
+            warm[t, 0] = prev_warm[s, 0]
+            warm[t, 1] = prev_warm[s, 1]
+            was_contact[t] = prev_intersecting[s]
+        else:  # (no warm start: the pair was not near at the previous step)
+            warm[t, 0] = 0.0
+            warm[t, 1] = 0.0
+            was_contact[t] = False
+        intersecting[t] = False
     if k:
-        nr = near[:k]
+        pairs = np.empty((k, 2), np.int64)
+        for t in range(k):
+            pairs[t, 0] = ni[t]
+            pairs[t, 1] = nj[t]
         out = np.empty((k, K.NOUT))
         la = np.empty((k, MAX_R))
         lb = np.empty((k, MAX_R))
         cna = np.empty((k, MAX_R))
         cnb = np.empty((k, MAX_R))
-        K.batch_distance(kinds, counts, rows, P, pairs[nr], warm[nr], 0.0, out, la, lb, cna, cnb)
-        _scatter_exact(nr, out[:, K.O_DIST], out[:, K.O_INT] > 0.5, out[:, K.O_U : K.O_U + 2], dist, direction,
-                       intersecting, warm)
+        K.batch_distance(kinds, counts, rows, P, pairs, warm[:k].copy(), 0.0, out, la, lb, cna, cnb)
+        for t in range(k):
+            dist[t] = max(0.0, out[t, K.O_DIST])
+            intersecting[t] = out[t, K.O_INT] > 0.5
+            vx, vy = out[t, K.O_U], out[t, K.O_U + 1]
+            if np.isfinite(vx) and np.isfinite(vy) and (vx != 0.0 or vy != 0.0):
+                direction[t, 0] = vx
+                direction[t, 1] = vy
+                warm[t, 0] = vx
+                warm[t, 1] = vy
+    for t in range(k):
+        prev_near[t] = near[t]
+        prev_warm[t, 0] = warm[t, 0]
+        prev_warm[t, 1] = warm[t, 1]
+        prev_intersecting[t] = intersecting[t]
+    if k < prev_near.size:
+        prev_near[k] = -1
     return k
-
-
-@njit(cache=True)
-def _scatter_exact(near, d_ex, int_ex, dir_ex, dist, direction, intersecting, warm):  # type: ignore[no-untyped-def]
-    for t in range(near.size):
-        q = near[t]
-        dist[q] = max(0.0, d_ex[t])
-        intersecting[q] = int_ex[t]
-        ux, uy = dir_ex[t, 0], dir_ex[t, 1]
-        if np.isfinite(ux) and np.isfinite(uy) and (ux != 0.0 or uy != 0.0):
-            direction[q, 0] = ux
-            direction[q, 1] = uy
-            warm[q, 0] = ux
-            warm[q, 1] = uy
 
 
 def _stacked(actions: dict[str, Any], order: list[str], shape: tuple[int, int]) -> Array | None:
@@ -977,10 +1030,11 @@ def _clip1(x):  # type: ignore[no-untyped-def]
 
 
 @entry
-def _observe_kernel(P, n, goals, goal_inv, at_goal, last_action, pi, pj, near, dist, direction, radii, ka, ko,
+def _observe_kernel(P, n, goals, goal_inv, at_goal, last_action, near, ni, nj, dist, direction, radii, ka, ko,
                     k_agent_slots, obs_range, rel_inv, size_inv, obs):  # type: ignore[no-untyped-def]
     """Write the observation rows (layout in the module docstring) into ``obs`` (n, obs_dim) from the step's
-    near pairs (``near`` up to its ``-1``: every pair within ``obs_range`` is among them)."""
+    near list (``near`` up to its ``-1``, entries as :func:`_world_geometry` leaves them: every pair within
+    ``obs_range`` is among them)."""
     M = last_action.shape[1]
     S = 9
     base = 5 + M
@@ -988,24 +1042,22 @@ def _observe_kernel(P, n, goals, goal_inv, at_goal, last_action, pi, pj, near, d
     k = near_count(near)
     start = np.zeros(n + 1, np.int64)  # each agent's near pairs (compressed rows)
     for t in range(k):
-        q = near[t]
-        start[pi[q] + 1] += 1
-        if pj[q] < n:
-            start[pj[q] + 1] += 1
+        start[ni[t] + 1] += 1
+        if nj[t] < n:
+            start[nj[t] + 1] += 1
     for i in range(n):
         start[i + 1] += start[i]
     fill = start[:n].copy()
     other = np.empty(start[n], np.int64)
     pair = np.empty(start[n], np.int64)
     for t in range(k):
-        q = near[t]
-        i, j = pi[q], pj[q]
+        i, j = ni[t], nj[t]
         other[fill[i]] = j
-        pair[fill[i]] = q
+        pair[fill[i]] = t
         fill[i] += 1
         if j < n:
             other[fill[j]] = i
-            pair[fill[j]] = q
+            pair[fill[j]] = t
             fill[j] += 1
     chosen = np.zeros(start[n], dtype=np.bool_)
     for i in range(n):
@@ -1043,7 +1095,7 @@ def _observe_kernel(P, n, goals, goal_inv, at_goal, last_action, pi, pj, near, d
                     break
                 chosen[best] = True
                 q = pair[best]
-                sign = 1.0 if pi[q] == i else -1.0
+                sign = 1.0 if ni[q] == i else -1.0
                 o = base + (first_slot + t) * S
                 rx = P[bj, 0] - P[i, 0]
                 ry = P[bj, 1] - P[i, 1]
@@ -1061,24 +1113,24 @@ def _observe_kernel(P, n, goals, goal_inv, at_goal, last_action, pi, pj, near, d
 
 
 @entry
-def _outcome_kernel(pi, pj, n, near, contact, contact_prev, collisions, poses, goals, goal_headings, goal_dist,
+def _outcome_kernel(ni, nj, n, near, contact, was_contact, collisions, poses, goals, goal_headings, goal_dist,
                     reached, action, goal_tol, heading_tol, w_progress, goal_bonus, w_collision, w_effort,
                     reward, cost, at_goal):  # type: ignore[no-untyped-def]
     """Contacts, collision events (separated -> intersecting), goal arrival and the reward of one
-    step (only the step's ``near`` pairs can be in contact). Updates ``collisions``, ``goal_dist``,
+    step (only the step's near pairs can be in contact; ``contact`` and ``was_contact`` per entry of the near
+    list, as :func:`_world_geometry` leaves them). Updates ``collisions``, ``goal_dist``,
     ``reached`` in place; returns whether any event happened. A NaN goal heading means any heading will
     do."""
     for i in range(n):
         cost[i] = 0.0
     any_event = False
     for t in range(near_count(near)):
-        q = near[t]
-        if contact[q]:
-            i, j = pi[q], pj[q]
+        if contact[t]:
+            i, j = ni[t], nj[t]
             cost[i] = 1.0
             if j < n:
                 cost[j] = 1.0
-            if not contact_prev[q]:
+            if not was_contact[t]:
                 any_event = True
                 collisions[i] += 1
                 if j < n:

@@ -79,9 +79,8 @@ _AGENT_FIELDS = (("poses", "_poses", True), ("goals", "_goals", False),
                  ("goal_headings", "_goal_headings_or_nan", False), ("goal_dist", "_goal_dist", True), ("reached", "_reached", True), ("collisions", "_collisions", True),
                  ("at_goal", "_at_goal", True), ("last_action", "_last_action", True))
 _BODY_FIELDS = (("all_poses", "_all_poses", True), ("radii_all", "_radii_all", False))
-_PAIR_FIELDS = (("pairs", "_pairs", False), ("pi", "_pi", False), ("pj", "_pj", False), ("rsum", "_rsum", False),
-                ("dist", "_dist", True), ("direction", "_dir", True), ("near", "_near", True), ("warm", "_warm", True),
-                ("intersecting", "_intersecting", True), ("contact_prev", "_contact_prev", True))
+# the near list (ConvexNavEnv.NEAR_FIELDS: one entry per pair within obs_range, its capacity per world)
+_PAIR_FIELDS = tuple((a[1:], a, True) for a in ConvexNavEnv.NEAR_FIELDS)
 
 
 class _EndToEnd:
@@ -307,17 +306,22 @@ class ConvexNavVectorEnv:
         any_event = np.zeros(B, dtype=np.bool_)
         obs = np.empty((B, n, self._obs_dim), dtype=np.float32)
         st = self._store
-        bo, pa, ob = st["bodies"], st["pairs"], st["obstacles"]
-        _step_worlds(
-            new,
-            (self._poses, self._goals, self._goal_headings, self._goal_dist, self._reached, self._collisions,
-             self._at_goal, self._last_action, ref._radii),
-            tuple(bo.arrays[k] for k in ("all_poses", "kinds", "counts", "rows", "radii_all")) + (bo.ptr,),
-            tuple(pa.arrays[k] for k in ("pairs", "pi", "pj", "rsum", "dist", "direction", "near", "warm",
-                                         "intersecting", "contact_prev")) + (pa.ptr,),
-            (ob.arrays["vertices"], ob.arrays["nv"], ob.ptr, self._ko),
-            self._params, ref._k_agents, ref._ka, reward, cost, any_event, obs,
-        )
+        bo, ob = st["bodies"], st["obstacles"]
+        start = 0
+        while True:
+            pa = st["pairs"]
+            start = _step_worlds(
+                start, new,
+                (self._poses, self._goals, self._goal_headings, self._goal_dist, self._reached, self._collisions,
+                 self._at_goal, self._last_action, ref._radii),
+                tuple(bo.arrays[k] for k in ("all_poses", "kinds", "counts", "rows", "radii_all")) + (bo.ptr,),
+                tuple(pa.arrays[k] for k, _, _ in _PAIR_FIELDS) + (pa.ptr,),
+                (ob.arrays["vertices"], ob.arrays["nv"], ob.ptr, self._ko),
+                self._params, ref._k_agents, ref._ka, reward, cost, any_event, obs,
+            )
+            if start < 0:
+                break
+            self._grow_near(start)  # world `start` has more near pairs than its buffers hold: on from there
         self._cycles += 1
         terminated = self._at_goal.all(axis=1)
         if cfg.terminate_on_collision:
@@ -347,6 +351,15 @@ class ConvexNavVectorEnv:
         return {"shield_correction": rep.correction, "shield_intervened": rep.intervened, "shield_h_min": rep.h_min,
                 "shield_fallback": rep.fallback, "shield_status": np.array(rep.status, dtype=object),
                 "shield_u_nominal": U, "shield_u_safe": Us}
+
+    def _grow_near(self, w: int) -> None:
+        """Double world w's near-list buffers (its previous step's list kept), as the ParallelEnv does."""
+        env = self.worlds[w]
+        part = self._store["pairs"].part(w)
+        for k, a, _ in _PAIR_FIELDS:
+            setattr(env, a, part[k].copy())
+        env._near_buffers(2 * len(part["near"]), keep=True)
+        self._store["pairs"] = self._store["pairs"].put(w, {k: getattr(env, a) for k, a, _ in _PAIR_FIELDS})
 
     # --- checkpoints: JSON and arrays, replayed (no pickles) -------------------------------------------
     def state_dict(self) -> tuple[dict[str, Any], dict[str, NDArray[Any]]]:
@@ -402,7 +415,7 @@ class ConvexNavVectorEnv:
             part = self._store[kind].part(w)
             for k, a, written in fields:
                 if written:
-                    setattr(env, a, part[k].reshape(getattr(env, a).shape).copy())
+                    setattr(env, a, part[k].reshape((-1,) + getattr(env, a).shape[1:]).copy())
         env._last_inputs = env.actions_to_inputs(env._last_action)
         env._cycles = int(self._cycles[w])
         env.agents = list(self.possible_agents)
@@ -489,45 +502,50 @@ def world_bodies(poses, body_ptr, X, w):  # type: ignore[no-untyped-def]
 
 
 @entry
-def _step_worlds(new, agents, bodies, pairs, obstacles, params, k_agents, ka, reward, cost, any_event,
+def _step_worlds(start, new, agents, bodies, pairs, obstacles, params, k_agents, ka, reward, cost, any_event,
                  obs):  # type: ignore[no-untyped-def]
-    """For every world w at its integrated poses ``new[w]``: the distances (:func:`_world_geometry`), the
-    outcome (contacts, collision events, goals, rewards) and the observations, exactly as
-    ``ConvexNavEnv.step`` does for one world. State arrays are updated in place."""
+    """For every world w >= ``start`` at its integrated poses ``new[w]``: the distances (:func:`_world_geometry`),
+    the outcome (contacts, collision events, goals, rewards) and the observations, exactly as
+    ``ConvexNavEnv.step`` does for one world. State arrays are updated in place. Returns -1, or the first world
+    whose near list does not fit its buffers (that world and the later ones are untouched: grow them, call
+    again from there)."""
     poses, goals, goal_headings, goal_dist, reached, collisions, at_goal, last_action, radii = agents
     all_poses, kinds, counts, rows, radii_all, body_ptr = bodies
-    pair2, pi, pj, rsum, dist, direction, near, warm, intersecting, contact_prev, pair_ptr = pairs
+    (near, ni, nj, dist, direction, warm, intersecting, was_contact, prev_near, prev_warm, prev_intersecting,
+     pair_ptr) = pairs
     obs_vertices, obs_nv, obs_ptr, ko = obstacles
     obs_range = params[0]
     B = new.shape[0]
     n = new.shape[1]
-    for w in range(B):
+    for w in range(start, B):
         b0 = body_ptr[w]
         b1 = body_ptr[w + 1]
         P = world_bodies(all_poses, body_ptr, new, w)
-        poses[w] = new[w]
         q0 = pair_ptr[w]
         q1 = pair_ptr[w + 1]
         o0 = obs_ptr[w]
         o1 = obs_ptr[w + 1]
-        inter = intersecting[q0:q1]
-        inter[:] = False
-        wpi = pi[q0:q1]
-        wpj = pj[q0:q1]
         wnear = near[q0:q1]
+        wni = ni[q0:q1]
+        wnj = nj[q0:q1]
         wdist = dist[q0:q1]
         wdir = direction[q0:q1]
-        _world_geometry(P, n, obs_range,
-                        (pair2[q0:q1], wpi, wpj, rsum[q0:q1], radii, radii_all[b0:b1], obs_vertices[o0:o1], obs_nv[o0:o1],
-                         kinds[b0:b1], counts[b0:b1], rows[b0:b1]),
-                        (wdist, wdir, wnear, warm[q0:q1], inter))
-        prev = contact_prev[q0:q1]
-        any_event[w] = _outcome_kernel(wpi, wpj, n, wnear, inter, prev, collisions[w], new[w], goals[w], goal_headings[w],
+        inter = intersecting[q0:q1]
+        was = was_contact[q0:q1]
+        k = _world_geometry(P, n, obs_range,
+                            (radii, radii_all[b0:b1], obs_vertices[o0:o1], obs_nv[o0:o1], kinds[b0:b1], counts[b0:b1],
+                             rows[b0:b1]),
+                            (wnear, wni, wnj, wdist, wdir, warm[q0:q1], inter, was, prev_near[q0:q1], prev_warm[q0:q1],
+                             prev_intersecting[q0:q1]))
+        if k < 0:
+            return w
+        poses[w] = new[w]
+        any_event[w] = _outcome_kernel(wni, wnj, n, wnear, inter, was, collisions[w], new[w], goals[w], goal_headings[w],
                                        goal_dist[w], reached[w], last_action[w], params[1], params[2], params[3],
                                        params[4], params[5], params[6], reward[w], cost[w], at_goal[w])
-        prev[:] = inter
-        _observe_kernel(P, n, goals[w], params[7], at_goal[w], last_action[w], wpi, wpj, wnear, wdist, wdir, radii_all[b0:b1], ka,
-                        ko[w], k_agents, obs_range, params[8], params[9], obs[w])
+        _observe_kernel(P, n, goals[w], params[7], at_goal[w], last_action[w], wnear, wni, wnj, wdist, wdir,
+                        radii_all[b0:b1], ka, ko[w], k_agents, obs_range, params[8], params[9], obs[w])
+    return -1
 
 
 use_compiled(globals())

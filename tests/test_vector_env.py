@@ -97,6 +97,24 @@ def test_world_w_is_the_parallel_env_seeded_s_plus_w(shield):
         assert seen["intervened"] > 0 and "solved" in seen["statuses"]
 
 
+@pytest.mark.parametrize("shield", [None, "ncbf"])
+def test_near_lists_that_outgrow_their_buffers_match_the_parallel_env(shield):
+    """24 robots converging on the centre: the pairs within obs_range grow from a few per robot to all 276 pairs,
+    past the near list's first capacity (4 N + 16 = 112 entries), so every world's buffers grow mid-episode
+    (the vector env's and the ParallelEnv's alike), and the batch still follows the ParallelEnv bit for bit."""
+    kw = {"n_agents": 24, "radius": 10.0, "obs_range": 8.0, "max_cycles": 60}
+    probe = parallel_env("circle_swap", **kw)
+    probe.reset(seed=4)
+    first = probe.near_pairs.shape[0]
+    most = first
+    for _ in range(60):
+        probe.step(dict(zip(probe.agents, probe.inputs_to_actions(StraightLine()(probe.world)))))
+        if probe.agents:
+            most = max(most, probe.near_pairs.shape[0])
+    assert first < 4 * 24 + 16 < most
+    _run_against_reference("circle_swap", shield, B=2, steps=70, seed=4, straight=(0, 1), env_kw=kw)
+
+
 @pytest.mark.parametrize("scenario,shield", [("random", "ncbf"), ("narrow_gap", "ncbf"), ("paper_polytope", "circle")])
 def test_scenarios_with_obstacles_match_the_parallel_env(scenario, shield):
     # random draws new obstacles at every reset: each world's filter is rebuilt, the others keep theirs
