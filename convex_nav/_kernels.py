@@ -53,10 +53,10 @@ from convex_nav._layout import (
     SE_P,
 )
 
-# The entry points (batch_distance, pair_distance, check_batch) are called from Python with one signature
-# each: arrays C-contiguous and writable (pair_distance's poses: any 1-D float64 array, ``POSE``). They are
-# the ahead-of-time extension's functions when it is built (convex_nav._jit, "ahead-of-time compiled
-# kernels"); else batch_distance, which the environment and the shields call, is compiled (or loaded from
+# The entry points (batch_distance, batch_rows, pair_distance, check_batch) are called from Python with one
+# signature each: arrays C-contiguous and writable (pair_distance's poses: any 1-D float64 array, ``POSE``).
+# They are the ahead-of-time extension's functions when it is built (convex_nav._jit, "ahead-of-time compiled
+# kernels"); else batch_distance and batch_rows, which the environment and the shields call, are compiled (or loaded from
 # numba's cache) on its first call (an entry: kernels call it too),
 # pair_distance and check_batch on theirs with an explicit signature (_lazy_jit: arguments are cast to it,
 # other types raise TypeError), so that a process that never calls them does not compile them. The
@@ -1717,6 +1717,49 @@ def batch_distance(kinds, counts, rows, poses, pairs, warm, lookahead, out, lam_
         j = pairs[q, 1]
         _pair(kinds[i], counts[i], rows[i], poses[i], kinds[j], counts[j], rows[j], poses[j], warm[q], lookahead,
               out[q], lam_a[q], lam_b[q], con_a[q], con_b[q], ws)
+
+
+@_inner
+def _scratch():
+    """One pair's multiplier and constraint rows and :func:`_pair`'s workspace, reused pair by pair."""
+    return (np.empty(_i8(MAX_R)), np.empty(_i8(MAX_R)), np.empty(_i8(MAX_R)), np.empty(_i8(MAX_R)),
+            np.empty(_i8(NWS)))
+
+
+@_inner
+def _pair_row(kinds, counts, rows, poses, pairs, warm, lookahead, q, o, s):
+    """Pair ``q`` of ``pairs`` into the output row ``o``, with the scratch ``s`` of :func:`_scratch`."""
+    i = pairs[q, 0]
+    j = pairs[q, 1]
+    _pair(kinds[i], counts[i], rows[i], poses[i], kinds[j], counts[j], rows[j], poses[j], warm[q], lookahead,
+          o, s[0], s[1], s[2], s[3], s[4])
+
+
+@entry
+def batch_rows(kinds, counts, rows, poses, pairs, warm, lookahead, out):
+    """:func:`batch_distance`'s output rows ``out`` (P, NOUT) only, for callers that read no multiplier arrays
+    (the shields: the rows carry the witnesses and the multipliers' sums they need): one scratch row per
+    multiplier and constraint array, reused pair by pair, instead of four (P, MAX_R) arrays."""
+    s = _scratch()
+    for q in range(pairs.shape[0]):
+        _pair_row(kinds, counts, rows, poses, pairs, warm, lookahead, q, out[q], s)
+
+
+@_inner
+def batch_separation(kinds, counts, rows, poses, pairs, warm, lookahead, sep):
+    """:func:`batch_distance`'s distance, intersection flag and separating direction only, for callers that
+    need no multipliers (the environment's near list): ``sep`` (P, 4) gets ``O_DIST``, ``O_INT``, ``O_U``,
+    ``O_U + 1`` of each pair's output row (``warm``: at least as many rows as ``pairs``, the first ones
+    read). The same computation pair by pair, with one scratch output row reused as well (a (P, NOUT) output
+    and four (P, MAX_R) multiplier arrays are ~3 kB a pair, which a step would allocate and fault in afresh)."""
+    s = _scratch()
+    o = np.empty(_i8(NOUT))
+    for q in range(pairs.shape[0]):
+        _pair_row(kinds, counts, rows, poses, pairs, warm, lookahead, q, o, s)
+        sep[q, 0] = o[O_DIST]
+        sep[q, 1] = o[O_INT]
+        sep[q, 2] = o[O_U]
+        sep[q, 3] = o[O_U + 1]
 
 
 COORD_MAX = 1e9  # m: the supported |px|, |py| (convex_nav.geometry.COORD_MAX)

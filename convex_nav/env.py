@@ -85,7 +85,6 @@ from numpy.typing import ArrayLike, NDArray
 from pettingzoo import ParallelEnv
 
 from convex_nav import _kernels as K
-from convex_nav._layout import MAX_R
 from convex_nav.broad_phase import grid_pairs, pair_index
 from convex_nav.dynamics import Dynamics, wrap_angle
 from convex_nav.dynamics._closed_form import step_row
@@ -924,16 +923,12 @@ def _world_geometry(P, n, obs_range, layout, state):  # type: ignore[no-untyped-
         for t in range(k):
             pairs[t, 0] = ni[t]
             pairs[t, 1] = nj[t]
-        out = np.empty((k, K.NOUT))
-        la = np.empty((k, MAX_R))
-        lb = np.empty((k, MAX_R))
-        cna = np.empty((k, MAX_R))
-        cnb = np.empty((k, MAX_R))
-        K.batch_distance(kinds, counts, rows, P, pairs, warm[:k].copy(), 0.0, out, la, lb, cna, cnb)
+        sep = np.empty((k, 4))
+        K.batch_separation(kinds, counts, rows, P, pairs, warm, 0.0, sep)
         for t in range(k):
-            dist[t] = max(0.0, out[t, K.O_DIST])
-            intersecting[t] = out[t, K.O_INT] > 0.5
-            vx, vy = out[t, K.O_U], out[t, K.O_U + 1]
+            dist[t] = max(0.0, sep[t, 0])
+            intersecting[t] = sep[t, 1] > 0.5
+            vx, vy = sep[t, 2], sep[t, 3]
             if np.isfinite(vx) and np.isfinite(vy) and (vx != 0.0 or vy != 0.0):
                 direction[t, 0] = vx
                 direction[t, 1] = vy

@@ -6,7 +6,6 @@ import numpy as np
 from convex_nav._jit import entry, njit, use_compiled
 
 from convex_nav import _kernels as K
-from convex_nav._layout import MAX_R
 from convex_nav.broad_phase import pairs_within
 
 
@@ -92,11 +91,8 @@ def pair_distances(poses, n, radii, radius, kinds, counts, rows, warm_tab, looka
     pairs = pairs_within(poses, n, radii, radius)
     P = pairs.shape[0]
     out = np.empty((P, K.NOUT))
-    la = np.empty((P, MAX_R))
-    lb = np.empty((P, MAX_R))
     warm = np.ascontiguousarray(warm_tab[pairs[:, 0], pairs[:, 1]])
-    K.batch_distance(kinds, counts, rows, poses, pairs, warm, float(lookahead), out, la, lb, np.empty((P, MAX_R)),
-                     np.empty((P, MAX_R)))
+    K.batch_rows(kinds, counts, rows, poses, pairs, warm, float(lookahead), out)
     return pairs, out
 
 

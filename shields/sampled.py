@@ -214,8 +214,7 @@ class SampledFormulation(Formulation):
         P_all, pairs, pair_ptr, warm = pairs_batch(poses, body_ptr, radii, X, f.radius, batch.warm, batch.warm_ptr)
         npairs = pairs.shape[0]
         out = np.empty((npairs, K.NOUT))
-        lam = np.empty((npairs, K.MAX_R))
-        K.batch_distance(kinds, counts, rows, P_all, pairs, warm, 0.0, out, lam, lam.copy(), lam.copy(), lam.copy())
+        K.batch_rows(kinds, counts, rows, P_all, pairs, warm, 0.0, out)
         (h, sdist, free, h_min, colliding, row_ptr, nnz_ptr, indptr, indices, data, lo, drift, base,
          owner) = sampled_step_batch(pair_ptr, pairs, out, P_all, body_ptr, radii, kinds, counts, rows, batch.warm,
                                      batch.warm_ptr, float(cfg.margin), self.gamma, float(cfg.dt), turn, arc, vmax, F,

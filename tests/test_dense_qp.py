@@ -6,7 +6,7 @@ import daqp
 import numpy as np
 import pytest
 import scipy.sparse as sp
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from shields._dense_qp import INFEASIBLE, OK, dense_qp
@@ -43,11 +43,16 @@ def daqp_solve(Hd, c, C, lo, hi, vlo, vhi):  # type: ignore[no-untyped-def]
 
 @settings(max_examples=400, deadline=None)
 @given(st.integers(0, 2**31 - 1))
+@example(4620)  # multipliers ~3e7
+@example(14842900)  # a two-sided row with lo > hi: daqp reports it solved (x 1.03 outside the row)
 def test_solutions_and_multipliers_are_daqps(seed: int) -> None:
     Hd, c, C, lo, hi, vlo, vhi = random_qp(seed)
     nv, nr = Hd.shape[0], C.shape[0]
     x, lam = np.empty(nv), np.empty(nv + nr)
     status = dense_qp(Hd, c, C, lo, hi, vlo, vhi, x, lam, 1e-12, 10_000)
+    if np.any(lo > hi):  # crossed sides (the often-infeasible draws): infeasible by inspection, daqp misses it
+        assert status == INFEASIBLE
+        return
     xd, flag, lam_d = daqp_solve(Hd, c, C, lo, hi, vlo, vhi)
     if flag in (1, 2):
         assert status == OK
@@ -55,7 +60,10 @@ def test_solutions_and_multipliers_are_daqps(seed: int) -> None:
         if seed % 7:  # (an equality row's multiplier is unique only up to its two sides: compared by KKT below)
             assert np.allclose(lam, lam_d, rtol=0.0, atol=1e-8 * (1.0 + np.abs(lam_d).max(initial=0.0)))
         # KKT: stationarity with daqp's sign convention, feasibility, complementarity
-        assert np.abs(Hd * x + c + lam[:nv] + C.T @ lam[nv:]).max() <= 1e-9 * (1.0 + np.abs(c).max())
+        # (the sum's rounding grows with the terms summed: multipliers reach ~3e7 on seed 4620)
+        terms = np.abs(Hd * x) + np.abs(c) + np.abs(lam[:nv]) + np.abs(C.T) @ np.abs(lam[nv:])
+        assert np.abs(Hd * x + c + lam[:nv] + C.T @ lam[nv:]).max() <= 1e-9 * (1.0 + np.abs(c).max()) + 1e-14 * (
+            nv + nr) * terms.max()
         tol = 1e-9 * (1.0 + np.abs(np.r_[lo[np.isfinite(lo)], hi[np.isfinite(hi)], 1.0]).max())
         assert np.all(C @ x >= lo - tol) and np.all(C @ x <= hi + tol)
         assert np.all(x >= vlo - tol) and np.all(x <= vhi + tol)

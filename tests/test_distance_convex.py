@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from conftest import (
     SCALES,
+    any_shapes,
     check_result,
     convex_polygons,
     disc_intersections,
@@ -25,7 +26,9 @@ from conftest import (
 )
 from hypothesis import assume, example, given, settings
 from hypothesis import strategies as st
+from numba import njit
 
+import convex_nav._kernels as K
 from benchmarks import _reference as ref
 from convex_nav.distance import DistanceBatch, min_distance
 from convex_nav.geometry import ConvexPolygon, DiscIntersection, Ellipse, Superellipse, rotation
@@ -643,3 +646,34 @@ def test_support_radius_of_curvature_vs_central_differences(a, b, p, psi, length
     if p == 2:  # the closed form against the parametric one: (a^2 sin^2 t + b^2 cos^2 t)^(3/2) / (a b)
         t = math.atan2(vy / b, vx / a)
         assert rho == pytest.approx((a * a * math.sin(t) ** 2 + b * b * math.cos(t) ** 2) ** 1.5 / (a * b), rel=1e-12)
+
+
+@njit(cache=True)
+def _separation(kinds, counts, rows, X, pairs, warm, sep):  # type: ignore[no-untyped-def]
+    """The env's call of ``batch_separation`` (a kernel without a Python wrapper)."""
+    K.batch_separation(kinds, counts, rows, X, pairs, warm, 0.0, sep)
+
+
+@given(st.lists(any_shapes(), min_size=2, max_size=6), st.data())
+@settings(max_examples=60, deadline=None)
+def test_reduced_batch_entries_are_batch_distance(shapes, data):
+    """``batch_rows`` (the shields') and ``batch_separation`` (the environment's) reuse one scratch row per pair
+    instead of batch_distance's per-pair arrays: the same numbers, bit for bit, over random shapes, poses and
+    warm starts (zero, random, and non-finite: ignored)."""
+    n = len(shapes)
+    b = DistanceBatch(shapes)
+    X = np.array([data.draw(poses(4.0)) for _ in range(n)])
+    pairs = np.array([(i, j) for i in range(n) for j in range(i + 1, n)], np.int64)
+    P = pairs.shape[0]
+    warm = np.array(data.draw(st.lists(st.sampled_from([(0.0, 0.0), (1.0, 0.0), (-0.6, 0.8), (np.nan, 0.0)]),
+                                       min_size=P, max_size=P)), float).reshape(P, 2)
+    out, la, lb, ca, cb = (np.empty((P, K.NOUT)), np.empty((P, K.MAX_R)), np.empty((P, K.MAX_R)),
+                           np.empty((P, K.MAX_R)), np.empty((P, K.MAX_R)))
+    K.batch_distance(b.kinds, b.counts, b.rows, X, pairs, warm, 0.0, out, la, lb, ca, cb)
+    rows = np.full((P, K.NOUT), -7.0)
+    K.batch_rows(b.kinds, b.counts, b.rows, X, pairs, warm, 0.0, rows)
+    sep = np.full((P, 4), -7.0)
+    _separation(b.kinds, b.counts, b.rows, X, pairs, np.vstack([warm, np.ones((3, 2))]), sep)
+    assert np.array_equal(rows, out, equal_nan=True)
+    assert np.array_equal(sep, out[:, [K.O_DIST, K.O_INT, K.O_U, K.O_U + 1]], equal_nan=True)
+    assert np.all(np.isfinite(sep[:, :2]))

@@ -23,7 +23,13 @@ Dispatcher = numba.core.registry.CPUDispatcher
 lazy = {name: isinstance(getattr(K, name), Dispatcher) for name in ("pair_distance", "check_batch")}
 shapes = [ConvexPolygon.regular(5, 1.0), Ellipse(1.0, 0.6)]
 batch = DistanceBatch(shapes)
-batch.compute(np.array([[0.0, 0.0, 0.1], [3.0, 0.5, 0.2]]), np.array([[0, 1]]))  # validated: check_batch
+X, pq, wq = np.array([[0.0, 0.0, 0.1], [3.0, 0.5, 0.2]]), np.array([[0, 1]]), np.zeros((1, 2))
+batch.compute(X, pq)  # validated: check_batch
+K.batch_rows(batch.kinds, batch.counts, batch.rows, X, pq, wq, 0.0, np.empty((1, K.NOUT)))  # (the shields)
+@numba.njit
+def separation(kinds, counts, rows, X, pq, wq, sep):  # (the env's kernel calls it so: a kernel, no Python wrapper)
+    K.batch_separation(kinds, counts, rows, X, pq, wq, 0.0, sep)
+separation(batch.kinds, batch.counts, batch.rows, X, pq, wq, np.empty((1, 4)))
 min_distance(shapes[0], np.array([0.0, 0.0, 0.1]), shapes[1], np.array([3.0, 0.5, 0.2]))  # pair_distance
 read_only = np.array([0.0, 0.0, 0.1])
 read_only.flags.writeable = False
@@ -59,7 +65,7 @@ def test_one_specialisation_per_kernel():
     counts = res["counts"]
     assert res["compiled_at_import"] == {"pair_distance": False, "check_batch": False}
     assert len(counts) > 30  # the whole call tree was compiled
-    assert {"batch_distance", "pair_distance", "check_batch"} <= set(counts)
+    assert {"batch_distance", "batch_rows", "batch_separation", "pair_distance", "check_batch"} <= set(counts)
     assert res["inlined"] == ["_eval", "_pair", "_support"]
     assert res["same_numbers"]  # a strided and a misaligned pose: the numbers of contiguous ones (the JIT path)
     assert {n: c for n, c in counts.items() if c != 1} == {}
