@@ -115,6 +115,14 @@ def test_near_lists_that_outgrow_their_buffers_match_the_parallel_env(shield):
     _run_against_reference("circle_swap", shield, B=2, steps=70, seed=4, straight=(0, 1), env_kw=kw)
 
 
+def test_256_robots_per_world_match_the_parallel_env():
+    """The scale issue's check: worlds of 256 robots among 32 obstacles (the split shield: above 64 robots),
+    one world straight at the goals, one random, stay the ParallelEnv bit for bit."""
+    seen = _run_against_reference("random", "ncbf", B=2, steps=12, seed=21, straight=(0,),
+                                  env_kw={"n_agents": 256, "n_obstacles": 32, "max_cycles": 50})
+    assert seen["intervened"] > 0 and "solved" in seen["statuses"]
+
+
 @pytest.mark.parametrize("scenario,shield", [("random", "ncbf"), ("narrow_gap", "ncbf"), ("paper_polytope", "circle")])
 def test_scenarios_with_obstacles_match_the_parallel_env(scenario, shield):
     # random draws new obstacles at every reset: each world's filter is rebuilt, the others keep theirs
