@@ -248,14 +248,14 @@ class DeadlockResolver:
             return u_nominal, weights
         U = u_nominal.copy()
         by_agent: dict[int, tuple[NDArray[np.int64], NDArray[np.int64]]] = {}
-        for b, i in zip(*np.nonzero(active)):
+        for b, i in zip(*(ix.tolist() for ix in np.nonzero(active))):
             c = contacts[b] if b < len(contacts) else None
             if c is None:
                 continue
             if b not in by_agent:
-                by_agent[int(b)] = self._pairs_by_agent(c[0])
-            order, start = by_agent[int(b)]
-            self._detour(int(b), int(i), poses[b], U, c, order[start[i]: start[i + 1]],
+                by_agent[b] = self._pairs_by_agent(c[0])
+            order, start = by_agent[b]
+            self._detour(b, i, poses[b], U, c, order[start[i]: start[i + 1]],
                          None if goals is None else goals[b, i], bool(started[b, i]))
         return U, weights
 
