@@ -2,7 +2,7 @@
 scripted controllers and trained models (:mod:`agents.policy`)."""
 
 from agents.nominal import Proportional, StraightLine, ViaPoints
-from agents.policy import Policy, RandomPolicy, SB3Policy, ScriptedPolicy, make_policy
+from agents.policy import Policy, RandomPolicy, SB3Policy, ScriptedPolicy
 
 __all__ = [
            "Policy",
@@ -12,5 +12,4 @@ __all__ = [
            "ScriptedPolicy",
            "StraightLine",
            "ViaPoints",
-           "make_policy",
 ]

@@ -28,9 +28,9 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import NDArray
 
-from train.config import read_json, write_bytes, write_json
+from agents.files import read_json, write_bytes, write_json
 
-__all__ = ["POLICY_FORMAT", "POLICY_NAMES", "Policy", "RandomPolicy", "SB3Policy", "ScriptedPolicy", "make_policy",
+__all__ = ["POLICY_FORMAT", "Policy", "RandomPolicy", "SB3Policy", "ScriptedPolicy",
            "policy_kwargs_from_json", "save_policy", "space_from_json", "space_to_json"]
 
 POLICY_FORMAT = "convex_nav/sb3-actor-critic/1"
@@ -306,32 +306,3 @@ class SB3Policy:
 
     def __repr__(self) -> str:
         return f"SB3Policy({self.path})"
-
-
-POLICY_NAMES = ("nominal", "proportional", "straight", "random", "ppo:PATH", "benchmarl:PATH")
-
-
-def make_policy(name: str, env: Any, seed: int | None = None, trust: bool = False) -> Any:
-    """``nominal`` (:class:`agents.navigation.Navigator`: shortest paths around the static obstacles),
-    ``proportional`` (the paper's P control / polar CLF, straight at the goal), ``straight`` (straight line
-    through everyone), ``random``, ``ppo:PATH`` (see :meth:`SB3Policy.load`; ``trust`` allows SB3 zips) or
-    ``benchmarl:PATH`` (a ``train.benchmarl`` run, :class:`train.benchmarl_policy.BenchMARLPolicy`);
-    errors name the valid choices. A new policy object per call (scripted ones keep per-episode state)."""
-    from agents.navigation import Navigator
-    from agents.nominal import Proportional, StraightLine
-
-    if name == "nominal":
-        return ScriptedPolicy(Navigator(), "nominal")
-    if name == "proportional":
-        return ScriptedPolicy(Proportional(), "proportional")
-    if name == "straight":
-        return ScriptedPolicy(StraightLine(), "straight")
-    if name == "random":
-        return RandomPolicy(seed)
-    if name.startswith("ppo:"):
-        return SB3Policy.load(name[len("ppo:"):], env, algo="PPO", trust=trust)
-    if name.startswith("benchmarl:"):
-        from train.benchmarl_policy import BenchMARLPolicy
-
-        return BenchMARLPolicy.load(name[len("benchmarl:"):], env)
-    raise ValueError(f"policy: unknown policy {name!r}; valid: {', '.join(POLICY_NAMES)}")

@@ -53,8 +53,8 @@ from convex_nav.scenarios import make_scenario
 from shields.ncbf import NCBFFilter, ShieldConfig
 from shields.qp import _quiet_fd as _quiet
 from shields.simulate import simulate
+from train.reproduce_paper import PAPER_MS  # Table II of the paper (MATLAB, per step, ms)
 
-PAPER_MS = {"distance": 4.80, "qp": 1.00, "total": 88.5}
 
 
 def reference_step(filt: NCBFFilter, X: np.ndarray, U: np.ndarray) -> np.ndarray:

@@ -62,7 +62,7 @@ METHODS: dict[str, tuple[str, str, dict[str, Any]]] = {
     "proportional/ncbf": ("proportional", "ncbf", {"deadlock": False}),
     "proportional/ncbf+deadlock": ("proportional", "ncbf", {}),
 }
-"""Method name -> (policy, shield, shield options) for :func:`agents.policy.make_policy` and the shields."""
+"""Method name -> (policy, shield, shield options) for :func:`train.evaluate.make_policy` and the shields."""
 
 SCALE_SIZES = (8, 16, 32, 64)
 METRICS = ("success_rate", "safety_rate", "reach_rate", "agent_success_rate", "collision_events", "time_to_goal_s",
@@ -72,7 +72,7 @@ METRICS = ("success_rate", "safety_rate", "reach_rate", "agent_success_rate", "c
 def run_cell(task: str, scenario: str, options: dict[str, Any], method: str, policy: str, shield: str,
              shield_options: dict[str, Any], episodes: int, seed: int, trust: bool = False) -> dict[str, Any]:
     """One (task, method) cell: ``episodes`` seeded episodes, the metrics of :data:`METRICS` and the wall time."""
-    from agents.policy import make_policy
+    from train.evaluate import make_policy
 
     spec = EnvSpec(scenario, options, shield, shield_options)
     t0 = time.perf_counter()

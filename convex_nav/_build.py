@@ -43,7 +43,7 @@ def workload(steps: int = 3) -> None:
     from convex_nav.dynamics import Integrator, Unicycle
     from convex_nav.geometry import ConvexPolygon, DiscIntersection, Ellipse, Superellipse
     from convex_nav.scenarios import SCENARIOS
-    from shields.formulations import FORMULATIONS
+    from shields.registry import FORMULATIONS
     from shields._sparse import RowMatrix, mark_violated, split_components
     from shields.ncbf import NCBFFilter, ShieldConfig
     from shields.qp import BACKENDS

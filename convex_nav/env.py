@@ -90,7 +90,7 @@ from convex_nav.dynamics import Dynamics, wrap_angle
 from convex_nav.dynamics._closed_form import step_row
 from convex_nav.geometry import ConvexPolygon, Shape
 from convex_nav.scenarios import Scenario, check_layout, make_scenario, scenario_options
-from convex_nav.scenarios._base import option_bool
+from convex_nav.validation import option_bool
 
 Array = NDArray[np.float64]
 
@@ -308,6 +308,14 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
     def cycles(self) -> int:
         """Steps taken in the current episode."""
         return getattr(self, "_cycles", 0)
+
+    @property
+    def layout(self) -> Any:
+        """The episode's layout as the scenario drew it at the last reset (a frozen
+        :class:`convex_nav.scenarios.Layout`: starts, goals, obstacles); a new object at every reset that draws
+        a new one, so wrappers can tell an episode's obstacles by identity."""
+        self._require_reset()
+        return self._layout
 
     # --- the world accessor ----------------------------------------------------------------------
     @property
@@ -537,13 +545,14 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
         t0 = time.perf_counter() if self.config.record_timings else 0.0
         if not self.agents:
             raise RuntimeError("step: the episode is over (or never started); call reset()")
-        return self._step_validated(self._read_actions(actions), t0)
+        return self.step_array(self._read_actions(actions), t0)
 
-    def _step_validated(self, A: Array, t0: float = 0.0) -> tuple[
+    def step_array(self, A: Array, t0: float = 0.0) -> tuple[
         dict[str, NDArray[np.float32]], dict[str, float], dict[str, bool], dict[str, bool], dict[str, dict[str, Any]]
     ]:
-        """:meth:`step` with the joint action already validated as an (n, M) float64 array (modified in place:
-        it is clipped); the shield wrappers call this directly when they wrap this env itself."""
+        """:meth:`step` with the joint action already validated as an (n, M) float64 array -- as
+        :meth:`read_actions` returns it (modified in place: it is clipped); the shield wrappers call this
+        directly when they wrap this env itself, so the action dict is not parsed twice."""
         if self.config.record_timings and not t0:
             t0 = time.perf_counter()
         cfg = self.config

@@ -21,7 +21,7 @@ from pettingzoo.utils.conversions import parallel_to_aec
 from convex_nav.env import ConvexNavEnv
 from convex_nav.scenarios import SCENARIOS
 
-__all__ = ["ENV_IDS", "env", "parallel_env", "raw_env", "register_envs"]
+__all__ = ["ENV_IDS", "env", "parallel_env", "preview_main", "raw_env", "register_envs"]
 
 NAMESPACE = "convex_nav"
 ENV_IDS: tuple[str, ...] = (f"{NAMESPACE}/ConvexNav-v0",) + tuple(f"{NAMESPACE}/{name}-v0" for name in SCENARIOS)
@@ -71,3 +71,24 @@ def register_envs() -> bool:
                       f"({type(exc).__name__}: {exc}); use convex_nav.parallel_env", RuntimeWarning, stacklevel=2)
         return False
     return True
+
+
+def preview_main(name: str, argv: list[str] | None = None) -> None:
+    """``python -m convex_nav.scenarios.<name> [--out PNG] [--seed S]``: render the scenario's first frame
+    (each scenario module's ``__main__`` calls this, so the scenarios never import the environment)."""
+    import argparse
+
+    from convex_nav.render import save_png
+
+    parser = argparse.ArgumentParser(prog=f"python -m convex_nav.scenarios.{name}",
+                                     description=f"Render scenario {name!r} to a PNG.")
+    parser.add_argument("--out", default=f"{name}.png", help="output PNG path")
+    parser.add_argument("--seed", type=int, default=0, help="reset seed")
+    args = parser.parse_args(argv)
+    env = ConvexNavEnv(name, render_mode="rgb_array")
+    env.reset(seed=args.seed)
+    frame = env.render()
+    assert frame is not None
+    save_png(frame, args.out)
+    env.close()
+    print(args.out)

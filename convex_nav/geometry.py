@@ -29,7 +29,6 @@ float row -- which the compiled distance kernels in :mod:`convex_nav._kernels` r
 
 from __future__ import annotations
 
-import numbers
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -39,6 +38,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from convex_nav import _layout as L
+from convex_nav.validation import positive
 
 Array = NDArray[np.float64]
 
@@ -86,22 +86,9 @@ def _finite_array(value: ArrayLike, name: str, shape: tuple[int | None, ...] | N
     return arr
 
 
-def _positive(value: float, name: str, high: float = np.inf) -> float:
-    """A positive finite real number (numpy scalars included; booleans and strings are not numbers here),
-    at most ``high``."""
-    if isinstance(value, (bool, np.bool_, str, bytes)) or not isinstance(value, numbers.Real):
-        raise ValueError(f"{name}: must be a positive finite number, got {value!r}")
-    v = float(value)
-    if not np.isfinite(v) or v <= 0.0:
-        raise ValueError(f"{name}: must be a positive finite number, got {value!r}")
-    if v > high:
-        raise ValueError(f"{name}: must be at most {high:g}, got {value!r}")
-    return v
-
-
 def _length(value: float, name: str) -> float:
     """A positive length within the supported range [LENGTH_MIN, LENGTH_MAX]."""
-    v = _positive(value, name)
+    v = positive(value, name)
     _check_lengths(np.array([v]), name, "")
     return v
 

@@ -233,4 +233,3 @@ def record_episode(
         steps += 1
     save_animation([f for f in frames if f is not None], path, fps or env.metadata["render_fps"])
     return len(frames)
-

@@ -36,7 +36,10 @@ The shield
     ``shield="ncbf"`` or ``"circle"`` filters every world's joint action through the filter of
     :class:`shields.NCBFShield` / :class:`shields.CircleCBFShield` (options: ``shield_options``, the
     wrappers' keyword arguments), all worlds in one :class:`shields.batch.FilterBatch` call; ``"none"``
-    passes actions through with the same info keys (``NoShield``); ``None`` adds no shield keys.
+    passes actions through with the same info keys (``NoShield``); ``None`` adds no shield keys. This
+    module never imports :mod:`shields`: a name is looked up among the entry points of
+    :data:`SHIELD_GROUP` (:mod:`shields.vector` declares these three), and ``shield`` may also be a factory
+    ``(env, num_envs, options)`` returning an object with :class:`shields.vector.VectorShield`'s methods.
 
 Equivalence with the ParallelEnv (the reference): world ``w`` of an env reset with seed ``s`` follows bit for
 bit ``ConvexNavEnv(scenario, **options)`` reset with seed ``s + w`` (wrapped in the shield of the same name
@@ -57,6 +60,7 @@ of one world for external checks.
 from __future__ import annotations
 
 import copy
+import importlib.metadata
 import numbers
 from collections.abc import Sequence
 from typing import Any, ClassVar
@@ -158,30 +162,8 @@ class ConvexNavVectorEnv:
                                  c.collision_penalty, c.effort_weight, 1.0 / first._goal_scale, 1.0 / first._rel_scale,
                                  1.0 / c.size_scale])
         self.shield = shield
-        self._shield_cls: Any = None
-        self._shield_config: Any = None
-        self._filters: Any = None
-        self._resolver: Any = None
-        self._contacts: list[Any] = [None] * B
         opts = dict(shield_options or {})
-        if shield is not None:
-            from shields.wrapper import SHIELDS, NoShield
-
-            if shield not in SHIELDS:
-                raise ValueError(f"shield: unknown shield {shield!r}; valid: None, "
-                                 f"{', '.join(map(repr, sorted(SHIELDS)))}")
-            if SHIELDS[shield] is NoShield:
-                if opts:
-                    raise ValueError(f"shield_options: 'none' takes no options, got {sorted(opts)}")
-            else:
-                self._shield_cls = SHIELDS[shield]
-                rest = {k: v for k, v in opts.items() if k != "deadlock"}
-                self._shield_config = self._shield_cls.shield_config(first, **rest)  # validates now
-                from shields.deadlock import DeadlockConfig, DeadlockResolver
-
-                dl = DeadlockConfig.from_option(opts.get("deadlock", self._shield_cls.DEADLOCK_DEFAULT))
-                if dl is not None:
-                    self._resolver = DeadlockResolver([a.dynamics for a in first.scenario.agents], dl, B)
+        self._shield: Any = make_vector_shield(shield, first, B, opts)
         self.shield_options = opts
         self._reset_done = False
         self._starts: list[dict[str, Any] | None] = [None] * B
@@ -212,21 +194,14 @@ class ConvexNavVectorEnv:
             setattr(self, "_" + k, np.stack([getattr(env, a) for env in self.worlds]))
         self._ko = np.array([env._ko for env in self.worlds], dtype=np.int64)
         self._cycles = np.zeros(B, dtype=np.int64)
-        if self._shield_cls is not None:
-            from shields.batch import FilterBatch
-
-            old = self._filters.filters if self._filters is not None else [None] * B
-            self._filters = FilterBatch([self._shield_cls.filter_for(env.world, self._shield_config, prev)
-                                         for env, prev in zip(self.worlds, old)])
-        if self._resolver is not None:
-            self._resolver.reset()
-            self._contacts = [None] * B
+        if self._shield is not None:
+            self._shield.reset(self.worlds)
         self._reset_done = True
         infos: dict[str, Any] = {"cost": np.zeros((B, n)), "collisions": np.zeros((B, n), dtype=np.int64),
                                  "at_goal": self._at_goal.copy()}
-        if self.shield is not None:
+        if self._shield is not None:
             zero = np.zeros((B, n, self.action_dim))
-            infos.update(self._shield_infos(zero, zero, None, "reset"))
+            infos.update(self._shield.infos(zero, zero, None, "reset"))
         return obs, infos
 
     def _reset_world(self, w: int, seed: int | None, options: dict[str, Any] | None,
@@ -247,14 +222,8 @@ class ConvexNavVectorEnv:
             getattr(self, "_" + k)[w] = getattr(env, a)
         self._ko[w] = env._ko
         self._cycles[w] = env.cycles if replayed else 0
-        if self._filters is not None and not replayed:
-            old = self._filters.filters[w]
-            new = self._shield_cls.filter_for(env.world, self._shield_config, old)
-            if new is not old:
-                self._filters.replace(w, new)
-        if self._resolver is not None and not replayed:
-            self._resolver.reset([w])
-            self._contacts[w] = None
+        if self._shield is not None and not replayed:
+            self._shield.reset_world(w, env)
 
     # --- step ------------------------------------------------------------------------------------------
     def _read_actions(self, actions: Any) -> Array:
@@ -283,21 +252,11 @@ class ConvexNavVectorEnv:
         A_nominal = A.copy()  # (recorded per world for checkpoints: the replay feeds them again)
         ref = self.worlds[0]  # the action <-> input maps and the integration are the same for every world
         cfg = self.config
-        if self.shield is not None:
+        if self._shield is not None:
             U = ref.actions_to_inputs(A)
-            if self._filters is not None:
-                res = self._resolver
-                if res is None:
-                    Us, rep = self._filters.certify(self._poses, U)
-                else:  # deadlock resolution, as the shield's wrapper does it for each world
-                    from shields.deadlock import resolved_certify
-
-                    Us, rep = resolved_certify(res, lambda A2, W: self._filters.certify(self._poses, A2, W), self._poses,
-                                               U, self._contacts, self._goals, self._at_goal)
-                    self._contacts = list(zip(rep.pairs, rep.pair_distance, rep.pair_direction))
+            Us, rep = self._shield.certify(self._poses, U, self._goals, self._at_goal)
+            if self._shield.filtering:
                 A = ref.inputs_to_actions(Us)
-            else:
-                Us, rep = U, None
         a, _, new = ref._integrate(self._poses, A)
         self._last_action[...] = a
         B, n = self.num_envs, self.num_agents
@@ -328,8 +287,8 @@ class ConvexNavVectorEnv:
             terminated |= any_event
         truncated = ~terminated & (self._cycles >= cfg.max_cycles)
         infos: dict[str, Any] = {"cost": cost, "collisions": self._collisions.copy(), "at_goal": self._at_goal.copy()}
-        if self.shield is not None:
-            infos.update(self._shield_infos(U, Us, rep, "none"))
+        if self._shield is not None:
+            infos.update(self._shield.infos(U, Us, rep, "none"))
         done = terminated | truncated
         infos["final_obs"] = obs.copy()
         infos["_final_obs"] = done
@@ -340,17 +299,6 @@ class ConvexNavVectorEnv:
             obs[w] = self._reset_world(int(w), None, None)
             self._adopt(int(w))
         return obs, reward, terminated, truncated, infos
-
-    def _shield_infos(self, U: Array, Us: Array, rep: Any, status: str) -> dict[str, Any]:
-        B, n = self.num_envs, self.num_agents
-        if rep is None:
-            return {"shield_correction": np.zeros((B, n)), "shield_intervened": np.zeros((B, n), dtype=np.bool_),
-                    "shield_h_min": np.full((B, n), np.inf), "shield_fallback": np.zeros(B, dtype=np.bool_),
-                    "shield_status": np.full(B, status, dtype=object), "shield_u_nominal": U.copy(),
-                    "shield_u_safe": Us.copy()}
-        return {"shield_correction": rep.correction, "shield_intervened": rep.intervened, "shield_h_min": rep.h_min,
-                "shield_fallback": rep.fallback, "shield_status": np.array(rep.status, dtype=object),
-                "shield_u_nominal": U, "shield_u_safe": Us}
 
     def _grow_near(self, w: int) -> None:
         """Double world w's near-list buffers (its previous step's list kept), as the ParallelEnv does."""
@@ -386,9 +334,7 @@ class ConvexNavVectorEnv:
             obs[w] = self._reset_world(w, None, None, start=meta["starts"][w])
             self._adopt(w)
             env = self.worlds[w]
-            stepper: Any = env
-            if self._filters is not None:
-                stepper = self._shield_cls.replaying(env, self._filters.filters[w], **self.shield_options)
+            stepper: Any = env if self._shield is None else self._shield.replayer(w, env)
             for A in np.asarray(arrays[f"actions_{w}"], dtype=np.float64):
                 o, *_ = stepper.step(dict(zip(self.possible_agents, A)))
                 self._episode_actions[w].append(A.copy())
@@ -396,10 +342,8 @@ class ConvexNavVectorEnv:
             if not env.agents and len(self._episode_actions[w]):
                 raise ValueError(f"state: world {w}'s replayed episode ended; the saved actions do not match its start")
             self._adopt(w, replayed=True)
-            if self._resolver is not None and stepper is not env and stepper.resolver is not None:
-                self._resolver.load_world(w, stepper.resolver)
-                last = stepper.last_report
-                self._contacts[w] = None if last is None else (last.pairs, last.pair_distance, last.pair_direction)
+            if self._shield is not None:
+                self._shield.adopt_replay(w, env, stepper)
         return obs
 
     # --- one world -------------------------------------------------------------------------------------
@@ -465,8 +409,9 @@ class ConvexNavVectorEnv:
 
     @property
     def filters(self) -> Any:
-        """The shield's :class:`shields.batch.FilterBatch` (None without a filtering shield or before reset)."""
-        return self._filters
+        """The shield's filters (:class:`shields.batch.FilterBatch` for the package's shields; None without a
+        filtering shield or before reset)."""
+        return None if self._shield is None else self._shield.filters
 
     def render(self, world: int = 0) -> NDArray[np.uint8] | None:
         """An (H, W, 3) frame of world ``world`` (``render_mode="rgb_array"``)."""
@@ -475,6 +420,38 @@ class ConvexNavVectorEnv:
     def close(self) -> None:
         for env in self.worlds:
             env.close()
+
+
+SHIELD_GROUP = "convex_nav.vector_shields"
+"""Entry-point group of the shields a vector env finds by name: each entry is a factory
+``(env, num_envs, options) -> shield`` (this package's ``ncbf``, ``circle`` and ``none`` are
+:mod:`shields.vector`'s, declared in its ``pyproject.toml``)."""
+
+
+def registered_shields() -> dict[str, Any]:
+    """The shield names of :data:`SHIELD_GROUP` -> their (not yet loaded) entry points."""
+    return {ep.name: ep for ep in importlib.metadata.entry_points(group=SHIELD_GROUP)}
+
+
+def make_vector_shield(shield: Any, env: ConvexNavEnv, num_envs: int, options: dict[str, Any]) -> Any:
+    """The shield object of a vector env of ``num_envs`` worlds like ``env``: None for ``shield=None``, a
+    registered name's factory (:data:`SHIELD_GROUP`) or ``shield`` itself if it is a factory, called with
+    ``(env, num_envs, options)``. ``ValueError`` naming the argument otherwise."""
+    if shield is None:
+        if options:
+            raise ValueError(f"shield_options: given without a shield (shield=None), got {sorted(options)}")
+        return None
+    if isinstance(shield, str):
+        entries = registered_shields()
+        if shield not in entries:
+            hint = "" if entries else (f" (no shield is registered under the entry-point group {SHIELD_GROUP!r}: "
+                                       "install the package, e.g. pip install -e .)")
+            raise ValueError(f"shield: unknown shield {shield!r}; valid: None, "
+                             f"{', '.join(map(repr, sorted(entries)))}{hint}")
+        return entries[shield].load()(env, num_envs, options)
+    if callable(shield):
+        return shield(env, num_envs, options)
+    raise ValueError(f"shield: expected None, a registered name or a factory (env, num_envs, options), got {shield!r}")
 
 
 def vector_env(scenario: str | Scenario = "paper_convex", num_envs: int = 1, shield: str | None = None,

@@ -42,7 +42,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -206,28 +206,3 @@ def min_over_rows(C: RowMatrix, drift: Array, starts: NDArray[np.int64], n_u: in
         return np.minimum.reduceat(C @ v[:n_u] + drift, starts)
 
     return predicted
-
-
-def _paper(filt: NCBFFilter) -> Formulation:
-    from shields.paper import PaperFormulation
-
-    return PaperFormulation(filt)
-
-
-def _sampled(filt: NCBFFilter) -> Formulation:
-    from shields.sampled import SampledFormulation
-
-    return SampledFormulation(filt)
-
-
-FORMULATIONS: dict[str, Callable[[Any], Formulation]] = {
-    "sampled": _sampled,
-    "envelope": EnvelopeFormulation,
-    "paper": _paper,
-}
-
-
-def make_formulation(name: str, filt: NCBFFilter) -> Formulation:
-    if name not in FORMULATIONS:
-        raise ValueError(f"formulation: unknown {name!r}; valid: {sorted(FORMULATIONS)}")
-    return FORMULATIONS[name](filt)

@@ -78,8 +78,9 @@ from convex_nav.geometry import ConvexPolygon, Shape
 from convex_nav.broad_phase import pairs_within
 from shields._sparse import RowMatrix, excess, split_components, split_rows, tighten
 from shields._stacking import correction_rows, finish, stack, unstack
-from shields.formulations import FORMULATIONS, Blocks, Formulation, StepRows, make_formulation
+from shields.formulations import Blocks, Formulation, StepRows
 from shields.qp import QPBackend, make_backend
+from shields.registry import FORMULATIONS, make_formulation
 
 Array = NDArray[np.float64]
 
@@ -522,13 +523,13 @@ class NCBFFilter:
         (default all 1), so that agents of small weight give way to the others (:mod:`shields.deadlock`'s
         priorities); the rows, and so the guarantee, do not depend on it."""
         X, U = self._check(state, u_nominal)
-        return self._certify(X, U, self.check_weights(weights))
+        return self.certify_checked(X, U, self.check_weights(weights))
 
     def check_weights(self, weights: ArrayLike | None) -> Array | None:
         """``weights`` as a float64 (n,) array, or ``ValueError`` naming it (None stays None)."""
         return positive_weights(weights, (self.n,), "one per agent")
 
-    def _certify(self, X: Array, U: Array, weights: Array | None = None) -> tuple[Array, ShieldReport]:
+    def certify_checked(self, X: Array, U: Array, weights: Array | None = None) -> tuple[Array, ShieldReport]:
         """:meth:`certify` on checked input: poses (n, 3), padded inputs (n, m_max), finite float64, and
         checked weights or None (the shield wrappers pass the environment's own poses and validated actions)."""
         cfg = self.config

@@ -15,7 +15,6 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from agents.nominal import Proportional
 from convex_nav.distance import DistanceBatch
 from convex_nav.geometry import DiscIntersection
 from convex_nav.scenarios import Scenario
@@ -55,7 +54,7 @@ class Rollout:
     split_us: list[tuple[float, float, float]] = field(default_factory=list)
 
 
-def simulate(scenario: Scenario, seed: int, shield: str = "ncbf", controller: Any = None, steps: int = 300,
+def simulate(scenario: Scenario, seed: int, shield: str, controller: Any, steps: int = 300,
              dt: float = 0.05, check_substeps: int = 4, config: ShieldConfig | None = None,
              goal_tol: float = 0.25, timings: bool = False) -> Rollout:
     """Run one seeded episode of ``scenario`` with ``shield`` in {'ncbf', 'circle', 'none'}."""
@@ -67,7 +66,6 @@ def simulate(scenario: Scenario, seed: int, shield: str = "ncbf", controller: An
     X = np.array(layout.starts, dtype=np.float64)
     world = _World(tuple(f"agent_{i}" for i in range(n)), shapes, dyn, X, layout.goals, layout.goal_headings,
                    tuple(layout.obstacles), np.asarray(layout.obstacle_poses, dtype=np.float64))
-    controller = controller or Proportional()
     filt = None
     if shield != "none":
         protect = shapes if shield == "ncbf" else tuple(

@@ -126,7 +126,7 @@ class _ShieldBase(BaseParallelWrapper):
         raw = self._raw
         A = self._safe_actions(actions)
         if self.env is raw:  # wrapping the env itself: its step without parsing the dict a second time
-            obs, rew, term, trunc, infos = raw._step_validated(A)
+            obs, rew, term, trunc, infos = raw.step_array(A)
         else:
             obs, rew, term, trunc, infos = self.env.step(dict(zip(raw.agents, A)))
         U, Us, rep = self._applied()
@@ -196,7 +196,7 @@ class NCBFShield(_ShieldBase):
         recorded episode into a filter of :mod:`convex_nav.vector_env` (checkpoints without pickles)."""
         shield = cls(env, radius=radius, **config)
         raw = env.unwrapped
-        shield.filter, shield._key = filt, (id(raw._layout.obstacles), raw.config.dt)
+        shield.filter, shield._key = filt, (id(raw.layout.obstacles), raw.config.dt)
         return shield
 
     @classmethod
@@ -214,15 +214,15 @@ class NCBFShield(_ShieldBase):
     def _ensure_filter(self) -> NCBFFilter:
         raw = self._raw
         key = self._key
-        if self.filter is None or key is None or id(raw._layout.obstacles) != key[0] or raw.config.dt != key[1]:
+        if self.filter is None or key is None or id(raw.layout.obstacles) != key[0] or raw.config.dt != key[1]:
             self.filter = self.filter_for(raw.world, self._config)
-            self._key = (id(raw._layout.obstacles), raw.config.dt)
+            self._key = (id(raw.layout.obstacles), raw.config.dt)
         return self.filter
 
     def _reset_hook(self) -> None:
         raw = self.env.unwrapped
         self.filter = self.filter_for(raw.world, self._config, self.filter)
-        self._key = (id(raw._layout.obstacles), raw.config.dt)
+        self._key = (id(raw.layout.obstacles), raw.config.dt)
         self.last_report = None
         if self.resolver is not None:
             self.resolver.reset()
@@ -235,12 +235,12 @@ class NCBFShield(_ShieldBase):
         filt = self._ensure_filter()
         res = self.resolver
         if res is None:
-            Us, rep = filt._certify(raw._poses, U)  # the env's own poses and validated actions: checked already
+            Us, rep = filt.certify_checked(raw.poses, U)  # the env's own poses and validated actions: checked already
         else:
             last = self.last_report
             contacts = [None if last is None else (last.pairs, last.pair_distance, last.pair_direction)]
-            X = raw._poses
-            Us, rep = resolved_certify(res, lambda A, W: filt._certify(X, A[0], W[0]), X[None], U[None], contacts,
+            X = raw.poses
+            Us, rep = resolved_certify(res, lambda A, W: filt.certify_checked(X, A[0], W[0]), X[None], U[None], contacts,
                                        raw.goals[None], raw.at_goal[None], batched=False)
         self.last_report = rep
         self._last = (U, Us, rep)
@@ -266,7 +266,7 @@ class NoShield(_ShieldBase):
 
     def step(self, actions: Any) -> Any:
         out = self.env.step(actions)  # the env validates and applies the nominal joint action itself
-        U = self._raw._last_inputs  # what it applied: the nominal inputs themselves (twice: distinct arrays)
+        U = self._raw.last_inputs  # what it applied: the nominal inputs themselves (twice: distinct arrays)
         self._info(out[4], U.copy(), U.copy(), None)
         return out
 

@@ -144,7 +144,7 @@ def test_mismatched_model_fails_before_any_episode(tmp_path, capsys):
 
 
 def test_reproduce_paper_writes_figures_and_table(tmp_path):
-    from benchmarks.shield import PAPER_MS
+    from train.reproduce_paper import PAPER_MS
     from train import reproduce_paper
 
     assert reproduce_paper.main(["--out", str(tmp_path), "--steps", "30", "--every", "10"]) == 0

@@ -9,7 +9,8 @@ import pytest
 
 from agents.navigation import Navigator
 from agents.nominal import Proportional, StraightLine, ViaPoints
-from agents.policy import Policy, RandomPolicy, SB3Policy, ScriptedPolicy, make_policy, save_policy
+from agents.policy import Policy, RandomPolicy, SB3Policy, ScriptedPolicy, save_policy
+from train.evaluate import make_policy
 from convex_nav.env import parallel_env
 from shields import NCBFShield
 

@@ -7,7 +7,7 @@ import json
 
 import pytest
 
-from agents.policy import make_policy
+from train.evaluate import make_policy
 from benchmarks import tasks
 from train.config import EnvSpec
 from train.evaluate import evaluate

@@ -346,6 +346,8 @@ def test_bad_input_raises_and_leaves_state_untouched():
                       ({"shield": "ncbf", "shield_options": {"alpah": 1}}, "alpah"),
                       ({"shield": "ncbf", "shield_options": {"dt": 0.2}}, "dt"),
                       ({"shield": "none", "shield_options": {"alpha": 1.0}}, "none"),
+                      ({"shield": None, "shield_options": {"alpha": 1.0}}, "shield_options: given without a shield"),
+                      ({"shield": 3}, "shield: expected None, a registered name or a factory"),
                       ({"n_agentz": 3}, "n_agentz"), ({"render_mode": "human"}, "render_mode")):
         with pytest.raises(ValueError, match=match):
             convex_nav.vector_env("circle_swap", **{"num_envs": 2, **kw})
@@ -353,6 +355,39 @@ def test_bad_input_raises_and_leaves_state_untouched():
         vec.reset(seed=[1, 2, 3])
     with pytest.raises(ValueError, match="world"):
         vec.world(2)
+
+
+def test_shields_are_found_by_entry_point_or_passed_as_a_factory():
+    """The env layer finds the package's shields among its entry points (it never imports shields itself);
+    a factory passed as ``shield=`` is called the same way: the same worlds bit for bit."""
+    from convex_nav.vector_env import SHIELD_GROUP, registered_shields
+    from shields import vector
+
+    entries = registered_shields()
+    assert {"ncbf", "circle", "none"} <= set(entries)
+    assert entries["ncbf"].value == "shields.vector:ncbf" and entries["ncbf"].group == SHIELD_GROUP
+    seen = []
+
+    def factory(env, num_envs, options):
+        seen.append((num_envs, dict(options)))
+        return vector.ncbf(env, num_envs, options)
+
+    by_name = convex_nav.vector_env("circle_swap", num_envs=2, shield="ncbf", shield_options={"margin": 0.2}, n_agents=4)
+    by_factory = convex_nav.vector_env("circle_swap", num_envs=2, shield=factory, shield_options={"margin": 0.2},
+                                       n_agents=4)
+    assert seen == [(2, {"margin": 0.2})]
+    assert by_name.filters is None and by_factory.filters is None  # before the first reset
+    a, _ = by_name.reset(seed=3)
+    b, _ = by_factory.reset(seed=3)
+    np.testing.assert_array_equal(a, b)
+    rng = np.random.default_rng(0)
+    for _ in range(15):
+        A = rng.uniform(-1, 1, (2, 4, by_name.action_dim))
+        ra, rb = by_name.step(A), by_factory.step(A)
+        for x, y in zip(ra[:4], rb[:4]):
+            np.testing.assert_array_equal(x, y)
+        np.testing.assert_array_equal(ra[4]["shield_u_safe"], rb[4]["shield_u_safe"])
+    assert isinstance(by_name.filters, FilterBatch)
 
 
 def test_seeding_conventions():

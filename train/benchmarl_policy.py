@@ -26,7 +26,7 @@ Per-agent networks (``share_policy_params: False``) are evaluated as TorchRL's `
 the agent axis with the stacked weights. On the same observation batch the actions are BenchMARL's bit for bit;
 matmuls over a different number of rows (one world instead of ten) may differ from it in the last float32 bits.
 
-Usage (``agents.policy.make_policy`` can map a ``benchmarl:PATH`` name onto it)::
+Usage (``train.evaluate.make_policy`` can map a ``benchmarl:PATH`` name onto it)::
 
     from train.benchmarl_policy import BenchMARLPolicy
     policy = BenchMARLPolicy.load("runs/benchmarl_mappo", env)   # a folder with policy.json + policy.pt, or either file

@@ -71,7 +71,7 @@ from train.config import (
     write_json,
 )
 
-__all__ = ["KEYS", "EpisodeRecord", "EvalConfig", "PairCheck", "evaluate", "main", "run"]
+__all__ = ["KEYS", "POLICY_NAMES", "EpisodeRecord", "EvalConfig", "PairCheck", "evaluate", "main", "make_policy", "run"]
 
 KEYS = ("scenario", "env_options", "policy", "shield", "episodes", "seed", "collision_events", "agent_collision_events",
         "episodes_with_collision", "safe_rate", "finish_rate", "success_rate", "safety_rate", "reach_rate",
@@ -239,6 +239,36 @@ class EpisodeRecord:
         return self.finished and self.safe
 
 
+POLICY_NAMES = ("nominal", "proportional", "straight", "random", "ppo:PATH", "benchmarl:PATH")
+
+
+def make_policy(name: str, env: Any, seed: int | None = None, trust: bool = False) -> Any:
+    """``nominal`` (:class:`agents.navigation.Navigator`: shortest paths around the static obstacles),
+    ``proportional`` (the paper's P control / polar CLF, straight at the goal), ``straight`` (straight line
+    through everyone), ``random``, ``ppo:PATH`` (see :meth:`agents.policy.SB3Policy.load`; ``trust`` allows SB3 zips) or
+    ``benchmarl:PATH`` (a ``train.benchmarl`` run, :class:`train.benchmarl_policy.BenchMARLPolicy`);
+    errors name the valid choices. A new policy object per call (scripted ones keep per-episode state)."""
+    from agents.navigation import Navigator
+    from agents.nominal import Proportional, StraightLine
+    from agents.policy import RandomPolicy, SB3Policy, ScriptedPolicy
+
+    if name == "nominal":
+        return ScriptedPolicy(Navigator(), "nominal")
+    if name == "proportional":
+        return ScriptedPolicy(Proportional(), "proportional")
+    if name == "straight":
+        return ScriptedPolicy(StraightLine(), "straight")
+    if name == "random":
+        return RandomPolicy(seed)
+    if name.startswith("ppo:"):
+        return SB3Policy.load(name[len("ppo:"):], env, algo="PPO", trust=trust)
+    if name.startswith("benchmarl:"):
+        from train.benchmarl_policy import BenchMARLPolicy
+
+        return BenchMARLPolicy.load(name[len("benchmarl:"):], env)
+    raise ValueError(f"policy: unknown policy {name!r}; valid: {', '.join(POLICY_NAMES)}")
+
+
 def run_episode(env: Any, policy: Any, seed: int, check: PairCheck | None = None, record: bool = False
                 ) -> tuple[EpisodeRecord, PairCheck]:
     """One seeded episode of ``policy`` in ``env`` (a shielded parallel env)."""
@@ -374,8 +404,6 @@ def _run_options(policy: str, scenario: str) -> dict[str, Any] | None:
 
 def prepare(cfg: EvalConfig) -> tuple[dict[str, Any], list[tuple[str, str, EnvSpec, Any]]]:
     """Validate everything and build every (policy name, shield, env spec, policy) before any episode runs."""
-    from agents.policy import make_policy
-
     if cfg.env_options is not None:
         options = parse_options(cfg.env_options)
     else:

@@ -27,7 +27,6 @@ from pathlib import Path
 import numpy as np
 
 from agents.nominal import Proportional
-from benchmarks.shield import PAPER_MS  # Table II of the paper (MATLAB, per step, ms)
 from convex_nav.scenarios import make_scenario
 from shields.ncbf import ShieldConfig
 from shields.simulate import simulate
@@ -35,6 +34,9 @@ from train.config import check_output, write_bytes, write_json
 from train.plots import plot_pairwise_h, plot_snapshots
 
 __all__ = ["OUTPUTS", "PAPER_MS", "main", "reproduce"]
+
+PAPER_MS = {"distance": 4.80, "qp": 1.00, "total": 88.5}
+"""Table II of the paper: its MATLAB implementation's time per step (ms) for the distances, the QP and in total."""
 
 OUTPUTS = ("fig1a_snapshots.png", "fig1b_snapshots.png", "fig5_pairwise_h.png", "fig5_pairwise_h_polytope.png",
            "table2.md", "table2.json")

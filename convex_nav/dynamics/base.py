@@ -31,7 +31,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from convex_nav.dynamics._closed_form import as_rows
-from convex_nav.geometry import _positive
+from convex_nav.validation import positive
 
 Array = NDArray[np.float64]
 
@@ -158,7 +158,7 @@ class Dynamics(ABC):
         """
         xx = self._pose(x)
         uu = self._input(u)
-        return self.step_batch(xx[None], uu[None], _positive(dt, "dt"), substeps)[0]
+        return self.step_batch(xx[None], uu[None], positive(dt, "dt"), substeps)[0]
 
     def step_batch(self, x: Array, u: Array, dt: float, substeps: int = 1) -> Array:
         """:meth:`step` for a batch: poses (k, 3), inputs (k, m) -> poses (k, 3). No validation here (the
@@ -182,7 +182,7 @@ class Dynamics(ABC):
         """RK4 integration even for models with a closed form (the tests compare the two)."""
         xx = self._pose(x)
         uu = self._input(u)
-        return Dynamics.step_batch(self, xx[None], uu[None], _positive(dt, "dt"), substeps)[0]
+        return Dynamics.step_batch(self, xx[None], uu[None], positive(dt, "dt"), substeps)[0]
 
     def _rhs(self, x: Array, u: Array) -> Array:
         return self.f_batch(x) + np.einsum("kij,kj->ki", self.g_batch(x), u)

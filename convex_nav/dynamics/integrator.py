@@ -8,7 +8,8 @@ from typing import ClassVar
 import numpy as np
 
 from convex_nav.dynamics._closed_form import INTEGRATOR, step_rows
-from convex_nav.dynamics.base import RATE_MAX, Array, Dynamics, _positive, batch_rows
+from convex_nav.validation import positive
+from convex_nav.dynamics.base import RATE_MAX, Array, Dynamics, batch_rows
 
 __all__ = ["Integrator"]
 
@@ -31,8 +32,8 @@ class Integrator(Dynamics):
     closed_form: ClassVar[int] = INTEGRATOR
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "v_max", _positive(self.v_max, "v_max", RATE_MAX))
-        object.__setattr__(self, "omega_max", _positive(self.omega_max, "omega_max", RATE_MAX))
+        object.__setattr__(self, "v_max", positive(self.v_max, "v_max", RATE_MAX))
+        object.__setattr__(self, "omega_max", positive(self.omega_max, "omega_max", RATE_MAX))
 
     def _input_box(self) -> tuple[Array, Array]:
         hi = np.array([self.v_max, self.v_max, self.omega_max])

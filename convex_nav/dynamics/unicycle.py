@@ -8,7 +8,8 @@ from typing import ClassVar
 
 import numpy as np
 from convex_nav.dynamics._closed_form import UNICYCLE, input_rows, step_rows
-from convex_nav.dynamics.base import RATE_MAX, Array, Dynamics, _positive, batch_rows
+from convex_nav.validation import positive
+from convex_nav.dynamics.base import RATE_MAX, Array, Dynamics, batch_rows
 
 __all__ = ["Unicycle"]
 
@@ -34,8 +35,8 @@ class Unicycle(Dynamics):
     closed_form: ClassVar[int] = UNICYCLE
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "v_max", _positive(self.v_max, "v_max", RATE_MAX))
-        object.__setattr__(self, "omega_max", _positive(self.omega_max, "omega_max", RATE_MAX))
+        object.__setattr__(self, "v_max", positive(self.v_max, "v_max", RATE_MAX))
+        object.__setattr__(self, "omega_max", positive(self.omega_max, "omega_max", RATE_MAX))
         if self.v_min is not None:
             v = self.v_min
             if isinstance(v, (bool, np.bool_, str, bytes)) or not isinstance(v, numbers.Real):

@@ -16,7 +16,6 @@ every reset).
 
 from __future__ import annotations
 
-import argparse
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -27,6 +26,7 @@ from numpy.typing import NDArray
 
 from convex_nav.dynamics import Dynamics
 from convex_nav.geometry import ConvexPolygon, Shape
+from convex_nav.validation import option_nonnegative, option_positive
 
 Array = NDArray[np.float64]
 
@@ -38,11 +38,6 @@ __all__ = [
     "check_layout",
     "ellipse_swap",
     "heading_towards",
-    "main",
-    "option_bool",
-    "option_count",
-    "option_nonnegative",
-    "option_positive",
 ]
 
 
@@ -126,53 +121,6 @@ class Scenario(ABC):
         return len(self.agents)
 
 
-def _real(value: object, name: str, what: str) -> float:
-    """``value`` as a float if it is a real number (not a bool, a string or an array), else ``ValueError``."""
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ValueError(f"{name}: must be {what}, got {value!r} ({type(value).__name__})")  # noqa: TRY004
-    return float(value)
-
-
-OPTION_MAX = 1e6
-"""Largest value of a scenario's length or speed option (m, m/s, rad/s): the geometry's and the dynamics'
-supported ranges (``convex_nav.geometry.LENGTH_MAX``, ``convex_nav.dynamics.base.RATE_MAX``)."""
-
-
-def option_positive(value: object, name: str) -> float:
-    """A positive finite float option of at most ``OPTION_MAX``, or ``ValueError`` naming it."""
-    v = _real(value, name, "a positive finite number")
-    if not np.isfinite(v) or v <= 0.0:
-        raise ValueError(f"{name}: must be a positive finite number, got {value!r}")
-    if v > OPTION_MAX:
-        raise ValueError(f"{name}: must be at most {OPTION_MAX:g}, got {value!r}")
-    return v
-
-
-def option_nonnegative(value: object, name: str) -> float:
-    """A finite float option in ``[0, OPTION_MAX]``, or ``ValueError`` naming it."""
-    v = _real(value, name, "a finite number >= 0")
-    if not np.isfinite(v) or v < 0.0:
-        raise ValueError(f"{name}: must be a finite number >= 0, got {value!r}")
-    if v > OPTION_MAX:
-        raise ValueError(f"{name}: must be at most {OPTION_MAX:g}, got {value!r}")
-    return v
-
-
-def option_bool(value: object, name: str) -> bool:
-    """A boolean option (``bool`` or ``numpy.bool_``), or ``ValueError`` naming it: a string such as
-    ``"False"`` is not read as a truth value (command lines parse their strings first)."""
-    if not isinstance(value, (bool, np.bool_)):
-        raise ValueError(f"{name}: must be True or False, got {value!r} ({type(value).__name__})")  # noqa: TRY004
-    return bool(value)
-
-
-def option_count(value: object, name: str, low: int, high: int) -> int:
-    """An integer option in ``[low, high]``, or ``ValueError`` naming it."""
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not low <= value <= high:
-        raise ValueError(f"{name}: must be an integer in [{low}, {high}], got {value!r}")
-    return int(value)
-
-
 def ellipse_swap(n: int, semi_major: float, semi_minor: float, phase: Array | float = 0.0) -> tuple[Array, Array]:
     """Starts on an ellipse at angles ``2 pi k / n + phase`` (counter-clockwise from the +x axis),
     facing their goals, which are diametrically opposite (paper Sec. VIII-A)."""
@@ -227,24 +175,6 @@ def check_layout(scenario: Scenario, layout: Layout, agent_names: list[str] | No
                     raise ValueError(
                         f"scenario {scenario.name!r}: the {which} of {names[i]} overlaps obstacle {k}"
                     )
-
-
-def main(name: str, argv: list[str] | None = None) -> None:
-    """``python -m convex_nav.scenarios.<name> [--out PNG] [--seed S]``: render the first frame."""
-    parser = argparse.ArgumentParser(prog=f"python -m convex_nav.scenarios.{name}", description=f"Render scenario {name!r} to a PNG.")
-    parser.add_argument("--out", default=f"{name}.png", help="output PNG path")
-    parser.add_argument("--seed", type=int, default=0, help="reset seed")
-    args = parser.parse_args(argv)
-    from convex_nav.env import ConvexNavEnv
-    from convex_nav.render import save_png
-
-    env = ConvexNavEnv(name, render_mode="rgb_array")
-    env.reset(seed=args.seed)
-    frame = env.render()
-    assert frame is not None
-    save_png(frame, args.out)
-    env.close()
-    print(args.out)
 
 
 @dataclass(frozen=True)

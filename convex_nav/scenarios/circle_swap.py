@@ -15,16 +15,8 @@ import numpy as np
 
 from convex_nav.dynamics import Integrator, Unicycle
 from convex_nav.geometry import ConvexPolygon, DiscIntersection, Ellipse, Shape, Superellipse
-from convex_nav.scenarios._base import (
-    AgentSpec,
-    Layout,
-    Scenario,
-    ellipse_swap,
-    main,
-    option_bool,
-    option_count,
-    option_positive,
-)
+from convex_nav.scenarios._base import AgentSpec, Layout, Scenario, ellipse_swap
+from convex_nav.validation import option_bool, option_count, option_positive
 
 __all__ = ["CircleSwap"]
 
@@ -90,4 +82,6 @@ class CircleSwap(Scenario):
 
 
 if __name__ == "__main__":
-    main(CircleSwap.name)
+    from convex_nav.env_v0 import preview_main
+
+    preview_main(CircleSwap.name)

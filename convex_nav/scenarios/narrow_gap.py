@@ -18,15 +18,8 @@ import numpy as np
 
 from convex_nav.dynamics import Integrator, Unicycle
 from convex_nav.geometry import ConvexPolygon, Ellipse
-from convex_nav.scenarios._base import (
-    AgentSpec,
-    Layout,
-    Scenario,
-    main,
-    option_bool,
-    option_count,
-    option_positive,
-)
+from convex_nav.scenarios._base import AgentSpec, Layout, Scenario
+from convex_nav.validation import option_bool, option_count, option_positive
 
 __all__ = ["NarrowGap"]
 
@@ -103,4 +96,6 @@ class NarrowGap(Scenario):
 
 
 if __name__ == "__main__":
-    main(NarrowGap.name)
+    from convex_nav.env_v0 import preview_main
+
+    preview_main(NarrowGap.name)

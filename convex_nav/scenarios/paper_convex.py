@@ -15,7 +15,7 @@ import numpy as np
 
 from convex_nav.dynamics import Integrator, Unicycle
 from convex_nav.geometry import DiscIntersection, Ellipse, Superellipse
-from convex_nav.scenarios._base import AgentSpec, EllipseSwap, main
+from convex_nav.scenarios._base import AgentSpec, EllipseSwap
 
 __all__ = ["PaperConvex"]
 
@@ -44,4 +44,6 @@ class PaperConvex(EllipseSwap):
 
 
 if __name__ == "__main__":
-    main(PaperConvex.name)
+    from convex_nav.env_v0 import preview_main
+
+    preview_main(PaperConvex.name)

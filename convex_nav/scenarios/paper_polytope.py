@@ -13,7 +13,7 @@ import numpy as np
 
 from convex_nav.dynamics import Integrator, Unicycle
 from convex_nav.geometry import ConvexPolygon
-from convex_nav.scenarios._base import AgentSpec, EllipseSwap, main
+from convex_nav.scenarios._base import AgentSpec, EllipseSwap
 
 __all__ = ["PaperPolytope"]
 
@@ -39,4 +39,6 @@ class PaperPolytope(EllipseSwap):
 
 
 if __name__ == "__main__":
-    main(PaperPolytope.name)
+    from convex_nav.env_v0 import preview_main
+
+    preview_main(PaperPolytope.name)

@@ -15,16 +15,8 @@ import numpy as np
 
 from convex_nav.dynamics import Dynamics, Integrator, Unicycle
 from convex_nav.geometry import ConvexPolygon, DiscIntersection, Ellipse, Shape, Superellipse
-from convex_nav.scenarios._base import (
-    AgentSpec,
-    Array,
-    Layout,
-    Scenario,
-    main,
-    option_count,
-    option_nonnegative,
-    option_positive,
-)
+from convex_nav.scenarios._base import AgentSpec, Array, Layout, Scenario
+from convex_nav.validation import option_count, option_nonnegative, option_positive
 
 __all__ = ["RandomScenario"]
 
@@ -148,4 +140,6 @@ class RandomScenario(Scenario):
 
 
 if __name__ == "__main__":
-    main(RandomScenario.name)
+    from convex_nav.env_v0 import preview_main
+
+    preview_main(RandomScenario.name)
