@@ -282,19 +282,64 @@ def _fastpath_agrees(quiet: bool) -> bool:
     return ok
 
 
-def main(argv: list[str] | None = None) -> None:
+def aot_unavailable() -> str | None:
+    """Why the ahead-of-time build cannot run here (numba's ``pycc`` does not import: numba marks it pending
+    deprecation), or None."""
+    try:
+        import numba.pycc  # noqa: F401
+    except Exception as e:  # noqa: BLE001 -- any failure to import it means no AOT build
+        return f"numba.pycc does not import ({type(e).__name__}: {e})"
+    return None
+
+
+def warm_jit_cache() -> None:
+    """Fill numba's on-disk cache by running :func:`workload` under the JIT (in a fresh interpreter, with the
+    extension switched off), so that a first run loads cached kernels instead of compiling them."""
+    import subprocess
+
+    root = str(Path(__file__).resolve().parent.parent)
+    env = dict(os.environ, CONVEX_NAV_COMPILED="0")
+    env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
+    code = "from convex_nav._build import workload; workload()"
+    res = subprocess.run([sys.executable, "-c", code], env=env, cwd=root, check=False)
+    if res.returncode != 0:
+        raise RuntimeError(f"convex_nav._build: warming numba's cache failed (exit {res.returncode})")
+
+
+def main(argv: list[str] | None = None) -> int:
+    """The command line (``make install`` / ``make build``). Without an ahead-of-time toolchain, or when the
+    build fails, it says why, fills numba's cache instead (unless ``--no-warm``) and exits 0: the package then
+    runs on the JIT (a first process compiles what the cache lacks); ``--strict`` makes that an error."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--portable", action="store_true", help="generic CPU (a wheel), not this machine's")
     ap.add_argument("--if-stale", action="store_true", help="only when the extension is missing or stale")
+    ap.add_argument("--strict", action="store_true", help="fail (exit 1) when the ahead-of-time build cannot run")
+    ap.add_argument("--no-warm", action="store_true", help="without the AOT build, do not fill numba's cache")
     args = ap.parse_args(argv)
     if args.if_stale:
         from convex_nav import _jit
 
         if _jit.compiled_module() is not None:
             print("convex_nav._build: the compiled kernels are up to date", file=sys.stderr)
-            return
-    build(portable=args.portable)
+            return 0
+    why = aot_unavailable()
+    if why is None:
+        try:
+            build(portable=args.portable)
+            return 0
+        except Exception as e:  # noqa: BLE001 -- reported below; the JIT still works
+            why = str(e)
+    print(f"convex_nav._build: the ahead-of-time build is unavailable: {why}. The kernels stay numba JIT "
+          "kernels: a first run compiles what numba's on-disk cache lacks (about a minute here), then they load "
+          "from the cache (NUMBA_CACHE_DIR, or __pycache__ beside the sources; README, Cold start).",
+          file=sys.stderr)
+    if args.strict:
+        return 1
+    if not args.no_warm:
+        print("convex_nav._build: filling numba's cache now (the JIT workload)", file=sys.stderr)
+        warm_jit_cache()
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

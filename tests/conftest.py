@@ -29,11 +29,12 @@ os.environ.setdefault("CONVEX_NAV_CHECK_COMPILED", "1")
 
 from hypothesis import settings as _settings
 
-# CI runs once on a fresh clone: a fixed example stream there (the same every run); locally hypothesis
-# explores freshly each time and keeps its database of failures.
-_settings.register_profile("ci", derandomize=True)
-if os.environ.get("CI"):
-    _settings.load_profile("ci")
+# `make test` runs once, on a fresh clone or not: a fixed example stream (the same examples every run, as
+# many as before), so the suite passes or fails the same way each time. HYPOTHESIS_EXPLORE=1 draws fresh
+# examples instead (hypothesis' default: for looking for new failures; pin any it finds with @example).
+_settings.register_profile("deterministic", derandomize=True)
+_settings.register_profile("explore", derandomize=False)
+_settings.load_profile("explore" if os.environ.get("HYPOTHESIS_EXPLORE") == "1" else "deterministic")
 
 import functools
 

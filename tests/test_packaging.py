@@ -1,10 +1,13 @@
-"""Dependency drift: registration never breaks ``import convex_nav``, mpe2's renamed simple_spread."""
+"""Dependency drift: registration never breaks ``import convex_nav``, mpe2's renamed simple_spread, the build
+without numba's ``pycc``."""
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import warnings
+from pathlib import Path
 
 import pettingzoo
 import pytest
@@ -79,3 +82,34 @@ def test_simple_spread_module_takes_either_name(monkeypatch):
     monkeypatch.setattr(importlib, "import_module", fake)
     assert simple_spread_module() is mod
     del mpe2
+
+
+def test_the_build_without_pycc_says_why_and_leaves_the_jit(tmp_path):
+    """numba's pycc gone (simulated: a ``sitecustomize`` that blocks its import in every interpreter the
+    command starts): ``python -m convex_nav._build`` names the reason, exits 0 and touches no extension file;
+    with ``--strict`` it fails; the package then runs its kernels on the JIT."""
+    root = Path(__file__).resolve().parents[1]
+    (tmp_path / "sitecustomize.py").write_text("import sys\nsys.modules['numba.pycc'] = None\n")
+    env = {**os.environ, "PYTHONPATH": f"{tmp_path}{os.pathsep}{root}"}
+    blocked = subprocess.run([sys.executable, "-c", "import numba.pycc"], env=env, capture_output=True, text=True)
+    assert blocked.returncode != 0 and "numba.pycc" in blocked.stderr  # the simulation holds
+    files = {p: p.stat().st_mtime_ns for p in (root / "convex_nav").glob("_*.so")}
+    stamp = root / "convex_nav" / "_compiled.json"
+    before = stamp.read_bytes() if stamp.exists() else None
+    run = subprocess.run([sys.executable, "-m", "convex_nav._build", "--no-warm"], env=env, cwd=root,
+                         capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    assert "ahead-of-time build is unavailable: numba.pycc does not import" in run.stderr
+    assert "numba JIT" in run.stderr
+    strict = subprocess.run([sys.executable, "-m", "convex_nav._build", "--strict"], env=env, cwd=root,
+                            capture_output=True, text=True, timeout=300)
+    assert strict.returncode == 1 and "unavailable" in strict.stderr
+    assert {p: p.stat().st_mtime_ns for p in (root / "convex_nav").glob("_*.so")} == files
+    assert (stamp.read_bytes() if stamp.exists() else None) == before
+    code = ("import numpy as np; from convex_nav.distance import min_distance; from convex_nav.geometry import Ellipse; "
+            "from convex_nav._jit import kernel_backend; e = Ellipse(1.0, 0.5); "
+            "print(round(min_distance(e, np.zeros(3), e, np.array([3.0, 0, 0])).distance, 12))")
+    jit = subprocess.run([sys.executable, "-c", code], env={**env, "CONVEX_NAV_COMPILED": "0"}, cwd=root,
+                         capture_output=True, text=True, timeout=600)
+    assert jit.returncode == 0, jit.stderr
+    assert jit.stdout.split()[-1] == "1.0"
