@@ -85,6 +85,7 @@ from numpy.typing import ArrayLike, NDArray
 from pettingzoo import ParallelEnv
 
 from convex_nav import _kernels as K
+from convex_nav._layout import MAX_VERTS
 from convex_nav.broad_phase import grid_pairs, pair_index
 from convex_nav.dynamics import Dynamics, wrap_angle
 from convex_nav.dynamics._closed_form import step_row
@@ -498,7 +499,7 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
 
     NEAR_FIELDS = ("_near", "_ni", "_nj", "_dist", "_dir", "_warm", "_intersecting", "_was_contact", "_prev_near",
                    "_prev_warm", "_prev_intersecting")
-    """The near list's buffers (one entry per pair within ``obs_range``: :func:`_world_geometry`), in its order."""
+    """The near list's buffers (one entry per pair within ``obs_range``: :func:`world_geometry`), in its order."""
 
     def _setup_pairs(self, layout: Any) -> None:
         n, m, N = self._n, self._m, self._N
@@ -512,6 +513,75 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
         self._obs_vertices, self._obs_nv = verts, nv
         self._ka = min(self._k_agents, n - 1)
         self._ko = min(self._k_obstacles, m)
+
+    # --- the state as arrays: what the batched env (convex_nav.vector_env) stores for every world ---------
+    STATE_FIELDS: ClassVar[dict[str, tuple[tuple[str, str, bool], ...]]] = {
+        "agents": (("poses", "_poses", True), ("goals", "_goals", False),
+                   ("goal_headings", "_goal_headings_or_nan", False), ("goal_dist", "_goal_dist", True),
+                   ("reached", "_reached", True), ("collisions", "_collisions", True), ("at_goal", "_at_goal", True),
+                   ("last_action", "_last_action", True)),
+        "bodies": (("all_poses", "_all_poses", True), ("radii_all", "_radii_all", False)),
+        "pairs": tuple((a[1:], a, True) for a in NEAR_FIELDS),
+    }
+    """Per kind (per agent, per body, per near pair): (public name, this env's attribute, written by a step)."""
+
+    def state_arrays(self, kind: str) -> dict[str, NDArray[Any]]:
+        """This episode's state of one ``kind`` as named arrays -- the env's own arrays, not copies (read them,
+        or copy): ``"agents"`` (n, ...) poses, goals, goal_headings (NaN without), goal_dist, reached,
+        collisions, at_goal, last_action; ``"bodies"`` (n + m, ...) all_poses, radii_all and the distance
+        core's packed rows (kinds, counts, rows); ``"pairs"`` the near list's buffers (:data:`NEAR_FIELDS`);
+        ``"obstacles"`` the obstacles' world vertices (m, MAX_VERTS, 2) and their counts nv."""
+        self._require_reset()
+        if kind == "obstacles":
+            verts = np.zeros((self._m, MAX_VERTS, 2))
+            verts[:, : self._obs_vertices.shape[1]] = self._obs_vertices
+            return {"vertices": verts, "nv": self._obs_nv}
+        if kind not in self.STATE_FIELDS:
+            raise ValueError(f"kind: one of {sorted(self.STATE_FIELDS) + ['obstacles']}, got {kind!r}")
+        out = {k: getattr(self, a) for k, a, _ in self.STATE_FIELDS[kind]}
+        if kind == "bodies":
+            b = self._batch
+            out.update(kinds=b.kinds, counts=b.counts, rows=b.rows)
+        return out
+
+    def load_state_arrays(self, arrays: dict[str, dict[str, NDArray[Any]]], cycles: int | None = None) -> None:
+        """Write copies of ``arrays`` (kind -> name -> array, as :meth:`state_arrays` names them; the fields a
+        step writes, the others are the episode's and stay) into this env, and ``cycles`` steps taken: the
+        batched env hands a world's state to its ParallelEnv so. The episode is live afterwards."""
+        self._require_reset()
+        unknown = sorted(set(arrays) - set(self.STATE_FIELDS))
+        if unknown:
+            raise ValueError(f"arrays: unknown kind(s) {unknown}; valid: {sorted(self.STATE_FIELDS)}")
+        for kind, values in arrays.items():
+            for k, a, written in self.STATE_FIELDS[kind]:
+                if written and k in values:
+                    setattr(self, a, np.array(values[k], dtype=getattr(self, a).dtype)
+                            .reshape((-1,) + getattr(self, a).shape[1:]))
+        if "agents" in arrays:
+            self._last_inputs = self.actions_to_inputs(self._last_action)
+        if cycles is not None:
+            self._cycles = int(cycles)
+            self.agents = list(self.possible_agents)
+
+    def step_constants(self) -> dict[str, Any]:
+        """What the compiled step reads besides the state (the same for every episode of this env but ``ko``):
+        ``params`` (obs_range, goal_tolerance, heading_tolerance, progress_weight, goal_bonus,
+        collision_penalty, effort_weight and the three observation scales' inverses), ``radii`` (n,) bounding
+        radii, ``k_agents`` / ``k_obstacles`` observation slots, ``ka`` / ``ko`` the slots filled."""
+        c = self.config
+        params = np.array([c.obs_range, c.goal_tolerance, c.heading_tolerance, c.progress_weight, c.goal_bonus,
+                           c.collision_penalty, c.effort_weight, 1.0 / self._goal_scale, 1.0 / self._rel_scale,
+                           1.0 / c.size_scale])
+        out = {"params": params, "radii": self._radii, "k_agents": self._k_agents, "k_obstacles": self._k_obstacles}
+        if self._layout is not None:
+            out.update(ka=self._ka, ko=self._ko)
+        return out
+
+    def grow_near(self, capacity: int) -> None:
+        """Room for ``capacity`` near pairs (the previous step's list kept), as a step does when its list
+        outgrows the buffers."""
+        self._require_reset()
+        self._near_buffers(capacity, keep=True)
 
     def _near_buffers(self, capacity: int, keep: bool = True) -> None:
         """(Re)allocate the near list's buffers with room for ``capacity`` pairs, keeping the previous step's list
@@ -557,7 +627,7 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
             t0 = time.perf_counter()
         cfg = self.config
         # --- dynamics (the input is validated, so nothing below can fail) --------------------------
-        a, u, new = self._integrate(self._poses, A)
+        a, u, new = self.integrate(self._poses, A)
         self._poses = new
         self._last_inputs = u
         self._all_poses[: self._n] = new
@@ -571,7 +641,7 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
         reward = np.empty(n)
         cost = np.empty(n)
         at_goal = np.empty(n, dtype=bool)
-        any_event = _outcome_kernel(
+        any_event = outcome_kernel(
             self._ni, self._nj, n, self._near, self._intersecting, self._was_contact, self._collisions,
             new, self._goals, self._goal_headings_or_nan, self._goal_dist, self._reached, a,
             cfg.goal_tolerance, cfg.heading_tolerance, cfg.progress_weight, cfg.goal_bonus,
@@ -609,7 +679,7 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
             self.render()
         return result
 
-    def _integrate(self, poses: Array, A: Array) -> tuple[Array, Array, Array]:
+    def integrate(self, poses: Array, A: Array) -> tuple[Array, Array, Array]:
         """Clip and mask the actions ``A`` (..., n, M) in place and hold each agent's input for one period
         from ``poses`` (..., n, 3); any leading axes are worlds (:mod:`convex_nav.vector_env`). Returns the
         applied actions, the inputs held and the new poses; nothing else changes."""
@@ -674,23 +744,23 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
     def _geometry(self) -> None:
         """The pair distances of this step: a grid broad phase (:func:`grid_pairs`) and the pairs' bounds,
         then ONE batched call of the distance core for the pairs within ``obs_range`` (the near list:
-        :func:`_world_geometry`; its buffers grow when a step has more near pairs than they hold)."""
+        :func:`world_geometry`; its buffers grow when a step has more near pairs than they hold)."""
         while True:
-            k = _world_geometry(self._all_poses, self._n, self.config.obs_range, self._geometry_layout(),
+            k = world_geometry(self._all_poses, self._n, self.config.obs_range, self._geometry_layout(),
                                 tuple(getattr(self, a) for a in self.NEAR_FIELDS))
             if k >= 0:
                 return
             self._near_buffers(max(2 * self._near.size, -k), keep=True)
 
     def _geometry_layout(self) -> tuple[Any, ...]:
-        """What :func:`_world_geometry` reads of this episode's layout (fixed between resets)."""
+        """What :func:`world_geometry` reads of this episode's layout (fixed between resets)."""
         b = self._batch
         return (self._radii, self._radii_all, self._obs_vertices, self._obs_nv, b.kinds, b.counts, b.rows)
 
     def _observe(self) -> NDArray[np.float32]:
         obs = np.empty((self._n, self._obs_dim), dtype=np.float32)
         c = self.config
-        _observe_kernel(
+        observe_kernel(
             self._all_poses, self._n, self._goals, 1.0 / self._goal_scale, self._at_goal, self._last_action,
             self._near, self._ni, self._nj, self._dist, self._dir, self._radii_all, self._ka, self._ko, self._k_agents,
             c.obs_range, 1.0 / self._rel_scale, 1.0 / c.size_scale, obs,
@@ -897,7 +967,7 @@ def near_count(near):  # type: ignore[no-untyped-def]
 
 
 @entry
-def _world_geometry(P, n, obs_range, layout, state):  # type: ignore[no-untyped-def]
+def world_geometry(P, n, obs_range, layout, state):  # type: ignore[no-untyped-def]
     """The distances of one world at poses ``P`` (agents, then obstacles): the broad phase, ONE batched call
     of the distance core for the pairs within ``obs_range``, the exact results into the near list's entries.
     ``layout`` and ``state`` are the tuples of :meth:`ConvexNavEnv._geometry`, every array of ``state`` one
@@ -1034,10 +1104,10 @@ def _clip1(x):  # type: ignore[no-untyped-def]
 
 
 @entry
-def _observe_kernel(P, n, goals, goal_inv, at_goal, last_action, near, ni, nj, dist, direction, radii, ka, ko,
+def observe_kernel(P, n, goals, goal_inv, at_goal, last_action, near, ni, nj, dist, direction, radii, ka, ko,
                     k_agent_slots, obs_range, rel_inv, size_inv, obs):  # type: ignore[no-untyped-def]
     """Write the observation rows (layout in the module docstring) into ``obs`` (n, obs_dim) from the step's
-    near list (``near`` up to its ``-1``, entries as :func:`_world_geometry` leaves them: every pair within
+    near list (``near`` up to its ``-1``, entries as :func:`world_geometry` leaves them: every pair within
     ``obs_range`` is among them)."""
     M = last_action.shape[1]
     S = 9
@@ -1117,12 +1187,12 @@ def _observe_kernel(P, n, goals, goal_inv, at_goal, last_action, near, ni, nj, d
 
 
 @entry
-def _outcome_kernel(ni, nj, n, near, contact, was_contact, collisions, poses, goals, goal_headings, goal_dist,
+def outcome_kernel(ni, nj, n, near, contact, was_contact, collisions, poses, goals, goal_headings, goal_dist,
                     reached, action, goal_tol, heading_tol, w_progress, goal_bonus, w_collision, w_effort,
                     reward, cost, at_goal):  # type: ignore[no-untyped-def]
     """Contacts, collision events (separated -> intersecting), goal arrival and the reward of one
     step (only the step's near pairs can be in contact; ``contact`` and ``was_contact`` per entry of the near
-    list, as :func:`_world_geometry` leaves them). Updates ``collisions``, ``goal_dist``,
+    list, as :func:`world_geometry` leaves them). Updates ``collisions``, ``goal_dist``,
     ``reached`` in place; returns whether any event happened. A NaN goal heading means any heading will
     do."""
     for i in range(n):

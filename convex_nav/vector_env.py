@@ -49,7 +49,7 @@ and options), stepped with the joint actions ``actions[w]`` and reset without a 
 What is batched: the nominal inputs, the shield (one compiled call for the default formulation's rows of all
 worlds, then each world's QP stages), the dynamics (one call per model over all worlds) and, in ONE compiled
 call (:func:`_step_worlds`), every world's distances, collisions, rewards and observations through the
-ParallelEnv's own kernels (:func:`convex_nav.env._world_geometry`, ``_outcome_kernel``, ``_observe_kernel``).
+ParallelEnv's own kernels (:func:`convex_nav.env.world_geometry`, ``outcome_kernel``, ``observe_kernel``).
 Resets run the ParallelEnv's own ``reset`` on the world's copy, whose state is then adopted (worlds may
 differ in their number of obstacles: per-body and per-pair arrays are stored end to end).
 
@@ -70,21 +70,16 @@ from gymnasium import spaces
 from numpy.typing import NDArray
 
 from convex_nav._jit import entry, njit, use_compiled
-from convex_nav._layout import MAX_VERTS
-from convex_nav.env import ConvexNavEnv, World, _observe_kernel, _outcome_kernel, _world_geometry, recorded_reset
+from convex_nav.env import ConvexNavEnv, World, observe_kernel, outcome_kernel, recorded_reset, world_geometry
 from convex_nav.scenarios import Scenario
 
 Array = NDArray[np.float64]
 
 __all__ = ["ConvexNavVectorEnv", "vector_env"]
 
-# how the ParallelEnv's state maps onto the batch: (name here, attribute of ConvexNavEnv, written by a step)
-_AGENT_FIELDS = (("poses", "_poses", True), ("goals", "_goals", False),
-                 ("goal_headings", "_goal_headings_or_nan", False), ("goal_dist", "_goal_dist", True), ("reached", "_reached", True), ("collisions", "_collisions", True),
-                 ("at_goal", "_at_goal", True), ("last_action", "_last_action", True))
-_BODY_FIELDS = (("all_poses", "_all_poses", True), ("radii_all", "_radii_all", False))
-# the near list (ConvexNavEnv.NEAR_FIELDS: one entry per pair within obs_range, its capacity per world)
-_PAIR_FIELDS = tuple((a[1:], a, True) for a in ConvexNavEnv.NEAR_FIELDS)
+# the per-agent arrays of ConvexNavEnv.state_arrays("agents"), kept here as (B, n, ...) arrays self._<name>
+_AGENT_NAMES = tuple(k for k, _, _ in ConvexNavEnv.STATE_FIELDS["agents"])
+_PAIR_NAMES = tuple(k for k, _, _ in ConvexNavEnv.STATE_FIELDS["pairs"])
 
 
 class _EndToEnd:
@@ -113,15 +108,7 @@ class _EndToEnd:
 
 def _parts(env: ConvexNavEnv) -> dict[str, dict[str, NDArray[Any]]]:
     """One world's state by kind, read from its ParallelEnv after a reset."""
-    b = env._batch
-    verts = np.zeros((env._m, MAX_VERTS, 2))
-    verts[:, : env._obs_vertices.shape[1]] = env._obs_vertices
-    return {
-        "bodies": {**{k: getattr(env, a) for k, a, _ in _BODY_FIELDS}, "kinds": b.kinds, "counts": b.counts,
-                   "rows": b.rows},
-        "pairs": {k: getattr(env, a) for k, a, _ in _PAIR_FIELDS},
-        "obstacles": {"vertices": verts, "nv": env._obs_nv},
-    }
+    return {kind: env.state_arrays(kind) for kind in ("bodies", "pairs", "obstacles")}
 
 
 class ConvexNavVectorEnv:
@@ -157,10 +144,8 @@ class ConvexNavVectorEnv:
         self.observation_space = spaces.Box(np.tile(so.low, rep), np.tile(so.high, rep), dtype=np.float32)
         self.action_space = spaces.Box(np.tile(sa.low, rep), np.tile(sa.high, rep), dtype=np.float32)
         self._obs_dim = int(so.shape[0])
-        c = first.config
-        self._params = np.array([c.obs_range, c.goal_tolerance, c.heading_tolerance, c.progress_weight, c.goal_bonus,
-                                 c.collision_penalty, c.effort_weight, 1.0 / first._goal_scale, 1.0 / first._rel_scale,
-                                 1.0 / c.size_scale])
+        const = first.step_constants()
+        self._params, self._radii, self._k_agents = const["params"], const["radii"], const["k_agents"]
         self.shield = shield
         opts = dict(shield_options or {})
         self._shield: Any = make_vector_shield(shield, first, B, opts)
@@ -190,9 +175,12 @@ class ConvexNavVectorEnv:
             obs[w] = self._reset_world(w, seeds[w], options)
         parts = [_parts(env) for env in self.worlds]
         self._store = {k: _EndToEnd([p[k] for p in parts]) for k in parts[0]}
-        for k, a, _ in _AGENT_FIELDS:
-            setattr(self, "_" + k, np.stack([getattr(env, a) for env in self.worlds]))
-        self._ko = np.array([env._ko for env in self.worlds], dtype=np.int64)
+        agents = [env.state_arrays("agents") for env in self.worlds]
+        for k in _AGENT_NAMES:
+            setattr(self, "_" + k, np.stack([a[k] for a in agents]))
+        consts = [env.step_constants() for env in self.worlds]
+        self._ko = np.array([c["ko"] for c in consts], dtype=np.int64)
+        self._ka = consts[0]["ka"]
         self._cycles = np.zeros(B, dtype=np.int64)
         if self._shield is not None:
             self._shield.reset(self.worlds)
@@ -218,9 +206,10 @@ class ConvexNavVectorEnv:
         env = self.worlds[w]
         for k, part in _parts(env).items():
             self._store[k] = self._store[k].put(w, part)
-        for k, a, _ in _AGENT_FIELDS:
-            getattr(self, "_" + k)[w] = getattr(env, a)
-        self._ko[w] = env._ko
+        agents = env.state_arrays("agents")
+        for k in _AGENT_NAMES:
+            getattr(self, "_" + k)[w] = agents[k]
+        self._ko[w] = env.step_constants()["ko"]
         self._cycles[w] = env.cycles if replayed else 0
         if self._shield is not None and not replayed:
             self._shield.reset_world(w, env)
@@ -257,7 +246,7 @@ class ConvexNavVectorEnv:
             Us, rep = self._shield.certify(self._poses, U, self._goals, self._at_goal)
             if self._shield.filtering:
                 A = ref.inputs_to_actions(Us)
-        a, _, new = ref._integrate(self._poses, A)
+        a, _, new = ref.integrate(self._poses, A)
         self._last_action[...] = a
         B, n = self.num_envs, self.num_agents
         reward = np.empty((B, n))
@@ -272,11 +261,11 @@ class ConvexNavVectorEnv:
             start = _step_worlds(
                 start, new,
                 (self._poses, self._goals, self._goal_headings, self._goal_dist, self._reached, self._collisions,
-                 self._at_goal, self._last_action, ref._radii),
+                 self._at_goal, self._last_action, self._radii),
                 tuple(bo.arrays[k] for k in ("all_poses", "kinds", "counts", "rows", "radii_all")) + (bo.ptr,),
-                tuple(pa.arrays[k] for k, _, _ in _PAIR_FIELDS) + (pa.ptr,),
+                tuple(pa.arrays[k] for k in _PAIR_NAMES) + (pa.ptr,),
                 (ob.arrays["vertices"], ob.arrays["nv"], ob.ptr, self._ko),
-                self._params, ref._k_agents, ref._ka, reward, cost, any_event, obs,
+                self._params, self._k_agents, self._ka, reward, cost, any_event, obs,
             )
             if start < 0:
                 break
@@ -304,10 +293,9 @@ class ConvexNavVectorEnv:
         """Double world w's near-list buffers (its previous step's list kept), as the ParallelEnv does."""
         env = self.worlds[w]
         part = self._store["pairs"].part(w)
-        for k, a, _ in _PAIR_FIELDS:
-            setattr(env, a, part[k].copy())
-        env._near_buffers(2 * len(part["near"]), keep=True)
-        self._store["pairs"] = self._store["pairs"].put(w, {k: getattr(env, a) for k, a, _ in _PAIR_FIELDS})
+        env.load_state_arrays({"pairs": part})
+        env.grow_near(2 * len(part["near"]))
+        self._store["pairs"] = self._store["pairs"].put(w, env.state_arrays("pairs"))
 
     # --- checkpoints: JSON and arrays, replayed (no pickles) -------------------------------------------
     def state_dict(self) -> tuple[dict[str, Any], dict[str, NDArray[Any]]]:
@@ -352,17 +340,9 @@ class ConvexNavVectorEnv:
         if not self._reset_done:
             raise RuntimeError("the environment has not been reset: call reset() first")
         env = self.worlds[w]
-        for k, a, written in _AGENT_FIELDS:
-            if written:
-                setattr(env, a, getattr(self, "_" + k)[w].copy())
-        for kind, fields in (("bodies", _BODY_FIELDS), ("pairs", _PAIR_FIELDS)):
-            part = self._store[kind].part(w)
-            for k, a, written in fields:
-                if written:
-                    setattr(env, a, part[k].reshape((-1,) + getattr(env, a).shape[1:]).copy())
-        env._last_inputs = env.actions_to_inputs(env._last_action)
-        env._cycles = int(self._cycles[w])
-        env.agents = list(self.possible_agents)
+        env.load_state_arrays({"agents": {k: getattr(self, "_" + k)[w] for k in _AGENT_NAMES},
+                               "bodies": self._store["bodies"].part(w), "pairs": self._store["pairs"].part(w)},
+                              cycles=int(self._cycles[w]))
         return env
 
     def world(self, w: int = 0) -> World:
@@ -481,7 +461,7 @@ def world_bodies(poses, body_ptr, X, w):  # type: ignore[no-untyped-def]
 @entry
 def _step_worlds(start, new, agents, bodies, pairs, obstacles, params, k_agents, ka, reward, cost, any_event,
                  obs):  # type: ignore[no-untyped-def]
-    """For every world w >= ``start`` at its integrated poses ``new[w]``: the distances (:func:`_world_geometry`),
+    """For every world w >= ``start`` at its integrated poses ``new[w]``: the distances (:func:`world_geometry`),
     the outcome (contacts, collision events, goals, rewards) and the observations, exactly as
     ``ConvexNavEnv.step`` does for one world. State arrays are updated in place. Returns -1, or the first world
     whose near list does not fit its buffers (that world and the later ones are untouched: grow them, call
@@ -509,7 +489,7 @@ def _step_worlds(start, new, agents, bodies, pairs, obstacles, params, k_agents,
         wdir = direction[q0:q1]
         inter = intersecting[q0:q1]
         was = was_contact[q0:q1]
-        k = _world_geometry(P, n, obs_range,
+        k = world_geometry(P, n, obs_range,
                             (radii, radii_all[b0:b1], obs_vertices[o0:o1], obs_nv[o0:o1], kinds[b0:b1], counts[b0:b1],
                              rows[b0:b1]),
                             (wnear, wni, wnj, wdist, wdir, warm[q0:q1], inter, was, prev_near[q0:q1], prev_warm[q0:q1],
@@ -517,10 +497,10 @@ def _step_worlds(start, new, agents, bodies, pairs, obstacles, params, k_agents,
         if k < 0:
             return w
         poses[w] = new[w]
-        any_event[w] = _outcome_kernel(wni, wnj, n, wnear, inter, was, collisions[w], new[w], goals[w], goal_headings[w],
+        any_event[w] = outcome_kernel(wni, wnj, n, wnear, inter, was, collisions[w], new[w], goals[w], goal_headings[w],
                                        goal_dist[w], reached[w], last_action[w], params[1], params[2], params[3],
                                        params[4], params[5], params[6], reward[w], cost[w], at_goal[w])
-        _observe_kernel(P, n, goals[w], params[7], at_goal[w], last_action[w], wnear, wni, wnj, wdist, wdir,
+        observe_kernel(P, n, goals[w], params[7], at_goal[w], last_action[w], wnear, wni, wnj, wdist, wdir,
                         radii_all[b0:b1], ka, ko[w], k_agents, obs_range, params[8], params[9], obs[w])
     return -1
 

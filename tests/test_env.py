@@ -580,3 +580,40 @@ def test_broad_phase_misses_nothing_against_all_pairs_exact() -> None:
         assert np.array_equal(cost == 1.0, touching), step
         contacts_seen += int(touching.sum())
     assert contacts_seen > 0  # the case was exercised
+
+
+def test_state_arrays_hand_an_episode_to_another_env_exactly() -> None:
+    """The public state of the batched env's worlds: an episode's arrays loaded into a second env continue
+    it bit for bit; unknown kinds raise, the arrays returned are the env's own (not copies)."""
+    a = ConvexNavEnv("random", n_agents=5, n_obstacles=3)
+    b = ConvexNavEnv("random", n_agents=5, n_obstacles=3)
+    with pytest.raises(RuntimeError, match="reset"):
+        a.state_arrays("agents")
+    a.reset(seed=11)
+    b.reset(seed=11)
+    rng = np.random.default_rng(0)
+    for _ in range(7):
+        a.step({ag: rng.uniform(-1, 1, 3) for ag in a.agents})
+    assert a.state_arrays("agents")["poses"] is a.state_arrays("agents")["poses"]
+    np.testing.assert_array_equal(a.state_arrays("agents")["poses"], a.poses)
+    b.load_state_arrays({k: {n: v.copy() for n, v in a.state_arrays(k).items()} for k in ("agents", "bodies", "pairs")},
+                        cycles=a.cycles)
+    assert b.cycles == a.cycles == 7
+    np.testing.assert_array_equal(b.last_inputs, a.last_inputs)
+    for _ in range(10):
+        acts = {ag: rng.uniform(-1, 1, 3) for ag in a.agents}
+        ra, rb = a.step(acts), b.step(acts)
+        for x, y in zip(ra[:4], rb[:4]):
+            assert x.keys() == y.keys()
+            for key in x:
+                np.testing.assert_array_equal(x[key], y[key])
+    const = a.step_constants()
+    assert const["ka"] == 4 and const["ko"] == 3 and const["params"].shape == (10,)
+    obstacles = a.state_arrays("obstacles")
+    assert obstacles["vertices"].shape[0] == 3 and (obstacles["nv"] >= 3).all()
+    before = b.state_arrays("agents")["poses"].copy()
+    with pytest.raises(ValueError, match="kind"):
+        b.state_arrays("robots")
+    with pytest.raises(ValueError, match="unknown kind"):
+        b.load_state_arrays({"robots": {}})
+    np.testing.assert_array_equal(b.state_arrays("agents")["poses"], before)
