@@ -33,7 +33,10 @@ invocation, updates included) and ``time/rollout_agent_steps_per_s`` (collecting
 (:class:`agents.navigation.Navigator`, through :class:`agents.navigation.PlannerActions`), clipped to the
 action box, so learning starts from the planner's behaviour (SB3 initialises the action head near zero) and
 corrects it -- residual policy learning (Silver et al. 2018; Johannink et al. 2019). The saved ``policy.json``
-says so and :class:`agents.policy.SB3Policy` adds the planner's actions in any client.
+says so and :class:`agents.policy.SB3Policy` adds the planner's actions in any client. Take small steps with it
+(``--log-std-init -1.5 --learning-rate 1e-4 --target-kl 0.02``): at the default step size PPO moves the policy
+away from the planner rather than past it (the README's learners table: 97 % success on random n = 6 / 4
+obstacles after 30 minutes with small steps, 90 % with the default ones, the planner alone 95 %).
 
 **PPO-Lagrangian** (``--cost-limit d --shield none``), the safe-RL baseline shields are compared against:
 maximise the return subject to ``E[episode cost per agent] <= d`` (``infos["cost"]``: 1 on every step an
