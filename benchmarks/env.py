@@ -192,7 +192,7 @@ def _steps_s(env: Any, seed: int, actions: list[dict[str, Any]]) -> float:
 def _fresh_filter(tr: dict[str, Any], raw: ConvexNavEnv, seed: int) -> Any:
     """``raw`` reset with ``seed`` and a new filter for it, as the wrapper's after reset."""
     raw.reset(seed=seed)
-    return tr["env"].filter_for(raw.world, tr["env"]._config)
+    return tr["env"].filter_for(raw.world, tr["env"].filter_config)
 
 
 def _certify_s(tr: dict[str, Any], raw: ConvexNavEnv, seed: int) -> float:

@@ -355,6 +355,13 @@ class ConvexNavVectorEnv:
         return int(w)
 
     @property
+    def cycles(self) -> NDArray[np.int64]:
+        """(B,) steps every world's current episode has taken (read-only view)."""
+        v = self._cycles.view()
+        v.flags.writeable = False
+        return v
+
+    @property
     def poses(self) -> NDArray[np.float64]:
         """(B, n, 3) every world's poses now (read-only view)."""
         v = self._poses.view()

@@ -168,6 +168,11 @@ class NCBFShield(_ShieldBase):
         self._key: tuple[Any, ...] | None = None
         self.last_report: ShieldReport | None = None
 
+    @property
+    def filter_config(self) -> ShieldConfig:
+        """The filter's configuration (validated at construction; every episode's filter is built with it)."""
+        return self._config
+
     @classmethod
     def shield_config(cls, raw: Any, radius: float | None = None, **config: Any) -> ShieldConfig:
         """The filter's configuration for the raw environment ``raw`` from the wrapper's keyword arguments,

@@ -225,7 +225,7 @@ class BatchedSharedPolicyVecEnv(VecEnv):
         self.cost_weight = float(meta.get("cost_weight", 0.0))
         self.episode_costs = [float(c) for c in meta.get("episode_costs", [])]
         self._lengths[:] = np.asarray(arrays["lengths"], dtype=np.int64)
-        if any(int(self._lengths[w]) != len(self.venv._episode_actions[w]) for w in range(self.n_worlds)):
+        if any(int(self._lengths[w]) != int(self.venv.cycles[w]) for w in range(self.n_worlds)):
             raise ValueError("state: episode lengths do not match the saved actions")
         self._seeds = list(meta["seeds"])
         self._options = copy.deepcopy(list(meta["options"]))
