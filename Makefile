@@ -26,7 +26,7 @@ build: $(VENV)/.installed
 
 # re-warm numba's kernel cache (for the JIT fallback, e.g. with another NUMBA_CACHE_DIR)
 warm: $(VENV)/.installed
-	$(PY) -m benchmarks.cold_start --warm-only
+	$(PY) -m convex_nav._build --warm-only
 
 demo: build
 	$(PY) -m train.demo

@@ -20,9 +20,8 @@ Each reports ``import_s`` (``import convex_nav, shields``), ``reset_s`` (buildin
 system, ``getrusage`` of the child), which depends less on the machine's load than wall time. Whatever the
 shield is, this measures it: the step goes through ``NCBFShield`` as a user calls it.
 
-``--warm-only`` runs the script once with the current cache (``NUMBA_CACHE_DIR`` or numba's default,
-next to the sources), filling it, and then also calls the distance entry points that are compiled on their
-first call (``min_distance``, a validated ``DistanceBatch.compute``): for the JIT fallback (``make warm``).
+(Filling numba's cache for the JIT fallback is the build's job: ``make warm`` runs
+``python -m convex_nav._build --warm-only``, whose workload calls every kernel.)
 
 ``--profile`` also lists, for the cold process, each compiled function's compile time (numba's
 ``numba:compile`` events; ``self_s`` excludes the functions it compiled on the way, ``total_s``
@@ -89,13 +88,6 @@ c2 = cpu()
 env.step(actions)
 t3 = time.perf_counter()
 c3 = cpu()
-if sys.argv[3] == "1":  # --warm-only: also the entry points compiled on first use (not timed)
-    from convex_nav.distance import DistanceBatch, min_distance
-    from convex_nav.geometry import Ellipse
-
-    shape = Ellipse(1.0, 0.5)
-    min_distance(shape, np.zeros(3), shape, np.array([3.0, 0.0, 0.0]))
-    DistanceBatch([shape, shape]).compute(np.array([[0.0, 0.0, 0.0], [3.0, 0.0, 0.0]]), np.array([[0, 1]]))
 from convex_nav._jit import kernel_backend
 
 print(json.dumps({"backend": kernel_backend(), "import_s": t1 - t0, "reset_s": t2 - t1, "first_step_s": t3 - t2, "total_s": t3 - t0,
@@ -104,8 +96,7 @@ print(json.dumps({"backend": kernel_backend(), "import_s": t1 - t0, "reset_s": t
 """
 
 
-def _run(cache_dir: str | None, scenario: str, profile: bool, timeout: float,
-         warm_all: bool = False, jit: bool = False) -> dict[str, Any]:
+def _run(cache_dir: str | None, scenario: str, profile: bool, timeout: float, jit: bool = False) -> dict[str, Any]:
     env = dict(os.environ)
     if jit:
         env["CONVEX_NAV_COMPILED"] = "0"
@@ -113,7 +104,7 @@ def _run(cache_dir: str | None, scenario: str, profile: bool, timeout: float,
         env["NUMBA_CACHE_DIR"] = cache_dir
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
-    argv = [sys.executable, "-c", _CHILD, scenario, "1" if profile else "0", "1" if warm_all else "0"]
+    argv = [sys.executable, "-c", _CHILD, scenario, "1" if profile else "0"]
     res = subprocess.run(argv, capture_output=True, text=True, timeout=timeout, env=env, cwd=root)
     if res.returncode != 0:
         raise RuntimeError(f"cold-start subprocess failed:\n{res.stderr}")
@@ -145,14 +136,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     ap.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     ap.add_argument("--scenario", default="paper_convex", help="registered scenario to build (default paper_convex)")
     ap.add_argument("--profile", action="store_true", help="per-function compile times of the cold process")
-    ap.add_argument("--warm-only", action="store_true", help="fill the current numba cache (one run, no temp dir)")
     ap.add_argument("--no-jit", action="store_true", help="skip the JIT fallback's runs (CONVEX_NAV_COMPILED=0)")
     args = ap.parse_args(argv)
-    if args.warm_only:
-        r = _run(None, args.scenario, False, 1800.0, warm_all=True)
-        print(f"numba cache warmed: first shielded step of {args.scenario} after {r['total_s']:.1f} s "
-              f"(import {r['import_s']:.1f} s, reset {r['reset_s']:.1f} s, step {r['first_step_s']:.1f} s)")
-        return r
     out = run(args.scenario, args.profile, jit=not args.no_jit)
     if args.json:
         print(json.dumps(out, indent=1))

@@ -315,7 +315,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--if-stale", action="store_true", help="only when the extension is missing or stale")
     ap.add_argument("--strict", action="store_true", help="fail (exit 1) when the ahead-of-time build cannot run")
     ap.add_argument("--no-warm", action="store_true", help="without the AOT build, do not fill numba's cache")
+    ap.add_argument("--warm-only", action="store_true", help="only fill numba's cache (the JIT workload; make warm)")
     args = ap.parse_args(argv)
+    if args.warm_only:
+        warm_jit_cache()
+        print("convex_nav._build: numba's cache holds every kernel the workload calls", file=sys.stderr)
+        return 0
     if args.if_stale:
         from convex_nav import _jit
 
