@@ -66,6 +66,10 @@ def workload(steps: int = 3) -> None:
             venv.reset(seed=0)
             for _ in range(steps):
                 venv.step(venv.action_space.sample())
+    # the shields' hook alone (the way back to actions, which their own step skips)
+    hooked = shields.NCBFShield(convex_nav.parallel_env("paper_convex"))
+    hooked.reset(seed=0)
+    hooked.action({a: hooked.action_space(a).sample() for a in hooked.agents})
     # a class-K function of the user's: the envelope rows from Python (the linear one builds them compiled)
     filt = NCBFFilter([Ellipse(1.0, 0.6), Ellipse(1.0, 0.6)], [Integrator(), Unicycle()],
                       config=ShieldConfig(formulation="envelope", dt=0.1), alpha_fn=lambda x: 2.0 * x)

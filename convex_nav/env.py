@@ -11,7 +11,9 @@ Actions
     Finite out-of-range entries are clipped to ``[-1, 1]``; NaN/inf, a wrong shape or a non-numeric
     dtype, and missing or unknown agent ids raise ``ValueError`` naming the agent, before any state
     changes. :meth:`ConvexNavEnv.action_to_input` / :meth:`ConvexNavEnv.input_to_action` convert
-    between actions and physical inputs (a shield works in input space).
+    between actions and physical inputs (a shield works in input space), and
+    :meth:`ConvexNavEnv.step_inputs` steps physical inputs (n, M) as they are, clipped to the input
+    boxes (the shields step their certified inputs so: no round trip through the actions).
 
 Observations
     One ``Box(float32)`` of the same size for every agent (parameter sharing), all entries bounded:
@@ -390,7 +392,7 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
     @property
     def last_inputs(self) -> Array:
         """The physical inputs (n, M) the models held over the last step (``actions_to_inputs(last_action)``,
-        zeros after reset), read-only."""
+        or the inputs given to :meth:`step_inputs`; zeros after reset), read-only."""
         self._require_reset()
         return _read_only(self._last_inputs)
 
@@ -625,9 +627,35 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
         directly when they wrap this env itself, so the action dict is not parsed twice."""
         if self.config.record_timings and not t0:
             t0 = time.perf_counter()
-        cfg = self.config
         # --- dynamics (the input is validated, so nothing below can fail) --------------------------
-        a, u, new = self.integrate(self._poses, A)
+        return self._advance(*self.integrate(self._poses, A), t0)
+
+    def step_inputs(self, inputs: ArrayLike) -> tuple[
+        dict[str, NDArray[np.float32]], dict[str, float], dict[str, bool], dict[str, bool], dict[str, dict[str, Any]]
+    ]:
+        """:meth:`step` at the level of the models: ``inputs`` (n, M), every agent's physical input in agent
+        order (the trailing ``M - m`` entries of an agent with ``m`` inputs are ignored), clipped to each
+        model's input box and held for one period as they are -- no round trip through the normalised
+        actions (the shields step their certified inputs so). ``last_action`` (observations, the effort
+        penalty) becomes their normalised action. ``RuntimeError`` after the episode ended, ``ValueError``
+        naming ``inputs`` for a wrong shape or a non-finite entry; nothing changes then."""
+        t0 = time.perf_counter() if self.config.record_timings else 0.0
+        if not self.agents:
+            raise RuntimeError("step: the episode is over (or never started); call reset()")
+        U = np.asarray(inputs)
+        if U.shape != (self._n, self.action_dim) or U.dtype.kind not in "fiu":
+            raise ValueError(f"inputs: expected shape {(self._n, self.action_dim)} (numbers), got {U.dtype} of "
+                             f"shape {U.shape}")
+        U = np.array(U, dtype=np.float64)  # (a copy: the caller's array is not clipped)
+        if not np.isfinite(U).all():
+            raise ValueError("inputs: must be finite (NaN or infinity given)")
+        return self._advance(*self.integrate_inputs(self._poses, U), t0)
+
+    def _advance(self, a: Array, u: Array, new: Array, t0: float) -> tuple[
+        dict[str, NDArray[np.float32]], dict[str, float], dict[str, bool], dict[str, bool], dict[str, dict[str, Any]]
+    ]:
+        """The step after the dynamics: the applied actions ``a``, inputs ``u`` and new poses ``new``."""
+        cfg = self.config
         self._poses = new
         self._last_inputs = u
         self._all_poses[: self._n] = new
@@ -692,12 +720,41 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
         codes = self._closed_forms
         if codes is not None:  # every model has a compiled closed form: all agents of all worlds in one call
             x = np.ascontiguousarray(poses, dtype=np.float64)
+            if not x.flags.writeable:  # (a read-only view, e.g. ``env.poses``: the compiled signature's arrays are writable)
+                x = x.copy()
             new = np.empty_like(x)
             if not _step_agents(x.reshape(-1, 3), rows, self._u_mid, self._u_half, self._active, codes, cfg.dt,
                                 u.reshape(rows.shape), new.reshape(-1, 3)):
                 raise FloatingPointError("step: integration produced a non-finite pose; state left unchanged")
             return a, u, new
         _scale_actions(rows, self._u_mid, self._u_half, self._active, rows, u.reshape(rows.shape))
+        return a, u, self._integrate_groups(poses, u)
+
+    def integrate_inputs(self, poses: Array, U: Array) -> tuple[Array, Array, Array]:
+        """:meth:`integrate` from physical inputs ``U`` (..., n, M) (leading axes: worlds): clipped in place to
+        each model's input box (zeros in the padding) and held for one period as they are. Returns their
+        normalised actions, the inputs held (``U`` itself) and the new poses; nothing else changes."""
+        cfg = self.config
+        if not (U.flags.c_contiguous and U.dtype == np.float64):
+            U = np.ascontiguousarray(U, dtype=np.float64)
+        rows = U.reshape(-1, U.shape[-1])  # a view: clipped in place
+        a = np.empty_like(U)
+        codes = self._closed_forms
+        if codes is not None:  # every model has a compiled closed form: all agents of all worlds in one call
+            x = np.ascontiguousarray(poses, dtype=np.float64)
+            if not x.flags.writeable:  # (a read-only view, e.g. ``env.poses``: the compiled signature's arrays are writable)
+                x = x.copy()
+            new = np.empty_like(x)
+            if not _step_inputs(x.reshape(-1, 3), rows, self._u_low, self._u_high, self._u_mid, self._u_half_or_1,
+                                self._active, codes, cfg.dt, a.reshape(rows.shape), new.reshape(-1, 3)):
+                raise FloatingPointError("step: integration produced a non-finite pose; state left unchanged")
+            return a, U, new
+        _clip_inputs(rows, self._u_low, self._u_high, self._active, self._u_mid, self._u_half_or_1, a.reshape(rows.shape))
+        return a, U, self._integrate_groups(poses, U)
+
+    def _integrate_groups(self, poses: Array, u: Array) -> Array:
+        """Each dynamics group's own step map (models without a compiled closed form)."""
+        cfg = self.config
         new = np.empty_like(poses)
         for dyn, ix, m in self._groups:
             x = poses[..., ix, :]
@@ -705,7 +762,7 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
                                              cfg.substeps).reshape(x.shape)
         if not np.isfinite(new).all():  # unreachable for bounded inputs; never let NaN in
             raise FloatingPointError("step: integration produced a non-finite pose; state left unchanged")
-        return a, u, new
+        return new
 
     def _read_actions(self, actions: Any) -> Array:
         if not isinstance(actions, dict):
@@ -1078,14 +1135,44 @@ def _step_agents(x, A, mid, half, active, codes, dt, u_out, new):  # type: ignor
     scaled into ``u_out`` (:func:`_scale_actions`), the poses ``x`` (R, 3) stepped by each agent's closed
     form (:func:`convex_nav.dynamics._closed_form.step_row`) into ``new``. False if a pose is not finite."""
     _scale_actions(A, mid, half, active, A, u_out)
-    n = mid.shape[0]
-    m = A.shape[1]
+    return _step_rows(x, u_out, codes, dt, new)
+
+
+@njit(cache=True)
+def _step_rows(x, u, codes, dt, new):  # type: ignore[no-untyped-def]
+    """The poses ``x`` (R, 3) held at the inputs ``u`` (R, M) for ``dt`` by each agent's closed form
+    (:func:`convex_nav.dynamics._closed_form.step_row`; row ``r`` is agent ``r % n``) into ``new``. False if a
+    pose is not finite."""
+    n = codes.shape[0]
+    m = u.shape[1]
     ok = True
     for r in range(x.shape[0]):
-        new[r, 0], new[r, 1], new[r, 2] = step_row(codes[r % n], x[r, 0], x[r, 1], x[r, 2], u_out[r, 0],
-                                                   u_out[r, 1] if m > 1 else 0.0, u_out[r, 2] if m > 2 else 0.0, dt)
+        new[r, 0], new[r, 1], new[r, 2] = step_row(codes[r % n], x[r, 0], x[r, 1], x[r, 2], u[r, 0],
+                                                   u[r, 1] if m > 1 else 0.0, u[r, 2] if m > 2 else 0.0, dt)
         ok = ok and math.isfinite(new[r, 0]) and math.isfinite(new[r, 1]) and math.isfinite(new[r, 2])
     return ok
+
+
+@njit(cache=True)
+def _clip_inputs(U, lo, hi, active, mid, half_or_1, a_out):  # type: ignore[no-untyped-def]
+    """Rows ``U`` (R, M) of physical inputs (row ``r`` is agent ``r % n``) clipped in place to the box
+    ``[lo, hi]`` (zeros in the padding), their normalised actions (:func:`_unscale_inputs`) into ``a_out``."""
+    n = mid.shape[0]
+    for r in range(U.shape[0]):
+        i = r % n
+        for k in range(U.shape[1]):
+            u = min(max(U[r, k], lo[i, k]), hi[i, k]) * active[i, k]
+            U[r, k] = u
+            a_out[r, k] = min(max((u - mid[i, k]) / half_or_1[i, k], -1.0), 1.0) * active[i, k]
+
+
+@entry
+def _step_inputs(x, U, lo, hi, mid, half_or_1, active, codes, dt, a_out, new):  # type: ignore[no-untyped-def]
+    """One period of every agent held at the physical inputs ``U`` (R, M) (row ``r`` is agent ``r % n``),
+    clipped in place to the input box, their normalised actions into ``a_out`` (:func:`_clip_inputs`), the
+    poses ``x`` (R, 3) into ``new`` (:func:`_step_rows`). False if a pose is not finite."""
+    _clip_inputs(U, lo, hi, active, mid, half_or_1, a_out)
+    return _step_rows(x, U, codes, dt, new)
 
 
 @entry

@@ -244,9 +244,10 @@ class ConvexNavVectorEnv:
         if self._shield is not None:
             U = ref.actions_to_inputs(A)
             Us, rep = self._shield.certify(self._poses, U, self._goals, self._at_goal)
-            if self._shield.filtering:
-                A = ref.inputs_to_actions(Us)
-        a, _, new = ref.integrate(self._poses, A)
+        if self._shield is not None and self._shield.filtering:  # the safe inputs held exactly, as the shields do
+            a, _, new = ref.integrate_inputs(self._poses, np.array(Us, dtype=np.float64))
+        else:
+            a, _, new = ref.integrate(self._poses, A)
         self._last_action[...] = a
         B, n = self.num_envs, self.num_agents
         reward = np.empty((B, n))

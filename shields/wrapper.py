@@ -4,8 +4,9 @@
 validates the joint action as the environment does (same errors, nothing changes on bad input), maps it
 to physical inputs (``env.actions_to_inputs``), calls the filter's ``certify(state, u_nominal)`` (past its
 argument check: the state is the environment's own poses and the inputs were just validated), and
-maps back (``env.inputs_to_actions``, in float64 so that the environment applies the certified inputs
-exactly). Everything else forwards.
+maps back (``env.inputs_to_actions``). ``step`` on the environment itself skips the way back: it holds the
+certified inputs exactly (``env.step_inputs``); over another wrapper it steps the hook's actions, which
+map to the same inputs up to rounding (one ulp). Everything else forwards.
 
 Infos: on every step, the final one included, and at reset, every agent's infos carry the flat numbers
 ``shield_correction``, ``shield_intervened``, ``shield_h_min``, ``shield_fallback`` (clients such as
@@ -114,21 +115,20 @@ class _ShieldBase(BaseParallelWrapper):
         pass
 
     def action(self, actions: Any) -> dict[str, Any]:
-        """The hook: nominal joint action -> the joint action to apply."""
-        raw = self.env.unwrapped
-        return dict(zip(raw.agents, self._safe_actions(actions)))
+        """The hook: nominal joint action -> the joint action to apply (the safe inputs' normalised actions)."""
+        raw = self._raw
+        return dict(zip(raw.agents, raw.inputs_to_actions(self._safe_inputs(actions))))
 
-    def _safe_actions(self, actions: Any) -> Array:
-        """The joint action to apply as an (n, M) float64 array (validated as the env validates)."""
+    def _safe_inputs(self, actions: Any) -> Array:
+        """The physical inputs (n, M) to apply for a nominal joint action (validated as the env validates)."""
         raise NotImplementedError
 
     def step(self, actions: Any) -> Any:
         raw = self._raw
-        A = self._safe_actions(actions)
-        if self.env is raw:  # wrapping the env itself: its step without parsing the dict a second time
-            obs, rew, term, trunc, infos = raw.step_array(A)
+        if self.env is raw:  # wrapping the env itself: it holds the safe inputs exactly (no action round trip)
+            obs, rew, term, trunc, infos = raw.step_inputs(self._safe_inputs(actions))
         else:
-            obs, rew, term, trunc, infos = self.env.step(dict(zip(raw.agents, A)))
+            obs, rew, term, trunc, infos = self.env.step(self.action(actions))
         U, Us, rep = self._applied()
         self._info(infos, U, Us, rep)
         return obs, rew, term, trunc, infos
@@ -232,8 +232,8 @@ class NCBFShield(_ShieldBase):
         if self.resolver is not None:
             self.resolver.reset()
 
-    def _safe_actions(self, actions: Any) -> Array:
-        """Nominal joint action -> safe joint action (the filter's ``certify`` on the physical inputs, with
+    def _safe_inputs(self, actions: Any) -> Array:
+        """Nominal joint action -> safe inputs (the filter's ``certify`` on the physical inputs, with
         deadlock resolution's inputs and weights when it is on)."""
         raw = self._raw
         U = self._nominal(actions)
@@ -249,7 +249,7 @@ class NCBFShield(_ShieldBase):
                                        raw.goals[None], raw.at_goal[None], batched=False)
         self.last_report = rep
         self._last = (U, Us, rep)
-        return raw.inputs_to_actions(Us)
+        return Us
 
 
 class CircleCBFShield(NCBFShield):
@@ -265,9 +265,6 @@ class NoShield(_ShieldBase):
 
     def action(self, actions: Any) -> dict[str, Any]:
         return actions
-
-    def _safe_actions(self, actions: Any) -> Array:
-        return self._raw.read_actions(actions)
 
     def step(self, actions: Any) -> Any:
         out = self.env.step(actions)  # the env validates and applies the nominal joint action itself

@@ -426,6 +426,55 @@ def test_one_call_step_matches_each_models_step_batch(scenario: str) -> None:
             assert np.array_equal(fused.poses[i], dyn.step(before[i], u, fused.config.dt))
 
 
+@pytest.mark.parametrize("scenario", ["circle_swap", "paper_convex", "random"])
+def test_step_inputs_holds_the_inputs_given(scenario: str) -> None:
+    """``step_inputs`` holds physical inputs as they are (clipped to the box): the poses are each model's own
+    step at those inputs, in the compiled and the per-model path alike; inside the box it is ``step`` of
+    their actions (same poses, bit for bit) and ``last_action`` their normalised action."""
+    env, grouped = make(scenario), make(scenario)
+    grouped._closed_forms = None
+    rng = np.random.default_rng(5)
+    for e in (env, grouped):
+        e.reset(seed=3)
+    lo, hi = env._u_low, env._u_high
+    for t in range(25):
+        U = lo + (hi - lo) * rng.uniform(-0.2, 1.2, lo.shape)  # some beyond the box
+        before = env.poses.copy()
+        given = U.copy()
+        env.step_inputs(U)
+        grouped.step_inputs(U)
+        assert np.array_equal(U, given)  # the caller's array is left alone
+        clipped = np.clip(U, lo, hi)
+        assert np.array_equal(env.last_inputs, clipped) and np.array_equal(grouped.poses, env.poses)
+        np.testing.assert_array_equal(env.last_action, env.inputs_to_actions(clipped))
+        for i, dyn in enumerate(env.world.dynamics):
+            assert np.array_equal(env.poses[i], dyn.step(before[i], clipped[i, : dyn.input_dim], env.config.dt))
+        # inside the box, the inputs of actions: the same step as the actions'
+        acts = rng.uniform(-1, 1, (env._n, env.action_dim))
+        a, u, new = env.integrate(env.poses, acts.copy())
+        a2, u2, new2 = env.integrate_inputs(env.poses, env.actions_to_inputs(acts))
+        assert np.array_equal(u, u2) and np.array_equal(new, new2)
+        np.testing.assert_allclose(a2, a, rtol=0, atol=1e-15)
+
+
+def test_step_inputs_rejects_bad_inputs_and_leaves_the_state() -> None:
+    env = make("paper_convex")
+    env.reset(seed=0)
+    n, M = len(env.agents), env.action_dim
+    env.step_inputs(np.zeros((n, M)))
+    poses, action, last = env.poses.copy(), env.state_arrays("agents")["last_action"].copy(), env.last_inputs.copy()
+    for bad, match in ((np.zeros((n + 1, M)), "inputs: expected shape"), (np.zeros(M), "inputs: expected shape"),
+                       (np.full((n, M), "a"), "inputs: expected shape"), (np.full((n, M), np.nan), "inputs: must be finite"),
+                       (np.full((n, M), np.inf), "inputs: must be finite")):
+        with pytest.raises(ValueError, match=match):
+            env.step_inputs(bad)
+        assert np.array_equal(env.poses, poses) and np.array_equal(env.last_inputs, last)
+        assert np.array_equal(env.state_arrays("agents")["last_action"], action)
+    env2 = make("paper_convex")
+    with pytest.raises(RuntimeError, match="reset"):
+        env2.step_inputs(np.zeros((n, M)))
+
+
 def test_missing_and_unknown_agents() -> None:
     env = make("paper_convex")
     env.reset(seed=0)

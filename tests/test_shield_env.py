@@ -3,14 +3,19 @@ and an end-to-end safety check through env.step."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from typing import ClassVar
+
 import cloudpickle
 import numpy as np
 import pytest
 from pettingzoo.test import parallel_api_test, parallel_seed_test
 
 from agents.nominal import StraightLine
-from convex_nav.env import parallel_env
-from convex_nav.scenarios import SCENARIOS
+from convex_nav.dynamics import Integrator, Unicycle
+from convex_nav.env import ConvexNavEnv, parallel_env
+from convex_nav.geometry import ConvexPolygon, Ellipse
+from convex_nav.scenarios import SCENARIOS, AgentSpec, Layout, Scenario
 from shields import CircleCBFShield, NCBFShield, NoShield, make_shield
 
 SHIELD_KEYS = {"u_nominal", "u_safe", "correction", "intervened", "h_min", "status", "fallback", "colliding"}
@@ -53,6 +58,53 @@ def test_infos_carry_the_report_and_the_projection_is_applied():
         if all(term.values()) or all(trunc.values()):
             break
     assert seen_intervention
+
+
+@dataclass(frozen=True)
+class OddBounds(Scenario):
+    """Four robots crossing at the origin with input bounds that are not powers of two (a round trip through
+    normalised actions, ``(u - mid) / half * half + mid``, is then off by an ulp now and then)."""
+
+    name: ClassVar[str] = "odd_bounds"
+
+    def _agents(self) -> list[AgentSpec]:
+        sq = ConvexPolygon.rectangle(1.0, 0.6)
+        return [AgentSpec(sq, Integrator(v_max=1.3, omega_max=0.7)), AgentSpec(Ellipse(0.6, 0.4), Unicycle(v_max=1.7, omega_max=1.1)),
+                AgentSpec(sq, Integrator(v_max=0.9, omega_max=0.3)), AgentSpec(Ellipse(0.5, 0.3), Unicycle(v_max=1.1, omega_max=0.9, v_min=-0.3))]
+
+    def sample(self, rng: np.random.Generator) -> Layout:
+        starts = [[-4, 0.1, 0], [0.1, -4, np.pi / 2], [4, -0.1, np.pi], [-0.1, 4, -np.pi / 2]]
+        return Layout(starts, [[4, 0], [0, 4], [-4, 0], [0, -4]])
+
+    @property
+    def extent(self) -> float:
+        return 8.0
+
+
+@pytest.mark.parametrize("shield, options", [(NCBFShield, {}), (NCBFShield, {"deadlock": False}), (CircleCBFShield, {})])
+def test_the_env_holds_the_certified_inputs_exactly(shield, options):
+    """No round trip through normalised actions: the inputs the models hold are the filter's ``u_safe``
+    bit for bit (through actions they are an ulp off in some steps: checked below, so the test can fail);
+    over another wrapper the env steps the hook's actions, the same inputs up to that ulp."""
+    env = shield(ConvexNavEnv(OddBounds(), max_cycles=80), **options)
+    outer = shield(NoShield(ConvexNavEnv(OddBounds(), max_cycles=80)), **options)
+    ctrl = StraightLine()
+    env.reset(seed=0)
+    outer.reset(seed=0)
+    raw, raw_outer = env.unwrapped, outer.unwrapped
+    corrected = round_trip_off = 0
+    while env.agents:
+        acts = _inputs_to_actions(env, ctrl(env.world))
+        _, _, _, _, infos = env.step(acts)
+        _, _, _, _, infos_outer = outer.step(acts)
+        us = np.array([infos[a]["shield"]["u_safe"] for a in raw.possible_agents])
+        assert np.array_equal(raw.last_inputs, us)
+        corrected += sum(bool(infos[a]["shield"]["intervened"]) for a in raw.possible_agents)
+        round_trip_off += not np.array_equal(raw.actions_to_inputs(raw.inputs_to_actions(us)), us)
+        us_outer = np.array([infos_outer[a]["shield"]["u_safe"] for a in raw.possible_agents])
+        np.testing.assert_allclose(raw_outer.last_inputs, us_outer, rtol=0, atol=1e-14)  # via actions
+        np.testing.assert_allclose(raw_outer.poses, raw.poses, rtol=0, atol=1e-9)
+    assert corrected > 20 and round_trip_off > 0
 
 
 def test_end_to_end_no_collision_through_env_step():
