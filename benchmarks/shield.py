@@ -91,7 +91,7 @@ def reference_step(filt: NCBFFilter, X: np.ndarray, U: np.ndarray) -> np.ndarray
         rows.append(row)
         lo.append(-filt.config.alpha * (d * d - filt.config.margin) - drift)
     n_u = filt.n_u
-    u_nom = U[filt._mask]
+    u_nom = U[filt.input_mask]
     A = sp.csc_matrix(np.vstack([np.eye(n_u)] + ([np.array(rows)] if rows else [])))
     low = np.concatenate([filt.u_low, np.array(lo)])
     upp = np.concatenate([filt.u_high, np.full(len(lo), np.inf)])
@@ -239,7 +239,7 @@ def _scenario_run(name: str, steps: int, ref_states: int, rounds: int = 5, repea
             ref_t.append(time.perf_counter() - t0)
             if rnd == 0:
                 ok = ur.shape == (f_r.n_u,) and bool(np.all(np.isfinite(ur)))
-                err = max(err, float(np.max(np.abs(uo[f_r._mask] - ur))) if ok else float("inf"))
+                err = max(err, float(np.max(np.abs(uo[f_r.input_mask] - ur))) if ok else float("inf"))
         ours_all += ours_t
         ref_all += ref_t
         ratios.append(float(np.median(ref_t)) / float(np.median(ours_t)))

@@ -160,7 +160,7 @@ def _ipow(x, n):
 
 
 @njit(cache=True)
-def _support_body(kind, cnt, row, bx, by):
+def support_body(kind, cnt, row, bx, by):
     """Body-frame support point for direction (bx, by): returns (vx, vy, feature, rho).
 
     feature: polygon vertex index; 0 for superellipses; disc index k (on an arc of disc k) or 100 + corner
@@ -295,7 +295,7 @@ def _support(kind, cnt, row, px, py, c, s, dx, dy):
     """World support point of a shape at pose (px, py, angle with cos c, sin s) for direction d."""
     bx = c * dx + s * dy
     by = -s * dx + c * dy
-    vx, vy, feat, rho = _support_body(kind, cnt, row, bx, by)
+    vx, vy, feat, rho = support_body(kind, cnt, row, bx, by)
     return px + c * vx - s * vy, py + s * vx + c * vy, feat, rho
 
 

@@ -103,7 +103,7 @@ def remainder(kind, cnt, row, bx, by, ax, ay, dmax, sgn):
     for k in range(1, SUBDIVIDE + 1):
         t = k * h
         vx, vy = ch * pvx - sh * pvy, sh * pvx + ch * pvy
-        qx, qy, _f, _r = K._support_body(kind, cnt, row, vx, vy)
+        qx, qy, _f, _r = K.support_body(kind, cnt, row, vx, vy)
         psi = qx * vx + qy * vy
         arm = np.sqrt(pax * pax + pay * pay)
         chord = rad + arm if big else np.sqrt((qx - pax) ** 2 + (qy - pay) ** 2)
@@ -156,7 +156,7 @@ def features(kind, cnt, row, pose, dx, dy, dmax, out):
     s = np.sin(pose[2])
     bx = c * dx + s * dy  # body-frame direction R^T d
     by = -s * dx + c * dy
-    vx, vy, feat, _rho = K._support_body(kind, cnt, row, bx, by)
+    vx, vy, feat, _rho = K.support_body(kind, cnt, row, bx, by)
     sig = vx * bx + vy * by
     if kind == KIND_POLYGON and dmax > 0.0:
         if 2.0 * dmax >= 2.0 * np.pi:
@@ -165,8 +165,8 @@ def features(kind, cnt, row, pose, dx, dy, dmax, out):
         else:
             lx, ly = _rotate(bx, by, -dmax)
             hx, hy = _rotate(bx, by, dmax)
-            _a, _b, lo, _r = K._support_body(kind, cnt, row, lx, ly)
-            _a, _b, hi, _r = K._support_body(kind, cnt, row, hx, hy)
+            _a, _b, lo, _r = K.support_body(kind, cnt, row, lx, ly)
+            _a, _b, hi, _r = K.support_body(kind, cnt, row, hx, hy)
             m = (hi - lo) % cnt + 1  # vertices are counter-clockwise: the support index turns with d
             if (feat - lo) % cnt >= m:  # the current support vertex must lie in the walk
                 m = cnt
@@ -199,11 +199,11 @@ def separation(ka, ca, ra, pa, kb, cb, rb, pb, ux, uy):
     direction (:mod:`shields.sampled`, step 1)."""
     c = np.cos(pa[2])
     s = np.sin(pa[2])
-    vx, vy, _f, _r = K._support_body(ka, ca, ra, c * ux + s * uy, -s * ux + c * uy)
+    vx, vy, _f, _r = K.support_body(ka, ca, ra, c * ux + s * uy, -s * ux + c * uy)
     sig_a = (c * vx - s * vy) * ux + (s * vx + c * vy) * uy
     c = np.cos(pb[2])
     s = np.sin(pb[2])
-    vx, vy, _f, _r = K._support_body(kb, cb, rb, -(c * ux + s * uy), -(-s * ux + c * uy))
+    vx, vy, _f, _r = K.support_body(kb, cb, rb, -(c * ux + s * uy), -(-s * ux + c * uy))
     sig_b = -((c * vx - s * vy) * ux + (s * vx + c * vy) * uy)
     return ux * (pb[0] - pa[0]) + uy * (pb[1] - pa[1]) - sig_a - sig_b
 

@@ -12,10 +12,10 @@ would give. What is batched:
   formulation ONE compiled call computes every world's broad phase, distances and rows
   (:func:`shields._sampled.sampled_step_batch`); the others run world by world;
 * the QP stages: the worlds' QPs are independent, so each world with rows goes through the filter's own
-  stage function (``NCBFFilter._solve``, with its own solver state); worlds without a pair in range are
+  stage function (``NCBFFilter.solve_rows``, with its own solver state); worlds without a pair in range are
   projected onto the input box in one vectorised step, as ``certify`` does for each.
 
-The batch owns the worlds' warm-start tables end to end in one array (each filter's ``_warm`` is a view
+The batch owns the worlds' warm-start tables end to end in one array (each filter's ``warm`` is a view
 of its part), so calling ``filters[w].certify`` directly continues from the same state.
 
 The filters must share agents (shapes, dynamics), configuration and enforcement radius; obstacles may
@@ -93,8 +93,9 @@ class FilterBatch:
             raise ValueError(  # noqa: TRY004 (bad input is a ValueError, as everywhere here)
                 f"filters[{w}]: expected an NCBFFilter, got {type(f).__name__}")
         n = ref.n
-        same = (f.n == n and np.array_equal(f._batch.rows[:n], ref._batch.rows[:n])
-                and np.array_equal(f._batch.kinds[:n], ref._batch.kinds[:n]) and f.dynamics == ref.dynamics
+        fb, rb = f.distance_batch, ref.distance_batch
+        same = (f.n == n and np.array_equal(fb.rows[:n], rb.rows[:n])
+                and np.array_equal(fb.kinds[:n], rb.kinds[:n]) and f.dynamics == ref.dynamics
                 and f.config == ref.config and f.radius == ref.radius and f.names == ref.names
                 and f.custom_alpha == ref.custom_alpha)
         if not same:
@@ -114,26 +115,27 @@ class FilterBatch:
         self._pack()
 
     def _pack(self) -> None:
-        """The worlds' bodies and warm-start tables end to end; each filter's ``_warm``
-        becomes a view of its part (its values kept)."""
+        """The worlds' bodies and warm-start tables end to end; each filter keeps its warm starts in its part
+        of the table (``NCBFFilter.share_warm``: its values kept)."""
         fs = self.filters
-        sizes = np.array([f._all_poses.shape[0] for f in fs], dtype=np.int64)
+        sizes = np.array([f.all_poses.shape[0] for f in fs], dtype=np.int64)
         body_ptr = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
         warm_ptr = np.concatenate([[0], np.cumsum(2 * sizes * sizes)]).astype(np.int64)
-        warm = np.concatenate([f._warm.ravel() for f in fs])
+        warm = np.concatenate([f.warm.ravel() for f in fs])
         for w, f in enumerate(fs):
-            f._warm = warm[warm_ptr[w]: warm_ptr[w + 1]].reshape(f._warm.shape)
+            f.share_warm(warm[warm_ptr[w]: warm_ptr[w + 1]].reshape(f.warm.shape))
         self.packed = (
-            np.concatenate([f._all_poses for f in fs]), body_ptr, np.concatenate([f.radii for f in fs]),
-            np.concatenate([f._batch.kinds for f in fs]), np.concatenate([f._batch.counts for f in fs]),
-            np.concatenate([f._batch.rows for f in fs]),
+            np.concatenate([f.all_poses for f in fs]), body_ptr, np.concatenate([f.radii for f in fs]),
+            np.concatenate([f.distance_batch.kinds for f in fs]), np.concatenate([f.distance_batch.counts for f in fs]),
+            np.concatenate([f.distance_batch.rows for f in fs]),
         )
         self.warm, self.warm_ptr = warm, warm_ptr
         self._per_body: dict[str, tuple[Array, ...]] = {}
         ref = fs[0]
         B = len(fs)
-        self._F = np.broadcast_to(ref._F, (B, *ref._F.shape)).copy()  # pose-independent models: fixed
-        self._G = np.broadcast_to(ref._G, (B, *ref._G.shape)).copy()
+        F, G = ref.drift_and_input(np.zeros((ref.n, 3)))  # pose-independent models: fixed; the others per step
+        self._F = np.broadcast_to(F, (B, *F.shape)).copy()
+        self._G = np.broadcast_to(G, (B, *G.shape)).copy()
 
     def per_body(self, key: str, arrays: Callable[[NCBFFilter], tuple[Array, ...]]) -> tuple[Array, ...]:
         """Per-body arrays of each world (``arrays(filter)``, e.g. a formulation's bounds) end to end, cached
@@ -155,7 +157,7 @@ class FilterBatch:
     def _check(self, states: ArrayLike, u_nominal: ArrayLike) -> tuple[Array, Array]:
         ref = self.filters[0]
         B, n, M = len(self.filters), ref.n, ref.m_max
-        mask = ref._mask
+        mask = ref.input_mask
         if (isinstance(states, np.ndarray) and isinstance(u_nominal, np.ndarray) and states.shape == (B, n, 3)
                 and u_nominal.shape == (B, n, M) and states.dtype == np.float64 and u_nominal.dtype == np.float64
                 and np.isfinite(states).all() and np.isfinite(u_nominal[:, mask]).all()):
@@ -199,8 +201,9 @@ class FilterBatch:
         for f in self.filters:
             f.steps += 1
         u_nom = np.empty((B, ref.n_u))  # NCBFFilter._stack, every world
-        stack(np.ascontiguousarray(U).reshape(-1, U.shape[-1]), ref._rows, ref._cols, *ref._u_sat, u_nom)
-        fill_drift_and_input(ref._pose_groups, X, self._F, self._G)
+        rows, cols = ref.input_index
+        stack(np.ascontiguousarray(U).reshape(-1, U.shape[-1]), rows, cols, *ref.saturation, u_nom)
+        fill_drift_and_input(ref.pose_groups, X, self._F, self._G)
         steps = ref.formulation.step_batch(self, X, self._F, self._G)
         t1 = time.perf_counter() if timed else 0.0
         u = np.clip(u_nom, ref.u_low, ref.u_high)  # certify's answer for a world without a pair in range
@@ -213,16 +216,16 @@ class FilterBatch:
             if st.blocks is None:
                 continue
             f = self.filters[w]
-            v, status[w], slack[w], h = f._solve(st.blocks, u_nom[w], None if W is None else f.cost_diagonal(W[w]), st,
+            v, status[w], slack[w], h = f.solve_rows(st.blocks, u_nom[w], None if W is None else f.cost_diagonal(W[w]), st,
                                                  X[w])
             u[w] = v[: ref.n_u]
             num_rows[w] = st.blocks.C.shape[0]
             if h is not None:
                 held[w], fallback[w] = h, True
         u_safe = np.empty(U.shape)
-        unstack(u, ref._rows, ref._cols, u_safe.reshape(-1, U.shape[-1]))
+        unstack(u, rows, cols, u_safe.reshape(-1, U.shape[-1]))
         U_sat = np.empty(U.shape)
-        unstack(u_nom, ref._rows, ref._cols, U_sat.reshape(-1, U.shape[-1]))
+        unstack(u_nom, rows, cols, U_sat.reshape(-1, U.shape[-1]))
         corr, intervened = correction(U_sat, u_safe)
         timings = None
         if timed:

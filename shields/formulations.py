@@ -148,7 +148,7 @@ class Formulation:
         ag = pairs[:, 1] < f.n
         np.minimum.at(h_min, pairs[ag, 1], h[ag])
         ok = ~inter
-        f._warm[pairs[ok, 0], pairs[ok, 1]] = res.direction[ok]
+        f.warm[pairs[ok, 0], pairs[ok, 1]] = res.direction[ok]
         dist = np.where(inter, -res.penetration, res.distance)
         keep = np.flatnonzero(ok)
         blocks = self.build(PairContext(f, X, F, G, pairs, res, keep))
@@ -166,12 +166,13 @@ class EnvelopeFormulation(Formulation):
             return super().step(X, F, G)
         # linear alpha: broad phase, distances and rows in one compiled call
         cfg = f.config
-        P = f._all_poses
+        P = f.all_poses
         P[: f.n] = X
-        b = f._batch
-        pairs, out = pair_distances(P, f.n, f.radii, f.radius, b.kinds, b.counts, b.rows, f._warm, cfg.lookahead)
+        b = f.distance_batch
+        warm = f.warm
+        pairs, out = pair_distances(P, f.n, f.radii, f.radius, b.kinds, b.counts, b.rows, warm, cfg.lookahead)
         (h_min, colliding, _keep, indptr, indices, data, lo, drift,
-         starts) = envelope_step(pairs, out, f._warm, float(cfg.margin), float(cfg.alpha), F, G, f.u_offsets,
+         starts) = envelope_step(pairs, out, warm, float(cfg.margin), float(cfg.alpha), F, G, f.u_offsets,
                                  f.m_dims, f.n)
         h = out[:, 1]  # convex_nav._kernels.O_H
         dist = np.where(out[:, 3] > 0.5, -out[:, 2], out[:, 0])  # O_INT, O_PEN, O_DIST

@@ -405,6 +405,53 @@ class NCBFFilter:
     def formulation(self) -> Formulation:
         return self._formulation
 
+    # --- the working arrays a formulation or a batch of filters fills (shared, not copies) ----------------
+    @property
+    def all_poses(self) -> Array:
+        """(n + m, 3) the poses of the agents (rows ``:n``, written at every step) and of the obstacles."""
+        return self._all_poses
+
+    @property
+    def distance_batch(self) -> DistanceBatch:
+        """The distance core's packed bodies (agents, then obstacles): ``kinds``, ``counts``, ``rows``."""
+        return self._batch
+
+    @property
+    def warm(self) -> Array:
+        """(n + m, n + m, 2) each pair's direction of separation at its last step: the distance calls' warm
+        starts and :meth:`pair_directions`."""
+        return self._warm
+
+    def share_warm(self, view: Array) -> None:
+        """Keep the warm starts in ``view`` (an array of :attr:`warm`'s shape, e.g. a part of a batch's table):
+        its values become the current ones, and the filter writes there from now on."""
+        if not isinstance(view, np.ndarray) or view.shape != self._warm.shape or view.dtype != np.float64:
+            raise ValueError(f"view: expected a float64 array of shape {self._warm.shape}, got "
+                             f"{getattr(view, 'dtype', type(view).__name__)} of shape {np.shape(view)}")
+        if view is not self._warm:
+            view[...] = self._warm
+            self._warm = view
+
+    @property
+    def input_mask(self) -> NDArray[np.bool_]:
+        """(n, m_max) the entries of the padded inputs that are some agent's input."""
+        return self._mask
+
+    @property
+    def input_index(self) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+        """(agent, entry) of every stacked input, in the QP's order (the nonzeros of :attr:`input_mask`)."""
+        return self._rows, self._cols
+
+    @property
+    def saturation(self) -> tuple[Array, Array]:
+        """The box the nominal inputs are saturated to before the QP (the input box widened a little)."""
+        return self._u_sat
+
+    @property
+    def pose_groups(self) -> list[tuple[Any, NDArray[np.int64]]]:
+        """(model, agent indices) of the models whose f and g depend on the pose (evaluated at every step)."""
+        return self._pose_groups
+
     @property
     def custom_alpha(self) -> bool:
         """A class-K function other than the linear ``config.alpha * x`` was given."""
@@ -544,7 +591,7 @@ class NCBFFilter:
             zero = {"distance_s": 0.0, "assembly_s": 0.0, "qp_s": 0.0}
             return self._finish(u_nom, u, "unconstrained", st, None, None, 0.0, None, t0, zero)
         blocks = st.blocks
-        v, status, slack, held = self._solve(blocks, u_nom, self.cost_diagonal(weights), st, X)
+        v, status, slack, held = self.solve_rows(blocks, u_nom, self.cost_diagonal(weights), st, X)
         t3 = time.perf_counter() if cfg.timings else 0.0
         timings = {"distance_s": t1 - t0, "assembly_s": 0.0, "qp_s": t3 - t1} if cfg.timings else {}
         return self._finish(u_nom, v[: self.n_u].copy(), status, st, blocks, v, slack, held, t0, timings)
@@ -554,8 +601,8 @@ class NCBFFilter:
         return self._Hd if weights is None else 2.0 * np.repeat(weights, self.m_dims)
 
     # --- the QP stages of the module docstring -------------------------------------------------
-    def _solve(self, blocks: Blocks, u_nom: Array, hd: Array | None = None, step: StepRows | None = None,
-               X: Array | None = None) -> tuple[Array, str, float, NDArray[np.bool_] | None]:
+    def solve_rows(self, blocks: Blocks, u_nom: Array, hd: Array | None = None, step: StepRows | None = None,
+                   X: Array | None = None) -> tuple[Array, str, float, NDArray[np.bool_] | None]:
         """(solution vector, status, largest slack, held agents or None): the QP stages, then the
         formulation's floor (``Blocks.floor``: the sampled rows' values at the solution may fall short of
         what the stages promise by the solver's acceptance tolerance -- ~1e-13 m at contact -- and the

@@ -156,12 +156,13 @@ class SampledFormulation(Formulation):
     def step(self, X: Array, F: Array, G: Array) -> StepRows:
         f = self.filt
         cfg = f.config
-        P = f._all_poses
+        P = f.all_poses
         P[: f.n] = X
-        b = f._batch
-        pairs, out = pair_distances(P, f.n, f.radii, f.radius, b.kinds, b.counts, b.rows, f._warm, 0.0)
+        b = f.distance_batch
+        warm = f.warm
+        pairs, out = pair_distances(P, f.n, f.radii, f.radius, b.kinds, b.counts, b.rows, warm, 0.0)
         (h_min, colliding, indptr, indices, data, lo, drift, base, owner, sdist,
-         free) = sampled_step(pairs, out, P, f.radii, b.kinds, b.counts, b.rows, f._warm, float(cfg.margin),
+         free) = sampled_step(pairs, out, P, f.radii, b.kinds, b.counts, b.rows, warm, float(cfg.margin),
                               self.gamma, float(cfg.dt), self.turn, self.arc, self.vmax, F, G, f.u_offsets,
                               f.m_dims, f.n)
         h = out[:, 1].copy()  # convex_nav._kernels.O_H
