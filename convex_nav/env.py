@@ -712,17 +712,12 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
         from ``poses`` (..., n, 3); any leading axes are worlds (:mod:`convex_nav.vector_env`). Returns the
         applied actions, the inputs held and the new poses; nothing else changes."""
         cfg = self.config
-        if not (A.flags.c_contiguous and A.dtype == np.float64):
-            A = np.ascontiguousarray(A, dtype=np.float64)
-        rows = A.reshape(-1, A.shape[-1])  # a view: clipped in place
+        A, rows = _rows_in_place(A)
         u = np.empty_like(A)
         a = A
         codes = self._closed_forms
         if codes is not None:  # every model has a compiled closed form: all agents of all worlds in one call
-            x = np.ascontiguousarray(poses, dtype=np.float64)
-            if not x.flags.writeable:  # (a read-only view, e.g. ``env.poses``: the compiled signature's arrays are writable)
-                x = x.copy()
-            new = np.empty_like(x)
+            x, new = _pose_buffers(poses)
             if not _step_agents(x.reshape(-1, 3), rows, self._u_mid, self._u_half, self._active, codes, cfg.dt,
                                 u.reshape(rows.shape), new.reshape(-1, 3)):
                 raise FloatingPointError("step: integration produced a non-finite pose; state left unchanged")
@@ -735,16 +730,11 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
         each model's input box (zeros in the padding) and held for one period as they are. Returns their
         normalised actions, the inputs held (``U`` itself) and the new poses; nothing else changes."""
         cfg = self.config
-        if not (U.flags.c_contiguous and U.dtype == np.float64):
-            U = np.ascontiguousarray(U, dtype=np.float64)
-        rows = U.reshape(-1, U.shape[-1])  # a view: clipped in place
+        U, rows = _rows_in_place(U)
         a = np.empty_like(U)
         codes = self._closed_forms
         if codes is not None:  # every model has a compiled closed form: all agents of all worlds in one call
-            x = np.ascontiguousarray(poses, dtype=np.float64)
-            if not x.flags.writeable:  # (a read-only view, e.g. ``env.poses``: the compiled signature's arrays are writable)
-                x = x.copy()
-            new = np.empty_like(x)
+            x, new = _pose_buffers(poses)
             if not _step_inputs(x.reshape(-1, 3), rows, self._u_low, self._u_high, self._u_mid, self._u_half_or_1,
                                 self._active, codes, cfg.dt, a.reshape(rows.shape), new.reshape(-1, 3)):
                 raise FloatingPointError("step: integration produced a non-finite pose; state left unchanged")
@@ -1136,6 +1126,22 @@ def _step_agents(x, A, mid, half, active, codes, dt, u_out, new):  # type: ignor
     form (:func:`convex_nav.dynamics._closed_form.step_row`) into ``new``. False if a pose is not finite."""
     _scale_actions(A, mid, half, active, A, u_out)
     return _step_rows(x, u_out, codes, dt, new)
+
+
+def _rows_in_place(A: Array) -> tuple[Array, Array]:
+    """``A`` (..., n, M) as a C-contiguous float64 array (itself when it is one) and its (R, M) rows, a view."""
+    if not (A.flags.c_contiguous and A.dtype == np.float64):
+        A = np.ascontiguousarray(A, dtype=np.float64)
+    return A, A.reshape(-1, A.shape[-1])
+
+
+def _pose_buffers(poses: Array) -> tuple[Array, Array]:
+    """Poses (..., 3) as the compiled step takes them (C-contiguous, writable: a read-only view such as
+    ``env.poses`` is copied) and an array for the new poses."""
+    x = np.ascontiguousarray(poses, dtype=np.float64)
+    if not x.flags.writeable:
+        x = x.copy()
+    return x, np.empty_like(x)
 
 
 @njit(cache=True)
