@@ -27,7 +27,7 @@ def kernel_modules() -> list[str]:
     """The project's modules that define kernels (those :func:`convex_nav._jit.kernel_stamp` hashes)."""
     from convex_nav import _jit
 
-    return [".".join(p.relative_to(_jit._ROOT).with_suffix("").parts) for p in _jit.kernel_files()
+    return [".".join(p.relative_to(_jit.ROOT).with_suffix("").parts) for p in _jit.kernel_files()
             if p.name != "_jit.py"]
 
 
@@ -129,7 +129,7 @@ def _build_here(portable: bool, quiet: bool) -> Path:
     for name in kernel_modules():
         importlib.import_module(name)
     pkg = Path(_jit.__file__).resolve().parent
-    stamp = _jit._stamp_path()
+    stamp = _jit.stamp_path()
     stamp.unlink(missing_ok=True)  # a half-built extension is never used
     for old in [*pkg.glob("_compiled.*.so"), *pkg.glob("_fastpath.*.so")]:
         old.unlink()

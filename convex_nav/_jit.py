@@ -20,7 +20,8 @@ from numba.core import caching
 
 __all__ = ["njit", "kernel_stamp"]
 
-_ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parent.parent
+"""The folder that holds the packages whose kernels are compiled (``convex_nav``, ``shields``)."""
 _PACKAGES = ("convex_nav", "shields")
 _MARK = "from convex_nav._jit import"
 
@@ -28,7 +29,7 @@ _MARK = "from convex_nav._jit import"
 def kernel_files() -> list[Path]:
     """The project's kernel modules (every ``.py`` file of the packages that imports this one), and this
     file, sorted by path."""
-    return [path for pkg in _PACKAGES for path in sorted((_ROOT / pkg).rglob("*.py"))
+    return [path for pkg in _PACKAGES for path in sorted((ROOT / pkg).rglob("*.py"))
             if path.name == "_jit.py" or _MARK.encode() in path.read_bytes()]
 
 
@@ -37,14 +38,14 @@ def kernel_stamp() -> str:
     """SHA-256 over the sources of the project's kernel modules (sorted by path)."""
     h = hashlib.sha256()
     for path in kernel_files():
-        h.update(str(path.relative_to(_ROOT)).encode())
+        h.update(str(path.relative_to(ROOT)).encode())
         h.update(path.read_bytes())
     return h.hexdigest()
 
 
 def _ours(py_file: str) -> bool:
     try:
-        rel = Path(py_file).resolve().relative_to(_ROOT)
+        rel = Path(py_file).resolve().relative_to(ROOT)
     except ValueError:
         return False
     return rel.parts[0] in _PACKAGES
@@ -133,7 +134,7 @@ def entry(py_func: Any) -> Any:
     return disp
 
 
-FASTPATH_SOURCE = _ROOT / "convex_nav" / "_fastpath.c"
+FASTPATH_SOURCE = ROOT / "convex_nav" / "_fastpath.c"
 
 
 def compiled_stamp() -> str:
@@ -147,8 +148,9 @@ def compiled_stamp() -> str:
             f"python={sys.version_info[:3]}")
 
 
-def _stamp_path() -> Path:
-    return _ROOT / "convex_nav" / "_compiled.json"
+def stamp_path() -> Path:
+    """Where the extension's stamp (what it was built from, its symbols) is kept."""
+    return ROOT / "convex_nav" / "_compiled.json"
 
 
 _STATE: dict[str, Any] = {}
@@ -163,7 +165,7 @@ def compiled_module() -> Any:
         why = "CONVEX_NAV_COMPILED=0"
     else:
         try:
-            meta = json.loads(_stamp_path().read_text())
+            meta = json.loads(stamp_path().read_text())
         except (OSError, ValueError):
             why = "not built (python -m convex_nav._build)"
         else:

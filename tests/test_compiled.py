@@ -237,7 +237,7 @@ def test_a_stale_or_missing_extension_is_not_used(tmp_path, monkeypatch):
     saved = dict(_jit._STATE)
     try:
         stamp = tmp_path / "_compiled.json"
-        monkeypatch.setattr(_jit, "_stamp_path", lambda: stamp)
+        monkeypatch.setattr(_jit, "stamp_path", lambda: stamp)
         cases = [(None, "not built"), ("{", "not built"), (json.dumps({"stamp": "other", "entries": {}}), "other sources")]
         for text, why in cases:
             if text is not None:
@@ -299,7 +299,7 @@ def test_the_fast_path_is_in_use_and_gives_the_python_paths_bits():
     over 1,500 more random pairs of every class (separated, touching, overlapping; strided poses; with and
     without a warm start) its every output equals the Python path's bit for bit."""
     D = _fast()
-    json_meta = json.loads(_jit._stamp_path().read_text())
+    json_meta = json.loads(_jit.stamp_path().read_text())
     assert list(json_meta["cfuncs"]) == ["convex_nav._kernels.pair_distance"]
     assert D._check_fast_path(n=1500, seed=7) == 0
     # the public function takes the C path (the Python path made to fail is not reached) and falls back to it
@@ -507,5 +507,5 @@ def test_the_build_finds_numbas_c_entry_point_by_its_mangled_prefix():
     assert ex.found == {"k": [prefix + "B4v248B40c8tJTIeFIE5ArrayIdLi1E1C7mutable7alignedE",
                               prefix + "E5ArrayIdLi1E1C7mutable7alignedE"]}
     if BUILT:
-        symbol = json.loads(_jit._stamp_path().read_text()).get("cfuncs", {}).get("convex_nav._kernels.pair_distance")
+        symbol = json.loads(_jit.stamp_path().read_text()).get("cfuncs", {}).get("convex_nav._kernels.pair_distance")
         assert symbol is None or symbol.startswith(prefix + "B")

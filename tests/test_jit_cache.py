@@ -12,12 +12,12 @@ from convex_nav import _jit
 
 
 def _stamp(root: Path) -> str:
-    old = _jit._ROOT
+    old = _jit.ROOT
     try:
-        _jit._ROOT = root
+        _jit.ROOT = root
         return _jit.kernel_stamp.__wrapped__()
     finally:
-        _jit._ROOT = old
+        _jit.ROOT = old
 
 
 def test_the_stamp_changes_with_any_kernel_module(tmp_path):
