@@ -544,6 +544,8 @@ class NCBFFilter:
 
     def pair_directions(self, pairs: NDArray[np.int64]) -> Array:
         """(P, 2) the direction of separation of each pair at the last step (``ShieldReport.pair_direction``)."""
+        if pairs.shape[0] == 0:
+            return np.zeros((0, 2))
         return self._warm[pairs[:, 0], pairs[:, 1]]
 
     def drift_and_input(self, X: Array) -> tuple[Array, Array]:

@@ -221,12 +221,17 @@ class SampledFormulation(Formulation):
                                      batch.warm_ptr, float(cfg.margin), self.gamma, float(cfg.dt), turn, arc, vmax, F,
                                      G, f.u_offsets, f.m_dims, f.n)
         steps = []
+        pp, rp, zp, bp = pair_ptr.tolist(), row_ptr.tolist(), nnz_ptr.tolist(), body_ptr.tolist()
+        no_pairs, no_values = pairs[:0], h[:0]  # (worlds without a pair in range: nothing to slice)
         for w, g in enumerate(batch.filters):
-            p0, p1 = pair_ptr[w], pair_ptr[w + 1]
-            r0, r1 = row_ptr[w], row_ptr[w + 1]
-            z0, z1 = nnz_ptr[w], nnz_ptr[w + 1]
+            p0, p1 = pp[w], pp[w + 1]
+            if p0 == p1:
+                steps.append(StepRows(no_pairs, no_values, no_values, h_min[w], False, None))
+                continue
+            r0, r1 = rp[w], rp[w + 1]
+            z0, z1 = zp[w], zp[w + 1]
             steps.append(g.formulation.step_rows(
-                pairs[p0:p1] - body_ptr[w], h[p0:p1], sdist[p0:p1], h_min[w], bool(colliding[w]),
+                pairs[p0:p1] - bp[w], h[p0:p1], sdist[p0:p1], h_min[w], bool(colliding[w]),
                 indptr[r0 + w: r1 + w + 1], indices[z0:z1], data[z0:z1], lo[r0:r1], drift[r0:r1], base[r0:r1],
                 owner[r0:r1], free[p0:p1]))
         return steps
