@@ -378,8 +378,9 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
         return u if A is actions else u.reshape(np.shape(actions))
 
     def inputs_to_actions(self, inputs: Array) -> Array:
-        """Normalised joint actions (..., n, M) (float64, so that the env applies the inputs exactly) for
-        physical inputs (..., n, M): the inverse map of :meth:`actions_to_inputs`, clipped, zeros in the padding."""
+        """Normalised joint actions (..., n, M) (float64) for physical inputs (..., n, M): the inverse map of
+        :meth:`actions_to_inputs`, clipped, zeros in the padding. The round trip back to inputs is exact up to
+        rounding (an ulp, for bounds that are not powers of two): :meth:`step_inputs` holds inputs as given."""
         U = _rows(inputs, *self._u_mid.shape, "inputs")
         a = np.empty(U.shape)
         _unscale_inputs(U, self._u_mid, self._u_half_or_1, self._active, a)
@@ -392,7 +393,8 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
     @property
     def last_inputs(self) -> Array:
         """The physical inputs (n, M) the models held over the last step (``actions_to_inputs(last_action)``,
-        or the inputs given to :meth:`step_inputs`; zeros after reset), read-only."""
+        or the inputs given to :meth:`step_inputs`; zeros after reset; after :meth:`load_state_arrays`
+        recomputed from ``last_action``, so up to rounding), read-only."""
         self._require_reset()
         return _read_only(self._last_inputs)
 
@@ -623,8 +625,8 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
         dict[str, NDArray[np.float32]], dict[str, float], dict[str, bool], dict[str, bool], dict[str, dict[str, Any]]
     ]:
         """:meth:`step` with the joint action already validated as an (n, M) float64 array -- as
-        :meth:`read_actions` returns it (modified in place: it is clipped); the shield wrappers call this
-        directly when they wrap this env itself, so the action dict is not parsed twice."""
+        :meth:`read_actions` returns it (modified in place: it is clipped), so that a wrapper that has validated
+        the action dict already does not parse it twice."""
         if self.config.record_timings and not t0:
             t0 = time.perf_counter()
         # --- dynamics (the input is validated, so nothing below can fail) --------------------------
@@ -634,7 +636,8 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
         dict[str, NDArray[np.float32]], dict[str, float], dict[str, bool], dict[str, bool], dict[str, dict[str, Any]]
     ]:
         """:meth:`step` at the level of the models: ``inputs`` (n, M), every agent's physical input in agent
-        order (the trailing ``M - m`` entries of an agent with ``m`` inputs are ignored), clipped to each
+        order (the trailing ``M - m`` entries of an agent with ``m`` inputs are ignored, but must be finite, as
+        in an action), clipped to each
         model's input box and held for one period as they are -- no round trip through the normalised
         actions (the shields step their certified inputs so). ``last_action`` (observations, the effort
         penalty) becomes their normalised action. ``RuntimeError`` after the episode ended, ``ValueError``

@@ -439,14 +439,16 @@ def test_step_inputs_holds_the_inputs_given(scenario: str) -> None:
     lo, hi = env._u_low, env._u_high
     for t in range(25):
         U = lo + (hi - lo) * rng.uniform(-0.2, 1.2, lo.shape)  # some beyond the box
+        U[env._active == 0] = 7.0  # the padding of agents with fewer inputs: ignored
         before = env.poses.copy()
         given = U.copy()
         env.step_inputs(U)
         grouped.step_inputs(U)
         assert np.array_equal(U, given)  # the caller's array is left alone
-        clipped = np.clip(U, lo, hi)
+        clipped = np.clip(U, lo, hi)  # (the padding's box is [0, 0]: zeros there)
         assert np.array_equal(env.last_inputs, clipped) and np.array_equal(grouped.poses, env.poses)
         np.testing.assert_array_equal(env.last_action, env.inputs_to_actions(clipped))
+        assert np.array_equal(grouped.last_action, env.last_action) and np.array_equal(grouped.last_inputs, clipped)
         for i, dyn in enumerate(env.world.dynamics):
             assert np.array_equal(env.poses[i], dyn.step(before[i], clipped[i, : dyn.input_dim], env.config.dt))
         # inside the box, the inputs of actions: the same step as the actions'
@@ -461,7 +463,8 @@ def test_step_inputs_rejects_bad_inputs_and_leaves_the_state() -> None:
     env = make("paper_convex")
     env.reset(seed=0)
     n, M = len(env.agents), env.action_dim
-    env.step_inputs(np.zeros((n, M)))
+    env.step_inputs(np.full((n, M), 5, dtype=np.int64))  # integers are numbers: clipped to the box
+    assert np.array_equal(env.last_inputs, np.minimum(5.0, env._u_high))
     poses, action, last = env.poses.copy(), env.state_arrays("agents")["last_action"].copy(), env.last_inputs.copy()
     for bad, match in ((np.zeros((n + 1, M)), "inputs: expected shape"), (np.zeros(M), "inputs: expected shape"),
                        (np.full((n, M), "a"), "inputs: expected shape"), (np.full((n, M), np.nan), "inputs: must be finite"),
