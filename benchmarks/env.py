@@ -31,7 +31,9 @@ B = 1, 16, 64 worlds: raw (``shield=None``), ``none``, ``ncbf`` and ``circle``, 
 500 steps with their automatic resets included; beside it VMAS (package ``vmas``, its ``navigation``
 scenario with the same n and B, CPU device, one torch thread as ours runs on one core; it resets nothing).
 ``<case>_over_vmas`` are the per-round ratios. Targets: shielded n = 4 at B = 16 >= 20,000 agent-steps/s,
-raw at B = 16 >= 200,000, raw faster than VMAS at every B. Without ``vmas`` installed
+raw at B = 16 >= 200,000, raw faster than VMAS at every B; and those of the batch-first core, with the
+ratios of the same rounds (``shielded_n4_B64_over_raw``, ``shielded_n4_B64_over_B16``): shielded n = 4 at
+B = 64 >= 600,000 agent-steps/s, >= 50 % of the raw rate at B = 64 and >= 2x the shielded rate at B = 16. Without ``vmas`` installed
 (``pip install 'convex_nav[bench]'``) the section runs without it and says so.
 """
 
@@ -53,6 +55,9 @@ from convex_nav.env import ConvexNavEnv
 TARGET_5_AGENTS = 5000.0  # steps/s
 TARGET_SHIELDED_N4_B16 = 20_000.0  # agent-steps/s
 TARGET_RAW_N4_B16 = 200_000.0
+TARGET_SHIELDED_N4_B64 = 600_000.0
+TARGET_SHIELDED_OVER_RAW_B64 = 0.5
+TARGET_B64_OVER_B16 = 2.0
 TARGET_WRAPPER_RATIO = 1.1
 N_ACTION_SETS = 64
 LONG = 10**6
@@ -339,10 +344,16 @@ def run_vector(repeats: int = 5, budget: float = 0.5, vmas: bool = True, seed: i
                 res[f"{name}_over_vmas"] = float(np.median(np.array(row[name]) / np.array(row["vmas"])))
             ok_vmas &= res["raw_over_vmas"] > 1.0
         out[key] = res
+    r16, r64 = rates["circle_swap_4_B16"], rates["circle_swap_4_B64"]
+    out["shielded_n4_B64_over_raw"] = float(np.median(np.array(r64["ncbf"]) / np.array(r64["raw"])))
+    out["shielded_n4_B64_over_B16"] = float(np.median(np.array(r64["ncbf"]) / np.array(r16["ncbf"])))
     out["targets"] = {
         "shielded_n4_B16_ge_20000": out["circle_swap_4_B16"]["ncbf_agent_steps_per_s"] >= TARGET_SHIELDED_N4_B16,
         "raw_n4_B16_ge_200000": out["circle_swap_4_B16"]["raw_agent_steps_per_s"] >= TARGET_RAW_N4_B16,
         "raw_faster_than_vmas_everywhere": None if missing else bool(ok_vmas),
+        "shielded_n4_B64_ge_600000": out["circle_swap_4_B64"]["ncbf_agent_steps_per_s"] >= TARGET_SHIELDED_N4_B64,
+        "shielded_n4_B64_ge_half_raw": out["shielded_n4_B64_over_raw"] >= TARGET_SHIELDED_OVER_RAW_B64,
+        "shielded_n4_B64_ge_2x_B16": out["shielded_n4_B64_over_B16"] >= TARGET_B64_OVER_B16,
     }
     out["repeats"] = repeats
     out["budget_s"] = budget
