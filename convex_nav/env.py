@@ -637,9 +637,8 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
     ]:
         """:meth:`step` at the level of the models: ``inputs`` (n, M), every agent's physical input in agent
         order (the trailing ``M - m`` entries of an agent with ``m`` inputs are ignored, but must be finite, as
-        in an action), clipped to each
-        model's input box and held for one period as they are -- no round trip through the normalised
-        actions (the shields step their certified inputs so). ``last_action`` (observations, the effort
+        in an action), clipped to each model's input box and held for one period as they are -- no round
+        trip through the normalised actions (the shields step their certified inputs so). ``last_action`` (observations, the effort
         penalty) becomes their normalised action. ``RuntimeError`` after the episode ended, ``ValueError``
         naming ``inputs`` for a wrong shape or a non-finite entry; nothing changes then."""
         t0 = time.perf_counter() if self.config.record_timings else 0.0
@@ -1170,9 +1169,8 @@ def _clip_inputs(U, lo, hi, active, mid, half_or_1, a_out):  # type: ignore[no-u
     for r in range(U.shape[0]):
         i = r % n
         for k in range(U.shape[1]):
-            u = min(max(U[r, k], lo[i, k]), hi[i, k]) * active[i, k]
-            U[r, k] = u
-            a_out[r, k] = min(max((u - mid[i, k]) / half_or_1[i, k], -1.0), 1.0) * active[i, k]
+            U[r, k] = min(max(U[r, k], lo[i, k]), hi[i, k]) * active[i, k]
+    _unscale_inputs(U, mid, half_or_1, active, a_out)
 
 
 @entry

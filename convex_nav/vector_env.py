@@ -241,10 +241,11 @@ class ConvexNavVectorEnv:
         A_nominal = A.copy()  # (recorded per world for checkpoints: the replay feeds them again)
         ref = self.worlds[0]  # the action <-> input maps and the integration are the same for every world
         cfg = self.config
-        if self._shield is not None:
+        shield = self._shield
+        if shield is not None:
             U = ref.actions_to_inputs(A)
-            Us, rep = self._shield.certify(self._poses, U, self._goals, self._at_goal)
-        if self._shield is not None and self._shield.filtering:  # the safe inputs held exactly, as the shields do
+            Us, rep = shield.certify(self._poses, U, self._goals, self._at_goal)
+        if shield is not None and shield.filtering:  # the safe inputs held exactly (a copy: the infos keep Us)
             a, _, new = ref.integrate_inputs(self._poses, np.array(Us, dtype=np.float64))
         else:
             a, _, new = ref.integrate(self._poses, A)
@@ -277,8 +278,8 @@ class ConvexNavVectorEnv:
             terminated |= any_event
         truncated = ~terminated & (self._cycles >= cfg.max_cycles)
         infos: dict[str, Any] = {"cost": cost, "collisions": self._collisions.copy(), "at_goal": self._at_goal.copy()}
-        if self._shield is not None:
-            infos.update(self._shield.infos(U, Us, rep, "none"))
+        if shield is not None:
+            infos.update(shield.infos(U, Us, rep, "none"))
         done = terminated | truncated
         infos["final_obs"] = obs.copy()
         infos["_final_obs"] = done

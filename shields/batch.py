@@ -121,7 +121,7 @@ class FilterBatch:
         sizes = np.array([f.all_poses.shape[0] for f in fs], dtype=np.int64)
         body_ptr = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
         warm_ptr = np.concatenate([[0], np.cumsum(2 * sizes * sizes)]).astype(np.int64)
-        warm = np.concatenate([f.warm.ravel() for f in fs])
+        warm = np.empty(warm_ptr[-1])  # (share_warm copies each filter's values into its part)
         for w, f in enumerate(fs):
             f.share_warm(warm[warm_ptr[w]: warm_ptr[w + 1]].reshape(f.warm.shape))
         self.packed = (
