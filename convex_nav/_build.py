@@ -89,7 +89,8 @@ def workload(steps: int = 3) -> None:
         model.step_batch(x, u, 0.1)
         model.g_batch(x)
     # a world above the split threshold: split rows, the working set's compiled group solves
-    run(shields.NCBFShield(convex_nav.parallel_env("circle_swap", n_agents=70, radius=20.0)), 0)
+    for backend in BACKENDS:  # (the default runs the split and the working set inside its compiled stages)
+        run(shields.NCBFShield(convex_nav.parallel_env("circle_swap", n_agents=70, radius=20.0), backend=backend), 0)
     # the sparse QP's paths past the dense solve (many variables; groups after a failed solve)
     A = RowMatrix.from_dense(np.array([[1.0, 0.0], [0.0, 1.0]]))
     mark_violated(A.indptr, A.indices, A.data, np.zeros(2), np.ones(2), np.full(2, np.inf), 1e-9,

@@ -64,7 +64,7 @@ def _drop(J, R, active, u, q, l, nv):  # type: ignore[no-untyped-def]
     return q - 1
 
 
-@njit(cache=True)
+@entry
 def dense_qp(Hd, c, C, lo, hi, vlo, vhi, x, lam, tol, max_iter):  # type: ignore[no-untyped-def]
     """Solve the QP of the module docstring; writes ``x`` (nv,) and ``lam`` (nv + rows,) in daqp's sign
     convention (bounds first, then rows; negative where a lower bound is active, positive for an upper bound).
@@ -112,7 +112,7 @@ def dense_qp(Hd, c, C, lo, hi, vlo, vhi, x, lam, tol, max_iter):  # type: ignore
     d = np.empty(nv)
     z = np.empty(nv)
     rr = np.empty(nv)
-    status = MAX_ITER
+    converged = False
     it = 0
     while it < max_iter:
         it += 1
@@ -129,7 +129,7 @@ def dense_qp(Hd, c, C, lo, hi, vlo, vhi, x, lam, tol, max_iter):  # type: ignore
                 worst = s / scale[i]
                 p = i
         if p < 0:
-            status = OK
+            converged = True
             break
         u_p = 0.0
         while True:
@@ -190,8 +190,8 @@ def dense_qp(Hd, c, C, lo, hi, vlo, vhi, x, lam, tol, max_iter):  # type: ignore
             # partial step: constraint l leaves, p stays the target
             is_active[active[l]] = False
             q = _drop(J, R, active, u, q, l, nv)
-    if status != OK:
-        return status
+    if not converged:
+        return MAX_ITER
     for k in range(nv):
         x[k] = y[k] / sq[k]
     for i in range(nv + nr):

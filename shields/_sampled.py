@@ -478,12 +478,16 @@ def sampled_step_batch(pair_ptr, pairs, out, poses, body_ptr, radii, kinds, coun
     to the world) and ``nnz_ptr[w]`` (indices, data) of the returned arrays."""
     B = F.shape[0]
     res = []
+    slot = np.full(B, -1, np.int64)  # world -> its entry of res (worlds without pairs have none)
     for w in range(B):
         b0 = body_ptr[w]
         b1 = body_ptr[w + 1]
         N = b1 - b0
         p0 = pair_ptr[w]
         p1 = pair_ptr[w + 1]
+        if p1 == p0:
+            continue
+        slot[w] = len(res)
         local = pairs[p0:p1] - b0
         table = warm[warm_ptr[w]: warm_ptr[w + 1]].reshape((N, N, 2))
         res.append(sampled_step(local, out[p0:p1], poses[b0:b1], radii[b0:b1], kinds[b0:b1], counts[b0:b1],
@@ -492,9 +496,12 @@ def sampled_step_batch(pair_ptr, pairs, out, poses, body_ptr, radii, kinds, coun
     row_ptr = np.zeros(B + 1, np.int64)
     nnz_ptr = np.zeros(B + 1, np.int64)
     for w in range(B):
-        rw = res[w]
-        row_ptr[w + 1] = row_ptr[w] + rw[5].shape[0]
-        nnz_ptr[w + 1] = nnz_ptr[w] + rw[3].shape[0]
+        row_ptr[w + 1] = row_ptr[w]
+        nnz_ptr[w + 1] = nnz_ptr[w]
+        if slot[w] >= 0:
+            rw = res[slot[w]]
+            row_ptr[w + 1] += rw[5].shape[0]
+            nnz_ptr[w + 1] += rw[3].shape[0]
     Pn = pair_ptr[B]
     h = np.empty(Pn)
     sdist = np.empty(Pn)
@@ -509,7 +516,11 @@ def sampled_step_batch(pair_ptr, pairs, out, poses, body_ptr, radii, kinds, coun
     base = np.empty(row_ptr[B])
     owner = np.empty(row_ptr[B], np.int64)
     for w in range(B):
-        (wh, wc, wi, wind, wdat, wlo, wdr, wba, wow, wsd, wfr) = res[w]
+        if slot[w] < 0:  # no pair: no rows, nothing near
+            h_min[w] = np.inf
+            indptr[row_ptr[w] + w] = 0
+            continue
+        (wh, wc, wi, wind, wdat, wlo, wdr, wba, wow, wsd, wfr) = res[slot[w]]
         p0 = pair_ptr[w]
         for q in range(wsd.shape[0]):
             h[p0 + q] = out[p0 + q, K.O_H]

@@ -34,11 +34,45 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from shields._stacking import stack, unstack
+from shields._stages import FALLBACK, RELAXED, SOLVED, certify_worlds
+from shields.formulations import BatchRows, StepRows
+from shields.qp import GoldfarbIdnaniBackend
 from shields.ncbf import NCBFFilter, correction, fill_drift_and_input, positive_weights
 
 Array = NDArray[np.float64]
 
 __all__ = ["BatchReport", "FilterBatch"]
+
+_STATUS = {-1: "unconstrained", SOLVED: "solved", RELAXED: "relaxed", FALLBACK: "fallback"}
+"""A world's status by its code from the compiled stages (relaxed and fallback worlds get their full text)."""
+
+
+class PerWorld(Sequence[Any]):
+    """Arrays of all worlds end to end, read per world: item ``w`` is ``data[ptr[w]:ptr[w + 1]]`` (minus
+    ``offset[w]``: global body indices made the world's own), made when asked for (a batch's report has
+    these for every world, a caller reads a few)."""
+
+    __slots__ = ("_data", "_ptr", "_offset")
+
+    def __init__(self, data: NDArray[Any], ptr: NDArray[np.int64], offset: NDArray[np.int64] | None = None):
+        self._data, self._ptr, self._offset = data, ptr, offset
+
+    def __len__(self) -> int:
+        return self._ptr.shape[0] - 1
+
+    def __getitem__(self, w: Any) -> Any:
+        if isinstance(w, slice):
+            return tuple(self[k] for k in range(len(self))[w])
+        B = len(self)
+        k = int(w)
+        if not -B <= k < B:
+            raise IndexError(f"world index {w} out of range for {B} worlds")
+        k %= B
+        part = self._data[self._ptr[k]: self._ptr[k + 1]]
+        return part if self._offset is None else part - self._offset[k]
+
+    def __repr__(self) -> str:
+        return f"PerWorld({list(self)!r})"
 
 
 @dataclass(frozen=True)
@@ -64,11 +98,11 @@ class BatchReport:
     """(B,) largest slack of the relaxed QP (0 unless the world's status is 'relaxed' or 'recovering')."""
     held: NDArray[np.bool_]
     """(B, n) agents given their stop input by the fallback."""
-    pairs: tuple[NDArray[np.int64], ...] = ()
-    """Per world its enforced pairs (P_w, 2), as ``ShieldReport.pairs``."""
-    pair_distance: tuple[Array, ...] = ()
+    pairs: Sequence[NDArray[np.int64]] = ()
+    """Per world its enforced pairs (P_w, 2), as ``ShieldReport.pairs`` (a sequence indexed by world)."""
+    pair_distance: Sequence[Array] = ()
     """Per world the signed distance of each enforced pair, as ``ShieldReport.pair_distance``."""
-    pair_direction: tuple[Array, ...] = ()
+    pair_direction: Sequence[Array] = ()
     """Per world the direction of separation of each enforced pair (P_w, 2), as ``ShieldReport.pair_direction``."""
     timings: dict[str, float] | None = None
     """With ``ShieldConfig.timings``: wall-clock seconds of the whole batch (``distance_s``, ``qp_s``, ``total_s``)."""
@@ -136,6 +170,7 @@ class FilterBatch:
         F, G = ref.drift_and_input(np.zeros((ref.n, 3)))  # pose-independent models: fixed; the others per step
         self._F = np.broadcast_to(F, (B, *F.shape)).copy()
         self._G = np.broadcast_to(G, (B, *G.shape)).copy()
+        self._Hd = np.full((B, ref.n_u), 2.0)  # the cost's diagonal without weights (NCBFFilter.cost_diagonal)
 
     def per_body(self, key: str, arrays: Callable[[NCBFFilter], tuple[Array, ...]]) -> tuple[Array, ...]:
         """Per-body arrays of each world (``arrays(filter)``, e.g. a formulation's bounds) end to end, cached
@@ -187,6 +222,78 @@ class FilterBatch:
     def _check_weights(self, weights: ArrayLike | None) -> Array | None:
         return positive_weights(weights, (len(self.filters), self.filters[0].n), "worlds, agents")
 
+    @property
+    def compiled(self) -> bool:
+        """Whether the QP stages of all worlds run in one compiled call (the default backend and a formulation
+        with a batched step, :meth:`shields.formulations.Formulation.rows_batch`)."""
+        return type(self.filters[0].backend) is GoldfarbIdnaniBackend
+
+    def _world_by_world(self, steps: list[StepRows], X: Array, u_nom: Array, W: Array | None
+                        ) -> tuple[Array, dict[str, Any]]:
+        """Each world with rows through its filter's ``solve_rows``; the report's per-world fields."""
+        ref = self.filters[0]
+        B, n = len(self.filters), ref.n
+        u = np.clip(u_nom, ref.u_low, ref.u_high)  # certify's answer for a world without a pair in range
+        status = ["unconstrained"] * B
+        slack = np.zeros(B)
+        held = np.zeros((B, n), np.bool_)
+        fallback = np.zeros(B, np.bool_)
+        num_rows = np.zeros(B, np.int64)
+        for w, st in enumerate(steps):
+            if st.blocks is None:
+                continue
+            f = self.filters[w]
+            v, status[w], slack[w], h = f.solve_rows(st.blocks, u_nom[w], None if W is None else f.cost_diagonal(W[w]),
+                                                     st, X[w])
+            u[w] = v[: ref.n_u]
+            num_rows[w] = st.blocks.C.shape[0]
+            if h is not None:
+                held[w], fallback[w] = h, True
+        return u, dict(
+            status=tuple(status), fallback=fallback, h_min=np.stack([st.h_min for st in steps]),
+            colliding=np.array([st.colliding for st in steps]),
+            num_pairs=np.array([st.pairs.shape[0] for st in steps], dtype=np.int64), num_rows=num_rows,
+            slack=slack, held=held, pairs=tuple(st.pairs for st in steps),
+            pair_distance=tuple(st.distance for st in steps),
+            pair_direction=tuple(f.pair_directions(st.pairs) for f, st in zip(self.filters, steps)))
+
+    def _compiled(self, rows: BatchRows, X: Array, u_nom: Array, W: Array | None) -> tuple[Array, dict[str, Any]]:
+        """All worlds' QP stages in one compiled call (:func:`shields._stages.certify_worlds`, the kernel each
+        filter runs on its own world), then the recovery stage of the rare world that needs it; the report's
+        per-world fields."""
+        ref = self.filters[0]
+        B, n, n_u = len(self.filters), ref.n, ref.n_u
+        pair_ptr = rows.pair_ptr
+        worlds = np.flatnonzero(pair_ptr[1:] > pair_ptr[:-1])
+        u = np.minimum(np.maximum(u_nom, ref.u_low), ref.u_high)  # certify's answer for a world without a pair in range
+        Hd = self._Hd if W is None else 2.0 * np.repeat(W, ref.m_dims, axis=1)  # cost_diagonal, every world
+        code = np.full(B, -1, np.int64)
+        reason = np.zeros(B, np.int64)
+        stats = np.zeros((B, 3), np.int64)  # (the working sets' statistics: not kept for a batch)
+        detail, slack = np.zeros(B), np.zeros(B)
+        held = np.zeros((B, n), np.bool_)
+        fp, ip = ref.stage_parameters(True)
+        certify_worlds(worlds, rows.row_ptr, rows.nnz_ptr, pair_ptr, rows.indptr, rows.indices, rows.data, rows.lo,
+                       np.full(rows.lo.shape[0], np.inf), rows.drift, rows.base, rows.owner, Hd, u_nom, ref.u_low,
+                       ref.u_high, ref.u_stop, ref.agent_of_var, fp, ip, u, code, reason, detail, slack, held, stats)
+        status = [_STATUS[c] for c in code.tolist()]
+        for w in np.flatnonzero(code > SOLVED).tolist():  # relaxed or fallback: counted, and maybe recovered
+            f = self.filters[w]
+            status[w] = f.stage_outcome(int(code[w]), int(reason[w]), float(detail[w]))
+            if code[w] == RELAXED and rows.colliding[w]:  # the recovery stage (NCBFFilter.solve_rows)
+                st = f.formulation.world_rows(rows, w)
+                v = f.recover(st.blocks, st, X[w], u[w])
+                if v is not None:
+                    u[w] = v
+                    status[w] = "recovering"
+        fallback = code == FALLBACK
+        held[~fallback] = False
+        return u, dict(
+            status=tuple(status), fallback=fallback, h_min=rows.h_min, colliding=rows.colliding,
+            num_pairs=np.diff(pair_ptr), num_rows=np.diff(rows.row_ptr), slack=slack, held=held,
+            pairs=PerWorld(rows.pairs, pair_ptr, rows.body_ptr), pair_distance=PerWorld(rows.sdist, pair_ptr),
+            pair_direction=PerWorld(rows.direction, pair_ptr))
+
     def certify(self, states: ArrayLike, u_nominal: ArrayLike, weights: ArrayLike | None = None
                 ) -> tuple[Array, BatchReport]:
         """World by world what ``NCBFFilter.certify`` does: ``states`` (B, n, 3) poses, ``u_nominal``
@@ -204,24 +311,10 @@ class FilterBatch:
         rows, cols = ref.input_index
         stack(np.ascontiguousarray(U).reshape(-1, U.shape[-1]), rows, cols, *ref.saturation, u_nom)
         fill_drift_and_input(ref.pose_groups, X, self._F, self._G)
-        steps = ref.formulation.step_batch(self, X, self._F, self._G)
+        arrays = ref.formulation.rows_batch(self, X, self._F, self._G) if self.compiled else None
+        steps = ref.formulation.step_batch(self, X, self._F, self._G) if arrays is None else []
         t1 = time.perf_counter() if timed else 0.0
-        u = np.clip(u_nom, ref.u_low, ref.u_high)  # certify's answer for a world without a pair in range
-        status = ["unconstrained"] * B
-        slack = np.zeros(B)
-        held = np.zeros((B, n), np.bool_)
-        fallback = np.zeros(B, np.bool_)
-        num_rows = np.zeros(B, np.int64)
-        for w, st in enumerate(steps):
-            if st.blocks is None:
-                continue
-            f = self.filters[w]
-            v, status[w], slack[w], h = f.solve_rows(st.blocks, u_nom[w], None if W is None else f.cost_diagonal(W[w]), st,
-                                                 X[w])
-            u[w] = v[: ref.n_u]
-            num_rows[w] = st.blocks.C.shape[0]
-            if h is not None:
-                held[w], fallback[w] = h, True
+        u, out = self._compiled(arrays, X, u_nom, W) if arrays is not None else self._world_by_world(steps, X, u_nom, W)
         u_safe = np.empty(U.shape)
         unstack(u, rows, cols, u_safe.reshape(-1, U.shape[-1]))
         U_sat = np.empty(U.shape)
@@ -231,12 +324,5 @@ class FilterBatch:
         if timed:
             t2 = time.perf_counter()
             timings = {"distance_s": t1 - t0, "qp_s": t2 - t1, "total_s": t2 - t0}
-        rep = BatchReport(
-            status=tuple(status), fallback=fallback, intervened=intervened, correction=corr,
-            h_min=np.stack([st.h_min for st in steps]), colliding=np.array([st.colliding for st in steps]),
-            num_pairs=np.array([st.pairs.shape[0] for st in steps], dtype=np.int64), num_rows=num_rows,
-            slack=slack, held=held, pairs=tuple(st.pairs for st in steps),
-            pair_distance=tuple(st.distance for st in steps),
-            pair_direction=tuple(f.pair_directions(st.pairs) for f, st in zip(self.filters, steps)), timings=timings,
-        )
+        rep = BatchReport(intervened=intervened, correction=corr, timings=timings, **out)
         return u_safe, rep

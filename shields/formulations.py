@@ -94,6 +94,9 @@ class Blocks:
     owner: NDArray[np.int64] | None = None
     """Per row the index of its pair in the step's ``pairs`` (the sampled-data formulation; None for the
     others): the filter's recovery stage (:meth:`shields.ncbf.NCBFFilter`) sets a pair's own rows aside."""
+    floor_rows: tuple[Array, Array, int] | None = None
+    """``(drift, base, number of pairs)``: the sampled formulation's floor as the compiled stages compute it
+    (:func:`shields._sampled.floor_factor`, with ``owner`` and ``lo``); None for the others."""
     branches: list[tuple[Array, Array, Array, Array]] | None = None
     """Disjunctive constraints: alternative ``(aux_lo, aux_hi, lo, hi)`` for the same C (the first equal
     to the fields above); the filter solves each and keeps the feasible solution of least cost."""
@@ -116,6 +119,38 @@ class StepRows:
     """None when no pair is in range."""
 
 
+@dataclass(frozen=True)
+class BatchRows:
+    """The rows of every world of a :class:`shields.batch.FilterBatch` end to end (a formulation's
+    ``rows_batch``): world w has the pairs ``pair_ptr[w]:pair_ptr[w + 1]`` (``pairs`` as global body
+    indices, its bodies ``body_ptr[w]:...``; ``h``, ``sdist``, ``free`` per pair), the rows
+    ``row_ptr[w]:row_ptr[w + 1]`` (``lo``, ``drift``, ``base``, ``owner``: its pair, local to the world), its
+    compressed rows ``indptr[row_ptr[w] + w: row_ptr[w + 1] + w + 1]`` local to its entries
+    ``nnz_ptr[w]:nnz_ptr[w + 1]`` of ``indices`` and ``data`` (rows ``lo <= C u``, no upper bound)."""
+
+    pairs: NDArray[np.int64]
+    pair_ptr: NDArray[np.int64]
+    body_ptr: NDArray[np.int64]
+    h: Array
+    sdist: Array
+    free: Array
+    direction: Array
+    """(P, 2) per pair the distance core's direction of separation (what the warm-start tables now hold)."""
+    h_min: Array
+    """(B, n)"""
+    colliding: NDArray[np.bool_]
+    """(B,)"""
+    row_ptr: NDArray[np.int64]
+    nnz_ptr: NDArray[np.int64]
+    indptr: NDArray[np.int64]
+    indices: NDArray[np.int64]
+    data: Array
+    lo: Array
+    drift: Array
+    base: Array
+    owner: NDArray[np.int64]
+
+
 class Formulation:
     name = "base"
     needs_held_input_bounds = False
@@ -126,6 +161,11 @@ class Formulation:
 
     def build(self, ctx: PairContext) -> Blocks:
         raise NotImplementedError
+
+    def rows_batch(self, batch: FilterBatch, X: Array, F: Array, G: Array) -> BatchRows | None:
+        """Every world's rows as :class:`BatchRows` in one call, for the batch's compiled QP stages; None
+        (the default) if this formulation has no such step (the batch then goes world by world)."""
+        return None
 
     def step_batch(self, batch: FilterBatch, X: Array, F: Array, G: Array) -> list[StepRows]:
         """:meth:`step` of every world of ``batch`` at its poses ``X[b]`` (``F[b]``, ``G[b]``); this formulation

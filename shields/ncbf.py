@@ -25,7 +25,7 @@
    pushing in), one of its unicycles is driven straight, forwards or backwards, its overlapping partners
    stopped, if that input keeps every row at its relaxed floor -- a point of the relaxed QP's own feasible
    set, which the QP's objective would not pick -- choosing the drive whose exact signed distance at the
-   end of the period gains most (status ``'recovering'``, :meth:`_recover`; ``docs/deadlock-resolution.md``);
+   end of the period gains most (status ``'recovering'``, :meth:`recover`; ``docs/deadlock-resolution.md``);
 7. only if a solver fails is the QP split into its independent groups of agents: each group is solved
    on its own and the agents of a group that still fails get their stop input (``x_dot = 0``: no pair
    of theirs gets closer), flagged in the report (``fallback``, ``held``) and counted.
@@ -76,10 +76,12 @@ from convex_nav.distance import BatchResult, DistanceBatch
 from convex_nav.dynamics._closed_form import UNICYCLE, input_rows
 from convex_nav.geometry import ConvexPolygon, Shape
 from convex_nav.broad_phase import pairs_within
+from shields import _stages as ST
 from shields._sparse import RowMatrix, excess, split_components, split_rows, tighten
+from shields._stages import certify_worlds
 from shields._stacking import correction_rows, finish, stack, unstack
 from shields.formulations import Blocks, Formulation, StepRows
-from shields.qp import QPBackend, make_backend
+from shields.qp import GoldfarbIdnaniBackend, QPBackend, make_backend
 from shields.registry import FORMULATIONS, make_formulation
 
 Array = NDArray[np.float64]
@@ -96,6 +98,7 @@ STALL_RISE = 1e-9
 the bodies' bounding radii) over the period as stalled."""
 RECOVERY_TOL = 1e-12
 """Roundoff allowance of the recovery stage's exact distances, relative to the larger bounding radius."""
+_WORLD0 = np.zeros(1, np.int64)  # the world list of a single filter's compiled stages
 TIGHTEN = 1e-9
 """Relative tightening of the inequality rows in the solve (module docstring, step 4): an exact solver's
 solution then meets the untightened rows despite its own tolerance (daqp's is 1e-10)."""
@@ -172,9 +175,11 @@ class ShieldConfig:
     formulation: str = "sampled"
     """'sampled' (default: safe over the whole held period, :mod:`shields.sampled`), 'envelope'
     (value-function gradient, continuous time) or 'paper' ((35) for polygon pairs, (16)/(23) otherwise)."""
-    backend: str = "daqp"
-    """QP back-end: 'daqp' (default; dense solves of the interacting groups, see :mod:`shields.qp`) or
-    'osqp' (the whole sparse QP, set up once per sparsity pattern)."""
+    backend: str = "goldfarb_idnani"
+    """QP back-end: 'goldfarb_idnani' (default: the compiled dual active-set solver; the QP stages of one
+    world, or of a batch of worlds, then run in one compiled call, :mod:`shields._stages`), 'daqp' (the same
+    method in daqp, called from Python per dense solve, see :mod:`shields.qp`) or 'osqp' (the whole sparse QP,
+    set up once per sparsity pattern)."""
     eps: float = 1e-3
     """epsilon of the almost-active sets (22) and of (35d) ('paper')."""
     big_m: float = 1e3
@@ -378,6 +383,8 @@ class NCBFFilter:
         self.relaxed_count = 0
         self.steps = 0
         self._recover_sign: dict[int, float] = {}  # per agent, the direction of its last recovery drive
+        self._stage_params: dict[bool, tuple[Array, NDArray[np.int64]]] = {}
+        self._stage_out: tuple[NDArray[Any], ...] | None = None
         self._F = np.zeros((n, 3))
         self._G = np.zeros((n, 3, self.m_max))
         # models whose f and g do not depend on the pose are evaluated once, here
@@ -446,6 +453,11 @@ class NCBFFilter:
     def saturation(self) -> tuple[Array, Array]:
         """The box the nominal inputs are saturated to before the QP (the input box widened a little)."""
         return self._u_sat
+
+    @property
+    def agent_of_var(self) -> NDArray[np.int64]:
+        """(n_u,) the agent of each stacked input."""
+        return self._agent_of_var
 
     @property
     def pose_groups(self) -> list[tuple[Any, NDArray[np.int64]]]:
@@ -558,6 +570,7 @@ class NCBFFilter:
         diagnostics become those of a newly built filter (the shields call this at every reset)."""
         self._warm[...] = 0.0  # in place: a FilterBatch holds a view of it
         self._backend = None
+        self._stage_params = {}  # (from the backend's tolerances)
         self.fallback_count = self.relaxed_count = self.steps = 0
         self._formulation = make_formulation(self.config.formulation, self)
         self._recover_sign = {}
@@ -609,17 +622,84 @@ class NCBFFilter:
         formulation's floor (``Blocks.floor``: the sampled rows' values at the solution may fall short of
         what the stages promise by the solver's acceptance tolerance -- ~1e-13 m at contact -- and the
         solution is then moved towards the stop input until they do not), then -- given the step and the
-        poses -- the recovery stage of :meth:`_recover` for overlapping pairs the relaxed QP left stalled."""
-        v, status, slack, held = self._solve_stages(self._split_blocks(blocks) if self.split else blocks, u_nom,
-                                                    self._Hd if hd is None else hd)
-        if blocks.floor is not None:
-            v[: self.n_u] = blocks.floor(v[: self.n_u], self.u_stop)
+        poses -- the recovery stage of :meth:`recover` for overlapping pairs the relaxed QP left stalled."""
+        hd = self._Hd if hd is None else hd
+        if self.compiled_stages(blocks):
+            v, status, slack, held = self._solve_compiled(blocks, u_nom, hd)
+        else:
+            v, status, slack, held = self._solve_stages(self._split_blocks(blocks) if self.split else blocks, u_nom,
+                                                        hd)
+            if blocks.floor is not None:
+                v[: self.n_u] = blocks.floor(v[: self.n_u], self.u_stop)
         if status == "relaxed" and step is not None and X is not None and step.colliding and blocks.owner is not None:
-            u = self._recover(blocks, step, X, v[: self.n_u])
+            u = self.recover(blocks, step, X, v[: self.n_u])
             if u is not None:
                 v[: self.n_u] = u
                 status = "recovering"
         return v, status, slack, held
+
+    def compiled_stages(self, blocks: Blocks) -> bool:
+        """Whether :meth:`solve_rows` runs the stages in one compiled call (:mod:`shields._stages`): with the
+        default backend (:class:`shields.qp.GoldfarbIdnaniBackend`), for rows without auxiliary variables or
+        disjunctions ('sampled', 'envelope')."""
+        return (type(self.backend) is GoldfarbIdnaniBackend and blocks.n_aux == 0 and not blocks.branches
+                and (blocks.floor is None or blocks.floor_rows is not None))
+
+    def stage_parameters(self, floor: bool) -> tuple[Array, NDArray[np.int64]]:
+        """The float and integer parameters of :func:`shields._stages.certify_worlds` for this filter (its
+        configuration, its backend's tolerances; ``floor``: apply the sampled formulation's floor)."""
+        key = bool(floor)
+        got = self._stage_params.get(key)
+        if got is None:
+            be = self.backend
+            cfg = self.config
+            fp = np.zeros(7)
+            fp[ST.FP_TIGHTEN], fp[ST.FP_CHECK_TOL], fp[ST.FP_DENSE_TOL] = TIGHTEN, cfg.check_tol, be.primal_tol
+            fp[ST.FP_ADD_TOL], fp[ST.FP_GROUP_TOL] = be.add_tol, be.group_tol
+            fp[ST.FP_RECOVERY_WEIGHT], fp[ST.FP_SHARE] = cfg.recovery_weight, cfg.split_share
+            ip = np.zeros(5, np.int64)
+            ip[ST.IP_MAX_ITER], ip[ST.IP_DENSE_BELOW] = be.group_max_iter, be.dense_below
+            ip[ST.IP_STOP_MOVES], ip[ST.IP_SPLIT], ip[ST.IP_FLOOR] = self._stop_moves, self.split, key
+            got = self._stage_params[key] = (fp, ip)
+        return got
+
+    def stage_outcome(self, code: int, reason: int, detail: float) -> str:
+        """The status text of a world's compiled stages (and the filter's counters updated, as the Python
+        stages do)."""
+        if code == ST.SOLVED:
+            return "solved"
+        if code == ST.RELAXED:
+            self.relaxed_count += 1
+            return "relaxed"
+        self.fallback_count += 1
+        return f"fallback: {ST.reason_text(reason, detail)}"
+
+    def _solve_compiled(self, blocks: Blocks, u_nom: Array, hd: Array
+                        ) -> tuple[Array, str, float, NDArray[np.bool_] | None]:
+        """The stages and the floor for this one world in the compiled call a batch of worlds makes."""
+        C = blocks.C if isinstance(blocks.C, RowMatrix) else RowMatrix.from_dense(blocks.C)
+        R = C.shape[0]
+        if blocks.floor_rows is not None:
+            drift, base, npairs = blocks.floor_rows
+            owner = blocks.owner
+        else:
+            drift = base = np.zeros(R)
+            owner, npairs = np.zeros(R, np.int64), 0
+        fp, ip = self.stage_parameters(blocks.floor_rows is not None)
+        if self._stage_out is None:  # the call's pointers and outputs, reused (the kernel writes every output)
+            self._stage_out = (np.zeros((3, 2), np.int64), np.empty((1, self.n_u)), np.empty(1, np.int64),
+                               np.empty(1, np.int64), np.empty(1), np.empty(1), np.empty((1, self.n), np.bool_),
+                               np.empty((1, 3), np.int64))
+        ptr, u, code, reason, detail, slack, held, stats = self._stage_out
+        ptr[0, 1], ptr[1, 1], ptr[2, 1] = R, C.indices.shape[0], npairs
+        held[...] = False
+        certify_worlds(_WORLD0, ptr[0], ptr[1], ptr[2], C.indptr, C.indices, C.data, blocks.lo, blocks.hi, drift, base,
+                       owner, np.ascontiguousarray(hd).reshape(1, -1), u_nom.reshape(1, -1), self.u_low, self.u_high,
+                       self.u_stop, self._agent_of_var, fp, ip, u, code, reason, detail, slack, held, stats)
+        be = self.backend  # its working-set statistics, as a call of its solve would leave them
+        be.last_rounds, be.last_groups, be.last_largest = stats[0].tolist()
+        status = self.stage_outcome(int(code[0]), int(reason[0]), float(detail[0]))
+        return u[0].copy(), status, float(slack[0]), (held[0].copy() if code[0] == ST.FALLBACK else None)
 
     def _split_blocks(self, blocks: Blocks) -> Blocks:
         """``blocks`` with every two-agent row split into one row per agent (:func:`shields._sparse.split_rows`);
@@ -635,7 +715,7 @@ class NCBFFilter:
     RECOVERY_SPEEDS = (1.0, -1.0, 0.5, -0.5, 0.25, -0.25)
     """Recovery candidates: a unicycle's speed as a fraction of its top speed (module docstring, step 6)."""
 
-    def _recover(self, blocks: Blocks, step: StepRows, X: Array, u: Array) -> Array | None:
+    def recover(self, blocks: Blocks, step: StepRows, X: Array, u: Array) -> Array | None:
         """Overlapping pairs the relaxed QP leaves without progress (a unicycle whose every turn the rotation
         bound forbids, and whose nominal input pushes in): try driving one of their unicycles straight,
         forwards or backwards (``RECOVERY_SPEEDS``, turn rate 0), its overlapping partners stopped. A

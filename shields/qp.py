@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from shields._dense_qp import solve_groups
+from shields._dense_qp import INFEASIBLE, OK, dense_qp, solve_groups
 from shields._sparse import RowMatrix, mark_violated, split_components
 
 Array = NDArray[np.float64]
@@ -136,6 +136,32 @@ class DaqpBackend(QPBackend):
 
 
 @dataclass
+class GoldfarbIdnaniBackend(DaqpBackend):
+    """:class:`DaqpBackend`'s method with the compiled dual active-set solver of Goldfarb and Idnani
+    (:func:`shields._dense_qp.dense_qp`) for the dense QPs as for the working set's groups: no call leaves
+    compiled code. The default: the filter runs its stages in one compiled call with this solver
+    (:mod:`shields._stages`), for one world as for a batch of worlds, so that the two agree bit for bit."""
+
+    primal_tol: float = 1e-12
+    """Feasibility tolerance (relative, ``(1 + |bound|)``) of the dense solves (the working set's group
+    solves use ``group_tol``)."""
+    name: str = "goldfarb_idnani"
+
+    def _dense(self, Hd: Array, c: Array, C: Array, lo: Array, hi: Array, vlo: Array, vhi: Array) -> QPSolution:
+        x = np.empty(Hd.shape[0])
+        lam = np.empty(Hd.shape[0] + C.shape[0])
+        st = dense_qp(np.ascontiguousarray(Hd, dtype=np.float64), np.ascontiguousarray(c, dtype=np.float64),
+                      np.ascontiguousarray(C, dtype=np.float64), np.ascontiguousarray(lo, dtype=np.float64),
+                      np.ascontiguousarray(hi, dtype=np.float64), np.ascontiguousarray(vlo, dtype=np.float64),
+                      np.ascontiguousarray(vhi, dtype=np.float64), x, lam, float(self.primal_tol),
+                      int(self.group_max_iter))
+        if st != OK:
+            return QPSolution(None, "goldfarb_idnani: infeasible" if st == INFEASIBLE else
+                              "goldfarb_idnani: iteration limit reached")
+        return QPSolution(x, "solved")
+
+
+@dataclass
 class OsqpBackend(QPBackend):
     """OSQP on the whole sparse QP, set up once per sparsity pattern and updated in place afterwards."""
 
@@ -205,7 +231,7 @@ def _quiet_fd():  # OSQP prints "Polishing not needed" from C even with verbose=
         os.close(fd)
 
 
-BACKENDS = {"daqp": DaqpBackend, "osqp": OsqpBackend}
+BACKENDS = {"goldfarb_idnani": GoldfarbIdnaniBackend, "daqp": DaqpBackend, "osqp": OsqpBackend}
 
 
 def make_backend(name: str) -> QPBackend:

@@ -109,7 +109,7 @@ from convex_nav import _kernels as K
 from shields._assembly import pair_distances
 from shields._sampled import floor_factor, pairs_batch, period_bounds, sampled_step, sampled_step_batch
 from shields._sparse import RowMatrix
-from shields.formulations import Blocks, Formulation, StepRows
+from shields.formulations import BatchRows, Blocks, Formulation, StepRows
 
 if TYPE_CHECKING:
     from shields.batch import FilterBatch
@@ -199,11 +199,11 @@ class SampledFormulation(Formulation):
             return u_stop + lam * (1.0 - 1e-12) * (u - u_stop)  # (roundoff: strictly on the stop input's side)
 
         blocks = Blocks(C=C, lo=lo, hi=np.full(C.shape[0], np.inf), predicted_hdot=predicted, period_bound=period,
-                        floor=floor, owner=owner)
+                        floor=floor, owner=owner, floor_rows=(drift, base, npairs))
         return StepRows(pairs, h, sdist, h_min, colliding, blocks)
 
-    def step_batch(self, batch: FilterBatch, X: Array, F: Array, G: Array) -> list[StepRows]:
-        """Every world's step at once: one compiled broad phase over all worlds
+    def rows_batch(self, batch: FilterBatch, X: Array, F: Array, G: Array) -> BatchRows:
+        """Every world's step at once, as arrays end to end: one compiled broad phase over all worlds
         (:func:`shields._sampled.pairs_batch`), ONE distance call for all their pairs, and one compiled
         call that runs :func:`~shields._sampled.sampled_step` on each world's slice
         (:func:`~shields._sampled.sampled_step_batch`)."""
@@ -220,18 +220,22 @@ class SampledFormulation(Formulation):
          owner) = sampled_step_batch(pair_ptr, pairs, out, P_all, body_ptr, radii, kinds, counts, rows, batch.warm,
                                      batch.warm_ptr, float(cfg.margin), self.gamma, float(cfg.dt), turn, arc, vmax, F,
                                      G, f.u_offsets, f.m_dims, f.n)
-        steps = []
-        pp, rp, zp, bp = pair_ptr.tolist(), row_ptr.tolist(), nnz_ptr.tolist(), body_ptr.tolist()
-        no_pairs, no_values = pairs[:0], h[:0]  # (worlds without a pair in range: nothing to slice)
-        for w, g in enumerate(batch.filters):
-            p0, p1 = pp[w], pp[w + 1]
-            if p0 == p1:
-                steps.append(StepRows(no_pairs, no_values, no_values, h_min[w], False, None))
-                continue
-            r0, r1 = rp[w], rp[w + 1]
-            z0, z1 = zp[w], zp[w + 1]
-            steps.append(g.formulation.step_rows(
-                pairs[p0:p1] - bp[w], h[p0:p1], sdist[p0:p1], h_min[w], bool(colliding[w]),
-                indptr[r0 + w: r1 + w + 1], indices[z0:z1], data[z0:z1], lo[r0:r1], drift[r0:r1], base[r0:r1],
-                owner[r0:r1], free[p0:p1]))
-        return steps
+        return BatchRows(pairs, pair_ptr, body_ptr, h, sdist, free, out[:, K.O_U: K.O_U + 2], h_min, colliding, row_ptr, nnz_ptr, indptr,
+                         indices, data, lo, drift, base, owner)
+
+    def world_rows(self, rows: BatchRows, w: int) -> StepRows:
+        """World ``w``'s :class:`StepRows` from :meth:`rows_batch`'s arrays (``self`` is that world's formulation)."""
+        p0, p1 = int(rows.pair_ptr[w]), int(rows.pair_ptr[w + 1])
+        if p0 == p1:
+            return StepRows(rows.pairs[:0], rows.h[:0], rows.sdist[:0], rows.h_min[w], False, None)
+        r0, r1 = int(rows.row_ptr[w]), int(rows.row_ptr[w + 1])
+        z0, z1 = int(rows.nnz_ptr[w]), int(rows.nnz_ptr[w + 1])
+        return self.step_rows(
+            rows.pairs[p0:p1] - rows.body_ptr[w], rows.h[p0:p1], rows.sdist[p0:p1], rows.h_min[w],
+            bool(rows.colliding[w]), rows.indptr[r0 + w: r1 + w + 1], rows.indices[z0:z1], rows.data[z0:z1],
+            rows.lo[r0:r1], rows.drift[r0:r1], rows.base[r0:r1], rows.owner[r0:r1], rows.free[p0:p1])
+
+    def step_batch(self, batch: FilterBatch, X: Array, F: Array, G: Array) -> list[StepRows]:
+        """Every world's :meth:`step` from one :meth:`rows_batch`."""
+        rows = self.rows_batch(batch, X, F, G)
+        return [g.formulation.world_rows(rows, w) for w, g in enumerate(batch.filters)]

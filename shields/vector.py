@@ -105,7 +105,7 @@ class VectorShield:
             return filters.certify(poses, u_nominal)
         Us, rep = resolved_certify(self._resolver, lambda A2, W: filters.certify(poses, A2, W), poses, u_nominal,
                                    self._contacts, goals, at_goal)
-        self._contacts = list(zip(rep.pairs, rep.pair_distance, rep.pair_direction))
+        self._contacts = _Contacts(rep)
         return Us, rep
 
     def infos(self, u_nominal: Array, u_safe: Array, rep: Any, status: str) -> dict[str, Any]:
@@ -133,6 +133,27 @@ class VectorShield:
             self._resolver.load_world(w, stepper.resolver)
             last = stepper.last_report
             self._contacts[w] = None if last is None else (last.pairs, last.pair_distance, last.pair_direction)
+
+
+class _Contacts:
+    """Per world its last contacts ``(pairs, distances, directions)``: read from the batch's report when asked
+    for (the deadlock resolver reads those of the worlds where an agent detours), or as set."""
+
+    def __init__(self, rep: Any):
+        self._rep = rep
+        self._set: dict[int, Any] = {}
+
+    def __len__(self) -> int:
+        return len(self._rep.pairs)
+
+    def __getitem__(self, w: int) -> Any:
+        if w in self._set:
+            return self._set[w]
+        rep = self._rep
+        return rep.pairs[w], rep.pair_distance[w], rep.pair_direction[w]
+
+    def __setitem__(self, w: int, value: Any) -> None:
+        self._set[w] = value
 
 
 def _factory(name: str) -> Callable[[Any, int, dict[str, Any] | None], VectorShield]:

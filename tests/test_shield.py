@@ -171,9 +171,10 @@ def test_infeasible_qp_is_relaxed_never_closer_and_counted():
 
 def test_solver_failure_holds_only_the_failing_group(monkeypatch):
     """When a solver fails, the QP is split into its independent groups; only the agents of the group
-    that still fails get their stop input, the others their own projection."""
+    that still fails get their stop input, the others their own projection (the Python stages, where a
+    failure can be injected; the compiled ones below)."""
     dyn = Integrator()
-    f = NCBFFilter([disc(1.0)] * 4, [dyn] * 4)
+    f = NCBFFilter([disc(1.0)] * 4, [dyn] * 4, config=ShieldConfig(backend="daqp"))
     X = np.array([[0.0, 0.0, 0.0], [3.0, 0.0, 0.0], [0.0, 20.0, 0.0], [3.0, 20.0, 0.0]])
     U = np.array([[1.25, 0.0, 0.0], [-1.0, 0.0, 0.0], [1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]])
     real = NCBFFilter._solve_checked
@@ -191,6 +192,35 @@ def test_solver_failure_holds_only_the_failing_group(monkeypatch):
     ref, _ = NCBFFilter([disc(1.0)] * 2, [dyn] * 2).certify(X[2:], U[2:])
     np.testing.assert_allclose(us[2:], ref, atol=1e-9)
     assert f.fallback_count == 1
+
+
+@pytest.mark.parametrize("backend", ["goldfarb_idnani", "daqp"])
+def test_rows_with_nan_hold_only_their_group(backend):
+    """Rows whose data a solver cannot use (NaN in one group's row) through ``solve_rows``, compiled (the
+    default backend) and in Python ('daqp'): every stage fails for that group, so its agents get their stop
+    input, flagged; the other group gets exactly its own QP's answer; nothing NaN comes out."""
+    from shields._sparse import RowMatrix
+    from shields.formulations import Blocks
+
+    dyn = Integrator()
+    f = NCBFFilter([disc(1.0)] * 4, [dyn] * 4, config=ShieldConfig(backend=backend))
+    assert f.compiled_stages(Blocks(C=np.zeros((0, 12)), lo=np.zeros(0), hi=np.zeros(0))) == (backend != "daqp")
+    C = np.zeros((2, 12))
+    C[0, [0, 3]] = (np.nan, -1.0)  # agents 0 and 1: x_0 - x_1 >= 1 with a NaN
+    C[1, [6, 9]] = (1.0, -1.0)  # agents 2 and 3: x_2 - x_3 >= 1
+    lo, hi = np.array([1.0, 1.0]), np.full(2, np.inf)
+    u_nom = np.zeros(12)
+    u_nom[[0, 6]] = (-1.0, -1.0)
+    v, status, slack, held = f.solve_rows(Blocks(C=RowMatrix.from_dense(C), lo=lo, hi=hi), u_nom)
+    assert status.startswith("fallback: ") and f.fallback_count == 1
+    np.testing.assert_array_equal(held, [True, True, False, False])
+    np.testing.assert_array_equal(v[:6], np.zeros(6))
+    # the other group: its relaxed QP (the stop input violates its row), min (x_2 + 1)^2 + x_3^2 + w s^2
+    # s.t. x_2 - x_3 + s >= 1: multiplier l = 2 / (1 + 1 / (2 w)), x_2 = l / 2 - 1, x_3 = -l / 2
+    w = f.config.recovery_weight
+    lam = 2.0 / (1.0 + 1.0 / (2.0 * w))
+    np.testing.assert_allclose(v[[6, 9]], [lam / 2 - 1.0, -lam / 2], atol=1e-8)
+    assert np.all(np.isfinite(v)) and slack == pytest.approx(1.0)  # the held group's slack at its room
 
 
 def test_colliding_state_is_flagged_and_other_pairs_still_enforced():

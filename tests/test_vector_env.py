@@ -229,7 +229,11 @@ def test_filter_batch_gives_certify_safe_inputs_world_by_world(formulation):
             np.testing.assert_array_equal(rep.held[w], r.held)
             assert rep.num_pairs[w] == r.num_pairs and rep.num_rows[w] == r.num_rows and rep.slack[w] == r.slack
             assert rep.colliding[w] == r.colliding
+            np.testing.assert_array_equal(rep.pairs[w], r.pairs)
+            np.testing.assert_array_equal(rep.pair_distance[w], r.pair_distance)
+            np.testing.assert_array_equal(rep.pair_direction[w], r.pair_direction)
             statuses.add(r.status)
+        assert len(rep.pairs) == len(rep.pair_distance) == len(rep.pair_direction) == B
     assert {"solved", "relaxed"} <= statuses
     # the batch's warm tables are the filters' own: a world certified on its own afterwards continues
     X = _crowd_states(rng, 4, B, 3.0)
