@@ -112,6 +112,10 @@ def grid_pairs(P, n, radii_all, cutoff):  # type: ignore[no-untyped-def]
     return k, out
 
 
+SMALL_WORLD = 256
+"""Worlds of at most this many agent-body pairs (``n x bodies``) test every pair directly (:func:`pairs_within`)."""
+
+
 @entry
 def pairs_within(poses, n, radii, radius):
     """The pairs (i, j) (agent ``i < n``, ``i < j``; bodies: agents, then obstacles) whose bounding discs are
@@ -119,6 +123,19 @@ def pairs_within(poses, n, radii, radius):
     order (:func:`pair_index`)."""
     N = poses.shape[0]
     m = N - n
+    if n * N <= SMALL_WORLD:  # every pair tested, in pair-list order: the same pairs without the grid's set-up
+        out = np.empty((n * N, 2), np.int64)
+        k = 0
+        for obstacles in range(2):  # agent pairs, then agent-obstacle pairs
+            for i in range(n):
+                for j in range(n if obstacles else i + 1, N if obstacles else n):
+                    dx = poses[i, 0] - poses[j, 0]
+                    dy = poses[i, 1] - poses[j, 1]
+                    if np.sqrt(dx * dx + dy * dy) - radii[i] - radii[j] <= radius:
+                        out[k, 0] = i
+                        out[k, 1] = j
+                        k += 1
+        return out[:k].copy()
     c, cand = grid_pairs(poses, n, radii, radius)
     q = np.empty(c, np.int64)
     k = 0

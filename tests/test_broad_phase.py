@@ -60,6 +60,20 @@ def test_grid_pairs_propose_each_close_pair_once(world: tuple[np.ndarray, int, n
     assert {tuple(p) for p in all_pairs(P, n, radii, radius).tolist()} <= found
 
 
+@pytest.mark.parametrize(("n", "m"), [(16, 0), (16, 1), (4, 60), (4, 61)])
+def test_small_worlds_tested_directly_are_the_grids_pairs(n: int, m: int) -> None:
+    """Either side of ``SMALL_WORLD`` (every pair tested directly at or below it, the grid above): the
+    same pairs, in pair-list order, as the all-pairs reference."""
+    from convex_nav.broad_phase import SMALL_WORLD
+
+    assert (n * (n + m) <= SMALL_WORLD) == (m in (0, 60))
+    rng = np.random.default_rng(n + m)
+    P = np.column_stack([rng.uniform(-6, 6, (n + m, 2)), rng.uniform(-np.pi, np.pi, n + m)])
+    radii = rng.uniform(0.2, 1.0, n + m)
+    got = pairs_within(P, n, radii, 1.5)
+    assert got.shape[0] > 5 and np.array_equal(got, all_pairs(P, n, radii, 1.5))
+
+
 def test_exactly_at_the_cut_off_counts_and_just_beyond_does_not() -> None:
     radii = np.array([0.5, 0.25, 0.5])
     P = np.zeros((3, 3))
