@@ -3,7 +3,8 @@
 :func:`certify_worlds` runs, for every listed world, the stages of :mod:`shields.ncbf` (steps 4, 5 and 7 of
 its module docstring) on that world's rows ``lo <= C u <= hi`` and cost ``1/2 u' diag(Hd) u - (Hd u_nom)' u``:
 
-1. the QP with the inequality rows tightened (:func:`shields._sparse.tighten`) and solved exactly --
+1. the QP with the inequality rows tightened (:func:`shields._sparse.tighten`) and solved exactly -- the
+   box-clipped nominal input when it meets every row (most worlds, most steps), else
    :func:`shields._dense_qp.dense_qp` (the dual active-set method of Goldfarb and Idnani) on the whole QP
    when it has at most ``dense_below`` variables, else by constraint generation over independent groups
    (:class:`shields.qp.DaqpBackend`'s working set, its group solves in the same solver) -- accepted if it
@@ -69,6 +70,20 @@ def _clip_free(Hd, c, vlo, vhi, x):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True)
+def _free_is_feasible(Hd, c, indptr, indices, data, lo, hi, vlo, vhi, x):  # type: ignore[no-untyped-def]
+    """Whether the box-clipped unconstrained minimiser (written into ``x``) meets every row exactly: it is
+    then the QP's optimum (the optimum of a relaxation, and feasible), and no solve is needed."""
+    _clip_free(Hd, c, vlo, vhi, x)
+    for r in range(lo.shape[0]):
+        s = 0.0
+        for k in range(indptr[r], indptr[r + 1]):
+            s += data[k] * x[indices[k]]
+        if not (lo[r] <= s <= hi[r]):  # (NaN: not met)
+            return False
+    return True
+
+
+@njit(cache=True)
 def _solve_checked(Hd, c, indptr, indices, data, lo, hi, vlo, vhi, at_stop, fp, ip, x, stats):  # type: ignore[no-untyped-def]
     """Stage 1 on one QP: tighten, solve, check, clip into the box; the solution in ``x``. Returns
     (reason, detail); ``stats`` gets the working set's rounds, groups and largest group."""
@@ -82,7 +97,7 @@ def _solve_checked(Hd, c, indptr, indices, data, lo, hi, vlo, vhi, at_stop, fp, 
     for k in range(nv):
         if not vlo[k] <= vhi[k]:  # (also NaN)
             return EMPTY_BOX, 0.0
-    if nv <= ip[IP_DENSE_BELOW]:
+    if nv <= ip[IP_DENSE_BELOW] and not _free_is_feasible(Hd, c, indptr, indices, data, lo_t, hi_t, vlo, vhi, x):
         C = csr_to_dense(indptr, indices, data, nv)
         lam = np.empty(nv + R)
         st = dense_qp(Hd, c, C, lo_t, hi_t, vlo, vhi, x, lam, fp[FP_DENSE_TOL], ip[IP_MAX_ITER])

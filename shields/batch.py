@@ -286,8 +286,7 @@ class FilterBatch:
                 if v is not None:
                     u[w] = v
                     status[w] = "recovering"
-        fallback = code == FALLBACK
-        held[~fallback] = False
+        fallback = code == FALLBACK  # (the kernel holds agents only in those worlds)
         return u, dict(
             status=tuple(status), fallback=fallback, h_min=rows.h_min, colliding=rows.colliding,
             num_pairs=np.diff(pair_ptr), num_rows=np.diff(rows.row_ptr), slack=slack, held=held,

@@ -101,7 +101,7 @@ RECOVERY_TOL = 1e-12
 _WORLD0 = np.zeros(1, np.int64)  # the world list of a single filter's compiled stages
 TIGHTEN = 1e-9
 """Relative tightening of the inequality rows in the solve (module docstring, step 4): an exact solver's
-solution then meets the untightened rows despite its own tolerance (daqp's is 1e-10)."""
+solution then meets the untightened rows despite its own tolerance (1e-12 for the default solver, daqp's 1e-10)."""
 
 
 def _real(value: Any, name: str, *, low: float = 0.0, strict: bool = True, none: bool = False) -> float | None:

@@ -71,7 +71,7 @@ with the target ``T`` from a discrete decay of the signed squared distance towar
 ``h_dot = -alpha (h - m)`` after one period), ``T = sign(hs_T) sqrt(|hs_T|)``; ``m`` is at least
 ``(1e-9 (r_i + r_j))^2`` (``_sampled.FLOOR``), so that with ``margin = 0`` a pair pushed together converges
 to a few nanometres rather than into the distance core's roundoff. (The QP is solved with the
-rows slightly tightened wherever the stop input allows, so that daqp's answer meets them exactly; see
+rows slightly tightened wherever the stop input allows, so that the solver's answer meets them exactly; see
 :mod:`shields.ncbf`.)
 
 4. The guarantee
@@ -89,7 +89,7 @@ radius are safe for the period by the radius bound (``NCBFFilter.min_safe_radius
 Assumptions (all checked at construction or stated): the inputs are applied exactly as returned and held
 for ``config.dt`` seconds (the wrappers pass the environment's ``dt`` and hand it float64 actions); every
 agent's model meets the held-input contract; obstacles are static; shapes are convex and compact.
-Roundoff of the distance core (~1e-15) and of the solver (rows are met exactly by daqp thanks to the
+Roundoff of the distance core (~1e-15) and of the solver (rows are met exactly by the exact solver thanks to the
 tightening; a solution is accepted within ``check_tol (1 + |bound|)``) are the only inexact parts.
 
 ``predicted_hdot`` per pair is the secant bound ``(hs_LB(dt) - hs_k) / dt`` of the signed squared distance
