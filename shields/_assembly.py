@@ -7,6 +7,7 @@ from convex_nav._jit import entry, njit, use_compiled
 
 from convex_nav import _kernels as K
 from convex_nav.broad_phase import pairs_within
+from shields._warm import warm_lookup
 
 
 @njit(cache=True)
@@ -83,23 +84,25 @@ def envelope_rows(pairs, keep, h, nwit, grad_a, grad_b, npiece, pieces, F, G, of
     return indptr, indices, data, drift, hrow, owner
 
 
-def pair_distances(poses, n, radii, radius, kinds, counts, rows, warm_tab, lookahead):
+def pair_distances(poses, n, radii, radius, kinds, counts, rows, warm_starts, lookahead):
     """Broad phase (:func:`pairs_within`) and one batched distance call for the pairs in range, warm
-    started from ``warm_tab``: ``pairs, out`` (see :func:`convex_nav._kernels.batch_distance`). Called from
-    Python, so the distance core stays one compiled entry point (it is not compiled again into every
-    kernel that uses it)."""
+    started from ``warm_starts`` (the filter's ``(keys, dirs)``, :mod:`shields._warm`): ``pairs, out, warm``
+    (see :func:`convex_nav._kernels.batch_distance`; ``warm`` (P, 2) the warm starts used, for the step to
+    update). Called from Python, so the distance core stays one compiled entry point (it is not compiled
+    again into every kernel that uses it)."""
     pairs = pairs_within(poses, n, radii, radius)
     P = pairs.shape[0]
     out = np.empty((P, K.NOUT))
-    warm = np.ascontiguousarray(warm_tab[pairs[:, 0], pairs[:, 1]])
+    warm = warm_lookup(warm_starts[0], warm_starts[1], pairs, n, poses.shape[0] - n)
     K.batch_rows(kinds, counts, rows, poses, pairs, warm, float(lookahead), out)
-    return pairs, out
+    return pairs, out, warm
 
 
 @entry
-def envelope_step(pairs, out, warm_tab, margin, alpha, F, G, offsets, mdims, n):
-    """The envelope formulation's step after :func:`pair_distances`: h per agent, warm starts, and the
-    rows ``C u >= lo`` (compressed rows, linear class-K alpha). See :mod:`shields.formulations`."""
+def envelope_step(pairs, out, warm, margin, alpha, F, G, offsets, mdims, n):
+    """The envelope formulation's step after :func:`pair_distances`: h per agent, warm starts (``warm``
+    (P, 2) updated: the new direction of every pair that does not intersect), and the rows ``C u >= lo``
+    (compressed rows, linear class-K alpha). See :mod:`shields.formulations`."""
     P = pairs.shape[0]
     h_min = np.full(n, np.inf)
     colliding = False
@@ -114,8 +117,8 @@ def envelope_step(pairs, out, warm_tab, margin, alpha, F, G, offsets, mdims, n):
         if out[q, K.O_INT] > 0.5:
             colliding = True
         else:
-            warm_tab[i, j, 0] = out[q, K.O_U]
-            warm_tab[i, j, 1] = out[q, K.O_U + 1]
+            warm[q, 0] = out[q, K.O_U]
+            warm[q, 1] = out[q, K.O_U + 1]
             nkeep += 1
     keep = np.empty(nkeep, np.int64)
     k = 0

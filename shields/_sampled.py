@@ -11,7 +11,8 @@ from convex_nav._jit import entry, njit, use_compiled
 
 from convex_nav import _kernels as K
 from convex_nav._layout import KIND_POLYGON, POLY_N, POLY_V, RADIUS
-from convex_nav.broad_phase import pairs_within
+from convex_nav.broad_phase import pair_index, pairs_within
+from shields._warm import lookup_into
 from shields._assembly import _row
 
 MAX_FEATURES = 4
@@ -318,7 +319,7 @@ def floor_factor(indptr, indices, data, u, u_stop, drift, base, lo, owner, npair
 
 
 @entry
-def sampled_step(pairs, out, poses, radii, kinds, counts, rows, warm_tab, margin, gamma, dt, turn, arc, vmax,
+def sampled_step(pairs, out, poses, radii, kinds, counts, rows, warm, margin, gamma, dt, turn, arc, vmax,
                  F, G, offsets, mdims, n):
     """The sampled-data rows of one step after :func:`shields._assembly.pair_distances` (see
     :mod:`shields.sampled`).
@@ -356,8 +357,8 @@ def sampled_step(pairs, out, poses, radii, kinds, counts, rows, warm_tab, margin
             sdist[q] = -o[K.O_PEN]
         else:
             sdist[q] = o[K.O_DIST]
-        warm_tab[i, j, 0] = o[K.O_U]
-        warm_tab[i, j, 1] = o[K.O_U + 1]
+        warm[q, 0] = o[K.O_U]  # the pair's warm start for the next step (shields._warm)
+        warm[q, 1] = o[K.O_U + 1]
         reach = sdist[q] - dt * (vmax[i] + vmax[j])  # every point moves at most vmax
         m_q = max(margin, (FLOOR * (radii[i] + radii[j])) ** 2)
         if reach >= _target(sdist[q], m_q, gamma):
@@ -433,11 +434,12 @@ def sampled_step(pairs, out, poses, radii, kinds, counts, rows, warm_tab, margin
 
 
 @entry
-def pairs_batch(poses, body_ptr, radii, X, radius, warm, warm_ptr):
+def pairs_batch(poses, body_ptr, radii, X, radius, keys, dirs, warm_ptr):
     """Every world's broad phase for a :class:`shields.batch.FilterBatch`: the bodies' poses end to end with
     world w's agents at ``X[w]`` (its bodies are ``body_ptr[w]:body_ptr[w + 1]``, agents first), the pairs
     within ``radius`` as global body indices (world w's are ``pair_ptr[w]:pair_ptr[w + 1]``) and their warm
-    starts from the worlds' flattened tables (``warm_ptr``). Returns ``poses, pairs, pair_ptr, warm``."""
+    starts from the worlds' lists (``keys``, ``dirs``, world w's ``warm_ptr[w]:warm_ptr[w + 1]``,
+    :class:`shields._warm.WarmStarts`). Returns ``poses, pairs, pair_ptr, warm``."""
     B = X.shape[0]
     na = X.shape[1]
     P_all = poses.copy()
@@ -456,43 +458,44 @@ def pairs_batch(poses, body_ptr, radii, X, radius, warm, warm_ptr):
     wq = np.empty((pair_ptr[B], 2))
     for w in range(B):
         b0 = body_ptr[w]
-        N = body_ptr[w + 1] - b0
-        table = warm[warm_ptr[w]: warm_ptr[w + 1]].reshape((N, N, 2))
         pr = found[w]
         for q in range(pr.shape[0]):
             t = pair_ptr[w] + q
             pairs[t, 0] = pr[q, 0] + b0
             pairs[t, 1] = pr[q, 1] + b0
-            wq[t, 0] = table[pr[q, 0], pr[q, 1], 0]
-            wq[t, 1] = table[pr[q, 0], pr[q, 1], 1]
+        lookup_into(keys, dirs, warm_ptr[w], warm_ptr[w + 1], pr, 0, na, body_ptr[w + 1] - b0 - na,
+                    wq[pair_ptr[w]: pair_ptr[w + 1]])
     return P_all, pairs, pair_ptr, wq
 
 
 @entry
-def sampled_step_batch(pair_ptr, pairs, out, poses, body_ptr, radii, kinds, counts, rows, warm, warm_ptr, margin,
+def sampled_step_batch(pair_ptr, pairs, out, poses, body_ptr, radii, kinds, counts, rows, warm, margin,
                        gamma, dt, turn, arc, vmax, F, G, offsets, mdims, n):
     """:func:`sampled_step` for every world of a :class:`shields.batch.FilterBatch` in one call, after
     :func:`pairs_batch` and one distance call over all worlds' pairs (``out``). Bodies, pairs (global body
     indices) and per-body bounds are end to end; world w's results are the slices ``pair_ptr[w]`` (h,
     sdist, free), ``row_ptr[w]`` (lo, drift, base, owner; its ``indptr`` starts at ``row_ptr[w] + w``, local
-    to the world) and ``nnz_ptr[w]`` (indices, data) of the returned arrays."""
+    to the world) and ``nnz_ptr[w]`` (indices, data) of the returned arrays. ``warm`` (P, 2), the pairs' warm
+    starts, is updated for the next step as :func:`sampled_step` does; the last array returned has each
+    pair's key in its world's warm-start list (:mod:`shields._warm`)."""
     B = F.shape[0]
     res = []
     slot = np.full(B, -1, np.int64)  # world -> its entry of res (worlds without pairs have none)
+    keys = np.empty(pairs.shape[0], np.int64)  # each pair's place in its world's pair list (shields._warm)
     for w in range(B):
         b0 = body_ptr[w]
         b1 = body_ptr[w + 1]
-        N = b1 - b0
         p0 = pair_ptr[w]
         p1 = pair_ptr[w + 1]
         if p1 == p0:
             continue
         slot[w] = len(res)
         local = pairs[p0:p1] - b0
-        table = warm[warm_ptr[w]: warm_ptr[w + 1]].reshape((N, N, 2))
+        for q in range(p1 - p0):
+            keys[p0 + q] = pair_index(local[q, 0], local[q, 1], n, b1 - b0 - n)
         res.append(sampled_step(local, out[p0:p1], poses[b0:b1], radii[b0:b1], kinds[b0:b1], counts[b0:b1],
-                                rows[b0:b1], table, margin, gamma, dt, turn[b0:b1], arc[b0:b1], vmax[b0:b1], F[w],
-                                G[w], offsets, mdims, n))
+                                rows[b0:b1], warm[p0:p1], margin, gamma, dt, turn[b0:b1], arc[b0:b1], vmax[b0:b1],
+                                F[w], G[w], offsets, mdims, n))
     row_ptr = np.zeros(B + 1, np.int64)
     nnz_ptr = np.zeros(B + 1, np.int64)
     for w in range(B):
@@ -540,7 +543,7 @@ def sampled_step_batch(pair_ptr, pairs, out, poses, body_ptr, radii, kinds, coun
         for k in range(wind.shape[0]):
             indices[z0 + k] = wind[k]
             data[z0 + k] = wdat[k]
-    return h, sdist, free, h_min, colliding, row_ptr, nnz_ptr, indptr, indices, data, lo, drift, base, owner
+    return h, sdist, free, h_min, colliding, row_ptr, nnz_ptr, indptr, indices, data, lo, drift, base, owner, keys
 
 
 use_compiled(globals())

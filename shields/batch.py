@@ -15,8 +15,9 @@ would give. What is batched:
   stage function (``NCBFFilter.solve_rows``, with its own solver state); worlds without a pair in range are
   projected onto the input box in one vectorised step, as ``certify`` does for each.
 
-The batch owns the worlds' warm-start tables end to end in one array (each filter's ``warm`` is a view
-of its part), so calling ``filters[w].certify`` directly continues from the same state.
+The batch owns the worlds' warm starts end to end in one store (:class:`shields._warm.WarmStarts`; each
+filter reads and writes its world of it), so calling ``filters[w].certify`` directly continues from the
+same state.
 
 The filters must share agents (shapes, dynamics), configuration and enforcement radius; obstacles may
 differ between worlds (their number too). ``replace(w, filter)`` swaps in a new world (a reset with new
@@ -35,6 +36,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from shields._stacking import stack, unstack
 from shields._stages import FALLBACK, RELAXED, SOLVED, certify_worlds
+from shields._warm import WarmStarts
 from shields.formulations import BatchRows, StepRows
 from shields.qp import GoldfarbIdnaniBackend
 from shields.ncbf import NCBFFilter, correction, fill_drift_and_input, positive_weights
@@ -149,21 +151,21 @@ class FilterBatch:
         self._pack()
 
     def _pack(self) -> None:
-        """The worlds' bodies and warm-start tables end to end; each filter keeps its warm starts in its part
-        of the table (``NCBFFilter.share_warm``: its values kept)."""
+        """The worlds' bodies and warm starts end to end; each filter keeps its warm starts as its world of the
+        batch's store (``NCBFFilter.share_warm``: its values kept)."""
         fs = self.filters
         sizes = np.array([f.all_poses.shape[0] for f in fs], dtype=np.int64)
         body_ptr = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
-        warm_ptr = np.concatenate([[0], np.cumsum(2 * sizes * sizes)]).astype(np.int64)
-        warm = np.empty(warm_ptr[-1])  # (share_warm copies each filter's values into its part)
+        warm = WarmStarts.concatenate([f.warm_starts for f in fs])
         for w, f in enumerate(fs):
-            f.share_warm(warm[warm_ptr[w]: warm_ptr[w + 1]].reshape(f.warm.shape))
+            f.share_warm(warm, w, copy=False)
         self.packed = (
             np.concatenate([f.all_poses for f in fs]), body_ptr, np.concatenate([f.radii for f in fs]),
             np.concatenate([f.distance_batch.kinds for f in fs]), np.concatenate([f.distance_batch.counts for f in fs]),
             np.concatenate([f.distance_batch.rows for f in fs]),
         )
-        self.warm, self.warm_ptr = warm, warm_ptr
+        self.warm_starts = warm
+        """Every world's warm starts (:class:`shields._warm.WarmStarts`), shared with the filters."""
         self._per_body: dict[str, tuple[Array, ...]] = {}
         ref = fs[0]
         B = len(fs)
@@ -186,7 +188,7 @@ class FilterBatch:
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.filters = state["filters"]
-        self._pack()  # pickled filters carry their warm tables as plain arrays: views again
+        self._pack()  # pickled filters carry their own warm starts: shared again
 
     # --- certify --------------------------------------------------------------------------------------
     def _check(self, states: ArrayLike, u_nominal: ArrayLike) -> tuple[Array, Array]:

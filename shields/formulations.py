@@ -135,7 +135,7 @@ class BatchRows:
     sdist: Array
     free: Array
     direction: Array
-    """(P, 2) per pair the distance core's direction of separation (what the warm-start tables now hold)."""
+    """(P, 2) per pair the distance core's direction of separation (its warm start for the next step)."""
     h_min: Array
     """(B, n)"""
     colliding: NDArray[np.bool_]
@@ -181,14 +181,16 @@ class Formulation:
         h_min = np.full(f.n, np.inf)
         if pairs.shape[0] == 0:
             return StepRows(pairs, np.zeros(0), np.zeros(0), h_min, False, None)
-        res = f.distances(X, pairs)
+        warm = f.warm_for(pairs)
+        res = f.distances(X, pairs, warm)
         h = res.h.copy()
         inter = res.intersecting.copy()
         np.minimum.at(h_min, pairs[:, 0], h)
         ag = pairs[:, 1] < f.n
         np.minimum.at(h_min, pairs[ag, 1], h[ag])
         ok = ~inter
-        f.warm[pairs[ok, 0], pairs[ok, 1]] = res.direction[ok]
+        warm[ok] = res.direction[ok]  # (an intersecting pair keeps its warm start)
+        f.set_warm_starts(pairs, warm)
         dist = np.where(inter, -res.penetration, res.distance)
         keep = np.flatnonzero(ok)
         blocks = self.build(PairContext(f, X, F, G, pairs, res, keep))
@@ -209,11 +211,12 @@ class EnvelopeFormulation(Formulation):
         P = f.all_poses
         P[: f.n] = X
         b = f.distance_batch
-        warm = f.warm
-        pairs, out = pair_distances(P, f.n, f.radii, f.radius, b.kinds, b.counts, b.rows, warm, cfg.lookahead)
+        pairs, out, warm = pair_distances(P, f.n, f.radii, f.radius, b.kinds, b.counts, b.rows, f.warm_starts,
+                                          cfg.lookahead)
         (h_min, colliding, _keep, indptr, indices, data, lo, drift,
          starts) = envelope_step(pairs, out, warm, float(cfg.margin), float(cfg.alpha), F, G, f.u_offsets,
                                  f.m_dims, f.n)
+        f.set_warm_starts(pairs, warm)
         h = out[:, 1]  # convex_nav._kernels.O_H
         dist = np.where(out[:, 3] > 0.5, -out[:, 2], out[:, 0])  # O_INT, O_PEN, O_DIST
         if pairs.shape[0] == 0:

@@ -79,6 +79,7 @@ from convex_nav.broad_phase import pairs_within
 from shields import _stages as ST
 from shields._sparse import RowMatrix, excess, split_components, split_rows, tighten
 from shields._stages import certify_worlds
+from shields._warm import WarmStarts, pair_keys, warm_lookup
 from shields._stacking import correction_rows, finish, stack, unstack
 from shields.formulations import Blocks, Formulation, StepRows
 from shields.qp import GoldfarbIdnaniBackend, QPBackend, make_backend
@@ -372,7 +373,7 @@ class NCBFFilter:
         for d, ix in groups.items():
             contiguous = ix == list(range(ix[0], ix[0] + len(ix)))
             self._groups.append((d, slice(ix[0], ix[0] + len(ix)) if contiguous else np.array(ix, dtype=np.int64)))
-        self._warm = np.zeros((n + m, n + m, 2))
+        self._warm_store, self._warm_world = WarmStarts(), 0  # (a batch may share its own: share_warm)
         self._mask = np.arange(self.m_max)[None, :] < self.m_dims[:, None]
         self._rows, self._cols = (np.ascontiguousarray(k, dtype=np.int64) for k in np.nonzero(self._mask))
         self._agent_of_var = np.repeat(np.arange(n), self.m_dims)
@@ -400,6 +401,9 @@ class NCBFFilter:
     def __getstate__(self) -> dict[str, Any]:
         d = dict(self.__dict__)
         d["_backend"] = None  # solvers are rebuilt lazily after unpickling
+        own = WarmStarts()  # its own warm starts, not a batch's store
+        own.set_world(0, *(a.copy() for a in self.warm_starts))
+        d["_warm_store"], d["_warm_world"] = own, 0
         return d
 
     @property
@@ -424,20 +428,30 @@ class NCBFFilter:
         return self._batch
 
     @property
-    def warm(self) -> Array:
-        """(n + m, n + m, 2) each pair's direction of separation at its last step: the distance calls' warm
-        starts and :meth:`pair_directions`."""
-        return self._warm
+    def warm_starts(self) -> tuple[NDArray[np.int64], Array]:
+        """``(keys, dirs)``: the direction of separation of each pair enforced at the last step (the distance
+        calls' warm starts and :meth:`pair_directions`), sorted by the pair's place in the pair list
+        (:mod:`shields._warm`: memory linear in the pairs in range)."""
+        return self._warm_store.world(self._warm_world)
 
-    def share_warm(self, view: Array) -> None:
-        """Keep the warm starts in ``view`` (an array of :attr:`warm`'s shape, e.g. a part of a batch's table):
-        its values become the current ones, and the filter writes there from now on."""
-        if not isinstance(view, np.ndarray) or view.shape != self._warm.shape or view.dtype != np.float64:
-            raise ValueError(f"view: expected a float64 array of shape {self._warm.shape}, got "
-                             f"{getattr(view, 'dtype', type(view).__name__)} of shape {np.shape(view)}")
-        if view is not self._warm:
-            view[...] = self._warm
-            self._warm = view
+    def warm_for(self, pairs: NDArray[np.int64]) -> Array:
+        """(P, 2) the warm start of each of ``pairs`` (zero for a pair not enforced at the last step)."""
+        keys, dirs = self.warm_starts
+        return warm_lookup(keys, dirs, pairs, self.n, len(self.obstacles))
+
+    def set_warm_starts(self, pairs: NDArray[np.int64], dirs: Array) -> None:
+        """The warm starts after a step: ``dirs`` (P, 2) for the step's ``pairs`` (in pair-list order)."""
+        self._warm_store.set_world(self._warm_world, pair_keys(pairs, self.n, len(self.obstacles)),
+                                   np.ascontiguousarray(dirs, dtype=np.float64))
+
+    def share_warm(self, store: WarmStarts, w: int, copy: bool = True) -> None:
+        """Keep the warm starts as world ``w`` of ``store`` (a batch's): the filter reads and writes there from
+        now on; its current ones are written there first (``copy=False``: the store holds them already)."""
+        if not isinstance(store, WarmStarts) or not 0 <= w < store.num_worlds:
+            raise ValueError(f"store, w: expected a WarmStarts and one of its worlds, got {type(store).__name__}, {w!r}")
+        if copy:
+            store.set_world(w, *(a.copy() for a in self.warm_starts))
+        self._warm_store, self._warm_world = store, w
 
     @property
     def input_mask(self) -> NDArray[np.bool_]:
@@ -547,10 +561,11 @@ class NCBFFilter:
         P[: self.n] = X
         return pairs_within(P, self.n, self.radii, self.radius)
 
-    def distances(self, X: Array, pairs: NDArray[np.int64]) -> BatchResult:
+    def distances(self, X: Array, pairs: NDArray[np.int64], warm: Array | None = None) -> BatchResult:
+        """The distance core on ``pairs`` at poses ``X``, warm started from ``warm`` (default :meth:`warm_for`)."""
         P = self._all_poses
         P[: self.n] = X
-        warm = self._warm[pairs[:, 0], pairs[:, 1]]
+        warm = self.warm_for(pairs) if warm is None else warm
         res = self._batch.compute(P, pairs, warm_start=warm, validate=False, lookahead=self.config.lookahead)
         return res
 
@@ -558,7 +573,7 @@ class NCBFFilter:
         """(P, 2) the direction of separation of each pair at the last step (``ShieldReport.pair_direction``)."""
         if pairs.shape[0] == 0:
             return np.zeros((0, 2))
-        return self._warm[pairs[:, 0], pairs[:, 1]]
+        return self.warm_for(pairs)
 
     def drift_and_input(self, X: Array) -> tuple[Array, Array]:
         """f (n, 3) and g (n, 3, m_max) (zero-padded) at the poses X."""
@@ -568,7 +583,7 @@ class NCBFFilter:
     def reset(self) -> None:
         """Forget the episode: warm starts, the solver's state, the counters and the formulation's
         diagnostics become those of a newly built filter (the shields call this at every reset)."""
-        self._warm[...] = 0.0  # in place: a FilterBatch holds a view of it
+        self._warm_store.set_world(self._warm_world, np.zeros(0, np.int64), np.zeros((0, 2)))  # (a batch's too)
         self._backend = None
         self._stage_params = {}  # (from the backend's tolerances)
         self.fallback_count = self.relaxed_count = self.steps = 0

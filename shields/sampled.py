@@ -159,12 +159,12 @@ class SampledFormulation(Formulation):
         P = f.all_poses
         P[: f.n] = X
         b = f.distance_batch
-        warm = f.warm
-        pairs, out = pair_distances(P, f.n, f.radii, f.radius, b.kinds, b.counts, b.rows, warm, 0.0)
+        pairs, out, warm = pair_distances(P, f.n, f.radii, f.radius, b.kinds, b.counts, b.rows, f.warm_starts, 0.0)
         (h_min, colliding, indptr, indices, data, lo, drift, base, owner, sdist,
          free) = sampled_step(pairs, out, P, f.radii, b.kinds, b.counts, b.rows, warm, float(cfg.margin),
                               self.gamma, float(cfg.dt), self.turn, self.arc, self.vmax, F, G, f.u_offsets,
                               f.m_dims, f.n)
+        f.set_warm_starts(pairs, warm)
         h = out[:, 1].copy()  # convex_nav._kernels.O_H
         return self.step_rows(pairs, h, sdist, h_min, bool(colliding), indptr, indices, data, lo, drift, base,
                               owner, free)
@@ -212,14 +212,16 @@ class SampledFormulation(Formulation):
         turn, arc, vmax = batch.per_body("sampled", lambda g: (g.formulation.turn, g.formulation.arc,
                                                               g.formulation.vmax))
         poses, body_ptr, radii, kinds, counts, rows = batch.packed
-        P_all, pairs, pair_ptr, warm = pairs_batch(poses, body_ptr, radii, X, f.radius, batch.warm, batch.warm_ptr)
+        ws = batch.warm_starts
+        P_all, pairs, pair_ptr, warm = pairs_batch(poses, body_ptr, radii, X, f.radius, ws.keys, ws.dirs, ws.ptr)
         npairs = pairs.shape[0]
         out = np.empty((npairs, K.NOUT))
         K.batch_rows(kinds, counts, rows, P_all, pairs, warm, 0.0, out)
-        (h, sdist, free, h_min, colliding, row_ptr, nnz_ptr, indptr, indices, data, lo, drift, base,
-         owner) = sampled_step_batch(pair_ptr, pairs, out, P_all, body_ptr, radii, kinds, counts, rows, batch.warm,
-                                     batch.warm_ptr, float(cfg.margin), self.gamma, float(cfg.dt), turn, arc, vmax, F,
-                                     G, f.u_offsets, f.m_dims, f.n)
+        (h, sdist, free, h_min, colliding, row_ptr, nnz_ptr, indptr, indices, data, lo, drift, base, owner,
+         keys) = sampled_step_batch(pair_ptr, pairs, out, P_all, body_ptr, radii, kinds, counts, rows, warm,
+                                    float(cfg.margin), self.gamma, float(cfg.dt), turn, arc, vmax, F, G, f.u_offsets,
+                                    f.m_dims, f.n)
+        ws.set_all(keys, warm, pair_ptr)
         return BatchRows(pairs, pair_ptr, body_ptr, h, sdist, free, out[:, K.O_U: K.O_U + 2], h_min, colliding, row_ptr, nnz_ptr, indptr,
                          indices, data, lo, drift, base, owner)
 

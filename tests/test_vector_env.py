@@ -269,12 +269,17 @@ def test_filter_batch_rejects_bad_input_and_mismatched_worlds():
     bad[1, 2, 0] = np.nan
     with pytest.raises(ValueError, match="world 1, agent 'agent_2'"):
         batch.certify(X, bad)
-    before = batch.warm.copy()
+    U[0, 0, 0] = 1.0
+    batch.certify(X, U)  # (some warm starts to keep)
+    ws = batch.warm_starts
+    before = (ws.keys.copy(), ws.dirs.copy(), ws.ptr.copy())
+    assert before[0].shape[0] > 0
     with pytest.raises(ValueError, match="world 0"):
         Xb = X.copy()
         Xb[0, 0, 2] = np.inf
         batch.certify(Xb, U)
-    np.testing.assert_array_equal(batch.warm, before)
+    for a, b in zip((ws.keys, ws.dirs, ws.ptr), before):
+        np.testing.assert_array_equal(a, b)
     with pytest.raises(ValueError, match="same agents"):
         FilterBatch([NCBFFilter(shapes, dyn), NCBFFilter(shapes, dyn, config=ShieldConfig(margin=0.2))])
     with pytest.raises(ValueError, match="at least one"):
