@@ -16,10 +16,11 @@ its module docstring) on that world's rows ``lo <= C u <= hi`` and cost ``1/2 u'
 
 then the sampled formulation's floor (:func:`shields._sampled.floor_factor`: the input moved towards the
 stop input until every row of the unsplit QP is at least ``min(T_q, g0_q)``), and with ``split`` the rows
-are first split per agent (:func:`shields._sparse.split_rows`). These are the same steps, in the same order,
-as the filter's Python stages for the same backend (:class:`shields.qp.GoldfarbIdnaniBackend`), and the
-single filter (:meth:`shields.ncbf.NCBFFilter.solve_rows`) runs this very kernel on its one world, so a
-world certified in a batch gets bit for bit what its filter alone gives. Only the recovery stage (step 6,
+are first split per agent (:func:`shields._sparse.split_rows`). These are the steps, in the same order, of
+the filter's Python stages with the same solver (:class:`shields.qp.GoldfarbIdnaniBackend`; they agree to
+roundoff: a row's value is summed in another order there), and the single filter
+(:meth:`shields.ncbf.NCBFFilter.solve_rows`) runs this very kernel on its one world, so a world certified in a
+batch gets bit for bit what its filter alone gives. Only the recovery stage (step 6,
 a search over drives that needs the exact distance of each candidate) stays in Python, for the rare
 world whose relaxed QP leaves an overlapping pair stalled.
 

@@ -8,12 +8,14 @@ would give. What is batched:
 
 * f and g of every pose-dependent model: one call per model over all worlds
   (:func:`shields.ncbf.fill_drift_and_input`);
-* the formulation step: :meth:`shields.formulations.Formulation.step_batch` -- for the default sampled
-  formulation ONE compiled call computes every world's broad phase, distances and rows
-  (:func:`shields._sampled.sampled_step_batch`); the others run world by world;
-* the QP stages: the worlds' QPs are independent, so each world with rows goes through the filter's own
-  stage function (``NCBFFilter.solve_rows``, with its own solver state); worlds without a pair in range are
-  projected onto the input box in one vectorised step, as ``certify`` does for each.
+* the formulation step: for the default sampled formulation ONE compiled call computes every world's broad
+  phase, distances and rows (:meth:`shields.formulations.Formulation.rows_batch`,
+  :func:`shields._sampled.sampled_step_batch`); the others run world by world (``step_batch``);
+* the QP stages: with the default backend and the sampled formulation, ONE compiled call runs every world's
+  stages (:func:`shields._stages.certify_worlds`, the kernel ``NCBFFilter.solve_rows`` runs on its one
+  world), then the recovery stage of the rare world that needs it in Python; otherwise each world with rows
+  goes through its filter's ``solve_rows``. Worlds without a pair in range are projected onto the input box
+  in one vectorised step, as ``certify`` does for each.
 
 The batch owns the worlds' warm starts end to end in one store (:class:`shields._warm.WarmStarts`; each
 filter reads and writes its world of it), so calling ``filters[w].certify`` directly continues from the
@@ -226,8 +228,8 @@ class FilterBatch:
 
     @property
     def compiled(self) -> bool:
-        """Whether the QP stages of all worlds run in one compiled call (the default backend and a formulation
-        with a batched step, :meth:`shields.formulations.Formulation.rows_batch`)."""
+        """Whether the worlds' QP stages may run in one compiled call: the default backend (they do when the
+        formulation also has a batched step, :meth:`shields.formulations.Formulation.rows_batch`: 'sampled')."""
         return type(self.filters[0].backend) is GoldfarbIdnaniBackend
 
     def _world_by_world(self, steps: list[StepRows], X: Array, u_nom: Array, W: Array | None

@@ -384,7 +384,7 @@ class NCBFFilter:
         self.relaxed_count = 0
         self.steps = 0
         self._recover_sign: dict[int, float] = {}  # per agent, the direction of its last recovery drive
-        self._stage_params: dict[bool, tuple[Array, NDArray[np.int64]]] = {}
+        self._stage_params: dict[bool, tuple[Array, NDArray[np.int64], QPBackend]] = {}
         self._stage_out: tuple[NDArray[Any], ...] | None = None
         self._F = np.zeros((n, 3))
         self._G = np.zeros((n, 3, self.m_max))
@@ -401,6 +401,7 @@ class NCBFFilter:
     def __getstate__(self) -> dict[str, Any]:
         d = dict(self.__dict__)
         d["_backend"] = None  # solvers are rebuilt lazily after unpickling
+        d["_stage_params"] = {}  # (they name the backend object)
         own = WarmStarts()  # its own warm starts, not a batch's store
         own.set_world(0, *(a.copy() for a in self.warm_starts))
         d["_warm_store"], d["_warm_world"] = own, 0
@@ -665,7 +666,7 @@ class NCBFFilter:
         configuration, its backend's tolerances; ``floor``: apply the sampled formulation's floor)."""
         key = bool(floor)
         got = self._stage_params.get(key)
-        if got is None:
+        if got is None or got[2] is not self.backend:  # (a backend swapped in brings its own tolerances)
             be = self.backend
             cfg = self.config
             fp = np.zeros(7)
@@ -674,9 +675,9 @@ class NCBFFilter:
             fp[ST.FP_RECOVERY_WEIGHT], fp[ST.FP_SHARE] = cfg.recovery_weight, cfg.split_share
             ip = np.zeros(5, np.int64)
             ip[ST.IP_MAX_ITER], ip[ST.IP_DENSE_BELOW] = be.group_max_iter, be.dense_below
-            ip[ST.IP_STOP_MOVES], ip[ST.IP_SPLIT], ip[ST.IP_FLOOR] = self._stop_moves, self.split, key
-            got = self._stage_params[key] = (fp, ip)
-        return got
+            ip[ST.IP_STOP_MOVES], ip[ST.IP_SPLIT], ip[ST.IP_FLOOR] = self._stop_moves, self.split, bool(floor)
+            got = self._stage_params[key] = (fp, ip, be)
+        return got[0], got[1]
 
     def stage_outcome(self, code: int, reason: int, detail: float) -> str:
         """The status text of a world's compiled stages (and the filter's counters updated, as the Python
@@ -711,7 +712,7 @@ class NCBFFilter:
         certify_worlds(_WORLD0, ptr[0], ptr[1], ptr[2], C.indptr, C.indices, C.data, blocks.lo, blocks.hi, drift, base,
                        owner, np.ascontiguousarray(hd).reshape(1, -1), u_nom.reshape(1, -1), self.u_low, self.u_high,
                        self.u_stop, self._agent_of_var, fp, ip, u, code, reason, detail, slack, held, stats)
-        be = self.backend  # its working-set statistics, as a call of its solve would leave them
+        be = self.backend  # the working-set statistics of stage 1 (a FilterBatch's steps leave them as they are)
         be.last_rounds, be.last_groups, be.last_largest = stats[0].tolist()
         status = self.stage_outcome(int(code[0]), int(reason[0]), float(detail[0]))
         return u[0].copy(), status, float(slack[0]), (held[0].copy() if code[0] == ST.FALLBACK else None)

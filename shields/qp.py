@@ -2,7 +2,12 @@
 ``min 1/2 v' diag(Hd) v + c'v  s.t.  vlo <= v <= vhi, lo <= A v <= hi`` with ``A`` a sparse
 :class:`~shields._sparse.RowMatrix`.
 
-``DaqpBackend`` (default): daqp's dense dual active-set solver (exact multipliers, no set-up cost) on
+``GoldfarbIdnaniBackend`` (default): :class:`DaqpBackend`'s method with the compiled dual active-set solver
+of :mod:`shields._dense_qp` for its dense solves; with it the filter runs its whole sequence of QP stages in
+one compiled call (:mod:`shields._stages`), and this class's ``solve`` is used only by the formulations with
+auxiliary variables or disjunctions ('paper').
+
+``DaqpBackend``: daqp's dense dual active-set solver (exact multipliers, no set-up cost) on
 small dense sub-problems. Small QPs (``dense_below`` variables) go to it whole. Larger ones are solved by constraint generation:
 start from the box-clipped unconstrained optimum, put every row it violates into a working set, solve
 the working-set QP, add the rows its solution violates, repeat. The working set only grows, so this ends;
@@ -23,7 +28,7 @@ converged (or is "solved inaccurate") is handed back flagged as such -- the filt
 meets every row and bound (``shields.ncbf``'s post-solve check, as for every solution), else it relaxes
 or holds as for any failed solve.
 
-Both are created lazily and hold no unpicklable state until the first solve, and drop it on pickling.
+All are created lazily and hold no unpicklable state until the first solve, and drop it on pickling.
 """
 
 from __future__ import annotations
@@ -148,6 +153,10 @@ class GoldfarbIdnaniBackend(DaqpBackend):
     name: str = "goldfarb_idnani"
 
     def _dense(self, Hd: Array, c: Array, C: Array, lo: Array, hi: Array, vlo: Array, vhi: Array) -> QPSolution:
+        x0 = np.clip(-c / Hd, vlo, vhi)  # the compiled stages' shortcut: the box-clipped minimiser, if feasible
+        s = C @ x0
+        if np.all((lo <= s) & (s <= hi)):
+            return QPSolution(x0, "solved")
         x = np.empty(Hd.shape[0])
         lam = np.empty(Hd.shape[0] + C.shape[0])
         st = dense_qp(np.ascontiguousarray(Hd, dtype=np.float64), np.ascontiguousarray(c, dtype=np.float64),

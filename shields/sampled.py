@@ -222,7 +222,7 @@ class SampledFormulation(Formulation):
                                     float(cfg.margin), self.gamma, float(cfg.dt), turn, arc, vmax, F, G, f.u_offsets,
                                     f.m_dims, f.n)
         ws.set_all(keys, warm, pair_ptr)
-        return BatchRows(pairs, pair_ptr, body_ptr, h, sdist, free, out[:, K.O_U: K.O_U + 2], h_min, colliding, row_ptr, nnz_ptr, indptr,
+        return BatchRows(pairs, pair_ptr, body_ptr, h, sdist, free, np.ascontiguousarray(out[:, K.O_U: K.O_U + 2]), h_min, colliding, row_ptr, nnz_ptr, indptr,
                          indices, data, lo, drift, base, owner)
 
     def world_rows(self, rows: BatchRows, w: int) -> StepRows:
