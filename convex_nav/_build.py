@@ -96,6 +96,10 @@ def workload(steps: int = 3) -> None:
     mark_violated(A.indptr, A.indices, A.data, np.zeros(2), np.ones(2), np.full(2, np.inf), 1e-9,
                   np.zeros(2, np.bool_))
     split_components(A.indptr, A.indices, A.data, np.flatnonzero(np.ones(2)), 2)
+    from shields._stages import relax_rows  # the relaxed QP of the Python stages (rarely reached in 3 steps)
+
+    relax_rows(A.indptr, A.indices, A.data, np.ones(2), np.full(2, np.inf), np.full(2, 2.0), np.zeros(2),
+               np.full(2, -1.0), np.ones(2), np.zeros(2), 1e4)
     batch = DistanceBatch(shapes)
     pairs = np.array([[i, j] for i in range(4) for j in range(i + 1, 4)])
     res = batch.compute(poses, pairs, lookahead=0.5)

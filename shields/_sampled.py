@@ -463,7 +463,7 @@ def pairs_batch(poses, body_ptr, radii, X, radius, keys, dirs, warm_ptr):
             t = pair_ptr[w] + q
             pairs[t, 0] = pr[q, 0] + b0
             pairs[t, 1] = pr[q, 1] + b0
-        lookup_into(keys, dirs, warm_ptr[w], warm_ptr[w + 1], pr, 0, na, body_ptr[w + 1] - b0 - na,
+        lookup_into(keys, dirs, warm_ptr[w], warm_ptr[w + 1], pr, na, body_ptr[w + 1] - b0 - na,
                     wq[pair_ptr[w]: pair_ptr[w + 1]])
     return P_all, pairs, pair_ptr, wq
 

@@ -137,10 +137,12 @@ def _solve_checked(Hd, c, indptr, indices, data, lo, hi, vlo, vhi, at_stop, fp, 
     return NONE, 0.0
 
 
-@njit(cache=True)
-def _relax(indptr, indices, data, lo, hi, Hd, c, vlo, vhi, at_stop, weight):  # type: ignore[no-untyped-def]
+@entry
+def relax_rows(indptr, indices, data, lo, hi, Hd, c, vlo, vhi, at_stop, weight):
     """The relaxed QP (stage 2): a slack ``sigma in [0, room]`` at the end of every row the stop input
-    violates (``room`` its violation there), penalised by ``weight sigma^2``."""
+    violates (``room`` its violation there), penalised by ``weight sigma^2``. Returns the rows' ``indptr,
+    indices, data`` and ``Hd, c, vlo, vhi, at_stop`` over the variables and the slacks (the filter's Python
+    stages build theirs with it too)."""
     R = lo.shape[0]
     nv = Hd.shape[0]
     sign = np.zeros(R)
@@ -248,8 +250,8 @@ def _world(indptr, indices, data, lo, hi, drift, base, owner, npairs, Hd, u_nom,
     why, detail = _solve_checked(Hd, c, rp, ri, rd, rlo, rhi, u_low, u_high, at_stop, fp, ip, x, stats)
     rounds, groups, largest = stats[0], stats[1], stats[2]
     if why != NONE:
-        p2, ix2, id2, Hd2, c2, vlo2, vhi2, at2 = _relax(rp, ri, rd, rlo, rhi, Hd, c, u_low, u_high, at_stop,
-                                                         fp[FP_RECOVERY_WEIGHT])
+        p2, ix2, id2, Hd2, c2, vlo2, vhi2, at2 = relax_rows(rp, ri, rd, rlo, rhi, Hd, c, u_low, u_high, at_stop,
+                                                            fp[FP_RECOVERY_WEIGHT])
         x2 = np.empty(Hd2.shape[0])
         why2, detail2 = _solve_checked(Hd2, c2, p2, ix2, id2, rlo, rhi, vlo2, vhi2, at2, fp, ip, x2, stats)
         if why2 == NONE:

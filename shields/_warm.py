@@ -40,11 +40,11 @@ def _find(keys, lo, hi, key):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True)
-def lookup_into(keys, dirs, k0, k1, pairs, offset, n, m, out):  # type: ignore[no-untyped-def]
-    """Each pair's warm start (its direction in ``dirs``, zero if ``keys[k0:k1]`` lacks it) into ``out``;
-    ``pairs`` are body indices ``offset`` past the world's own."""
+def lookup_into(keys, dirs, k0, k1, pairs, n, m, out):  # type: ignore[no-untyped-def]
+    """Each pair's warm start (its direction in ``dirs``, zero if ``keys[k0:k1]`` lacks it) into ``out``
+    (``pairs`` as the world's own body indices)."""
     for q in range(pairs.shape[0]):
-        t = _find(keys, k0, k1, pair_index(pairs[q, 0] - offset, pairs[q, 1] - offset, n, m))
+        t = _find(keys, k0, k1, pair_index(pairs[q, 0], pairs[q, 1], n, m))
         if t >= 0:
             out[q, 0] = dirs[t, 0]
             out[q, 1] = dirs[t, 1]
@@ -57,7 +57,7 @@ def lookup_into(keys, dirs, k0, k1, pairs, offset, n, m, out):  # type: ignore[n
 def warm_lookup(keys, dirs, pairs, n, m):
     """(P, 2) the warm start of each of ``pairs`` (one world of ``n`` agents and ``m`` obstacles)."""
     out = np.empty((pairs.shape[0], 2))
-    lookup_into(keys, dirs, 0, keys.shape[0], pairs, 0, n, m, out)
+    lookup_into(keys, dirs, 0, keys.shape[0], pairs, n, m, out)
     return out
 
 

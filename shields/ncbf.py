@@ -78,7 +78,7 @@ from convex_nav.geometry import ConvexPolygon, Shape
 from convex_nav.broad_phase import pairs_within
 from shields import _stages as ST
 from shields._sparse import RowMatrix, excess, split_components, split_rows, tighten
-from shields._stages import certify_worlds
+from shields._stages import certify_worlds, relax_rows
 from shields._warm import WarmStarts, pair_keys, warm_lookup
 from shields._stacking import correction_rows, finish, stack, unstack
 from shields.formulations import Blocks, Formulation, StepRows
@@ -827,7 +827,7 @@ class NCBFFilter:
         # relaxed QP: rows the stop input violates pass through it; their targets become soft
         aux_lo, aux_hi, lo, hi = variants[0]
         vlo, vhi = self._var_box(aux_lo, aux_hi)
-        C2, lo2, hi2, Hd2, c2, vlo2, vhi2, at_stop2, _k = self._relaxed(C, lo, hi, Hd, c, vlo, vhi, at_stop)
+        C2, lo2, hi2, Hd2, c2, vlo2, vhi2, at_stop2 = self._relaxed(C, lo, hi, Hd, c, vlo, vhi, at_stop)
         x, why = self._solve_checked(Hd2, c2, C2, lo2, hi2, vlo2, vhi2, at_stop2)
         n_var = Hd.shape[0]
         if x is not None:
@@ -863,30 +863,14 @@ class NCBFFilter:
         return np.minimum(np.maximum(sol.x, vlo), vhi), ""
 
     def _relaxed(self, C: RowMatrix, lo: Array, hi: Array, Hd: Array, c: Array, vlo: Array, vhi: Array,
-                 at_stop: Array) -> tuple[RowMatrix, Array, Array, Array, Array, Array, Array, Array, int]:
+                 at_stop: Array) -> tuple[RowMatrix, Array, Array, Array, Array, Array, Array, Array]:
         """The relaxed QP: a slack ``sigma_r in [0, lo_r - at_stop_r]`` (or on the upper side) for every
-        row the stop input violates, penalised by ``recovery_weight sigma^2``."""
-        low = at_stop < lo
-        high = at_stop > hi
-        rows = np.flatnonzero(low | high)
-        k = rows.shape[0]
-        n_var = Hd.shape[0]
-        sign = np.where(low[rows], 1.0, -1.0)
-        count = np.zeros(C.shape[0] + 1, np.int64)
-        count[rows + 1] = 1
-        indptr = C.indptr + np.cumsum(count)
-        pos = C.indptr[rows + 1]
-        indices = np.insert(C.indices, pos, n_var + np.arange(k))
-        data = np.insert(C.data, pos, sign)
-        C2 = RowMatrix(indptr, indices, data, n_var + k)
-        room = np.where(low[rows], lo[rows] - at_stop[rows], at_stop[rows] - hi[rows])
-        Hd2 = np.concatenate([Hd, np.full(k, 2.0 * self.config.recovery_weight)])
-        c2 = np.concatenate([c, np.zeros(k)])
-        vlo2 = np.concatenate([vlo, np.zeros(k)])
-        vhi2 = np.concatenate([vhi, room * (1.0 + 1e-12)])  # (roundoff: the stop input stays inside)
-        at2 = at_stop.copy()
-        at2[rows] += sign * room  # the stop input with full slack meets every relaxed row
-        return C2, lo, hi, Hd2, c2, vlo2, vhi2, at2, k
+        row the stop input violates, penalised by ``recovery_weight sigma^2`` (built as the compiled stages
+        build it, :func:`shields._stages.relax_rows`)."""
+        f64 = [np.ascontiguousarray(a, dtype=np.float64) for a in (C.data, lo, hi, Hd, c, vlo, vhi, at_stop)]
+        indptr, indices, data, Hd2, c2, vlo2, vhi2, at2 = relax_rows(
+            C.indptr, C.indices, *f64, float(self.config.recovery_weight))
+        return RowMatrix(indptr, indices, data, Hd2.shape[0]), lo, hi, Hd2, c2, vlo2, vhi2, at2
 
     def _by_groups(self, Hd: Array, c: Array, C: RowMatrix, lo: Array, hi: Array, vlo: Array, vhi: Array,
                    at_stop: Array, v_stop: Array, n_var: int) -> tuple[Array, NDArray[np.int64]]:
