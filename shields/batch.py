@@ -199,7 +199,7 @@ class FilterBatch:
         mask = ref.input_mask
         if (isinstance(states, np.ndarray) and isinstance(u_nominal, np.ndarray) and states.shape == (B, n, 3)
                 and u_nominal.shape == (B, n, M) and states.dtype == np.float64 and u_nominal.dtype == np.float64
-                and np.isfinite(states).all() and np.isfinite(u_nominal[:, mask]).all()):
+                and np.isfinite(states).all() and np.isfinite(u_nominal).all()):  # (else: padding may be anything)
             return states, u_nominal
         try:
             X = np.asarray(states, dtype=np.float64)

@@ -56,6 +56,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from convex_nav.dynamics import Integrator, Unicycle, wrap_angle
+from shields._deadlock import observe_progress, priority_weights, stall_start
 from shields.ncbf import correction
 
 Array = NDArray[np.float64]
@@ -187,6 +188,7 @@ class DeadlockResolver:
                                      hi[:, 0])
         self._scale = np.where(hi > lo, 2.0 / np.where(hi > lo, hi - lo, 1.0), 0.0)  # inputs onto [-1, 1]
         self._by_rank = np.maximum(self.config.priority ** np.arange(n), self.config.min_weight)
+        self._other = self.kind == _OTHER  # (models that are weighted, never detoured)
         B = self.num_worlds
         self.progress = np.ones((B, n))
         """Averaged fraction of its nominal motion each agent got (step 1 of the module docstring)."""
@@ -223,12 +225,9 @@ class DeadlockResolver:
         """(B, n) the QP's cost weights by priority (module docstring, step 3)."""
         if at_goal is not None:
             self.reached |= at_goal
-        n = self.n
-        key = np.where(self.reached, n, 0) + np.arange(n)  # unfinished agents first, then by index
-        rank = np.argsort(np.argsort(key, axis=1, kind="stable"), axis=1, kind="stable")
-        w = self._by_rank[rank]
-        if self.config.arrived_weight is not None:
-            w = np.where(self.reached, self.config.arrived_weight, w)
+        w = np.empty((self.num_worlds, self.n))
+        arrived = self.config.arrived_weight
+        priority_weights(self.reached, self._by_rank, -1.0 if arrived is None else arrived, w)
         return w
 
     def adjust(self, poses: Array, u_nominal: Array, contacts: Sequence[Contacts | None],
@@ -239,13 +238,12 @@ class DeadlockResolver:
         ``u_nominal`` itself (not a copy) when no agent detours."""
         cfg = self.config
         weights = self.weights(at_goal)
-        idle = self.reached if at_goal is None else at_goal
-        started = (self.progress < cfg.stall_ratio) & ~idle & (self.detour_left == 0) & (self.kind != _OTHER)[None]
-        self.detour_left[idle] = 0
-        self.progress[idle] = 1.0  # (at the goal nothing stalls: a fresh start when nudged off it)
-        active = started | (self.detour_left > 0)
-        if not active.any():
+        idle = self.reached if at_goal is None else np.ascontiguousarray(at_goal, dtype=np.bool_)
+        started = np.empty((self.num_worlds, self.n), np.bool_)
+        # (at the goal nothing stalls: an idle agent's detour ends, a fresh start when nudged off it)
+        if not stall_start(self.progress, self.detour_left, idle, self._other, cfg.stall_ratio, started):
             return u_nominal, weights
+        active = started | (self.detour_left > 0)
         U = u_nominal.copy()
         by_agent: dict[int, tuple[NDArray[np.int64], NDArray[np.int64]]] = {}
         for b, i in zip(*(ix.tolist() for ix in np.nonzero(active))):
@@ -272,12 +270,8 @@ class DeadlockResolver:
     def observe(self, u_asked: Array, u_safe: Array) -> None:
         """After the filter: update each agent's averaged fraction of nominal motion (``u_asked`` (B, n, m_max)
         is what :meth:`adjust` returned, ``u_safe`` what the filter gave)."""
-        a = u_asked * self._scale
-        s = u_safe * self._scale
-        nn = (a * a).sum(axis=-1)  # (row by row: a world's numbers do not depend on the others')
-        moving = nn > 1e-4
-        r = np.where(moving, (a * s).sum(axis=-1) / np.where(moving, nn, 1.0), 1.0)
-        self.progress += (np.minimum(r, 1.0) - self.progress) / self.config.window
+        observe_progress(np.ascontiguousarray(u_asked, dtype=np.float64), np.ascontiguousarray(u_safe, dtype=np.float64),
+                         self._scale, self.progress, float(self.config.window))
 
     # --- one agent's detour ---------------------------------------------------------------------------------
     def _intent(self, i: int, x: Array, u: Array, goal: Array | None) -> Array:

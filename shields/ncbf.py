@@ -286,7 +286,7 @@ def positive_weights(weights: ArrayLike | None, shape: tuple[int, ...], meaning:
     except (TypeError, ValueError):
         raise ValueError(f"weights: expected finite numbers > 0 of shape {shape} ({meaning}), "
                          f"got {type(weights).__name__}") from None
-    if w.shape != shape or not np.all(np.isfinite(w)) or not np.all(w > 0):
+    if w.shape != shape or not (w.min() > 0.0 and w.max() < np.inf):  # (NaN fails both)
         raise ValueError(f"weights: expected finite numbers > 0 of shape {shape} ({meaning}), got {weights!r}")
     return w
 

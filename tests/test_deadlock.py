@@ -136,6 +136,50 @@ def test_priorities_rank_arrived_agents_last_and_keep_them_there():
     np.testing.assert_array_equal(by_rank.weights(np.array([[False, True, False]])), [[1.0, 0.25, 0.5]])
 
 
+def test_compiled_step_arithmetic_is_the_numpy_expressions_value_for_value():
+    """The resolver's per-step kernels (shields._deadlock) against the numpy expressions they replaced, bit for
+    bit, over random worlds: three inputs (a unicycle's two plus padding and an integrator's three), inputs
+    that hardly move (r = 1), agents at the goal, weights by rank with and without an arrived weight."""
+    from shields._deadlock import observe_progress, priority_weights, stall_start
+
+    rng = np.random.default_rng(7)
+    B, n, m = 40, 6, 3
+    for trial in range(20):
+        scale = rng.uniform(0.1, 3.0, (n, m))
+        a = rng.normal(size=(B, n, m)) * rng.choice([1e-4, 1.0, 10.0], size=(B, n, 1))
+        s = a + rng.normal(size=(B, n, m))
+        p0 = rng.uniform(-0.5, 1.0, (B, n))
+        window = float(rng.integers(1, 20))
+        aa, ss = a * scale, s * scale
+        nn = (aa * aa).sum(axis=-1)
+        moving = nn > 1e-4
+        r = np.where(moving, (aa * ss).sum(axis=-1) / np.where(moving, nn, 1.0), 1.0)
+        want = p0 + (np.minimum(r, 1.0) - p0) / window
+        got = p0.copy()
+        observe_progress(a, s, scale, got, window)
+        np.testing.assert_array_equal(got, want)
+        assert not moving.all()  # the r = 1 branch is taken
+        reached = rng.random((B, n)) < 0.3
+        by_rank = np.maximum(0.5 ** np.arange(n), 1e-4)
+        key = np.where(reached, n, 0) + np.arange(n)
+        ranked = by_rank[np.argsort(np.argsort(key, axis=1, kind="stable"), axis=1, kind="stable")]
+        for arrived in (-1.0, 0.05):
+            w = np.empty((B, n))
+            priority_weights(reached, by_rank, arrived, w)
+            np.testing.assert_array_equal(w, ranked if arrived < 0 else np.where(reached, arrived, ranked))
+        detour = rng.integers(0, 3, (B, n)) * (rng.random((B, n)) < 0.3)
+        other = rng.random(n) < 0.2
+        started = np.empty((B, n), np.bool_)
+        want_started = (p0 < 0.3) & ~reached & (detour == 0) & ~other[None]
+        want_detour = np.where(reached, 0, detour)
+        prog = p0.copy()
+        any_active = stall_start(prog, detour, reached, other, 0.3, started)
+        np.testing.assert_array_equal(started, want_started)
+        np.testing.assert_array_equal(detour, want_detour)
+        np.testing.assert_array_equal(prog, np.where(reached, 1.0, p0))
+        assert any_active == bool((want_started | (want_detour > 0)).any())
+
+
 # --- closed loops: the jams of today's shield, resolved, without a collision ----------------------------------
 
 JAMS = [
