@@ -90,7 +90,7 @@ from convex_nav import _kernels as K
 from convex_nav._layout import MAX_VERTS
 from convex_nav.broad_phase import grid_pairs, pair_index
 from convex_nav.dynamics import Dynamics, wrap_angle
-from convex_nav.dynamics._closed_form import step_row
+from convex_nav.dynamics._closed_form import check_code, step_row
 from convex_nav.geometry import ConvexPolygon, Shape
 from convex_nav.scenarios import Scenario, check_layout, make_scenario, scenario_options
 from convex_nav.validation import option_bool
@@ -259,7 +259,7 @@ class ConvexNavEnv(ParallelEnv[str, NDArray[np.float32], NDArray[np.float32]]):
         for i, d in enumerate(self._dynamics):
             groups.setdefault(d, []).append(i)
         self._groups = [(d, np.array(ix), d.input_dim) for d, ix in groups.items()]
-        codes = np.array([d.closed_form for d in self._dynamics], dtype=np.int64)
+        codes = np.array([check_code(d.closed_form, type(d).__name__) for d in self._dynamics], dtype=np.int64)
         self._closed_forms = codes if (codes >= 0).all() else None
 
         c = self.config

@@ -155,3 +155,25 @@ def test_models_are_immutable_and_hashable() -> None:
     assert Integrator() != Integrator(v_max=1.0)
     with pytest.raises(ValueError):
         m.u_high[0] = 5.0  # read-only bounds
+
+
+def test_unknown_closed_form_codes_raise() -> None:
+    """A model declaring a closed-form code the kernels do not implement is refused when its class is defined
+    (a ValueError naming ``closed_form``), and the kernels themselves raise on such a code instead of running
+    it as a unicycle."""
+    from convex_nav.dynamics._closed_form import CODES, input_rows, step_rows
+
+    with pytest.raises(ValueError, match="closed_form: Bad declares 7"):
+        type("Bad", (Unicycle,), {"closed_form": 7})
+    with pytest.raises(ValueError, match="closed_form"):
+        type("Flag", (Unicycle,), {"closed_form": True})
+    assert type("Fine", (Unicycle,), {"closed_form": -1}).closed_form == -1
+    bad = max(CODES) + 1
+    x = np.zeros((2, 3))
+    with pytest.raises(ValueError, match="unknown closed-form code"):
+        step_rows(bad, x, np.zeros((2, 2)), 0.1, np.empty((2, 3)))
+    with pytest.raises(ValueError, match="unknown closed-form code"):
+        input_rows(bad, x, np.array([0, 1]), 2, np.zeros((2, 3, 2)))
+    out = np.empty((2, 3))  # the known codes still run
+    step_rows(CODES[1], x, np.array([[1.0, 0.0], [0.0, 1.0]]), 0.1, out)
+    np.testing.assert_allclose(out, [[0.1, 0.0, 0.0], [0.0, 0.0, 0.1]])

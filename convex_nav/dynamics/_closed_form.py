@@ -14,12 +14,22 @@ import numpy as np
 
 from convex_nav._jit import entry, njit, use_compiled
 
-__all__ = ["INTEGRATOR", "UNICYCLE", "as_rows", "input_rows", "step_row", "step_rows"]
+__all__ = ["CODES", "INTEGRATOR", "UNICYCLE", "as_rows", "check_code", "input_rows", "step_row", "step_rows"]
 
 INTEGRATOR = 0
 """Eq. (36): ``x + dt u``."""
 UNICYCLE = 1
 """Eq. (37): an arc of a circle (see :meth:`convex_nav.dynamics.Unicycle.step_batch`)."""
+CODES = (INTEGRATOR, UNICYCLE)
+"""The codes the kernels here implement; any other raises (a model without one declares -1)."""
+
+
+def check_code(code: object, owner: str) -> int:
+    """``code`` as a model's ``closed_form``: -1 or one of :data:`CODES`, else ``ValueError`` naming it."""
+    if isinstance(code, bool) or not isinstance(code, (int, np.integer)) or (code != -1 and code not in CODES):
+        raise ValueError(f"closed_form: {owner} declares {code!r}; the compiled closed forms are "
+                         f"{', '.join(map(str, CODES))} (INTEGRATOR, UNICYCLE), or -1 for none (RK4)")
+    return int(code)
 
 # below this |omega dt| the arc formulas use their Taylor series
 _SERIES_BELOW = 1e-2
@@ -42,6 +52,8 @@ def step_row(code, x0, x1, x2, u0, u1, u2, dt):  # type: ignore[no-untyped-def]
     ``(x0, x1, x2)``, the angle wrapped to ``[-pi, pi)``."""
     if code == INTEGRATOR:
         return x0 + dt * u0, x1 + dt * u1, _wrap(x2 + dt * u2)
+    if code != UNICYCLE:
+        raise ValueError("step_row: unknown closed-form code (see convex_nav.dynamics._closed_form.CODES)")
     vdt = u0 * dt
     d = u1 * dt
     if abs(d) < _SERIES_BELOW:
@@ -76,6 +88,8 @@ def input_rows(code, x, agents, n, G):  # type: ignore[no-untyped-def]
                 for a in range(3):
                     for b in range(3):
                         G[r, a, b] = 1.0 if a == b else 0.0
+            elif code != UNICYCLE:
+                raise ValueError("input_rows: unknown closed-form code (see convex_nav.dynamics._closed_form.CODES)")
             else:
                 th = x[r, 2]
                 G[r, 0, 0] = np.cos(th)

@@ -30,7 +30,7 @@ from typing import ClassVar
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from convex_nav.dynamics._closed_form import as_rows
+from convex_nav.dynamics._closed_form import as_rows, check_code
 from convex_nav.validation import positive
 
 Array = NDArray[np.float64]
@@ -79,7 +79,12 @@ class Dynamics(ABC):
     ``turn_rate_max``, ``stop_input``), which the sampled-data shield relies on."""
     closed_form: ClassVar[int] = -1
     """Code of the model's compiled closed-form step (:mod:`convex_nav.dynamics._closed_form`), which its
-    ``step_batch`` runs and the environment runs for all agents in one call; -1: none (RK4)."""
+    ``step_batch`` runs and the environment runs for all agents in one call; -1: none (RK4). Any other value
+    is a ``ValueError`` when the class is defined."""
+
+    def __init_subclass__(cls, **kwargs: object) -> None:
+        super().__init_subclass__(**kwargs)
+        check_code(cls.__dict__.get("closed_form", -1), cls.__name__)
 
     # --- the model ------------------------------------------------------------------------------
     @abstractmethod
