@@ -53,7 +53,7 @@ f8_vector(PyObject *x)
     return a;
 }
 
-/* the shape's packed row (shape._kernel[2]: a C-contiguous float64 vector), a new reference, else NULL
+/* the shape's packed row (shape.kernel_data[2]: a C-contiguous float64 vector), a new reference, else NULL
  * (a Shape caches the tuple, but a getter may make a new one per access: the row is held until the call
  * has returned) */
 static PyArrayObject *
@@ -184,7 +184,7 @@ PyMODINIT_FUNC
 PyInit__fastpath(void)
 {
     import_array();
-    str_kernel = PyUnicode_InternFromString("_kernel");
+    str_kernel = PyUnicode_InternFromString("kernel_data");
     if (str_kernel == NULL)
         return NULL;
     return PyModule_Create(&module);

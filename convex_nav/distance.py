@@ -312,7 +312,7 @@ class DistanceBatch:
         self.counts = np.empty(n, np.int64)
         self.rows = np.empty((n, L.ROW))
         for k, s in enumerate(shapes):
-            kind, cnt, row = s._kernel
+            kind, cnt, row = s.kernel_data
             self.kinds[k], self.counts[k], self.rows[k] = kind, cnt, row
         self._capacity = 0
         self._buf: tuple[Array, ...] = ()
@@ -422,7 +422,7 @@ def _batch_error(code: int, at: int, n: int, X: Array) -> str:
 
 def _shape_row(shape: Any, name: str) -> Array:
     try:
-        return shape._kernel[2]  # every Shape has one (built once); anything else has not
+        return shape.kernel_data[2]  # every Shape has one (built once); anything else has not
     except AttributeError:
         raise ValueError(f"{name}: expected a convex_nav.geometry.Shape, got {type(shape).__name__}") from None
 
@@ -482,11 +482,11 @@ def _min_distance_py(shape_a: Shape, pose_a: ArrayLike, shape_b: Shape, pose_b: 
     # one compiled call checks the poses (shape, finite, range) and computes; this side only reads the
     # shapes' packed rows and turns other pose types and the error codes into arrays / ValueErrors
     try:
-        ra = shape_a._kernel[2]
+        ra = shape_a.kernel_data[2]
     except AttributeError:
         ra = _shape_row(shape_a, "shape_a")
     try:
-        rb = shape_b._kernel[2]
+        rb = shape_b.kernel_data[2]
     except AttributeError:
         rb = _shape_row(shape_b, "shape_b")
     wx = wy = 0.0

@@ -168,10 +168,12 @@ class Shape(ABC):
         """``(kind, count, row)`` for the compiled kernels (see ``convex_nav._layout``)."""
 
     @cached_property
-    def _kernel(self) -> tuple[int, int, Array]:
-        """The packed row, built once; private and writable (the kernels' signatures take writable
-        arrays), never handed out: :meth:`packed` returns a read-only view. The row also holds the kind
-        and the count (columns ``KIND_AT``, ``COUNT_AT``)."""
+    def kernel_data(self) -> tuple[int, int, Array]:
+        """``(kind, count, row)`` exactly as the compiled kernels take them: the distance core's interface to a
+        shape (:mod:`convex_nav.distance` and its C fast path read it), built once. The row is writable because
+        the kernels' signatures take writable arrays: read it, never write it (the shape is immutable);
+        everyone else has :meth:`packed`, a read-only view. The row also holds the kind and the count (columns
+        ``KIND_AT``, ``COUNT_AT``)."""
         kind, count, row = self._pack()
         row[L.KIND_AT] = kind
         row[L.COUNT_AT] = count
@@ -179,7 +181,7 @@ class Shape(ABC):
 
     def packed(self) -> tuple[int, int, Array]:
         """``(kind, count, params)`` row read by the compiled kernels (see ``convex_nav._layout``), read-only."""
-        kind, count, row = self._kernel
+        kind, count, row = self.kernel_data
         view = row.view()
         view.setflags(write=False)
         return kind, count, view

@@ -390,12 +390,12 @@ def test_a_fast_path_result_is_a_whole_distance_result():
     assert not r.point_a.flags.writeable
     q = pickle.loads(pickle.dumps(r))
     assert np.array_equal(q._buf[: 64], r._buf[: 64]) and q.distance == r.distance > 0.5
-    counts = [sys.getrefcount(o) for o in (a, b, pa, pb, r, a._kernel[2])]
+    counts = [sys.getrefcount(o) for o in (a, b, pa, pb, r, a.kernel_data[2])]
     for _ in range(2000):
         D._FAST(a, pa, b, pb, None)
         D._FAST(a, pa, b, pb, r)
         D._FAST(a, np.zeros(4), b, pb, None)
-    assert [sys.getrefcount(o) for o in (a, b, pa, pb, r, a._kernel[2])] == counts
+    assert [sys.getrefcount(o) for o in (a, b, pa, pb, r, a.kernel_data[2])] == counts
 
 
 def _bits(r):
@@ -406,21 +406,21 @@ def _bits(r):
 
 @needs_extension
 def test_the_fast_path_holds_rows_a_getter_makes_per_access():
-    """A shape whose ``_kernel`` getter builds a new tuple (and row) per access: the C function holds the row
+    """A shape whose ``kernel_data`` getter builds a new tuple (and row) per access: the C function holds the row
     until the kernel has returned (it reads no freed memory): the Python path's bits."""
     D = _fast()
     from convex_nav.geometry import ConvexPolygon, Ellipse
 
     class Fresh(Ellipse):
         @property
-        def _kernel(self):
-            kind, count, row = Ellipse(self.a, self.b)._kernel
+        def kernel_data(self):
+            kind, count, row = Ellipse(self.a, self.b).kernel_data
             return kind, count, row.copy()
 
     class FreshPoly(ConvexPolygon):
         @property
-        def _kernel(self):
-            kind, count, row = ConvexPolygon(self.vertices)._kernel
+        def kernel_data(self):
+            kind, count, row = ConvexPolygon(self.vertices).kernel_data
             return kind, count, row.copy()
 
     pa, pb = np.array([0.0, 0.0, 0.3]), np.array([2.2, 0.4, -1.0])

@@ -632,7 +632,7 @@ def test_support_radius_of_curvature_vs_central_differences(a, b, p, psi, length
     from convex_nav import _kernels as K
 
     S = Ellipse(a, b) if p == 2 else Superellipse(a, b, p)
-    kind, cnt, row = S._kernel
+    kind, cnt, row = S.kernel_data
     ux, uy = math.cos(psi), math.sin(psi)
     # away from the zero-curvature tips of p >= 4 (the support point moves like |dpsi|^(1/(p-1)) there)
     assume(p == 2 or min(abs(ux), abs(uy)) > 0.05)
