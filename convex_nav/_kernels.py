@@ -25,20 +25,10 @@ from __future__ import annotations
 import functools
 
 import numpy as np
-from convex_nav._jit import DECLARED, ENTRIES, entry, njit, use_compiled
 from numba import types as nt
 
+from convex_nav._jit import DECLARED, ENTRIES, entry, njit, use_compiled
 from convex_nav._layout import (
-    DI_ARC_OWN,
-    DI_BIG,
-    DI_C,
-    DI_CORNER,
-    DI_NARC,
-    DI_NCORNER,
-    DI_NE,
-    DI_NS,
-    DI_OWNER,
-    DI_R,
     COUNT_AT,
     KIND_AT,
     KIND_DISCS,
@@ -48,10 +38,9 @@ from convex_nav._layout import (
     POLY_N,
     POLY_V,
     RADIUS,
-    SE_A,
-    SE_B,
-    SE_P,
 )
+from convex_nav.kinds import discs, polygon, superellipse
+from convex_nav.kinds._common import solve2 as _solve2
 
 # The entry points (batch_distance, batch_rows, pair_distance, check_batch) are called from Python with one
 # signature each: arrays C-contiguous and writable (pair_distance's poses: any 1-D float64 array, ``POSE``).
@@ -147,21 +136,10 @@ NWS = 6 + max(WS_POLY, WS_PEN)
 # --------------------------------------------------------------------------------------------------
 # support maps
 # --------------------------------------------------------------------------------------------------
-@_inner
-def _ipow(x, n):
-    """x ** n for an integer n >= 0 (binary exponentiation: exact signs, no libm pow)."""
-    r = 1.0
-    while n > 0:
-        if n & 1:
-            r *= x
-        x *= x
-        n >>= 1
-    return r
-
-
 @njit(cache=True)
 def support_body(kind, cnt, row, bx, by):
-    """Body-frame support point for direction (bx, by): returns (vx, vy, feature, rho).
+    """Body-frame support point for direction (bx, by): returns (vx, vy, feature, rho), by the shape's kind
+    (:mod:`convex_nav.kinds`: ``support``).
 
     feature: polygon vertex index; 0 for superellipses; disc index k (on an arc of disc k) or 100 + corner
     index. rho: radius of curvature of the boundary at the point (0 at corners / vertices, inf where flat).
@@ -175,119 +153,11 @@ def support_body(kind, cnt, row, bx, by):
         bx = 1.0
         by = 0.0
     if kind == KIND_POLYGON:
-        best = -_INF
-        bi = 0
-        for i in range(cnt):
-            val = row[POLY_V + 2 * i] * bx + row[POLY_V + 2 * i + 1] * by
-            if val > best:
-                best = val
-                bi = i
-        return row[POLY_V + 2 * bi], row[POLY_V + 2 * bi + 1], bi, 0.0
+        return polygon.support(cnt, row, bx, by)
     elif kind == KIND_DISCS:
-        nrm = np.sqrt(bx * bx + by * by)
-        ux = bx / nrm
-        uy = by / nrm
-        best = -_INF
-        vx = 0.0
-        vy = 0.0
-        feat = -1
-        rho = 0.0
-        # an arc holds the support point when u lies between the outward normals at its two ends
-        for m in range(int(row[DI_NARC])):
-            big = row[DI_BIG + m]
-            if big < 1.5:
-                sx = row[DI_NS + 2 * m]
-                sy = row[DI_NS + 2 * m + 1]
-                ex = row[DI_NE + 2 * m]
-                ey = row[DI_NE + 2 * m + 1]
-                c1 = sx * uy - sy * ux  # cross(n_start, u)
-                c2 = ux * ey - uy * ex  # cross(u, n_end)
-                if big < 0.5:
-                    inside = c1 >= 0.0 and c2 >= 0.0
-                else:  # the arc turns by more than pi: outside only in the (convex) complement
-                    inside = not (c1 < 0.0 and c2 < 0.0)
-                if not inside:
-                    continue
-            k = int(row[DI_ARC_OWN + m])
-            r = row[DI_R + k]
-            px = row[DI_C + 2 * k] + r * ux
-            py = row[DI_C + 2 * k + 1] + r * uy
-            val = px * ux + py * uy
-            if val > best:
-                best = val
-                vx = px
-                vy = py
-                feat = k
-                rho = r
-        for m in range(int(row[DI_NCORNER])):
-            px = row[DI_CORNER + 2 * m]
-            py = row[DI_CORNER + 2 * m + 1]
-            val = px * ux + py * uy
-            if val > best:
-                best = val
-                vx = px
-                vy = py
-                feat = 100 + m
-                rho = 0.0
-        return vx, vy, feat, rho
+        return discs.support(cnt, row, bx, by)
     else:
-        a = row[SE_A]
-        b = row[SE_B]
-        p = row[SE_P]
-        ip = int(p)
-        ux = a * bx
-        uy = b * by
-        if ip == 2:
-            nq = np.sqrt(ux * ux + uy * uy)
-            vx = a * ux / nq
-            vy = b * uy / nq
-            # an ellipse's radius of curvature at its support point for the unit direction n:
-            # a^2 b^2 / (a^2 n_x^2 + b^2 n_y^2)^(3/2); here n = (bx, by) / |(bx, by)|
-            l2 = bx * bx + by * by
-            ab = a * b
-            return vx, vy, 0, ab * ab * l2 * np.sqrt(l2) / (nq * nq * nq)
-        else:
-            ax = abs(ux)
-            ay = abs(uy)
-            m = max(ax, ay)
-            ax /= m
-            ay /= m
-            if ip == 4 or ip == 3:
-                # with e = 1 / (p - 1) and c = |u|^e: |u|^(p / (p - 1)) = |u| c, and the support point
-                # (|u| / ||u||_q)^e = c / S^(1/p), S = |u_x| c_x + |u_y| c_y (S in [1, 2]): by roots, where a
-                # general power costs several times more
-                if ip == 4:
-                    cx = np.cbrt(ax)
-                    cy = np.cbrt(ay)
-                    r = 1.0 / np.sqrt(np.sqrt(ax * cx + ay * cy))
-                else:
-                    cx = np.sqrt(ax)
-                    cy = np.sqrt(ay)
-                    r = 1.0 / np.cbrt(ax * cx + ay * cy)
-                vx = a * (cx * r)
-                vy = b * (cy * r)
-            else:
-                q = p / (p - 1.0)
-                e = 1.0 / (p - 1.0)
-                nq = (ax**q + ay**q) ** (1.0 / q)
-                vx = a * (ax / nq) ** e
-                vy = b * (ay / nq) ** e
-            if ux < 0:
-                vx = -vx
-            if uy < 0:
-                vy = -vy
-        # radius of curvature of phi = (x/a)^p + (y/b)^p - 1 = 0 at (vx, vy)
-        gx = p * _ipow(vx / a, ip - 1) / a
-        gy = p * _ipow(vy / b, ip - 1) / b
-        hxx = p * (p - 1.0) * _ipow(vx / a, ip - 2) / (a * a)
-        hyy = p * (p - 1.0) * _ipow(vy / b, ip - 2) / (b * b)
-        den = hxx * gy * gy + hyy * gx * gx
-        g2 = gx * gx + gy * gy
-        if den <= 0.0:
-            rho = _INF
-        else:
-            rho = g2 * np.sqrt(g2) / den
-        return vx, vy, 0, rho
+        return superellipse.support(cnt, row, bx, by)
 
 
 @_inlined
@@ -521,55 +391,25 @@ def _gjk(d0x, d0y, scale, ka, na, ra, pa, ca, sa, kb, nb, rb, pb, cb, sb):
 # multipliers (stationarity (14a) / (28a) on the active rows)
 # --------------------------------------------------------------------------------------------------
 @_inner
-def _solve2(a11, a12, a21, a22, r1, r2):
-    det = a11 * a22 - a12 * a21
-    if det == 0.0:  # only for the two opposite rows of a segment piece, whose multipliers are unused
-        return 0.0, 0.0
-    return (r1 * a22 - a12 * r2) / det, (a11 * r2 - a21 * r1) / det
-
-
-@_inner
-def _world_grad(kind, cnt, row, c, s, bx, by, k):
-    """World gradient nabla_z A_k = R grad phi_k(b)."""
-    if kind == KIND_POLYGON:
-        gx = row[POLY_N + 2 * k]
-        gy = row[POLY_N + 2 * k + 1]
-    elif kind == KIND_DISCS:
-        gx = 2.0 * (bx - row[DI_C + 2 * k])
-        gy = 2.0 * (by - row[DI_C + 2 * k + 1])
-    else:
-        a = row[SE_A]
-        b = row[SE_B]
-        p = row[SE_P]
-        gx = p * _ipow(bx / a, int(p) - 1) / a
-        gy = p * _ipow(by / b, int(p) - 1) / b
-    return c * gx - s * gy, s * gx + c * gy
-
-
-@_inner
 def _constraints(kind, cnt, row, px, py, c, s, zx, zy, out):
-    """A_k(x, z) for every row k."""
+    """A_k(x, z) for every row k (:mod:`convex_nav.kinds`: ``constraints``)."""
     dx = zx - px
     dy = zy - py
     bx = c * dx + s * dy
     by = -s * dx + c * dy
     if kind == KIND_POLYGON:
-        for k in range(cnt):
-            out[k] = row[POLY_N + 2 * k] * bx + row[POLY_N + 2 * k + 1] * by - row[POLY_C + k]
+        polygon.constraints(cnt, row, bx, by, out)
     elif kind == KIND_DISCS:
-        for k in range(cnt):
-            ex = bx - row[DI_C + 2 * k]
-            ey = by - row[DI_C + 2 * k + 1]
-            out[k] = ex * ex + ey * ey - row[DI_R + k] ** 2
+        discs.constraints(cnt, row, bx, by, out)
     else:
-        ip = int(row[SE_P])
-        out[0] = _ipow(bx / row[SE_A], ip) + _ipow(by / row[SE_B], ip) - 1.0
+        superellipse.constraints(cnt, row, bx, by, out)
     return bx, by
 
 
 @_inner
 def _multipliers(kind, cnt, row, c, s, bx, by, feat, edge, tx, ty, out):
-    """Multipliers with sum_k lambda_k nabla_z A_k = (tx, ty) on the active rows.
+    """Multipliers with sum_k lambda_k nabla_z A_k = (tx, ty) on the active rows (:mod:`convex_nav.kinds`:
+    ``multipliers``).
 
     Polygons: ``edge >= 0`` -> that edge alone; else vertex ``feat`` (edges feat-1 and feat).
     Discs: feat < 100 -> arc of disc feat; else corner feat - 100 (two discs). Superellipse: row 0.
@@ -577,33 +417,11 @@ def _multipliers(kind, cnt, row, c, s, bx, by, feat, edge, tx, ty, out):
     for k in range(cnt):
         out[k] = 0.0
     if kind == KIND_POLYGON:
-        if edge >= 0:
-            gx, gy = _world_grad(kind, cnt, row, c, s, bx, by, edge)
-            out[edge] = max((gx * tx + gy * ty) / (gx * gx + gy * gy), 0.0)
-        else:
-            k1 = (feat - 1) % cnt
-            k2 = feat
-            g1x, g1y = _world_grad(kind, cnt, row, c, s, bx, by, k1)
-            g2x, g2y = _world_grad(kind, cnt, row, c, s, bx, by, k2)
-            l1, l2 = _solve2(g1x, g2x, g1y, g2y, tx, ty)
-            out[k1] = max(l1, 0.0)
-            out[k2] = max(l2, 0.0)
+        polygon.multipliers(cnt, row, c, s, bx, by, feat, edge, tx, ty, out)
     elif kind == KIND_DISCS:
-        if feat < 100:
-            gx, gy = _world_grad(kind, cnt, row, c, s, bx, by, feat)
-            out[feat] = max((gx * tx + gy * ty) / (gx * gx + gy * gy), 0.0)
-        else:
-            m = feat - 100
-            k1 = int(row[DI_OWNER + 2 * m])
-            k2 = int(row[DI_OWNER + 2 * m + 1])
-            g1x, g1y = _world_grad(kind, cnt, row, c, s, bx, by, k1)
-            g2x, g2y = _world_grad(kind, cnt, row, c, s, bx, by, k2)
-            l1, l2 = _solve2(g1x, g2x, g1y, g2y, tx, ty)
-            out[k1] = max(l1, 0.0)
-            out[k2] = max(l2, 0.0)
+        discs.multipliers(cnt, row, c, s, bx, by, feat, edge, tx, ty, out)
     else:
-        gx, gy = _world_grad(kind, cnt, row, c, s, bx, by, np.int64(0))
-        out[0] = max((gx * tx + gy * ty) / (gx * gx + gy * gy), 0.0)
+        superellipse.multipliers(cnt, row, c, s, bx, by, feat, edge, tx, ty, out)
 
 
 # --------------------------------------------------------------------------------------------------

@@ -50,7 +50,12 @@ for name in dir(K):
             assert not f.signatures, name
         else:
             counts[name] = len(f.signatures)
-print(json.dumps({"counts": counts, "compiled_at_import": lazy, "inlined": inlined, "same_numbers": same_numbers}))
+from convex_nav.kinds import _common, discs, polygon, superellipse
+kinds_compiled = sorted(f"{mod.__name__}.{name}" for mod in (_common, discs, polygon, superellipse)
+                        for name in dir(mod) if isinstance(getattr(mod, name), Dispatcher)
+                        and (getattr(mod, name).targetoptions.get("inline") != "always" or getattr(mod, name).signatures))
+print(json.dumps({"counts": counts, "compiled_at_import": lazy, "inlined": inlined, "same_numbers": same_numbers,
+                  "kinds_compiled": kinds_compiled}))
 """
 
 
@@ -66,6 +71,7 @@ def test_one_specialisation_per_kernel():
     assert res["compiled_at_import"] == {"pair_distance": False, "check_batch": False}
     assert len(counts) > 30  # the whole call tree was compiled
     assert {"batch_distance", "batch_rows", "batch_separation", "pair_distance", "check_batch"} <= set(counts)
-    assert res["inlined"] == ["_eval", "_pair", "_support"]
+    assert res["inlined"] == ["_eval", "_pair", "_solve2", "_support"]
+    assert res["kinds_compiled"] == []  # the kinds' kernels (convex_nav.kinds) are all inlined into their callers
     assert res["same_numbers"]  # a strided and a misaligned pose: the numbers of contiguous ones (the JIT path)
     assert {n: c for n, c in counts.items() if c != 1} == {}

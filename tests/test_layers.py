@@ -25,7 +25,7 @@ BUILD_TOOLS = {"convex_nav._build"}
 # (layer name, module prefixes), lowest first; a module belongs to the first layer with a matching prefix
 CORE = ("convex_nav._jit", "convex_nav._layout", "convex_nav._kernels", "convex_nav._compiled",
         "convex_nav._fastpath", "convex_nav.validation", "convex_nav.geometry", "convex_nav.distance",
-        "convex_nav.broad_phase", "convex_nav.period", "convex_nav.dynamics")
+        "convex_nav.broad_phase", "convex_nav.period", "convex_nav.dynamics", "convex_nav.kinds")
 LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("core", CORE),
     ("scenarios", ("convex_nav.scenarios",)),
