@@ -224,7 +224,7 @@ class DeadlockResolver:
     def weights(self, at_goal: NDArray[np.bool_] | None = None) -> Array:
         """(B, n) the QP's cost weights by priority (module docstring, step 3)."""
         if at_goal is not None:
-            self.reached |= at_goal
+            self.reached |= _flags(at_goal, self.reached.shape, "at_goal")
         w = np.empty((self.num_worlds, self.n))
         arrived = self.config.arrived_weight
         priority_weights(self.reached, self._by_rank, -1.0 if arrived is None else arrived, w)
@@ -238,7 +238,7 @@ class DeadlockResolver:
         ``u_nominal`` itself (not a copy) when no agent detours."""
         cfg = self.config
         weights = self.weights(at_goal)
-        idle = self.reached if at_goal is None else np.ascontiguousarray(at_goal, dtype=np.bool_)
+        idle = self.reached if at_goal is None else _flags(at_goal, self.progress.shape, "at_goal")
         started = np.empty((self.num_worlds, self.n), np.bool_)
         # (at the goal nothing stalls: an idle agent's detour ends, a fresh start when nudged off it)
         if not stall_start(self.progress, self.detour_left, idle, self._other, cfg.stall_ratio, started):
@@ -270,8 +270,13 @@ class DeadlockResolver:
     def observe(self, u_asked: Array, u_safe: Array) -> None:
         """After the filter: update each agent's averaged fraction of nominal motion (``u_asked`` (B, n, m_max)
         is what :meth:`adjust` returned, ``u_safe`` what the filter gave)."""
-        observe_progress(np.ascontiguousarray(u_asked, dtype=np.float64), np.ascontiguousarray(u_safe, dtype=np.float64),
-                         self._scale, self.progress, float(self.config.window))
+        shape = (*self.progress.shape, self.m_max)
+        a = np.ascontiguousarray(u_asked, dtype=np.float64)
+        s = np.ascontiguousarray(u_safe, dtype=np.float64)
+        for name, x in (("u_asked", a), ("u_safe", s)):
+            if x.shape != shape:
+                raise ValueError(f"{name}: expected shape {shape} (worlds, agents, padded inputs), got {x.shape}")
+        observe_progress(a, s, self._scale, self.progress, float(self.config.window))
 
     # --- one agent's detour ---------------------------------------------------------------------------------
     def _intent(self, i: int, x: Array, u: Array, goal: Array | None) -> Array:
@@ -333,6 +338,18 @@ class DeadlockResolver:
             U[b, i, 0] = speed * np.cos(a) if abs(turn) < cfg.align else 0.0
             U[b, i, 1] = cfg.turn_gain * turn
             U[b, i] = np.minimum(np.maximum(U[b, i], self.u_low[i]), self.u_high[i])
+
+
+def _flags(x: Any, shape: tuple[int, ...], name: str) -> NDArray[np.bool_]:
+    """``x`` as C-contiguous booleans of ``shape`` (broadcast: one world's (n,) flags for B = 1), else a
+    ``ValueError`` naming ``name`` (the kernels read exactly ``shape``)."""
+    if type(x) is np.ndarray and x.dtype == np.bool_ and x.shape == shape and x.flags.c_contiguous:
+        return x
+    try:
+        return np.ascontiguousarray(np.broadcast_to(np.asarray(x, dtype=np.bool_), shape))
+    except ValueError:
+        raise ValueError(f"{name}: expected flags of shape {shape} (worlds, agents), got "
+                         f"{np.shape(x)}") from None
 
 
 def resolved_certify(resolver: DeadlockResolver, certify: Any, poses: Array, u_nominal: Array,

@@ -257,3 +257,21 @@ def test_vector_env_with_deadlock_resolution_is_the_parallel_env_bit_for_bit():
         if term_v.any() or trunc_v.any():
             break
     assert detours > 0  # the comparison covered detours
+
+
+def test_resolver_rejects_arrays_of_the_wrong_shape_naming_them():
+    """The compiled per-step kernels read exactly (B, n[, m_max]): other shapes are a ValueError naming the
+    argument, and leave the resolver's state as it was; one world's (n,) flags broadcast to B = 1."""
+    res = DeadlockResolver([Integrator(), Unicycle(), Integrator()], num_worlds=2)
+    res.progress[:] = 0.5
+    before = res.progress.copy()
+    with pytest.raises(ValueError, match="u_asked: expected shape"):
+        res.observe(np.zeros((2, 3, 2)), np.zeros((2, 3, 3)))
+    with pytest.raises(ValueError, match="u_safe: expected shape"):
+        res.observe(np.zeros((2, 3, 3)), np.zeros((2, 4, 3)))
+    with pytest.raises(ValueError, match="at_goal: expected flags"):
+        res.weights(np.zeros((2, 4), bool))
+    np.testing.assert_array_equal(res.progress, before)
+    assert not res.reached.any()
+    one = DeadlockResolver([Integrator(), Integrator()])
+    np.testing.assert_array_equal(one.weights(np.array([True, False])), [[0.05, 1.0]])
