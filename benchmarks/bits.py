@@ -12,8 +12,9 @@ turned by quarter and half turns (parallel edges face to face). Saved: :func:`co
 result rows, multipliers and constraint values at lookahead 0 and 0.5, each again warm-started from its own
 directions; :func:`~convex_nav._kernels.support_body` in 37 directions per shape; the shield's support features
 (:func:`shields._sampled.features`) at a rotation range of 0.1 rad. ``compare`` reports, per array, whether
-the bits are equal (NaN equal to NaN) and the largest difference where they are not; its exit status is 1
-when any differ.
+the bits are equal (byte for byte: the sign of a zero and a NaN's payload count) and the largest difference
+where they are not; its exit status is 1 when any differ. The file is in every checkout from c91a295 on; for
+an older one, copy it there and read ``shape._kernel`` where it reads ``shape.kernel_data``.
 """
 
 from __future__ import annotations
@@ -102,13 +103,15 @@ def outputs(seed: int = 12345) -> dict[str, np.ndarray]:
 
 
 def compare(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> dict[str, Any]:
-    """Per array of ``a``: equal bits (NaN = NaN) in ``b``, else the largest difference."""
+    """Per array of ``a``: the same bits in ``b`` (the bytes: -0.0 is not 0.0, NaN payloads count), else the
+    largest difference."""
     report: dict[str, Any] = {}
     for name, x in a.items():
         y = b.get(name)
         if y is None or y.shape != x.shape:
             report[name] = "missing or another shape"
-        elif np.array_equal(x, y, equal_nan=True):
+        elif x.dtype == y.dtype and np.array_equal(np.ascontiguousarray(x).view(np.uint8),
+                                                   np.ascontiguousarray(y).view(np.uint8)):
             report[name] = "same"
         else:
             with np.errstate(invalid="ignore"):

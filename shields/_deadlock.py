@@ -51,7 +51,7 @@ def stall_start(progress, detour_left, idle, other, stall_ratio, started):
 def observe_progress(u_asked, u_safe, scale, progress, window):
     """``progress += (min(r, 1) - progress) / window`` with ``r = <a, s> / <a, a>`` of the inputs scaled by
     ``scale`` (``a`` asked, ``s`` safe; r = 1 where ``<a, a> <= 1e-4``). The sums over the input axis are
-    taken term after term, in order, as numpy's reduction over a short last axis takes them."""
+    taken as numpy's reduction over a short last axis takes them: from +0.0, term after term, in order."""
     B, n, m = u_asked.shape
     for b in range(B):
         for i in range(n):
@@ -59,13 +59,8 @@ def observe_progress(u_asked, u_safe, scale, progress, window):
             dot = 0.0
             for k in range(m):
                 ak = u_asked[b, i, k] * scale[i, k]
-                sk = u_safe[b, i, k] * scale[i, k]
-                if k == 0:
-                    nn = ak * ak
-                    dot = ak * sk
-                else:
-                    nn += ak * ak
-                    dot += ak * sk
+                nn += ak * ak
+                dot += ak * (u_safe[b, i, k] * scale[i, k])
             r = 1.0
             if nn > 1e-4:
                 r = dot / nn

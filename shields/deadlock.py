@@ -188,7 +188,6 @@ class DeadlockResolver:
                                      hi[:, 0])
         self._scale = np.where(hi > lo, 2.0 / np.where(hi > lo, hi - lo, 1.0), 0.0)  # inputs onto [-1, 1]
         self._by_rank = np.maximum(self.config.priority ** np.arange(n), self.config.min_weight)
-        self._other = self.kind == _OTHER  # (models that are weighted, never detoured)
         B = self.num_worlds
         self.progress = np.ones((B, n))
         """Averaged fraction of its nominal motion each agent got (step 1 of the module docstring)."""
@@ -241,7 +240,7 @@ class DeadlockResolver:
         idle = self.reached if at_goal is None else _flags(at_goal, self.progress.shape, "at_goal")
         started = np.empty((self.num_worlds, self.n), np.bool_)
         # (at the goal nothing stalls: an idle agent's detour ends, a fresh start when nudged off it)
-        if not stall_start(self.progress, self.detour_left, idle, self._other, cfg.stall_ratio, started):
+        if not stall_start(self.progress, self.detour_left, idle, self.kind == _OTHER, cfg.stall_ratio, started):
             return u_nominal, weights
         active = started | (self.detour_left > 0)
         U = u_nominal.copy()
@@ -341,15 +340,16 @@ class DeadlockResolver:
 
 
 def _flags(x: Any, shape: tuple[int, ...], name: str) -> NDArray[np.bool_]:
-    """``x`` as C-contiguous booleans of ``shape`` (broadcast: one world's (n,) flags for B = 1), else a
-    ``ValueError`` naming ``name`` (the kernels read exactly ``shape``)."""
-    if type(x) is np.ndarray and x.dtype == np.bool_ and x.shape == shape and x.flags.c_contiguous:
+    """``x`` as C-contiguous writable booleans of ``shape`` (B, n) -- ``x`` of that shape, or one world's (n,)
+    flags when B = 1 -- else a ``ValueError`` naming ``name`` (the kernels read exactly ``shape``)."""
+    if type(x) is np.ndarray and x.dtype == np.bool_ and x.shape == shape and x.flags.c_contiguous \
+            and x.flags.writeable:
         return x
-    try:
-        return np.ascontiguousarray(np.broadcast_to(np.asarray(x, dtype=np.bool_), shape))
-    except ValueError:
-        raise ValueError(f"{name}: expected flags of shape {shape} (worlds, agents), got "
-                         f"{np.shape(x)}") from None
+    a = np.asarray(x)
+    if a.dtype != np.bool_ or not (a.shape == shape or (shape[0] == 1 and a.shape == shape[1:])):
+        raise ValueError(f"{name}: expected booleans of shape {shape} (worlds, agents), got {a.dtype} of "
+                         f"shape {a.shape}")
+    return np.array(a.reshape(shape), dtype=np.bool_, order="C")  # (a copy: writable, as the kernels take it)
 
 
 def resolved_certify(resolver: DeadlockResolver, certify: Any, poses: Array, u_nominal: Array,

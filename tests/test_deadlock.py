@@ -261,7 +261,7 @@ def test_vector_env_with_deadlock_resolution_is_the_parallel_env_bit_for_bit():
 
 def test_resolver_rejects_arrays_of_the_wrong_shape_naming_them():
     """The compiled per-step kernels read exactly (B, n[, m_max]): other shapes are a ValueError naming the
-    argument, and leave the resolver's state as it was; one world's (n,) flags broadcast to B = 1."""
+    argument, and leave the resolver's state as it was; one world's (n,) flags are taken for B = 1 only."""
     res = DeadlockResolver([Integrator(), Unicycle(), Integrator()], num_worlds=2)
     res.progress[:] = 0.5
     before = res.progress.copy()
@@ -269,8 +269,9 @@ def test_resolver_rejects_arrays_of_the_wrong_shape_naming_them():
         res.observe(np.zeros((2, 3, 2)), np.zeros((2, 3, 3)))
     with pytest.raises(ValueError, match="u_safe: expected shape"):
         res.observe(np.zeros((2, 3, 3)), np.zeros((2, 4, 3)))
-    with pytest.raises(ValueError, match="at_goal: expected flags"):
-        res.weights(np.zeros((2, 4), bool))
+    for bad in (np.zeros((2, 4), bool), np.zeros(3, bool), np.zeros((2, 1), bool), np.True_, np.zeros((2, 3))):
+        with pytest.raises(ValueError, match="at_goal: expected booleans"):  # (one world's flags only for B = 1)
+            res.weights(bad)
     np.testing.assert_array_equal(res.progress, before)
     assert not res.reached.any()
     one = DeadlockResolver([Integrator(), Integrator()])

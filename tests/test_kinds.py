@@ -39,8 +39,9 @@ def test_dispatch_returns_the_kinds_own_support_points():
 
 
 def test_bit_check_flags_a_change_and_passes_the_same_outputs():
-    """benchmarks.bits (the check a refactor of the distance core is held to): the outputs on its set are the
-    same bits on a second run, NaN-free where a pair is computed, and any changed bit is reported."""
+    """benchmarks.bits (the check a refactor of the distance core is held to, against the outputs saved in the
+    checkout before it): its outputs are the same bits on a second run (deterministic), finite where a pair is
+    computed, and a one-ulp change or a zero's sign is reported."""
     from benchmarks.bits import compare, outputs
 
     a, b = outputs(), outputs()
@@ -51,3 +52,5 @@ def test_bit_check_flags_a_change_and_passes_the_same_outputs():
     changed["out_0.0_cold"][17, K.O_DIST] = np.nextafter(changed["out_0.0_cold"][17, K.O_DIST], np.inf)
     rep = compare(a, changed)
     assert rep["out_0.0_cold"].startswith("differs") and rep["lam_a_0.0_cold"] == "same"
+    signed = {"z": np.array([0.0, 1.0])}
+    assert compare(signed, {"z": np.array([-0.0, 1.0])})["z"].startswith("differs")  # bits, not values

@@ -12,7 +12,7 @@ frame:
   caller).
 
 :mod:`convex_nav._kernels` dispatches on the kind code (``KIND`` of each module) in three places
-(``support_body``, ``_constraints``, ``_multipliers``; a kind's ``multipliers`` uses its own ``gradient``);
+(``support_body``, ``_constraints``, ``_multipliers``; a kind's ``multipliers`` calls its own ``gradient``);
 the pair classes of the narrow phase (polygon-polygon, convex-convex, mixed) are its own. Adding a kind: a
 module here with the four kernels and its ``KIND``, its row layout in :mod:`convex_nav._layout`, its
 :class:`convex_nav.geometry.Shape` subclass (``_pack`` and the Python reference of the same quantities),

@@ -39,9 +39,8 @@ def constraints(cnt, row, bx, by, out):
 
 
 @inner
-def _world(row, c, s, k):
-    gx = row[POLY_N + 2 * k]
-    gy = row[POLY_N + 2 * k + 1]
+def _world(cnt, row, c, s, k):
+    gx, gy = gradient(cnt, row, 0.0, 0.0, k)
     return c * gx - s * gy, s * gx + c * gy
 
 
@@ -49,13 +48,13 @@ def _world(row, c, s, k):
 def multipliers(cnt, row, c, s, bx, by, feat, edge, tx, ty, out):
     """``edge >= 0``: that edge alone; else vertex ``feat`` (edges feat - 1 and feat)."""
     if edge >= 0:
-        gx, gy = _world(row, c, s, edge)
+        gx, gy = _world(cnt, row, c, s, edge)
         out[edge] = max((gx * tx + gy * ty) / (gx * gx + gy * gy), 0.0)
     else:
         k1 = (feat - 1) % cnt
         k2 = feat
-        g1x, g1y = _world(row, c, s, k1)
-        g2x, g2y = _world(row, c, s, k2)
+        g1x, g1y = _world(cnt, row, c, s, k1)
+        g2x, g2y = _world(cnt, row, c, s, k2)
         l1, l2 = solve2(g1x, g2x, g1y, g2y, tx, ty)
         out[k1] = max(l1, 0.0)
         out[k2] = max(l2, 0.0)
