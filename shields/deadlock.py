@@ -236,8 +236,9 @@ class DeadlockResolver:
         (B, n, 2) and ``at_goal`` (B, n) if known. Returns ``(u (B, n, m_max), weights (B, n))``; ``u`` is
         ``u_nominal`` itself (not a copy) when no agent detours."""
         cfg = self.config
-        weights = self.weights(at_goal)
-        idle = self.reached if at_goal is None else _flags(at_goal, self.progress.shape, "at_goal")
+        flags = None if at_goal is None else _flags(at_goal, self.progress.shape, "at_goal")  # (checked once)
+        weights = self.weights(flags)
+        idle = self.reached if flags is None else flags
         started = np.empty((self.num_worlds, self.n), np.bool_)
         # (at the goal nothing stalls: an idle agent's detour ends, a fresh start when nudged off it)
         if not stall_start(self.progress, self.detour_left, idle, self.kind == _OTHER, cfg.stall_ratio, started):

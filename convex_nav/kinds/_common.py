@@ -28,3 +28,9 @@ def solve2(a11, a12, a21, a22, r1, r2):
     if det == 0.0:  # only for the two opposite rows of a segment piece, whose multipliers are unused
         return 0.0, 0.0
     return (r1 * a22 - a12 * r2) / det, (a11 * r2 - a21 * r1) / det
+
+
+@inner
+def rotate(c, s, x, y):
+    """The body-frame vector (x, y) in the world frame (rotation with cosine c, sine s)."""
+    return c * x - s * y, s * x + c * y

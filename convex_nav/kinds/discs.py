@@ -19,7 +19,7 @@ from convex_nav._layout import (
     DI_R,
 )
 from convex_nav._layout import KIND_DISCS as KIND
-from convex_nav.kinds._common import inner, solve2
+from convex_nav.kinds._common import inner, rotate, solve2
 
 __all__ = ["KIND", "constraints", "gradient", "multipliers", "support"]
 
@@ -92,7 +92,7 @@ def constraints(cnt, row, bx, by, out):
 @inner
 def _world(row, c, s, bx, by, k):
     gx, gy = gradient(0, row, bx, by, k)
-    return c * gx - s * gy, s * gx + c * gy
+    return rotate(c, s, gx, gy)
 
 
 @inner

@@ -8,7 +8,7 @@ import numpy as np
 
 from convex_nav._layout import KIND_POLYGON as KIND
 from convex_nav._layout import POLY_C, POLY_N, POLY_V
-from convex_nav.kinds._common import inner, solve2
+from convex_nav.kinds._common import inner, rotate, solve2
 
 __all__ = ["KIND", "constraints", "gradient", "multipliers", "support"]
 
@@ -41,7 +41,7 @@ def constraints(cnt, row, bx, by, out):
 @inner
 def _world(cnt, row, c, s, k):
     gx, gy = gradient(cnt, row, 0.0, 0.0, k)
-    return c * gx - s * gy, s * gx + c * gy
+    return rotate(c, s, gx, gy)
 
 
 @inner

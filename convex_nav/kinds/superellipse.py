@@ -8,7 +8,7 @@ import numpy as np
 
 from convex_nav._layout import KIND_SUPERELLIPSE as KIND
 from convex_nav._layout import SE_A, SE_B, SE_P
-from convex_nav.kinds._common import inner, ipow
+from convex_nav.kinds._common import inner, ipow, rotate
 
 __all__ = ["KIND", "constraints", "gradient", "multipliers", "support"]
 
@@ -95,5 +95,5 @@ def constraints(cnt, row, bx, by, out):
 def multipliers(cnt, row, c, s, bx, by, feat, edge, tx, ty, out):
     """The one constraint's multiplier."""
     gx, gy = gradient(cnt, row, bx, by, 0)
-    gx, gy = c * gx - s * gy, s * gx + c * gy
+    gx, gy = rotate(c, s, gx, gy)
     out[0] = max((gx * tx + gy * ty) / (gx * gx + gy * gy), 0.0)
