@@ -318,30 +318,15 @@ def floor_factor(indptr, indices, data, u, u_stop, drift, base, lo, owner, npair
     return min(max(lam, 0.0), 1.0)
 
 
-@entry
-def sampled_step(pairs, out, poses, radii, kinds, counts, rows, warm, margin, gamma, dt, turn, arc, vmax,
-                 F, G, offsets, mdims, n):
-    """The sampled-data rows of one step after :func:`shields._assembly.pair_distances` (see
-    :mod:`shields.sampled`).
-
-    ``turn`` (N,) is the largest turn rate of every body (0 for obstacles), ``arc`` (N,) its arc bound,
-    ``vmax`` (N,) the largest speed of any of its points. A pair that cannot reach its target within the
-    period whatever the inputs (``s_k - dt (vmax_i + vmax_j) >= T``) gets no rows; ``free`` is then that
-    certified bound (+inf for pairs with rows).
-    Returns ``h_min, colliding, indptr, indices, data, lo, drift, base, owner, sdist, free``: rows
-    ``C u >= lo`` in compressed-row form over the stacked inputs; per row its drift term, its value at the
-    sample ``base`` (``g0``) and its pair index ``owner``; per pair the signed distance.
-    """
+@njit(cache=True)
+def _prepare(pairs, out, poses, radii, kinds, counts, rows, warm, margin, gamma, dt, turn, arc, vmax, mdims, n,
+             h_min, sdist, free, dirs, fa, fb, na, nb):
+    """First pass of :func:`sampled_step` over one world's pairs: ``h_min`` (n,) lowered to each agent's
+    smallest h, the pairs' signed distances, warm starts for the next step, certified ``free`` bounds,
+    directions and support features written into the (P, ...) arrays given. Returns ``(colliding, rows,
+    nonzeros)`` of the world's rows."""
     P = pairs.shape[0]
-    h_min = np.full(n, np.inf)
     colliding = False
-    sdist = np.empty(P)
-    fa = np.empty((P, MAX_FEATURES, FEAT_W))
-    fb = np.empty((P, MAX_FEATURES, FEAT_W))
-    na = np.empty(P, np.int64)
-    nb = np.empty(P, np.int64)
-    free = np.full(P, np.inf)
-    dirs = np.zeros((P, 2))
     R = 0
     nnz = 0
     for q in range(P):
@@ -357,6 +342,9 @@ def sampled_step(pairs, out, poses, radii, kinds, counts, rows, warm, margin, ga
             sdist[q] = -o[K.O_PEN]
         else:
             sdist[q] = o[K.O_DIST]
+        free[q] = np.inf
+        dirs[q, 0] = 0.0
+        dirs[q, 1] = 0.0
         warm[q, 0] = o[K.O_U]  # the pair's warm start for the next step (shields._warm)
         warm[q, 1] = o[K.O_U + 1]
         reach = sdist[q] - dt * (vmax[i] + vmax[j])  # every point moves at most vmax
@@ -381,18 +369,18 @@ def sampled_step(pairs, out, poses, radii, kinds, counts, rows, warm, margin, ga
         nr = na[q] * nb[q] * sa * sb
         R += nr
         nnz += nr * (mdims[i] + (mdims[j] if j < n else 0))
-    indptr = np.zeros(R + 1, np.int64)
-    indices = np.empty(nnz, np.int64)
-    data = np.empty(nnz)
-    drift = np.empty(R)
-    lo = np.empty(R)
-    base = np.empty(R)
-    owner = np.empty(R, np.int64)
-    ga = np.empty(3)
-    gb = np.zeros(3)
+    return colliding, R, nnz
+
+
+@njit(cache=True)
+def _write_rows(pairs, poses, radii, margin, gamma, dt, turn, arc, F, G, offsets, mdims, n, sdist, dirs, fa, fb,
+                na, nb, ga, gb, indptr, indices, data, drift, lo, base, owner):
+    """Second pass of :func:`sampled_step`: one world's rows into arrays sized by :func:`_prepare`'s counts
+    (``indptr`` has one entry more, its first set to 0 here; ``ga`` (3,) and ``gb`` (3,) are scratch)."""
+    indptr[0] = 0
     r = 0
     p = np.int64(0)  # (np.int64: a literal 0 would compile _row and _agent_part twice, once for it)
-    for q in range(P):
+    for q in range(pairs.shape[0]):
         i = pairs[q, 0]
         j = pairs[q, 1]
         ux = dirs[q, 0]
@@ -430,6 +418,42 @@ def sampled_step(pairs, out, poses, radii, kinds, counts, rows, warm, margin, ga
                         owner[r] = q
                         r += 1
                         indptr[r] = p
+
+
+@entry
+def sampled_step(pairs, out, poses, radii, kinds, counts, rows, warm, margin, gamma, dt, turn, arc, vmax,
+                 F, G, offsets, mdims, n):
+    """The sampled-data rows of one step after :func:`shields._assembly.pair_distances` (see
+    :mod:`shields.sampled`).
+
+    ``turn`` (N,) is the largest turn rate of every body (0 for obstacles), ``arc`` (N,) its arc bound,
+    ``vmax`` (N,) the largest speed of any of its points. A pair that cannot reach its target within the
+    period whatever the inputs (``s_k - dt (vmax_i + vmax_j) >= T``) gets no rows; ``free`` is then that
+    certified bound (+inf for pairs with rows).
+    Returns ``h_min, colliding, indptr, indices, data, lo, drift, base, owner, sdist, free``: rows
+    ``C u >= lo`` in compressed-row form over the stacked inputs; per row its drift term, its value at the
+    sample ``base`` (``g0``) and its pair index ``owner``; per pair the signed distance.
+    """
+    P = pairs.shape[0]
+    h_min = np.full(n, np.inf)
+    sdist = np.empty(P)
+    fa = np.empty((P, MAX_FEATURES, FEAT_W))
+    fb = np.empty((P, MAX_FEATURES, FEAT_W))
+    na = np.empty(P, np.int64)
+    nb = np.empty(P, np.int64)
+    free = np.empty(P)
+    dirs = np.empty((P, 2))
+    colliding, R, nnz = _prepare(pairs, out, poses, radii, kinds, counts, rows, warm, margin, gamma, dt, turn, arc,
+                                 vmax, mdims, n, h_min, sdist, free, dirs, fa, fb, na, nb)
+    indptr = np.empty(R + 1, np.int64)
+    indices = np.empty(nnz, np.int64)
+    data = np.empty(nnz)
+    drift = np.empty(R)
+    lo = np.empty(R)
+    base = np.empty(R)
+    owner = np.empty(R, np.int64)
+    _write_rows(pairs, poses, radii, margin, gamma, dt, turn, arc, F, G, offsets, mdims, n, sdist, dirs, fa, fb, na,
+                nb, np.empty(3), np.zeros(3), indptr, indices, data, drift, lo, base, owner)
     return h_min, colliding, indptr, indices, data, lo, drift, base, owner, sdist, free
 
 
@@ -477,40 +501,45 @@ def sampled_step_batch(pair_ptr, pairs, out, poses, body_ptr, radii, kinds, coun
     sdist, free), ``row_ptr[w]`` (lo, drift, base, owner; its ``indptr`` starts at ``row_ptr[w] + w``, local
     to the world) and ``nnz_ptr[w]`` (indices, data) of the returned arrays. ``warm`` (P, 2), the pairs' warm
     starts, is updated for the next step as :func:`sampled_step` does; the last array returned has each
-    pair's key in its world's warm-start list (:mod:`shields._warm`)."""
+    pair's key in its world's warm-start list (:mod:`shields._warm`). Every world runs :func:`sampled_step`'s
+    two passes on its slices of arrays allocated once for all worlds."""
     B = F.shape[0]
-    res = []
-    slot = np.full(B, -1, np.int64)  # world -> its entry of res (worlds without pairs have none)
-    keys = np.empty(pairs.shape[0], np.int64)  # each pair's place in its world's pair list (shields._warm)
+    Pn = pair_ptr[B]
+    keys = np.empty(Pn, np.int64)  # each pair's place in its world's pair list (shields._warm)
+    local = np.empty((Pn, 2), np.int64)  # pairs as the world's own body indices
+    h = np.empty(Pn)
+    sdist = np.empty(Pn)
+    free = np.empty(Pn)
+    dirs = np.empty((Pn, 2))
+    fa = np.empty((Pn, MAX_FEATURES, FEAT_W))
+    fb = np.empty((Pn, MAX_FEATURES, FEAT_W))
+    na = np.empty(Pn, np.int64)
+    nb = np.empty(Pn, np.int64)
+    h_min = np.full((B, n), np.inf)  # (worlds without pairs: nothing near)
+    colliding = np.zeros(B, np.bool_)
+    row_ptr = np.zeros(B + 1, np.int64)
+    nnz_ptr = np.zeros(B + 1, np.int64)
     for w in range(B):
         b0 = body_ptr[w]
         b1 = body_ptr[w + 1]
         p0 = pair_ptr[w]
         p1 = pair_ptr[w + 1]
-        if p1 == p0:
-            continue
-        slot[w] = len(res)
-        local = pairs[p0:p1] - b0
-        for q in range(p1 - p0):
-            keys[p0 + q] = pair_index(local[q, 0], local[q, 1], n, b1 - b0 - n)
-        res.append(sampled_step(local, out[p0:p1], poses[b0:b1], radii[b0:b1], kinds[b0:b1], counts[b0:b1],
-                                rows[b0:b1], warm[p0:p1], margin, gamma, dt, turn[b0:b1], arc[b0:b1], vmax[b0:b1],
-                                F[w], G[w], offsets, mdims, n))
-    row_ptr = np.zeros(B + 1, np.int64)
-    nnz_ptr = np.zeros(B + 1, np.int64)
-    for w in range(B):
         row_ptr[w + 1] = row_ptr[w]
         nnz_ptr[w + 1] = nnz_ptr[w]
-        if slot[w] >= 0:
-            rw = res[slot[w]]
-            row_ptr[w + 1] += rw[5].shape[0]
-            nnz_ptr[w + 1] += rw[3].shape[0]
-    Pn = pair_ptr[B]
-    h = np.empty(Pn)
-    sdist = np.empty(Pn)
-    free = np.empty(Pn)
-    h_min = np.empty((B, n))
-    colliding = np.zeros(B, np.bool_)
+        if p1 == p0:
+            continue
+        for q in range(p0, p1):
+            local[q, 0] = pairs[q, 0] - b0
+            local[q, 1] = pairs[q, 1] - b0
+            keys[q] = pair_index(local[q, 0], local[q, 1], n, b1 - b0 - n)
+            h[q] = out[q, K.O_H]
+        c, R, nnz = _prepare(local[p0:p1], out[p0:p1], poses[b0:b1], radii[b0:b1], kinds[b0:b1], counts[b0:b1],
+                             rows[b0:b1], warm[p0:p1], margin, gamma, dt, turn[b0:b1], arc[b0:b1], vmax[b0:b1],
+                             mdims, n, h_min[w], sdist[p0:p1], free[p0:p1], dirs[p0:p1], fa[p0:p1], fb[p0:p1],
+                             na[p0:p1], nb[p0:p1])
+        colliding[w] = c
+        row_ptr[w + 1] += R
+        nnz_ptr[w + 1] += nnz
     indptr = np.empty(row_ptr[B] + B, np.int64)
     indices = np.empty(nnz_ptr[B], np.int64)
     data = np.empty(nnz_ptr[B])
@@ -518,31 +547,24 @@ def sampled_step_batch(pair_ptr, pairs, out, poses, body_ptr, radii, kinds, coun
     drift = np.empty(row_ptr[B])
     base = np.empty(row_ptr[B])
     owner = np.empty(row_ptr[B], np.int64)
+    ga = np.empty(3)
+    gb = np.zeros(3)
     for w in range(B):
-        if slot[w] < 0:  # no pair: no rows, nothing near
-            h_min[w] = np.inf
-            indptr[row_ptr[w] + w] = 0
-            continue
-        (wh, wc, wi, wind, wdat, wlo, wdr, wba, wow, wsd, wfr) = res[slot[w]]
+        b0 = body_ptr[w]
+        b1 = body_ptr[w + 1]
         p0 = pair_ptr[w]
-        for q in range(wsd.shape[0]):
-            h[p0 + q] = out[p0 + q, K.O_H]
-            sdist[p0 + q] = wsd[q]
-            free[p0 + q] = wfr[q]
-        h_min[w] = wh
-        colliding[w] = wc
+        p1 = pair_ptr[w + 1]
         r0 = row_ptr[w]
-        for r in range(wlo.shape[0]):
-            lo[r0 + r] = wlo[r]
-            drift[r0 + r] = wdr[r]
-            base[r0 + r] = wba[r]
-            owner[r0 + r] = wow[r]
-        for r in range(wi.shape[0]):
-            indptr[r0 + w + r] = wi[r]
+        r1 = row_ptr[w + 1]
         z0 = nnz_ptr[w]
-        for k in range(wind.shape[0]):
-            indices[z0 + k] = wind[k]
-            data[z0 + k] = wdat[k]
+        z1 = nnz_ptr[w + 1]
+        if p1 == p0:  # no pair: no rows
+            indptr[r0 + w] = 0
+            continue
+        _write_rows(local[p0:p1], poses[b0:b1], radii[b0:b1], margin, gamma, dt, turn[b0:b1], arc[b0:b1], F[w], G[w],
+                    offsets, mdims, n, sdist[p0:p1], dirs[p0:p1], fa[p0:p1], fb[p0:p1], na[p0:p1], nb[p0:p1], ga, gb,
+                    indptr[r0 + w: r1 + w + 1], indices[z0:z1], data[z0:z1], drift[r0:r1], lo[r0:r1], base[r0:r1],
+                    owner[r0:r1])
     return h, sdist, free, h_min, colliding, row_ptr, nnz_ptr, indptr, indices, data, lo, drift, base, owner, keys
 
 

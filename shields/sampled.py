@@ -205,7 +205,7 @@ class SampledFormulation(Formulation):
     def rows_batch(self, batch: FilterBatch, X: Array, F: Array, G: Array) -> BatchRows:
         """Every world's step at once, as arrays end to end: one compiled broad phase over all worlds
         (:func:`shields._sampled.pairs_batch`), ONE distance call for all their pairs, and one compiled
-        call that runs :func:`~shields._sampled.sampled_step` on each world's slice
+        call that runs :func:`~shields._sampled.sampled_step`'s two passes on each world's slice
         (:func:`~shields._sampled.sampled_step_batch`)."""
         f = self.filt
         cfg = f.config

@@ -111,11 +111,9 @@ class BatchedSharedPolicyVecEnv(VecEnv):
         cols += [np.repeat(infos[k], n).tolist() for k in keys if k in _WORLD_KEYS]
         return [dict(zip(keys, vals)) for vals in zip(*cols)]
 
-    # --- the VecEnv contract -------------------------------------------------------------------------
-    def reset(self) -> np.ndarray:
-        n = self.n_agents
-        seeds = [self._seeds[w * n] for w in range(self.n_worlds)]
-        obs, infos = self.venv.reset(seed=seeds, options=self._options[0] or None)
+    def _new_episodes(self, obs: np.ndarray) -> np.ndarray:
+        """After every world was reset (or replayed): the planner's and the guidance's per-world state anew,
+        and the observations with the guidance features appended when there is guidance."""
         if self.planner is not None:
             for w in range(self.n_worlds):
                 self.planner.reset_world(w, self.venv.worlds[w].world)
@@ -123,6 +121,14 @@ class BatchedSharedPolicyVecEnv(VecEnv):
             for w in range(self.n_worlds):
                 self.guidance.reset_world(w, self.venv.worlds[w].world)
             obs = self.guidance.append(obs, self.venv.poses)
+        return obs
+
+    # --- the VecEnv contract -------------------------------------------------------------------------
+    def reset(self) -> np.ndarray:
+        n = self.n_agents
+        seeds = [self._seeds[w * n] for w in range(self.n_worlds)]
+        obs, infos = self.venv.reset(seed=seeds, options=self._options[0] or None)
+        obs = self._new_episodes(obs)
         self.reset_infos = self._slot_infos(infos)
         self._reset_seeds()
         self._reset_options()
@@ -212,13 +218,7 @@ class BatchedSharedPolicyVecEnv(VecEnv):
                              f"this VecEnv has {self.n_worlds} of {self.agents}")
         venv_arrays = {k[len("venv_"):]: v for k, v in arrays.items() if k.startswith("venv_")}
         obs = self.venv.load_state_dict(meta["venv"], venv_arrays)
-        if self.planner is not None:
-            for w in range(self.n_worlds):
-                self.planner.reset_world(w, self.venv.worlds[w].world)
-        if self.guidance is not None:
-            for w in range(self.n_worlds):
-                self.guidance.reset_world(w, self.venv.worlds[w].world)
-            obs = self.guidance.append(obs, self.venv.poses)
+        obs = self._new_episodes(obs)
         self._returns[:] = np.asarray(arrays["returns"], dtype=float).reshape(self._returns.shape)
         if "costs" in arrays:
             self._costs[:] = np.asarray(arrays["costs"], dtype=float).reshape(self._costs.shape)
