@@ -29,9 +29,14 @@ episode's static obstacles instead (:class:`NavigationField`), and shapes its bo
   it, so that it has room to turn its body along the axis, and turns its heading onto the axis meanwhile; a unicycle turning in place near an obstacle
   (closer than its bounding radius plus ``room``) drives along its heading away from it meanwhile (the
   shield certifies a turn there only with some translation away). Without obstacles the paths are straight lines.
+* **parked robots**: a robot at its goal (within ``parked_within``) is kept out of the others' paths -- in
+  their fields the cells within its bounding radius plus their half-width plus ``keep_out`` of its goal
+  cost ``BLOCKED_COST`` -- so that robots on their way go round it rather than push it off its goal
+  (``keep_out=None``: static obstacles only).
 
-The fields are built once per episode (when the obstacles or goals change); a step costs a few
-microseconds per robot beyond the model's arithmetic. Scenarios with goal headings keep the paper's
+The fields are built once per episode (when the obstacles or goals change), and again for the robots on
+their way whenever the set of parked robots changes (one Dijkstra run per robot, ~40 ms on the grid of
+``random`` with 4 obstacles); a step costs a few microseconds per robot beyond the model's arithmetic. Scenarios with goal headings keep the paper's
 heading control (``-k_theta`` times the heading error) within ``heading_near`` of the goal.
 """
 
@@ -217,7 +222,7 @@ class NavigationField:
     docstring): ``distance`` per cell and the next cell on each cell's path (``next_cell``)."""
 
     def __init__(self, grid: _Grid, goal: Array, half_width: float, soft: float, falloff: float,
-                 narrow: float = 0.0):
+                 narrow: float = 0.0, keep_out: list[tuple[Array, float]] | None = None):
         self.grid = grid
         m = grid.m
         clear = grid.clearance
@@ -228,6 +233,9 @@ class NavigationField:
             band = free & (clear < half_width + narrow)
             ramp = (half_width + narrow - clear[band]) / narrow
             cost[band] = np.maximum(cost[band], 1.0 + soft + (BLOCKED_COST - 1.0 - soft) * ramp)
+        for centre, reach in keep_out or ():  # (discs around other robots parked at their goals)
+            near = np.hypot(grid.points[:, 0] - centre[0], grid.points[:, 1] - centre[1]) < reach
+            cost[near] = np.maximum(cost[near], BLOCKED_COST)
         r, c, step, order, indices, indptr = grid.graph()
         w = step * 0.5 * (cost[r] + cost[c])
         graph = csr_matrix((np.concatenate([w, w])[order], indices, indptr), shape=(m * m, m * m))
@@ -350,6 +358,13 @@ class Navigator:
     much longer."""
     heading_near: float = 1.0
     """With goal headings: within this distance (m) of the goal the heading is driven to the goal heading."""
+    keep_out: float | None = 0.3
+    """Robots parked at their goal (within ``parked_within`` of it) are kept out of the others' paths: in the
+    field of every other robot, cells within the parked robot's bounding radius plus that robot's half-width
+    plus this (m) of the parked robot's goal cost ``BLOCKED_COST`` (passable, as a last resort). None: the
+    fields see the static obstacles only."""
+    parked_within: float = 0.5
+    """A robot this close (m) to its goal counts as parked (the environment's default goal tolerance)."""
     margin: float = 5.0
     """The grid extends this far (m) beyond every goal and obstacle (robots beyond it follow the field at
     its border)."""
@@ -363,6 +378,12 @@ class Navigator:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v < 0:
                 raise ValueError(f"{name}: must be a finite number >= 0, got {v!r}")
+        if self.keep_out is not None and (isinstance(self.keep_out, bool) or not isinstance(self.keep_out, (int, float))
+                                          or not np.isfinite(self.keep_out) or self.keep_out < 0):
+            raise ValueError(f"keep_out: must be None or a finite number >= 0, got {self.keep_out!r}")
+        if isinstance(self.parked_within, bool) or not isinstance(self.parked_within, (int, float)) or \
+                not np.isfinite(self.parked_within) or self.parked_within <= 0:
+            raise ValueError(f"parked_within: must be a finite number > 0, got {self.parked_within!r}")
         if not -1.0 <= self.turn_in_place <= 1.0:
             raise ValueError(f"turn_in_place: must be a cosine in [-1, 1], got {self.turn_in_place!r}")
         self.reset()
@@ -373,9 +394,12 @@ class Navigator:
         self._fields: list[NavigationField] | None = None
         self._widths: list[tuple[float, float]] = []
         self._boundaries: list[Array] = []
+        self._grid: _Grid | None = None
+        self._parked: frozenset[int] = frozenset()
 
     def fields(self, world: Any) -> list[NavigationField] | None:
-        """The fields of ``world``'s robots (None without obstacles: straight lines), built when first asked."""
+        """The fields of ``world``'s robots (None without obstacles: straight lines), built when first asked;
+        with ``keep_out``, those of the robots not parked are rebuilt when the set of parked robots changes."""
         key = (tuple(id(o) for o in world.obstacles), np.asarray(world.obstacle_poses).tobytes(),
                np.asarray(world.goals).tobytes(), tuple(id(s) for s in world.shapes))
         if key != self._key:
@@ -392,6 +416,21 @@ class Navigator:
                              self.resolution)
                 self._fields = [NavigationField(grid, world.goals[i], self._widths[i][0], self.soft,
                                                 self.falloff * s.bounding_radius, self.narrow) for i, s in enumerate(world.shapes)]
+                self._grid = grid
+                self._parked = frozenset()
+        if self._fields is not None and self.keep_out is not None:
+            goals = np.asarray(world.goals, dtype=np.float64)
+            d = np.hypot(*(np.asarray(world.poses)[:, :2] - goals).T)
+            parked = frozenset(np.flatnonzero(d < self.parked_within).tolist())
+            if parked != self._parked:
+                self._parked = parked
+                for i, s in enumerate(world.shapes):
+                    if i in parked:
+                        continue
+                    keep = [(goals[j], world.shapes[j].bounding_radius + self._widths[i][0] + self.keep_out)
+                            for j in sorted(parked)]
+                    self._fields[i] = NavigationField(self._grid, goals[i], self._widths[i][0], self.soft,
+                                                      self.falloff * s.bounding_radius, self.narrow, keep)
         return self._fields
 
     def __call__(self, world: Any) -> Array:
@@ -517,13 +556,14 @@ class Guidance:
 
     def __init__(self, num_worlds: int = 1, scale: float = 10.0, navigator: Navigator | None = None):
         """``navigator``: the planner's settings (default: :class:`Navigator` on a 0.2 m grid, enough for a
-        direction and cheap to rebuild at every reset)."""
+        direction and cheap to rebuild at every reset, around the static obstacles only: the fields are
+        built once, at the reset)."""
         if isinstance(num_worlds, bool) or not isinstance(num_worlds, int) or num_worlds < 1:
             raise ValueError(f"num_worlds: must be an integer >= 1, got {num_worlds!r}")
         if not (isinstance(scale, (int, float)) and np.isfinite(scale) and scale > 0):
             raise ValueError(f"scale: must be a finite number > 0, got {scale!r}")
         self.scale = float(scale)
-        self._base = navigator or Navigator(resolution=0.2)
+        self._base = navigator or Navigator(resolution=0.2, keep_out=None)
         self._worlds: list[tuple[list[NavigationField] | None, Array]] = [(None, np.zeros((0, 2)))] * num_worlds
 
     def reset_world(self, w: int, world: Any) -> None:
@@ -590,14 +630,15 @@ class PlannerActions:
 
     ``reset_world(w, world)`` starts world ``w``'s episode (a :class:`convex_nav.env.World`: its goals,
     obstacles and shapes); ``actions(w, poses, env)`` gives the ``(n, M)`` actions at ``poses`` (n, 3), with
-    ``env`` (any env of this package) mapping the planner's physical inputs to actions. One Navigator of
-    default settings per world, the ``nominal`` controller of ``train.evaluate``, so a residual policy whose
-    output is zero acts exactly as the scripted planner."""
+    ``env`` (any env of this package) mapping the planner's physical inputs to actions. One Navigator per world,
+    the ``nominal`` controller of ``train.evaluate`` without the keep-out of parked robots (``keep_out=None``:
+    the planner the residual recipes of the README were trained on), so a residual policy whose output is
+    zero acts exactly as that planner."""
 
     def __init__(self, num_worlds: int = 1):
         if isinstance(num_worlds, bool) or not isinstance(num_worlds, int) or num_worlds < 1:
             raise ValueError(f"num_worlds: must be an integer >= 1, got {num_worlds!r}")
-        self._navigators = [Navigator() for _ in range(num_worlds)]
+        self._navigators = [Navigator(keep_out=None) for _ in range(num_worlds)]
         self._worlds: list[Any] = [None] * num_worlds
 
     def reset_world(self, w: int, world: Any) -> None:

@@ -3,6 +3,8 @@ paths against straight lines and walls, its passages at the doorway, its errors.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -98,7 +100,8 @@ def test_navigator_gets_the_bar_through_the_door_turned_across():
 
 @pytest.mark.parametrize("field, value", [("k_p", 0.0), ("resolution", -1.0), ("soft", -0.5), ("turn_in_place", 2.0),
                                           ("lookahead", float("nan")), ("back_up", -1.0), ("clearance", -0.1),
-                                          ("narrow", -0.5)])
+                                          ("narrow", -0.5), ("keep_out", -0.1), ("keep_out", float("inf")),
+                                          ("parked_within", 0.0)])
 def test_bad_parameters_raise_naming_them(field, value):
     with pytest.raises(ValueError, match=field):
         Navigator(**{field: value})
@@ -217,3 +220,41 @@ def test_compiled_sampling_and_tracing_are_the_numpy_formulas_bit_for_bit():
         for length in (0.05, 1.0, 3.0, 30.0):
             np.testing.assert_array_equal(f.trace(p, length), _trace_reference(f, p, length))
     np.testing.assert_array_equal(f.trace(np.array([3.0, 0.5]), 2.0)[-1], [3.0, 0.5])  # at the goal
+
+
+def test_a_robot_parked_at_its_goal_is_kept_out_of_the_others_fields_while_it_is_there():
+    env = convex_nav.parallel_env("random", n_agents=3, n_obstacles=3)
+    env.reset(seed=1)
+    w = env.unwrapped.world
+    nav = Navigator()
+    plain = [f.distance.copy() for f in nav.fields(w)]  # nobody at the goal yet: the static fields
+    parked = dataclasses.replace(w, poses=w.poses.copy())
+    parked.poses[1, :2] = w.goals[1] + 0.2  # robot 1 within parked_within (0.5 m) of its goal
+    f = nav.fields(parked)
+    g = f[0].grid
+    hw = half_width(w.shapes[0])[0]
+    reach = w.shapes[1].bounding_radius + hw + nav.keep_out
+    ref = NavigationField(g, w.goals[0], hw, nav.soft, nav.falloff * w.shapes[0].bounding_radius, nav.narrow,
+                          [(w.goals[1], reach)])
+    np.testing.assert_array_equal(f[0].distance, ref.distance)
+    np.testing.assert_array_equal(f[1].distance, plain[1])  # the parked robot's own field is unchanged
+    inside = np.hypot(*(g.points - w.goals[1]).T) < reach
+    assert inside.any() and np.all(f[0].distance[inside] >= plain[0][inside])
+    assert np.any(f[0].distance[inside] > plain[0][inside] + 1.0)  # dearer to cross by metres
+    np.testing.assert_array_equal(nav.fields(w)[0].distance, plain[0])  # robot 1 gone: the static field again
+    off = Navigator(keep_out=None)
+    np.testing.assert_array_equal(off.fields(parked)[0].distance, plain[0])
+
+
+def test_robots_go_round_a_robot_parked_on_their_way():
+    """``random`` 6/4, seed 2046 (found in the failure analysis of docs/deadlock-resolution.md): a unicycle
+    pushed off its goal by a robot passing comes back and finds that robot parked at its own goal in its way;
+    without the keep-out (``Navigator(keep_out=None)``) the episode timed out, every robot but it at its goal.
+    With it, every robot reaches its goal under the shield, without a contact."""
+    from shields import NCBFShield
+    from agents.policy import ScriptedPolicy
+    from train.evaluate import run_episode
+
+    env = NCBFShield(convex_nav.parallel_env("random", n_agents=6, n_obstacles=4, max_cycles=300))
+    rec, _ = run_episode(env, ScriptedPolicy(Navigator()), 2046)
+    assert rec.finished and rec.collision_events == 0 and rec.min_h > 0.0

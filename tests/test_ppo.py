@@ -290,7 +290,7 @@ def test_residual_policy_adds_the_planners_actions_and_zero_output_is_the_planne
     # world 0 (seed 7) against the single shielded env driven by the Navigator itself
     env = NCBFShield(parallel_env("random", **opts))
     env.reset(seed=7)
-    raw, nav = env.unwrapped, Navigator()
+    raw, nav = env.unwrapped, Navigator(keep_out=None)
     zero = np.zeros((6, vec.action_space.shape[0]), np.float32)
     moved = 0.0
     for _ in range(25):
@@ -315,7 +315,7 @@ def test_residual_policy_adds_the_planners_actions_and_zero_output_is_the_planne
     a = pol.act(o, env2)
     out, _ = pol.model.predict(np.stack([o[k] for k in env2.agents]), deterministic=True)
     r2 = env2.unwrapped
-    base = r2.inputs_to_actions(Navigator()(r2.world)[:, : r2.action_dim])
+    base = r2.inputs_to_actions(Navigator(keep_out=None)(r2.world)[:, : r2.action_dim])
     np.testing.assert_allclose(np.stack([a[k] for k in env2.agents]), np.clip(np.clip(out, -1, 1) + base, -1, 1),
                                atol=1e-6)
     with pytest.raises(ValueError, match="residual"):

@@ -243,7 +243,8 @@ POLICY_NAMES = ("nominal", "proportional", "straight", "random", "ppo:PATH", "be
 
 
 def make_policy(name: str, env: Any, seed: int | None = None, trust: bool = False) -> Any:
-    """``nominal`` (:class:`agents.navigation.Navigator`: shortest paths around the static obstacles),
+    """``nominal`` (:class:`agents.navigation.Navigator`: shortest paths around the static obstacles and the
+    robots parked at their goals),
     ``proportional`` (the paper's P control / polar CLF, straight at the goal), ``straight`` (straight line
     through everyone), ``random``, ``ppo:PATH`` (see :meth:`agents.policy.SB3Policy.load`; ``trust`` allows SB3 zips) or
     ``benchmarl:PATH`` (a ``train.benchmarl`` run, :class:`train.benchmarl_policy.BenchMARLPolicy`);
