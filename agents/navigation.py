@@ -370,20 +370,16 @@ class Navigator:
     its border)."""
 
     def __post_init__(self) -> None:
-        for name in ("k_p", "k_theta", "k_rho", "k_alpha", "resolution", "falloff", "lookahead", "margin"):
+        for name in ("k_p", "k_theta", "k_rho", "k_alpha", "resolution", "falloff", "lookahead", "margin",
+                     "parked_within"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v <= 0:
                 raise ValueError(f"{name}: must be a finite number > 0, got {v!r}")
-        for name in ("soft", "heading_near", "back_up", "clearance", "room", "near", "narrow"):
+        optional = ("keep_out",) if self.keep_out is not None else ()  # (None: no keep-out)
+        for name in ("soft", "heading_near", "back_up", "clearance", "room", "near", "narrow") + optional:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v < 0:
                 raise ValueError(f"{name}: must be a finite number >= 0, got {v!r}")
-        if self.keep_out is not None and (isinstance(self.keep_out, bool) or not isinstance(self.keep_out, (int, float))
-                                          or not np.isfinite(self.keep_out) or self.keep_out < 0):
-            raise ValueError(f"keep_out: must be None or a finite number >= 0, got {self.keep_out!r}")
-        if isinstance(self.parked_within, bool) or not isinstance(self.parked_within, (int, float)) or \
-                not np.isfinite(self.parked_within) or self.parked_within <= 0:
-            raise ValueError(f"parked_within: must be a finite number > 0, got {self.parked_within!r}")
         if not -1.0 <= self.turn_in_place <= 1.0:
             raise ValueError(f"turn_in_place: must be a cosine in [-1, 1], got {self.turn_in_place!r}")
         self.reset()
@@ -394,7 +390,6 @@ class Navigator:
         self._fields: list[NavigationField] | None = None
         self._widths: list[tuple[float, float]] = []
         self._boundaries: list[Array] = []
-        self._grid: _Grid | None = None
         self._parked: frozenset[int] = frozenset()
 
     def fields(self, world: Any) -> list[NavigationField] | None:
@@ -414,9 +409,7 @@ class Navigator:
                                                                                      world.obstacle_poses))]
                 grid = _Grid(world.obstacles, np.asarray(world.obstacle_poses), max(reach) + self.margin,
                              self.resolution)
-                self._fields = [NavigationField(grid, world.goals[i], self._widths[i][0], self.soft,
-                                                self.falloff * s.bounding_radius, self.narrow) for i, s in enumerate(world.shapes)]
-                self._grid = grid
+                self._fields = [self._field(grid, world, i) for i in range(len(world.shapes))]
                 self._parked = frozenset()
         if self._fields is not None and self.keep_out is not None:
             goals = np.asarray(world.goals, dtype=np.float64)
@@ -424,14 +417,18 @@ class Navigator:
             parked = frozenset(np.flatnonzero(d < self.parked_within).tolist())
             if parked != self._parked:
                 self._parked = parked
-                for i, s in enumerate(world.shapes):
-                    if i in parked:
-                        continue
+                grid = self._fields[0].grid  # (one grid for every robot's field)
+                for i in sorted(set(range(len(world.shapes))) - parked):
                     keep = [(goals[j], world.shapes[j].bounding_radius + self._widths[i][0] + self.keep_out)
                             for j in sorted(parked)]
-                    self._fields[i] = NavigationField(self._grid, goals[i], self._widths[i][0], self.soft,
-                                                      self.falloff * s.bounding_radius, self.narrow, keep)
+                    self._fields[i] = self._field(grid, world, i, keep)
         return self._fields
+
+    def _field(self, grid: _Grid, world: Any, i: int, keep_out: list[tuple[Array, float]] | None = None
+               ) -> NavigationField:
+        """Robot ``i``'s field on ``grid`` (``keep_out``: the discs of the robots parked, :class:`NavigationField`)."""
+        return NavigationField(grid, world.goals[i], self._widths[i][0], self.soft,
+                               self.falloff * world.shapes[i].bounding_radius, self.narrow, keep_out)
 
     def __call__(self, world: Any) -> Array:
         n = len(world.agents)
